@@ -1,0 +1,263 @@
+"""The ``controlkit`` command line: inspect, simulate and demo plants from outside Python.
+
+Plants are found through the ``controlkit.plants`` entry points (`controlkit.core.registry`), so
+this module never imports ``plants``.
+
+Exit codes: 0 success, 2 bad input (one line on stderr, no output file written), 1 a failure
+while running (divergence, solver error).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .core.errors import ConfigError, DivergenceError, NonFiniteError, ShapeError, UnknownNameError
+from .core.plant import SCHEMES, DiscretizationSpec, SymbolicPlant
+from .core.registry import available_plants, make_plant
+
+__all__ = ["main"]
+
+
+class UsageError(Exception):
+    """Bad command-line input: reported as one line on stderr, exit code 2."""
+
+
+def _plant(name: str, variant: str | None) -> SymbolicPlant:
+    try:
+        return make_plant(name, variant)
+    except UnknownNameError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _fmt(v: float) -> str:
+    return "-inf" if v == -math.inf else "inf" if v == math.inf else f"{v:.6g}"
+
+
+def cmd_describe(args: argparse.Namespace) -> int:
+    """Print states, inputs and parameters."""
+    plant = _plant(args.plant, args.variant)
+    d = plant.describe()
+    if args.json:
+        print(json.dumps(d, indent=2))
+        return 0
+    out = [f"{args.plant} ({d['class']})" + (f", variant {args.variant}" if args.variant else "")]
+    out.append("states:")
+    for i, s in enumerate(plant.states):
+        out.append(f"  {i:2d} {s.name:<14} [{s.unit}]  [{_fmt(s.low)}, {_fmt(s.high)}]"
+                   + ("  angle" if s.is_angle else "") + (f"  {s.description}" if s.description else ""))
+    out.append("inputs:")
+    for i, s in enumerate(plant.inputs):
+        out.append(f"  {i:2d} {s.name:<14} [{s.unit}]  [{_fmt(s.low)}, {_fmt(s.high)}]"
+                   + (f"  {s.description}" if s.description else ""))
+    out.append("params:")
+    for k, v in d["params"].items():
+        out.append(f"  {k:<14} {v:.8g}")
+    if "reference" in d:
+        r = d["reference"]
+        out.append(f"reference: dt={r['dt']} s, scheme={r['scheme']}, substeps={r['substeps']}"
+                   + (f", input map {r['input_map']}" if r["input_map"] else ""))
+    if d["variants"]:
+        out.append("variants: " + ", ".join(d["variants"]))
+    print("\n".join(out))
+    return 0
+
+
+def _parse_x0(text: str, plant: SymbolicPlant) -> np.ndarray:
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise UsageError(f"--x0 must be comma-separated numbers, got {text!r}") from None
+    if not all(math.isfinite(v) for v in vals):
+        raise UsageError(f"--x0 must be finite, got {text!r}")
+    try:
+        return plant.complete_state(np.array(vals))
+    except ShapeError:
+        raise UsageError(f"--x0 has {len(vals)} values, expected {plant.nx} for states "
+                         f"{','.join(plant.state_names)}") from None
+
+
+def _read_inputs(path: str, plant: SymbolicPlant) -> np.ndarray:
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise UsageError(f"cannot read --inputs {path}: {exc.strerror}") from None
+    rows = [r for r in csv.reader(io.StringIO(text)) if r and any(c.strip() for c in r)]
+    if not rows:
+        raise UsageError(f"{path} is empty; expected a header row {','.join(plant.input_names)}")
+    header = [h.strip() for h in rows[0]]
+    if sorted(header) != sorted(plant.input_names) or len(header) != len(set(header)):
+        raise UsageError(f"{path}: header {','.join(header)} does not match the plant's inputs "
+                         f"{','.join(plant.input_names)}")
+    order = [header.index(n) for n in plant.input_names]
+    U = np.empty((len(rows) - 1, plant.nu))
+    for k, row in enumerate(rows[1:]):
+        if len(row) != len(header):
+            raise UsageError(f"{path} line {k + 2}: {len(row)} cells, expected {len(header)}")
+        for j, col in enumerate(order):
+            cell = row[col].strip()
+            try:
+                v = float(cell)
+            except ValueError:
+                raise UsageError(f"{path} line {k + 2}, column {header[col]}: {cell!r} is not a number") from None
+            if not math.isfinite(v):
+                raise UsageError(f"{path} line {k + 2}, column {header[col]}: {cell!r} is not finite")
+            U[k, j] = v
+    if U.shape[0] == 0:
+        raise UsageError(f"{path} has a header but no input rows")
+    return U
+
+
+def _spec(plant: SymbolicPlant, args: argparse.Namespace) -> DiscretizationSpec:
+    if args.scheme == "reference":
+        ref = plant.reference()
+        if args.dt is None and args.substeps is None:
+            return ref
+        return DiscretizationSpec(dt=args.dt if args.dt is not None else ref.dt, scheme=ref.scheme,
+                                  substeps=args.substeps or ref.substeps, input_map=ref.input_map,
+                                  input_map_name=ref.input_map_name, abstol=ref.abstol, reltol=ref.reltol)
+    dt = args.dt if args.dt is not None else plant.reference().dt
+    try:
+        return DiscretizationSpec(dt=dt, scheme=args.scheme, substeps=args.substeps or 1)
+    except (ConfigError, UnknownNameError) as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """Simulate an input sequence from x0 and write the states as CSV."""
+    plant = _plant(args.plant, args.variant)
+    if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
+        raise UsageError(f"--dt must be a finite number > 0, got {args.dt}")
+    if args.substeps is not None and args.substeps < 1:
+        raise UsageError(f"--substeps must be >= 1, got {args.substeps}")
+    x0 = _parse_x0(args.x0, plant)
+    U = _read_inputs(args.inputs, plant)
+    spec = _spec(plant, args)
+    from .sim.simulator import Simulator
+
+    sim = Simulator(plant, spec, action_noise_std=args.action_noise)
+    rng = np.random.default_rng(args.seed)
+    X = sim.simulate(x0, U, rng)
+    t = np.arange(X.shape[0]) * spec.dt
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["t", *plant.state_names])
+    for k in range(X.shape[0]):
+        w.writerow([repr(float(t[k]))] + [repr(float(v)) for v in X[k]])
+    _write_atomic(Path(args.out), buf.getvalue())
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """LQR balance of every pendulum plant from a small offset; table, CSVs and a plot."""
+    from .controllers.lqr import LQR
+    from .core.task import FixedState, Task
+    from .rollout import rollout
+    from .sim.simulator import Simulator
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results: dict[str, Any] = {}
+    trajs = {}
+    for name in ("mcpilco-cartpole", "qube", "quanser-cartpole"):
+        plant = make_plant(name)
+        x_eq, u_eq = plant.equilibria()["up"]
+        dt = {"mcpilco-cartpole": 0.05, "qube": 0.01, "quanser-cartpole": 0.01}[name]
+        spec = DiscretizationSpec(dt=dt, scheme="rk4", substeps=4)
+        Q = np.diag([1.0 if not s.name.endswith("_dot") else 0.1 for s in plant.states])
+        ctrl = LQR.from_plant(plant, x_eq, u_eq, Q, np.eye(plant.nu) * 0.1, spec)
+        x0 = x_eq.copy()
+        x0[plant.states.index("theta" if name != "qube" else "alpha")] += 0.1
+        task = Task(name=f"{name}/balance", dt=dt, duration=3.0, initial_state=FixedState(x0))
+        traj = rollout(Simulator(plant, spec), ctrl, task)
+        err = traj.x[-1] - x_eq
+        results[name] = {"x0": x0.tolist(), "final_state_error_norm": float(np.linalg.norm(err)),
+                         "max_abs_input": float(np.abs(traj.u).max()),
+                         "closed_loop_poles_abs_max": float(np.abs(ctrl.closed_loop_poles).max())}
+        traj.save(out / f"{name}_lqr.npz")
+        trajs[name] = traj
+        print(f"{name:<18} LQR balance from a 0.1 rad offset: final |x - x_eq| = "
+              f"{results[name]['final_state_error_norm']:.2e}, max |u| = {results[name]['max_abs_input']:.3g}")
+    _write_atomic(out / "summary.json", json.dumps(results, indent=2))
+    from .compare.plots import plot_trajectories
+
+    png = plot_trajectories(trajs, out / "lqr_balance.png")
+    print(f"wrote {out / 'summary.json'} and {png}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (exposed for documentation and tests)."""
+    p = argparse.ArgumentParser(prog="controlkit", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("describe", help="print a plant's states, inputs and parameters")
+    d.add_argument("plant", help="one of: " + ", ".join(available_plants()))
+    d.add_argument("--variant", default=None)
+    d.add_argument("--json", action="store_true", help="one JSON object")
+    d.set_defaults(func=cmd_describe)
+
+    s = sub.add_parser("simulate", help="simulate an input sequence (CSV) from x0")
+    s.add_argument("plant")
+    s.add_argument("--x0", required=True, help="comma-separated initial state in the plant's order")
+    s.add_argument("--inputs", required=True, help="CSV: header naming the inputs, one row per step")
+    s.add_argument("--out", required=True, help="output CSV: t,<states>, T+1 rows")
+    s.add_argument("--dt", type=float, default=None, help="control period [s] (default: the reference's)")
+    s.add_argument("--scheme", default="reference", help="reference, " + ", ".join(SCHEMES))
+    s.add_argument("--substeps", type=int, default=None)
+    s.add_argument("--variant", default=None)
+    s.add_argument("--action-noise", type=float, default=0.0,
+                   help="std of Gaussian input noise per step (Quanser cart-pole reference: 1e-6)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the action noise")
+    s.set_defaults(func=cmd_simulate)
+
+    m = sub.add_parser("demo", help="LQR balance of every pendulum plant (embedded defaults)")
+    m.add_argument("--out", default="demo_out")
+    m.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``controlkit`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "scheme", "reference") not in ("reference", *SCHEMES):
+        print(f"controlkit: error: unknown scheme {args.scheme!r}; expected one of "
+              f"{['reference', *SCHEMES]}", file=sys.stderr)
+        return 2
+    try:
+        return int(args.func(args))
+    except UsageError as exc:
+        print(f"controlkit: error: {exc}", file=sys.stderr)
+        return 2
+    except (DivergenceError, NonFiniteError, ConfigError, ShapeError) as exc:
+        print(f"controlkit: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""controlkit.compare: controllers x plants x seeds -> tidy results and plots (plots import matplotlib lazily)."""

@@ -1,0 +1,60 @@
+"""controlkit.core: the shared vocabulary (numpy and casadi only; no torch, no matplotlib)."""
+
+from .costs import (
+    CosineHeightReward,
+    ExpQuadraticReward,
+    QuadraticCost,
+    RewardAsCost,
+    SaturatingCost,
+    StageFunction,
+)
+from .errors import (
+    ConfigError,
+    DivergenceError,
+    NonFiniteError,
+    ShapeError,
+    SolverError,
+    UnknownNameError,
+)
+from .measurement import MeasurementModel
+from .plant import SCHEMES, DiscretizationSpec, Params, SymbolicPlant
+from .registry import available_plants, load_plant, make_plant, register_plant
+from .signals import Signal, SignalSpec
+from .task import Constraints, FixedState, GaussianState, InitialStateDistribution, MixtureState, Task, UniformState
+from .timegrid import n_steps
+from .trajectory import Trajectory
+
+__all__ = [
+    "SCHEMES",
+    "ConfigError",
+    "Constraints",
+    "CosineHeightReward",
+    "DiscretizationSpec",
+    "DivergenceError",
+    "ExpQuadraticReward",
+    "FixedState",
+    "GaussianState",
+    "InitialStateDistribution",
+    "MeasurementModel",
+    "MixtureState",
+    "NonFiniteError",
+    "Params",
+    "QuadraticCost",
+    "RewardAsCost",
+    "SaturatingCost",
+    "ShapeError",
+    "Signal",
+    "SignalSpec",
+    "SolverError",
+    "StageFunction",
+    "SymbolicPlant",
+    "Task",
+    "Trajectory",
+    "UniformState",
+    "UnknownNameError",
+    "available_plants",
+    "load_plant",
+    "make_plant",
+    "n_steps",
+    "register_plant",
+]

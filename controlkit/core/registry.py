@@ -1,0 +1,47 @@
+"""Plant registry: names -> plant classes, filled by entry points (group ``controlkit.plants``).
+
+``controlkit`` never imports ``plants``; a package that ships plants declares them as entry points,
+and users can add their own at run time with `register_plant`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from importlib.metadata import entry_points
+from typing import Any
+
+from .errors import unknown_name
+
+__all__ = ["available_plants", "load_plant", "make_plant", "register_plant"]
+
+ENTRY_POINT_GROUP = "controlkit.plants"
+_runtime: dict[str, Callable[..., Any]] = {}
+
+
+def register_plant(name: str, factory: Callable[..., Any]) -> None:
+    """Register a plant class (or factory with ``from_variant``) under ``name`` for this process."""
+    _runtime[name] = factory
+
+
+def _entry_points() -> dict[str, Any]:
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def available_plants() -> list[str]:
+    """Sorted names of every registered plant."""
+    return sorted(set(_entry_points()) | set(_runtime))
+
+
+def load_plant(name: str) -> Any:
+    """The plant class registered under ``name``."""
+    if name in _runtime:
+        return _runtime[name]
+    eps = _entry_points()
+    if name not in eps:
+        raise unknown_name("plant", name, available_plants())
+    return eps[name].load()
+
+
+def make_plant(name: str, variant: str | None = None, **param_changes: float) -> Any:
+    """Instantiate a registered plant, optionally a named variant with changed parameters."""
+    return load_plant(name).from_variant(variant, **param_changes)

@@ -1,0 +1,5 @@
+"""controlkit.sim: plant -> data."""
+
+from .simulator import Simulator
+
+__all__ = ["Simulator"]

@@ -1,0 +1,52 @@
+"""plants: the physics of the reference plants (CasADi), their standard tasks and gym environments.
+
+Importing this package registers the gymnasium environments (``controlkit/Qube-v0``, ...).
+The CLI and ``controlkit.core.make_plant`` find the plant classes through the
+``controlkit.plants`` entry points, so ``controlkit`` never imports this package.
+"""
+
+from __future__ import annotations
+
+from . import ball_balancer, mcpilco_cartpole, quanser_cartpole, qube
+from .ball_balancer import BallBalancer, BallBalancerParams
+from .envs import ENV_IDS, register_envs
+from .mcpilco_cartpole import MCPilcoCartPole, MCPilcoCartPoleParams
+from .quanser_cartpole import QuanserCartPole, QuanserCartPoleParams
+from .qube import Qube, QubeParams
+
+REGISTRY = {
+    "mcpilco-cartpole": MCPilcoCartPole,
+    "qube": Qube,
+    "ball-balancer": BallBalancer,
+    "quanser-cartpole": QuanserCartPole,
+}
+
+
+def make_plant(name: str, variant: str | None = None, **param_changes: float):
+    """Instantiate a plant by name (``"qube"``, ``"quanser-cartpole"`` with ``variant="long"``, ...)."""
+    from controlkit.core.errors import unknown_name
+
+    if name not in REGISTRY:
+        raise unknown_name("plant", name, sorted(REGISTRY))
+    return REGISTRY[name].from_variant(variant, **param_changes)
+
+
+register_envs()
+
+__all__ = [
+    "ENV_IDS",
+    "REGISTRY",
+    "BallBalancer",
+    "BallBalancerParams",
+    "MCPilcoCartPole",
+    "MCPilcoCartPoleParams",
+    "QuanserCartPole",
+    "QuanserCartPoleParams",
+    "Qube",
+    "QubeParams",
+    "ball_balancer",
+    "make_plant",
+    "mcpilco_cartpole",
+    "quanser_cartpole",
+    "qube",
+]
