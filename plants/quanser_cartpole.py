@@ -13,6 +13,12 @@ Input: motor voltage ``V`` [V]; the action space says ±24 V but the reference s
 clip** it. ``pl`` is the half pole length (pivot to COM) and ``Jp = pl² mp / 3`` is taken about the
 COM, as in the reference.
 
+**Centrifugal sign.** With θ = 0 hanging down, Lagrange's equations give ``+mp pl sin θ θ̇²`` on
+the cart's right-hand side; the reference simulator has ``-mp pl sin θ θ̇²``, so its model does not
+conserve energy (dE/dt carries an extra ``-2 mp pl sin θ θ̇² ẋ``). The default model reproduces the
+reference; ``QuanserCartPole(lagrange_consistent=True)`` (variants ``short-consistent``,
+``long-consistent``) uses the physically consistent sign.
+
 Reference simulator: one 0.002 s semi-implicit Euler step per control step (``CartpoleSwingShort``
 etc., 500 Hz). The reference adds 1e-6·N(0, 1) V of action noise from numpy's global RNG; in
 controlkit that is an explicit, seeded option of the simulator (``action_noise_std=1e-6``), off by
@@ -109,7 +115,22 @@ class QuanserCartPole(SymbolicPlant):
     ])
     inputs = SignalSpec([Signal(name="V", unit="V", low=-V_ACTION, high=V_ACTION, description="motor voltage")])
     params_type = QuanserCartPoleParams
-    variants = {"short": QuanserCartPoleParams.short, "long": QuanserCartPoleParams.long}
+    variants = {"short": QuanserCartPoleParams.short, "long": QuanserCartPoleParams.long,
+                "short-consistent": QuanserCartPoleParams.short, "long-consistent": QuanserCartPoleParams.long}
+
+    def __init__(self, params: QuanserCartPoleParams | None = None, *, lagrange_consistent: bool = False) -> None:
+        super().__init__(params)
+        self.lagrange_consistent = bool(lagrange_consistent)
+        if self.lagrange_consistent:
+            self.name = "quanser_cartpole_consistent"
+
+    @classmethod
+    def from_variant(cls, variant: str | None = None, **param_changes: float) -> QuanserCartPole:
+        """``short`` (default), ``long``, or either with ``-consistent`` (Lagrange-consistent sign)."""
+        plant = super().from_variant(variant, **param_changes)
+        if variant is not None and variant.endswith("-consistent"):
+            return cls(plant.params, lagrange_consistent=True)
+        return plant
 
     def motor_force(self, x_dot, V):
         """Cart force F [N] from the motor voltage, back-EMF included."""
@@ -124,11 +145,17 @@ class QuanserCartPole(SymbolicPlant):
         m11 = P.mp + P.Jeq
         m12 = P.mp * P.pl * ca.cos(th)
         m22 = P.Jp + P.mp * P.pl**2
-        r1 = F - P.Beq * x_d - P.mp * P.pl * ca.sin(th) * th_d**2
+        centrifugal = P.mp * P.pl * ca.sin(th) * th_d**2
+        r1 = F - P.Beq * x_d + (centrifugal if self.lagrange_consistent else -centrifugal)
         r2 = -P.Bp * th_d - P.mp * P.pl * P.g * ca.sin(th)
-        det = m11 * m22 - m12**2
-        x_dd = (m22 * r1 - m12 * r2) / det
-        th_dd = (m11 * r2 - m12 * r1) / det
+        # Solve M [ẍ, θ̈] = r by the LU steps LAPACK's dgesv takes for a 2x2 system (the
+        # reference calls np.linalg.solve): the same rounding keeps 20 s horizons within 1e-9.
+        # M is symmetric positive definite, so no pivoting is needed for stability, and
+        # m11 = mp + Jeq > mp·pl >= |m12| for physical parameters, so LAPACK pivots on m11 too.
+        l21 = m12 * (1.0 / m11)
+        u22 = m22 - l21 * m12
+        th_dd = (r2 - l21 * r1) / u22
+        x_dd = (r1 - m12 * th_dd) / m11
         return ca.vertcat(x_d, th_d, x_dd, th_dd)
 
     def energy_expr(self, x: ca.SX) -> ca.SX:
