@@ -123,7 +123,7 @@ class BallBalancerParams(Params):
 
     @property
     def zeta(self) -> float:
-        """m r² + J_ball [kg m²]."""
+        """M r² + J_ball [kg m²]."""
         return self.m_ball * self.r_ball**2 + self.J_ball
 
 

@@ -38,7 +38,7 @@ from controlkit.core import (
     Task,
 )
 
-__all__ = ["Qube", "QubeParams", "action_limiter", "swing_up_task", "swing_up_reward"]
+__all__ = ["Qube", "QubeParams", "action_limiter", "swing_up_reward", "swing_up_task"]
 
 #: Limiter constants of the reference: soft walls at |θ| > 1.5 rad with stiffness 20 V/rad.
 TH_LIM_MIN = 1.5

@@ -15,7 +15,7 @@ QUBE = dict(g=9.81, Rm=8.4, km=0.042, Mr=0.095, Lr=0.085, Dr=5e-6, Mp=0.024, Lp=
 
 
 def qube_limiter(th, thd, a):
-    relu = lambda v: max(v, 0.0)  # noqa: E731
+    relu = lambda v: max(v, 0.0)
     th_min, th_max = 1.5, 1.75
     k = 5.0 / (th_max - th_min)
     if (th > th_min and thd > 0) or (th < -th_min and thd < 0):

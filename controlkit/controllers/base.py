@@ -36,7 +36,7 @@ class OpenLoop:
 
     def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
         """The row for step round(t / dt)."""
-        k = int(round(t / self.dt))
+        k = round(t / self.dt)
         if not 0 <= k < self.U.shape[0]:
             raise IndexError(f"open-loop sequence has {self.U.shape[0]} steps, asked for step {k}")
         return self.U[k].copy()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import control
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -45,6 +44,8 @@ class LQR:
         Raises:
             SolverError: the Riccati equation has no stabilising solution (names the reason).
         """
+        import control  # lazily: python-control imports matplotlib at import time
+
         Ad, Bd = plant.linearize_discrete(x_eq, u_eq, spec)
         try:
             K, _, E = control.dlqr(Ad, Bd, np.asarray(Q, float), np.asarray(R, float))

@@ -70,7 +70,7 @@ class MeasurementModel:
         return self.indices == tuple(range(len(self.states)))
 
     def measure(self, x: ArrayLike, rng: np.random.Generator | None) -> NDArray[np.float64]:
-        """y (ny,) for a state x (nx,); noise needs ``rng`` unless every std is zero."""
+        """Y (ny,) for a state x (nx,); noise needs ``rng`` unless every std is zero."""
         x = as_vector("x", x, len(self.states))
         y = x[list(self.indices)]
         if np.any(self.noise_std > 0):

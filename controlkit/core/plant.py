@@ -221,7 +221,7 @@ class SymbolicPlant(abc.ABC):
         return ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
 
     def ode(self) -> ca.Function:
-        """Named function ``xdot = ode(x, u)``."""
+        """The continuous dynamics as a named CasADi function (inputs ``x``, ``u``; output ``xdot``)."""
         if "ode" not in self._cache:
             x, u = self._sym()
             f = self.xdot(x, u)
@@ -329,7 +329,7 @@ class SymbolicPlant(abc.ABC):
             else:  # semi-implicit Euler: all derivatives from the pre-step state
                 fk = ode(xk, uk)
                 new = [None] * self.nx
-                for p, v in pairs:
+                for _, v in pairs:
                     new[v] = xk[v] + h * fk[v]
                 for p, v in pairs:
                     new[p] = xk[p] + h * new[v]
@@ -368,7 +368,9 @@ class SymbolicPlant(abc.ABC):
         F = self.discretize(spec, **kwargs)
         return np.asarray(F(self.check_state(x), self.check_input(u))).ravel()
 
-    def step_batch(self, X: ArrayLike, U: ArrayLike, spec: DiscretizationSpec | float, **kwargs: Any) -> NDArray[np.float64]:
+    def step_batch(
+        self, X: ArrayLike, U: ArrayLike, spec: DiscretizationSpec | float, **kwargs: Any
+    ) -> NDArray[np.float64]:
         """One discrete step for a batch: X (N, nx), U (N, nu) -> (N, nx), through ``map``."""
         X = as_array("X", X, (None, self.nx))
         U = as_array("U", U, (X.shape[0], self.nu))

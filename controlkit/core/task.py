@@ -167,7 +167,7 @@ class Constraints:
                 object.__setattr__(self, f"{what}_high", hi_a)
 
     def state_ok(self, x: NDArray[np.float64]) -> bool:
-        """x inside the state box (inclusive, as gym's ``Box.contains``)."""
+        """X inside the state box (inclusive, as gym's ``Box.contains``)."""
         if self.x_low is None:
             return True
         return bool(np.all(x >= self.x_low) and np.all(x <= self.x_high))

@@ -1,0 +1,198 @@
+"""Core contracts: time grid, errors, signals, distributions, costs (three backends), trajectories."""
+
+import numpy as np
+import pytest
+
+import plants
+from controlkit.core import (
+    ConfigError,
+    Constraints,
+    DiscretizationSpec,
+    ExpQuadraticReward,
+    FixedState,
+    GaussianState,
+    MeasurementModel,
+    MixtureState,
+    NonFiniteError,
+    QuadraticCost,
+    RewardAsCost,
+    SaturatingCost,
+    ShapeError,
+    Signal,
+    SignalSpec,
+    Task,
+    Trajectory,
+    UniformState,
+    UnknownNameError,
+    n_steps,
+)
+
+
+def test_n_steps_is_exact_where_int_truncates():
+    assert int(0.7 / 0.1) == 6
+    assert n_steps(0.7, 0.1) == 7
+    assert n_steps(3.0, 0.05) == 60
+    assert n_steps(6.0, 0.01) == 600
+    with pytest.raises(ConfigError, match="whole number"):
+        n_steps(1.0, 0.3)
+    with pytest.raises(ConfigError, match="dt"):
+        n_steps(1.0, 0.0)
+    with pytest.raises(ConfigError, match="duration"):
+        n_steps(-1.0, 0.1)
+
+
+def test_signal_spec_lookups_and_errors():
+    spec = plants.Qube.states
+    assert spec.index("alpha") == 1
+    assert spec.angles == (0, 1)
+    assert spec.velocity_pairs() == ((0, 2), (1, 3))
+    with pytest.raises(UnknownNameError, match="unknown signal 'beta'.*alpha"):
+        spec.index("beta")
+    with pytest.raises(ConfigError, match="duplicate"):
+        SignalSpec([Signal(name="a", unit="m"), Signal(name="a", unit="m")])
+    with pytest.raises(ConfigError, match="derivative"):
+        SignalSpec([Signal(name="a_dot", unit="m/s", derivative_of="a")])
+    with pytest.raises(ConfigError, match="low"):
+        Signal(name="a", unit="m", low=1, high=0)
+
+
+@pytest.mark.parametrize("field,value", [("cart_mass", -1.0), ("pole_length", 0.0), ("friction", -0.1),
+                                         ("cart_mass", float("nan")), ("pole_mass", "heavy")])
+def test_bad_params_raise_naming_the_field(field, value):
+    with pytest.raises(ConfigError, match=field):
+        plants.MCPilcoCartPoleParams(**{field: value})
+
+
+def test_params_replace_validates_and_rejects_unknown():
+    p = plants.QubeParams()
+    assert p.replace(Mp=0.03).Mp == 0.03
+    with pytest.raises(ConfigError, match="Mp"):
+        p.replace(Mp=-1.0)
+    with pytest.raises(UnknownNameError, match="mass"):
+        p.replace(mass=1.0)
+    with pytest.raises(TypeError, match="QubeParams"):
+        plants.Qube(plants.MCPilcoCartPoleParams())
+
+
+@pytest.mark.parametrize("kwargs,match", [({"dt": 0.0}, "dt"), ({"dt": -0.01}, "dt"),
+                                          ({"dt": 0.01, "substeps": 0}, "substeps"),
+                                          ({"dt": 0.01, "substeps": 1.5}, "substeps"),
+                                          ({"dt": 0.01, "scheme": "rk45"}, "scheme")])
+def test_bad_discretization_settings(kwargs, match):
+    with pytest.raises((ConfigError, UnknownNameError), match=match):
+        DiscretizationSpec(**kwargs)
+
+
+def test_state_and_input_checks_name_expected_and_actual():
+    qube = plants.Qube()
+    with pytest.raises(ShapeError, match=r"x has shape \(3,\), expected \(4\).*theta"):
+        qube.f(np.zeros(3), [0.0])
+    with pytest.raises(NonFiniteError, match="u must be finite"):
+        qube.f(np.zeros(4), [np.nan])
+    with pytest.raises(ShapeError, match="X has shape"):
+        qube.f_batch(np.zeros((3, 5)), np.zeros((3, 1)))
+
+
+def test_distributions_moments_and_seeding():
+    rng = np.random.default_rng(0)
+    g = GaussianState(np.array([1.0, -1.0]), cov=np.array([[0.04, 0.01], [0.01, 0.09]]))
+    S = g.sample(rng, 20000)
+    np.testing.assert_allclose(S.mean(0), [1, -1], atol=0.01)
+    np.testing.assert_allclose(np.cov(S.T), g.cov, atol=0.004)
+    u = UniformState([0, -1], [1, 1])
+    S = u.sample(rng, 20000)
+    assert S.min() >= -1 and S[:, 0].max() <= 1
+    np.testing.assert_allclose(S.var(0), [1 / 12, 4 / 12], rtol=0.05)
+    mix = MixtureState([GaussianState([-1.0], std=0.01), GaussianState([1.0], std=0.01)], [0.25, 0.75])
+    S = mix.sample(rng, 20000)[:, 0]
+    assert abs((S > 0).mean() - 0.75) < 0.02
+    assert mix.mean == pytest.approx([0.5])
+    assert np.array_equal(g.sample(np.random.default_rng(5)), g.sample(np.random.default_rng(5)))
+    with pytest.raises(TypeError, match="Generator"):
+        g.sample(5)
+    with pytest.raises(ConfigError, match="sum to 1"):
+        MixtureState([FixedState([0.0]), FixedState([1.0])], [0.5, 0.6])
+    with pytest.raises(ConfigError, match="exactly one"):
+        GaussianState([0.0])
+
+
+def test_costs_agree_across_casadi_numpy_torch():
+    torch = pytest.importorskip("torch")
+    import casadi as ca
+
+    rng = np.random.default_rng(1)
+    costs = [
+        SaturatingCost(4, 1, lengthscales=[1.0, np.inf, 3.0, np.inf], target=[0, 0, np.pi, 0], abs_indices=[2]),
+        QuadraticCost(np.diag([1.0, 0.5, 2.0, 0.1]), [[0.3]], x_ref=[0, np.pi, 0, 0], angle_indices=[1]),
+        ExpQuadraticReward([0.1, 1.0, 0.02, 0.005], [0.003], scale=0.01, mod_indices=[1]),
+        RewardAsCost(ExpQuadraticReward([0.1, 1.0, 0.02, 0.005], [0.003], scale=0.01, mod_indices=[1]),
+                     offset=0.01, scale=0.01),
+    ]
+    X = rng.uniform(-7, 7, (50, 4))
+    U = rng.uniform(-5, 5, (50, 1))
+    for c in costs:
+        v_np = c.numpy(X, U)
+        f = c.function()
+        v_ca = np.array([float(f(x, u)) for x, u in zip(X, U)])
+        v_t = c.torch(torch.tensor(X), torch.tensor(U)).numpy()
+        np.testing.assert_allclose(v_np, v_ca, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(v_np, v_t, rtol=1e-12, atol=1e-14)
+    x = ca.SX.sym("x", 4)
+    with pytest.raises(ShapeError):
+        costs[0].casadi(ca.SX.sym("x", 3), ca.SX.sym("u", 1))
+    assert x.shape == (4, 1)
+
+
+def test_cost_formulas_against_hand_values():
+    sat = SaturatingCost(4, 1, lengthscales=[1.0, np.inf, 3.0, np.inf], target=[0, 0, np.pi, 0], abs_indices=[2])
+    assert sat.numpy([0, 5, np.pi, 7], [3]) == pytest.approx(0.0)
+    assert sat.numpy([0.5, 0, -np.pi + 0.3, 0], [0]) == pytest.approx(1 - np.exp(-(0.3 / 3) ** 2 - 0.25))
+    q = plants.qube.swing_up_reward()
+    # α = π: upright, everything else 0 -> maximal reward dt
+    assert q.numpy([0, np.pi, 0, 0], [0]) == pytest.approx(0.01)
+    al = 0.3
+    expected = np.exp(-((al % (2 * np.pi) - np.pi) ** 2 + 1e-1 * 0.2**2 + 3e-3 * 4.0)) * 0.01
+    assert q.numpy([0.2, al, 0, 0], [2.0]) == pytest.approx(expected)
+    bb = plants.ball_balancer.stabilize_reward()
+    c_max = bb.input_weights[0] / 1e-4
+    assert c_max == pytest.approx(93.10922016226553, rel=1e-7)
+    with pytest.raises(ConfigError):
+        QuadraticCost(-np.eye(2), np.eye(1))
+
+
+def test_trajectory_validation_and_atomic_roundtrip(tmp_path):
+    t = np.arange(4) * 0.1
+    tr = Trajectory(t=t, x=np.zeros((4, 2)), u=np.ones((3, 1)), cost=np.ones(3), state_names=("a", "b"),
+                    input_names=("u",))
+    p = tr.save(tmp_path / "tr.npz")
+    back = Trajectory.load(p)
+    np.testing.assert_array_equal(back.x, tr.x)
+    assert back.state_names == ("a", "b") and back.total_cost == 3.0
+    assert not list(tmp_path.glob("*.tmp"))
+    with pytest.raises(ShapeError, match="inconsistent lengths"):
+        Trajectory(t=t, x=np.zeros((3, 2)), u=np.ones((3, 1)))
+    with pytest.raises(ShapeError, match="cost"):
+        Trajectory(t=t, x=np.zeros((4, 2)), u=np.ones((3, 1)), cost=np.ones(4))
+
+
+def test_task_and_constraints_checks():
+    with pytest.raises(ConfigError, match="whole number"):
+        Task(name="t", dt=0.3, duration=1.0, initial_state=FixedState([0.0]))
+    with pytest.raises(ConfigError, match="u_high"):
+        Constraints(u_low=np.array([1.0]), u_high=np.array([0.0]))
+    task = plants.qube.swing_up_task()
+    assert task.n_steps == 600 and task.nx == 4
+    assert task.constraints.state_ok(np.zeros(4)) and not task.constraints.state_ok(np.array([2.1, 0, 0, 0]))
+
+
+def test_measurement_model():
+    m = MeasurementModel(plants.Qube.states, ["theta", "alpha"], noise_std=0.01)
+    assert m.C.shape == (2, 4) and m.C[1, 1] == 1 and not m.is_full_state
+    rng = np.random.default_rng(0)
+    Y = np.array([m.measure(np.array([1.0, 2.0, 3.0, 4.0]), rng) for _ in range(5000)])
+    np.testing.assert_allclose(Y.mean(0), [1, 2], atol=1e-3)
+    np.testing.assert_allclose(Y.std(0), [0.01, 0.01], rtol=0.05)
+    with pytest.raises(UnknownNameError):
+        MeasurementModel(plants.Qube.states, ["beta"])
+    with pytest.raises(ValueError, match="rng"):
+        m.measure(np.zeros(4), None)
