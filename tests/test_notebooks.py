@@ -1,6 +1,5 @@
 """Every notebook runs top to bottom (with SMOKE settings) in a real Jupyter kernel."""
 
-import os
 import pathlib
 
 import nbformat
