@@ -11,6 +11,7 @@ from tqdm.auto import tqdm
 from .core.errors import ConfigError, NonFiniteError, ShapeError
 from .core.task import Task
 from .core.trajectory import Trajectory
+from .estimators.base import Estimator
 from .sim.simulator import Simulator
 
 __all__ = ["Controller", "Estimator", "rollout"]
@@ -24,17 +25,6 @@ class Controller(Protocol):
 
     def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
         """Input (nu,) for the estimate x_hat (nx,) at time t [s]."""
-        ...
-
-
-class Estimator(Protocol):
-    """A state estimator: ``reset(x0, P0)`` and ``update(y, u) -> x_hat``."""
-
-    def reset(self, x0: NDArray[np.float64], P0: NDArray[np.float64] | None = None) -> None:
-        """Start from the prior x0 (nx,), covariance P0 (nx, nx)."""
-
-    def update(self, y: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
-        """New estimate (nx,) from the measurement y (ny,) and the previous input u (nu,)."""
         ...
 
 

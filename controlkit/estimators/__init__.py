@@ -1,0 +1,16 @@
+"""controlkit.estimators: state estimation for partially measured plants."""
+
+from .base import Estimator
+from .kalman import ExtendedKalmanFilter, LinearKalmanFilter, UnscentedKalmanFilter
+from .lowpass import DifferentiatingFilter
+from .smoothing import rts_smooth, zero_phase_states
+
+__all__ = [
+    "DifferentiatingFilter",
+    "Estimator",
+    "ExtendedKalmanFilter",
+    "LinearKalmanFilter",
+    "UnscentedKalmanFilter",
+    "rts_smooth",
+    "zero_phase_states",
+]
