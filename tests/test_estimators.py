@@ -1,0 +1,229 @@
+"""Estimators against closed forms, chi-square consistency, and their designs."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+import plants
+from controlkit.core import ConfigError, DiscretizationSpec, MeasurementModel, ShapeError
+from controlkit.estimators import (
+    DifferentiatingFilter,
+    ExtendedKalmanFilter,
+    LinearKalmanFilter,
+    UnscentedKalmanFilter,
+    rts_smooth,
+    zero_phase_states,
+)
+from controlkit.testing import DoubleIntegrator, ScalarLinear, ScalarLinearParams
+
+
+def test_scalar_kf_converges_to_riccati_gain():
+    a_c, dt, q, r = -0.5, 0.1, 0.02, 0.3
+    plant = ScalarLinear(ScalarLinearParams(a=a_c, b=1.0))
+    m = MeasurementModel(plant.states, noise_std=math.sqrt(r))
+    kf = LinearKalmanFilter(plant, DiscretizationSpec(dt=dt, scheme="euler"), m, [[q]], P0=[[5.0]])
+    kf.reset(np.zeros(1))
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        kf.update(rng.standard_normal(1), np.zeros(1))
+    A = 1 + a_c * dt
+    c = r - A**2 * r - q
+    P_prior = (-c + math.sqrt(c**2 + 4 * q * r)) / 2  # P = A² P R/(P + R) + Q
+    K = P_prior / (P_prior + r)
+    assert kf._filter.K[0, 0] == pytest.approx(K, rel=1e-10)
+    assert kf.P[0, 0] == pytest.approx(P_prior * r / (P_prior + r), rel=1e-10)
+
+
+def test_linear_kf_is_exact_on_double_integrator_with_offset_free_model():
+    plant = DoubleIntegrator()
+    m = MeasurementModel(plant.states, ["q"], noise_std=0.01)
+    kf = LinearKalmanFilter(plant, DiscretizationSpec(dt=0.1, scheme="rk4"), m, np.eye(2) * 1e-10)
+    np.testing.assert_allclose(kf.Ad, [[1, 0.1], [0, 1]], atol=1e-14)
+    np.testing.assert_allclose(kf.Bd.ravel(), [0.005, 0.1], atol=1e-14)
+
+
+def _nees_runs(make, plant, spec, m, Q, P0, x0_mean, n_runs, n_steps, u_fn, seed):
+    F = plant.discretize(spec)
+    L = np.linalg.cholesky(Q)
+    Lp = np.linalg.cholesky(P0)
+    nees = np.empty((n_runs, n_steps))
+    vel_err = []
+    vel_idx = [v for _, v in plant.states.velocity_pairs()]
+    rng = np.random.default_rng(seed)
+    for i in range(n_runs):
+        est = make()
+        x = x0_mean + Lp @ rng.standard_normal(plant.nx)
+        est.reset(x0_mean, P0)
+        u_prev = np.zeros(plant.nu)
+        for k in range(n_steps):
+            y = m.measure(x, rng)
+            xh = est.update(y, u_prev)
+            e = x - xh
+            nees[i, k] = e @ np.linalg.solve(est.P, e)
+            vel_err.append(e[vel_idx])
+            u_prev = u_fn(k)
+            x = np.asarray(F(x, u_prev)).ravel() + L @ rng.standard_normal(plant.nx)
+    return nees, np.sqrt(np.mean(np.square(vel_err), axis=0))
+
+
+@pytest.mark.parametrize("kind", ["ekf", "ukf"])
+@pytest.mark.parametrize("which", ["cartpole", "qube"])
+def test_ekf_ukf_nees_within_chi_square_bounds(kind, which):
+    if which == "cartpole":
+        plant, dt, angle = plants.MCPilcoCartPole(), 0.02, "theta"
+        m = MeasurementModel(plant.states, ["p", "theta"], noise_std=[0.003, 0.003])
+    else:
+        plant, dt, angle = plants.Qube(), 0.01, "alpha"
+        m = MeasurementModel(plant.states, ["theta", "alpha"], noise_std=[0.002, 0.002])
+    spec = DiscretizationSpec(dt=dt, scheme="rk4", substeps=2)
+    Q = np.diag([1e-8, 1e-5, 1e-8, 1e-5])
+    P0 = np.diag([1e-4, 1e-3, 1e-4, 1e-3])
+    x0 = np.zeros(4)
+    x0[plant.states.index(angle)] = 1.0  # a 1 rad swing: nonlinear regime
+    cls = ExtendedKalmanFilter if kind == "ekf" else UnscentedKalmanFilter
+    n_runs, n_steps = 40, 100
+    nees, vel_rmse = _nees_runs(lambda: cls(plant, spec, m, Q, P0=P0), plant, spec, m, Q, P0, x0, n_runs, n_steps,
+                                lambda k: np.array([0.5 * np.sin(0.1 * k)]), seed=11)
+    nx = plant.nx
+    lo, hi = stats.chi2.ppf([0.005, 0.995], n_runs * nx) / n_runs
+    avg = nees.mean(0)
+    inside = np.mean((avg >= lo) & (avg <= hi))
+    assert inside >= 0.9, (inside, avg.min(), avg.max(), lo, hi)
+    total_lo, total_hi = stats.chi2.ppf([0.005, 0.995], n_runs * n_steps * nx) / (n_runs * n_steps)
+    assert 0.8 * total_lo <= nees.mean() <= 1.2 * total_hi
+    assert np.all(vel_rmse < 0.2)
+
+
+def test_fd_lowpass_gain_at_cutoff_matches_design():
+    plant = plants.MCPilcoCartPole()
+    m = MeasurementModel(plant.states, ["p", "theta"])
+    dt, fc = 1 / 30, 0.25 * 30  # MC-PILCO4PMS: butter(1, 0.5) normalised to Nyquist
+    for order in (1, 2):
+        f = DifferentiatingFilter.finite_difference_lowpass(m, dt, fc if order == 1 else 3.0, order)
+        fcut = fc if order == 1 else 3.0
+        diff_gain = 2 * math.sin(math.pi * fcut * dt) / dt  # |(1 - z⁻¹)/dt| on the unit circle
+        assert abs(f.frequency_response([fcut])[0]) == pytest.approx(diff_gain / math.sqrt(2), rel=1e-9)
+        low = abs(f.frequency_response([0.01])[0])
+        assert low == pytest.approx(2 * math.pi * 0.01, rel=1e-3)  # a differentiator at low frequency
+
+
+def test_reference_filters_match_plants_md_and_zoh_step_response():
+    plant = plants.BallBalancer()
+    m = MeasurementModel(plant.states, ["theta_x", "theta_y", "x", "y", "plate_a", "plate_b"])
+    f1 = DifferentiatingFilter.first_order(m, 0.004)
+    np.testing.assert_allclose(f1.b[:2], [50, -50], rtol=1e-12)
+    np.testing.assert_allclose(f1.a[:2], [1, -math.exp(-50 * 0.004)], rtol=1e-12)
+    assert np.float32(f1.a[1]) == np.float32(-0.8187307715415955)
+    # ZOH is exact for a step: the sampled step response of ω² s/(s² + 2ζωs + ω²) is ω² e^{-ζωt} sin(ω_d t)/ω_d.
+    cp = plants.QuanserCartPole()
+    mc = MeasurementModel(cp.states, ["x", "theta"])
+    w, z, dt = 62.8318, 0.9, 0.002
+    f2 = DifferentiatingFilter.second_order(mc, dt, w, z)
+    f2.reset(np.zeros(4))
+    wd = w * math.sqrt(1 - z**2)
+    out = [f2.update(np.array([1.0, 0.0]))[2] for _ in range(200)]
+    t = np.arange(200) * dt
+    np.testing.assert_allclose(out, w**2 * np.exp(-z * w * t) * np.sin(wd * t) / wd, atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["fd-lowpass", "first-order", "second-order"])
+def test_filters_start_at_zero_velocity_for_constant_positions(kind):
+    plant = plants.Qube()
+    m = MeasurementModel(plant.states, ["theta", "alpha"])
+    kwargs = {"cutoff_hz": 10.0} if kind == "fd-lowpass" else {}
+    f = DifferentiatingFilter.make(kind, m, 0.01, **kwargs)
+    f.reset(np.array([0.3, -1.2, 0.0, 0.0]))
+    for _ in range(5):
+        x = f.update(np.array([0.3, -1.2]))
+        np.testing.assert_allclose(x, [0.3, -1.2, 0, 0], atol=1e-12)
+
+
+def test_bad_inputs():
+    plant = plants.Qube()
+    m = MeasurementModel(plant.states, ["theta", "alpha"], noise_std=0.01)
+    spec = DiscretizationSpec(dt=0.01)
+    ekf = ExtendedKalmanFilter(plant, spec, m, np.eye(4) * 1e-6)
+    ekf.reset(np.zeros(4))
+    with pytest.raises(ShapeError, match="y has shape"):
+        ekf.update(np.zeros(3), np.zeros(1))
+    ekf.update(np.zeros(2), np.zeros(1))
+    x_pred = np.asarray(plant.discretize(spec)(ekf.x, [1.0])).ravel()
+    x = ekf.update(np.array([np.nan, 0.0]), np.ones(1))
+    assert ekf.n_skipped == 1 and np.all(np.isfinite(x))
+    np.testing.assert_allclose(x, x_pred, atol=1e-14)  # the prediction is kept, NaN never propagates
+    with pytest.raises(ConfigError, match="positive"):
+        ExtendedKalmanFilter(plant, spec, m, -np.eye(4))
+    with pytest.raises(ConfigError, match="P0"):
+        UnscentedKalmanFilter(plant, spec, m, np.eye(4) * 1e-6, P0=np.diag([1, 1, 1, 0.0]))
+    with pytest.raises(ConfigError, match="symmetric"):
+        LinearKalmanFilter(plant, spec, m, np.array([[1, 1, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]]))
+    with pytest.raises(ConfigError, match="not measured"):
+        DifferentiatingFilter.first_order(MeasurementModel(plant.states, ["theta"]), 0.01)
+    f = DifferentiatingFilter.first_order(m, 0.01)
+    f.reset(np.zeros(4))
+    assert np.all(np.isfinite(f.update(np.array([np.inf, 0.0])))) and f.n_skipped == 1
+    with pytest.raises(ConfigError, match="Nyquist"):
+        DifferentiatingFilter.finite_difference_lowpass(m, 0.01, 60.0)
+
+
+def test_zero_phase_and_rts_beat_causal_filtering():
+    plant = plants.MCPilcoCartPole()
+    m = MeasurementModel(plant.states, ["p", "theta"], noise_std=0.003)
+    spec = DiscretizationSpec(dt=1 / 30, scheme="rk4", substeps=2)
+    rng = np.random.default_rng(3)
+    U = rng.uniform(-3, 3, (150, 1))
+    from controlkit.sim import Simulator
+
+    X = Simulator(plant, spec).simulate(np.zeros(4), U)
+    Y = np.array([m.measure(x, rng) for x in X])
+    causal = DifferentiatingFilter.finite_difference_lowpass(m, spec.dt, 7.5, 1)
+    causal.reset(X[0])
+    Xc = np.array([causal.update(y) for y in Y])
+    Xz = zero_phase_states(Y, m, spec.dt, cutoff_hz=4.0)
+    rmse = lambda A: np.sqrt(np.mean((A - X)[:, [1, 3]] ** 2, axis=0))
+    assert np.all(rmse(Xz) < rmse(Xc))
+    kf = LinearKalmanFilter(plant, spec, m, np.diag([1e-8, 1e-4, 1e-8, 1e-4]))
+    small = U * 0.05  # near the hanging equilibrium the linear model is accurate
+    Xs_true = Simulator(plant, spec).simulate(np.zeros(4), small)
+    Ys = np.array([m.measure(x, rng) for x in Xs_true])
+    Xs, Ps = rts_smooth(kf, Ys, small, np.zeros(4))
+    kf.reset(np.zeros(4))
+    Xf = np.array([kf.update(Ys[k], small[k - 1] if k else np.zeros(1)) for k in range(len(Ys))])
+    err_s = np.sqrt(np.mean((Xs - Xs_true)[:, [1, 3]] ** 2))
+    err_f = np.sqrt(np.mean((Xf - Xs_true)[:, [1, 3]] ** 2))
+    assert err_s < err_f
+    assert np.all(np.linalg.eigvalsh(Ps[50]) > 0)
+
+
+@pytest.mark.parametrize("which", ["mcpilco-cartpole", "qube"])
+def test_lqr_in_the_loop_with_kalman_estimators_from_positions_only(which):
+    """LQR balance from position measurements: Kalman estimators cost within 10 % of full state."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import estimators_in_loop as bench
+
+    plant, dt, measured, angle = bench.CASES[which]
+    spec = DiscretizationSpec(dt=dt, scheme="rk4", substeps=4)
+    x_eq, u_eq = plant.equilibria()["up"]
+    from controlkit.controllers import LQR
+    from controlkit.core import FixedState, QuadraticCost, Task
+    from controlkit.rollout import rollout
+    from controlkit.sim import Simulator
+
+    Qc, Rc = np.diag([10.0, 10.0, 0.1, 0.1]), 0.1 * np.eye(1)
+    lqr = LQR.from_plant(plant, x_eq, u_eq, Qc, Rc, spec)
+    x0 = x_eq.copy()
+    x0[plant.states.index(angle)] += 0.1
+    task = Task(name="b", dt=dt, duration=3.0, initial_state=FixedState(x0),
+                cost=QuadraticCost(Qc, Rc, x_ref=x_eq, angle_indices=plant.states.angles))
+    m = MeasurementModel(plant.states, measured, noise_std=2e-3)
+    base = rollout(Simulator(plant, spec), lqr, task).total_cost
+    ests = bench.estimators(plant, spec, m, x_eq)
+    for name in ("KF (linearised at upright)", "EKF", "UKF"):
+        tr = rollout(Simulator(plant, spec, measurement=m), lqr, task, estimator=ests[name], rng=np.random.default_rng(0))
+        assert tr.total_cost < 1.1 * base, name
+        assert np.linalg.norm(tr.x[-1] - x_eq) < 0.05, name
