@@ -70,9 +70,9 @@ def run(n_seeds: int) -> dict:
                 costs.append(tr.total_cost)
             wall = (time.perf_counter() - t0) / n_seeds
             vel = [v for _, v in plant.states.velocity_pairs()]
+            vel_rmse = np.sqrt(np.mean((tr.x_hat - tr.x)[:, vel] ** 2, 0)).tolist()
             results[name][est_name] = {"median_cost": float(np.median(costs)), "max_cost": float(np.max(costs)),
-                                       "velocity_rmse_last_run": np.sqrt(np.mean((tr.x_hat - tr.x)[:, vel] ** 2, 0)).tolist(),
-                                       "seconds_per_episode": wall}
+                                       "velocity_rmse_last_run": vel_rmse, "seconds_per_episode": wall}
         base = results[name]["full state (no noise)"]["median_cost"]
         for r in results[name].values():
             r["cost_ratio_to_full_state"] = r["median_cost"] / base
@@ -91,8 +91,8 @@ def main() -> None:
         print("|---|---|---|---|---|---|")
         for est, r in rows.items():
             v = ", ".join(f"{e:.3g}" for e in r["velocity_rmse_last_run"])
-            print(f"| {est} | {r['median_cost']:.4g} | {r['cost_ratio_to_full_state']:.3f} | {r['max_cost']:.4g} | {v} | "
-                  f"{r['seconds_per_episode']:.3f} |")
+            print(f"| {est} | {r['median_cost']:.4g} | {r['cost_ratio_to_full_state']:.3f} | "
+                  f"{r['max_cost']:.4g} | {v} | {r['seconds_per_episode']:.3f} |")
     if args.out:
         with open(args.out, "w") as fh:
             json.dump(res, fh, indent=2)

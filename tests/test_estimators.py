@@ -224,6 +224,7 @@ def test_lqr_in_the_loop_with_kalman_estimators_from_positions_only(which):
     base = rollout(Simulator(plant, spec), lqr, task).total_cost
     ests = bench.estimators(plant, spec, m, x_eq)
     for name in ("KF (linearised at upright)", "EKF", "UKF"):
-        tr = rollout(Simulator(plant, spec, measurement=m), lqr, task, estimator=ests[name], rng=np.random.default_rng(0))
+        sim = Simulator(plant, spec, measurement=m)
+        tr = rollout(sim, lqr, task, estimator=ests[name], rng=np.random.default_rng(0))
         assert tr.total_cost < 1.1 * base, name
         assert np.linalg.norm(tr.x[-1] - x_eq) < 0.05, name
