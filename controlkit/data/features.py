@@ -1,0 +1,208 @@
+"""Model inputs and targets derived from the plant's declared signals (no index literals).
+
+Features and targets work on numpy arrays and on torch tensors alike (the same slicing, with
+``sin``/``cos`` taken from the array's own library), so the particle code uses them unchanged.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any
+
+import numpy as np
+
+from ..core.errors import ConfigError, check_positive
+from ..core.signals import SignalSpec
+
+__all__ = ["AngleFeatures", "DeltaTarget", "NextStateTarget", "Target", "VelocityTarget"]
+
+
+def _lib(a: Any):
+    if isinstance(a, np.ndarray):
+        return np
+    import torch
+
+    return torch
+
+
+def _cat(lib, parts):
+    return np.concatenate(parts, axis=-1) if lib is np else lib.cat(parts, dim=-1)
+
+
+class AngleFeatures:
+    """x, u -> [non-angle states, cos θ, sin θ for each angle, inputs]  (..., d).
+
+    Args:
+        states: The plant's state signals (angles flagged ``is_angle``).
+        nu: Number of inputs.
+    """
+
+    def __init__(self, states: SignalSpec, nu: int) -> None:
+        self.states, self.nu = states, int(nu)
+        self.angle_idx = list(states.angles)
+        self.plain_idx = [i for i in range(len(states)) if i not in states.angles]
+        self.names = ([states.names[i] for i in self.plain_idx]
+                      + [f"{f}_{states.names[i]}" for i in self.angle_idx for f in ("cos", "sin")]
+                      + [f"u{j}" for j in range(self.nu)])
+
+    @property
+    def dim(self) -> int:
+        """Feature dimension d."""
+        return len(self.plain_idx) + 2 * len(self.angle_idx) + self.nu
+
+    def __call__(self, x: Any, u: Any) -> Any:
+        """Features (..., d) of states (..., nx) and inputs (..., nu)."""
+        lib = _lib(x)
+        parts = [x[..., self.plain_idx]]
+        for i in self.angle_idx:
+            parts += [lib.cos(x[..., i : i + 1]), lib.sin(x[..., i : i + 1])]
+        parts.append(u)
+        return _cat(lib, parts)
+
+    def to_config(self) -> dict[str, Any]:
+        """JSON description."""
+        return {"kind": "angle_features", "nu": self.nu}
+
+
+class Target(abc.ABC):
+    """What the model learns, and how a prediction of it becomes the next state."""
+
+    kind: str = ""
+
+    def __init__(self, states: SignalSpec) -> None:
+        self.states = states
+        self.nx = len(states)
+
+    @property
+    @abc.abstractmethod
+    def n_outputs(self) -> int:
+        """Number of learned outputs (one GP each)."""
+
+    @abc.abstractmethod
+    def targets(self, x: Any, x_next: Any) -> Any:
+        """Training targets (..., n_outputs) from states and next states (..., nx)."""
+
+    @abc.abstractmethod
+    def assemble(self, x: Any, y: Any) -> Any:
+        """Next state (..., nx) from the state (..., nx) and an output value y (..., n_outputs)."""
+
+    @abc.abstractmethod
+    def assemble_var(self, var: Any) -> Any:
+        """Next-state variances (..., nx) from output variances (..., n_outputs) (diagonal)."""
+
+    def to_config(self) -> dict[str, Any]:
+        """JSON description."""
+        return {"kind": self.kind}
+
+
+class VelocityTarget(Target):
+    """MC-PILCO's speed-integration structure: one output per velocity, learning Δv over dt.
+
+    Velocities: v⁺ = v + Δv. Positions: q⁺ = q + dt (v + v⁺)/2 (trapezoid rule). Every state
+    must be a position with a declared velocity (``derivative_of``) or that velocity.
+
+    Args:
+        states: The plant's state signals.
+        dt: Sampling time [s].
+    """
+
+    kind = "velocity"
+
+    def __init__(self, states: SignalSpec, dt: float) -> None:
+        super().__init__(states)
+        self.dt = check_positive("dt", dt)
+        pairs = states.velocity_pairs()
+        covered = {i for pv in pairs for i in pv}
+        missing = [states.names[i] for i in range(len(states)) if i not in covered]
+        if missing:
+            raise ConfigError(f"the speed-integration target needs every state to be a position with a "
+                              f"velocity or a velocity; {missing} are neither (use DeltaTarget)")
+        self.pos_idx = [p for p, _ in pairs]
+        self.vel_idx = [v for _, v in pairs]
+
+    @property
+    def n_outputs(self) -> int:
+        """One output per velocity."""
+        return len(self.vel_idx)
+
+    def targets(self, x, x_next):
+        """Δv (..., n_vel)."""
+        return x_next[..., self.vel_idx] - x[..., self.vel_idx]
+
+    def assemble(self, x, y):
+        """Velocity update and trapezoidal position update."""
+        v = x[..., self.vel_idx]
+        v_next = v + y
+        q_next = x[..., self.pos_idx] + self.dt * (v + v_next) / 2
+        return _cat(_lib(x), [q_next, v_next])[..., self._order()]
+
+    def assemble_var(self, var):
+        """Var(v⁺) = var, Var(q⁺) = (dt/2)² var (diagonal; the q-v covariance is not returned)."""
+        return _cat(_lib(var), [(self.dt / 2) ** 2 * var, var])[..., self._order()]
+
+    def _order(self) -> list[int]:
+        # positions then velocities -> plant order
+        src = self.pos_idx + self.vel_idx
+        return [src.index(i) for i in range(self.nx)]
+
+    def to_config(self) -> dict[str, Any]:
+        """JSON description."""
+        return {"kind": self.kind, "dt": self.dt}
+
+
+class DeltaTarget(Target):
+    """Learn Δx = x⁺ - x for every state."""
+
+    kind = "delta"
+
+    @property
+    def n_outputs(self) -> int:
+        """One output per state."""
+        return self.nx
+
+    def targets(self, x, x_next):
+        """x⁺ - x."""
+        return x_next - x
+
+    def assemble(self, x, y):
+        """x + Δx."""
+        return x + y
+
+    def assemble_var(self, var):
+        """Unchanged."""
+        return var
+
+
+class NextStateTarget(Target):
+    """Learn x⁺ directly."""
+
+    kind = "next_state"
+
+    @property
+    def n_outputs(self) -> int:
+        """One output per state."""
+        return self.nx
+
+    def targets(self, x, x_next):
+        """x⁺."""
+        return x_next
+
+    def assemble(self, x, y):
+        """y."""
+        return y
+
+    def assemble_var(self, var):
+        """Unchanged."""
+        return var
+
+
+def make_target(config: dict[str, Any], states: SignalSpec) -> Target:
+    """Rebuild a target from `Target.to_config`."""
+    kind = config["kind"]
+    if kind == "velocity":
+        return VelocityTarget(states, config["dt"])
+    if kind == "delta":
+        return DeltaTarget(states)
+    if kind == "next_state":
+        return NextStateTarget(states)
+    raise ConfigError(f"unknown target kind {kind!r}")

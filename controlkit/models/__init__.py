@@ -1,0 +1,20 @@
+"""controlkit.models: learned dynamics (GPs on gpytorch, neural-network ensembles)."""
+
+from .base import DynamicsModel, rollout_mean, rollout_samples
+from .casadi_torch import CasadiTorch
+from .gp import GPConfig, GPDynamicsModel, PhysicsPrior, SODConfig
+from .kernels import KernelConfig, PolynomialKernel, make_kernel
+
+__all__ = [
+    "CasadiTorch",
+    "DynamicsModel",
+    "GPConfig",
+    "GPDynamicsModel",
+    "KernelConfig",
+    "PhysicsPrior",
+    "PolynomialKernel",
+    "SODConfig",
+    "make_kernel",
+    "rollout_mean",
+    "rollout_samples",
+]

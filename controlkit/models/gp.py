@@ -1,0 +1,576 @@
+"""GP dynamics: features × target × kernel, one exact GP per output, batched over outputs.
+
+``GPDynamicsModel`` composes the three independent choices of MC-PILCO's model classes: input
+features (angles → sin, cos), the target structure (speed-integration, Δx, x⁺) and the kernel
+(SE, P(d), SE+P(d)); optionally a CasADi plant as physics-informed prior mean, and subset-of-data
+(SOD) selection.
+
+Training maximises the exact marginal likelihood of every output's GP (one gpytorch batch element
+per output; different SOD subsets are handled with exact masking). After ``fit`` the training-side
+factors (Cholesky, α = K⁻¹y, K⁻¹) are computed once; `predict` and `sample` only evaluate cross
+kernels and matrix products, differentiably in the inputs.
+
+References:
+    Amadio, Dalla Libera, Antonello, Nikovski, Carli, Romeres, "Model-based policy search using
+    Monte Carlo gradient estimation with real systems application", IEEE T-RO 38(6), 2022.
+    Rasmussen and Williams, "Gaussian Processes for Machine Learning", MIT Press 2006, ch. 2, 5.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import gpytorch
+import numpy as np
+import torch
+from gpytorch.constraints import GreaterThan
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import solve_triangular
+
+from ..core.errors import ConfigError, NonFiniteError, ShapeError, SolverError, as_array, check_int, check_positive
+from ..core.plant import DiscretizationSpec, SymbolicPlant
+from ..core.signals import Signal, SignalSpec
+from ..data.features import AngleFeatures, Target, make_target
+from .casadi_torch import CasadiTorch
+from .kernels import KernelConfig, PolynomialKernel, make_kernel
+
+__all__ = ["GPConfig", "GPDynamicsModel", "PhysicsPrior", "SODConfig"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SODConfig:
+    """Greedy subset of data: keep a point if its posterior std given the kept set exceeds a threshold.
+
+    Attributes:
+        threshold: Absolute std (target units) or a factor of the GP's trained noise std.
+        mode: ``"absolute"`` or ``"relative"``.
+        permute: Visit the points in a random order (needs a generator in ``fit``).
+    """
+
+    threshold: float = 0.5
+    mode: Literal["absolute", "relative"] = "relative"
+    permute: bool = False
+
+    def __post_init__(self) -> None:
+        check_positive("threshold", self.threshold)
+        if self.mode not in ("absolute", "relative"):
+            raise ConfigError(f"SOD mode must be 'absolute' or 'relative', got {self.mode!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class GPConfig:
+    """Settings of `GPDynamicsModel`.
+
+    Attributes:
+        kernel: Kernel and which of its hyperparameters are trained.
+        optimizer: ``"lbfgs"`` (strong-Wolfe line search) or ``"adam"``.
+        max_iters: L-BFGS iterations or Adam epochs.
+        lr: Learning rate (Adam) or initial step (L-BFGS).
+        noise_init: Initial noise std, in standardised target units.
+        noise_min: Lower bound of the noise std.
+        train_noise: Train the noise.
+        standardize: Standardise each output's targets (mean 0, std 1) before fitting.
+        sod: Subset-of-data selection, or None for all points.
+        jitter: First diagonal jitter (relative to the mean diagonal) tried when Cholesky fails.
+        max_jitter_tries: How many times the jitter is multiplied by 10 before giving up.
+        include_noise: Add the noise variance to the predictive variance (default: latent f only).
+        min_points: Fewest training points accepted.
+        warm_start: Start a new ``fit`` from the previous hyperparameters.
+    """
+
+    kernel: KernelConfig = field(default_factory=KernelConfig)
+    optimizer: Literal["lbfgs", "adam"] = "lbfgs"
+    max_iters: int = 200
+    lr: float = 1.0
+    noise_init: float = 0.1
+    noise_min: float = 1e-5
+    train_noise: bool = True
+    standardize: bool = True
+    sod: SODConfig | None = None
+    jitter: float = 1e-8
+    max_jitter_tries: int = 6
+    include_noise: bool = False
+    min_points: int = 3
+    warm_start: bool = True
+
+    def __post_init__(self) -> None:
+        if self.optimizer not in ("lbfgs", "adam"):
+            raise ConfigError(f"optimizer must be 'lbfgs' or 'adam', got {self.optimizer!r}")
+        check_int("max_iters", self.max_iters, low=0)
+        check_positive("lr", self.lr)
+        check_positive("noise_init", self.noise_init)
+        check_positive("noise_min", self.noise_min)
+        check_int("min_points", self.min_points, low=1)
+        check_int("max_jitter_tries", self.max_jitter_tries, low=0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> GPConfig:
+        """Inverse of `to_dict`."""
+        d = dict(d)
+        d["kernel"] = KernelConfig(**d["kernel"])
+        d["sod"] = SODConfig(**d["sod"]) if d.get("sod") else None
+        return cls(**d)
+
+
+class PhysicsPrior:
+    """A nominal CasADi plant as the GP's prior mean: the GP learns the residual.
+
+    Args:
+        plant: The plant with nominal (possibly wrong) parameters.
+        spec: Its discretisation at the model's sampling time.
+    """
+
+    def __init__(self, plant: SymbolicPlant, spec: DiscretizationSpec) -> None:
+        self.plant, self.spec = plant, spec
+        self.step = CasadiTorch(plant.discretize(spec))
+
+    def __call__(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Nominal next state (P, nx), differentiable through CasADi's reverse mode."""
+        return self.step(x, u)
+
+    def describe(self) -> dict[str, Any]:
+        """What the prior is (for the saved config)."""
+        return {"plant": type(self.plant).__name__, "params": self.plant.params.to_dict(),
+                "dt": self.spec.dt, "scheme": self.spec.scheme, "substeps": self.spec.substeps}
+
+
+def _dense(kernel: gpytorch.kernels.Kernel, x1: torch.Tensor, x2: torch.Tensor, diag: bool = False) -> torch.Tensor:
+    """Dense kernel values through the modules' ``forward`` (no lazy tensors in the hot path)."""
+    if isinstance(kernel, gpytorch.kernels.AdditiveKernel):
+        out = None
+        for k in kernel.kernels:
+            v = _dense(k, x1, x2, diag)
+            out = v if out is None else out + v
+        return out
+    return kernel.forward(x1, x2, diag=diag)
+
+
+def _signals_to_json(spec: SignalSpec) -> list[dict[str, Any]]:
+    return [{"name": s.name, "unit": s.unit, "low": s.low if np.isfinite(s.low) else None,
+             "high": s.high if np.isfinite(s.high) else None, "is_angle": s.is_angle,
+             "derivative_of": s.derivative_of} for s in spec]
+
+
+def _signals_from_json(items: list[dict[str, Any]]) -> SignalSpec:
+    return SignalSpec([Signal(name=d["name"], unit=d["unit"], low=-np.inf if d["low"] is None else d["low"],
+                              high=np.inf if d["high"] is None else d["high"], is_angle=d["is_angle"],
+                              derivative_of=d["derivative_of"]) for d in items])
+
+
+class GPDynamicsModel:
+    """Independent exact GPs per output on angle features, with a chosen target structure.
+
+    Args:
+        states: The plant's state signals (angles and velocity pairs are read from them).
+        nu: Number of inputs.
+        target: What is learned (`VelocityTarget`, `DeltaTarget`, `NextStateTarget`).
+        config: `GPConfig`.
+        prior: Optional `PhysicsPrior` (the GP then learns the residual).
+        output_names: Names of the outputs for messages (default: target-derived).
+    """
+
+    def __init__(self, states: SignalSpec, nu: int, target: Target, config: GPConfig | None = None, *,
+                 prior: PhysicsPrior | None = None) -> None:
+        self.states, self.nu, self.target = states, int(nu), target
+        self.nx = len(states)
+        self.config = config or GPConfig()
+        self.prior = prior
+        if prior is not None and (prior.plant.nx != self.nx or prior.plant.nu != self.nu):
+            raise ShapeError(f"prior plant has nx={prior.plant.nx}, nu={prior.plant.nu}; model has {self.nx}, {self.nu}")
+        self.features = AngleFeatures(states, nu)
+        self.dim = self.features.dim
+        self.m = target.n_outputs
+        vel = getattr(target, "vel_idx", list(range(self.nx)))
+        self.output_names = tuple(states.names[i] for i in vel)
+        self.kernel: gpytorch.kernels.Kernel | None = None
+        self.raw_noise: torch.nn.Parameter | None = None
+        self._noise_constraint = GreaterThan(self.config.noise_min**2)
+        self.fit_log: dict[str, Any] = {}
+        self._cache: dict[str, torch.Tensor] | None = None
+        self._data: dict[str, NDArray[np.float64]] | None = None
+
+    # ------------------------------------------------------------------ parameters
+    @property
+    def n_outputs(self) -> int:
+        """Number of GPs."""
+        return self.m
+
+    @property
+    def noise_var(self) -> torch.Tensor:
+        """Noise variance per output (m,), standardised units."""
+        return self._noise_constraint.transform(self.raw_noise)
+
+    def parameters(self) -> list[torch.nn.Parameter]:
+        """Trainable hyperparameters."""
+        ps = [p for p in self.kernel.parameters() if p.requires_grad]
+        if self.config.train_noise:
+            ps.append(self.raw_noise)
+        return ps
+
+    def _init_params(self, Z: torch.Tensor) -> None:
+        b = torch.Size([self.m])
+        self.kernel = make_kernel(self.config.kernel, self.dim, b).to(torch.float64)
+        std = Z.std(0).clamp_min(1e-3)
+        ms = (Z**2).mean(0).clamp_min(1e-6)
+        for k in (self.kernel.kernels if isinstance(self.kernel, gpytorch.kernels.AdditiveKernel) else [self.kernel]):
+            if isinstance(k, gpytorch.kernels.ScaleKernel):
+                k.base_kernel.lengthscale = std.expand(self.m, 1, self.dim).clone()
+            elif isinstance(k, PolynomialKernel):
+                w = torch.empty(self.m, k.degree, 1 + self.dim, dtype=torch.float64)
+                w[..., 0] = 0.5
+                w[..., 1:] = 0.5 / (self.dim * ms)
+                k.weights = w
+        self.raw_noise = torch.nn.Parameter(
+            self._noise_constraint.inverse_transform(torch.full((self.m,), self.config.noise_init**2, dtype=torch.float64)))
+        self._flags = {id(p): p.requires_grad for p in self.kernel.parameters()}
+
+    def _set_trainable(self, on: bool) -> None:
+        for p in self.kernel.parameters():
+            p.requires_grad_(on and self._flags[id(p)])
+        self.raw_noise.requires_grad_(on and self.config.train_noise)
+
+    # ------------------------------------------------------------------ data checks
+    def _check_data(self, X, U, X_next) -> tuple[NDArray, NDArray, NDArray]:
+        X = as_array("X", X, (None, self.nx), finite=False)
+        U = as_array("U", U, (X.shape[0], self.nu), finite=False)
+        X_next = as_array("X_next", X_next, (X.shape[0], self.nx), finite=False)
+        for n, a in (("X", X), ("U", U), ("X_next", X_next)):
+            bad = ~np.all(np.isfinite(a), axis=1)
+            if bad.any():
+                raise NonFiniteError(f"training data {n} has {int(bad.sum())} rows with NaN/inf "
+                                     f"(first row {int(np.argmax(bad))}); remove or repair them before fit()")
+        if X.shape[0] < self.config.min_points:
+            raise ValueError(f"too few training points: {X.shape[0]}, need at least {self.config.min_points}")
+        return X, U, X_next
+
+    def _prior_targets(self, X: torch.Tensor, U: torch.Tensor) -> torch.Tensor:
+        return self.target.targets(X, self.prior(X, U))
+
+    # ------------------------------------------------------------------ fit
+    def fit(self, X: ArrayLike, U: ArrayLike, X_next: ArrayLike, *,
+            generator: torch.Generator | None = None) -> GPDynamicsModel:
+        """Train every output's GP on transitions X (N, nx), U (N, nu) -> X_next (N, nx).
+
+        Args:
+            X: States.
+            U: Inputs.
+            X_next: Next states.
+            generator: Randomness for SOD permutation.
+
+        Returns:
+            self, with ``fit_log`` (losses, kept points per GP, time) and prediction caches.
+
+        Raises:
+            ShapeError / NonFiniteError / ValueError: bad data.
+            SolverError: a Cholesky factorisation failed even with jitter.
+        """
+        t0 = time.perf_counter()
+        X, U, X_next = self._check_data(X, U, X_next)
+        Xt, Ut, Xnt = (torch.as_tensor(a) for a in (X, U, X_next))
+        Z = self.features(Xt, Ut)
+        Y = self.target.targets(Xt, Xnt)
+        if self.prior is not None:
+            with torch.no_grad():
+                Y = Y - self._prior_targets(Xt, Ut)
+        if self.config.standardize:
+            mu, sd = Y.mean(0), Y.std(0)
+            sd = torch.where(sd > 1e-12, sd, torch.ones_like(sd))
+        else:
+            mu, sd = torch.zeros(self.m, dtype=Y.dtype), torch.ones(self.m, dtype=Y.dtype)
+        Ys = (Y - mu) / sd
+        if self.kernel is None or not self.config.warm_start:
+            self._init_params(Z)
+        self._set_trainable(True)
+        N = Z.shape[0]
+        if self.config.sod is not None:
+            idx = self._select_sod(Z, Ys, sd, generator)
+        else:
+            idx = [np.arange(N)] * self.m
+        Zb, Yb, mask = self._pad(Z, Ys, idx)
+        losses = self._optimize(Zb, Yb, mask)
+        self._set_trainable(False)
+        self._build_cache(Zb, Yb, mask, mu, sd)
+        self._data = {"X": X, "U": U, "X_next": X_next}
+        self._sod_idx = idx
+        self.fit_log = {"n_points": N, "n_kept": [int(len(i)) for i in idx], "losses": losses,
+                        "seconds": time.perf_counter() - t0, "iterations": len(losses),
+                        "noise_std": (self.noise_var.sqrt() * sd).tolist()}
+        log.info("GP fit: N=%d, kept %s, loss %.4g -> %.4g in %.2fs", N, self.fit_log["n_kept"],
+                 losses[0] if losses else float("nan"), losses[-1] if losses else float("nan"), self.fit_log["seconds"])
+        return self
+
+    def _pad(self, Z, Ys, idx):
+        n = max(len(i) for i in idx)
+        Zb = torch.empty(self.m, n, self.dim, dtype=Z.dtype)
+        Yb = torch.zeros(self.m, n, dtype=Z.dtype)
+        mask = torch.zeros(self.m, n, dtype=torch.bool)
+        for j, ij in enumerate(idx):
+            ij = torch.as_tensor(ij)
+            Zb[j, : len(ij)] = Z[ij]
+            Zb[j, len(ij):] = Z[ij[0]]
+            Yb[j, : len(ij)] = Ys[ij, j]
+            mask[j, : len(ij)] = True
+        return Zb, Yb, mask
+
+    def _kmat(self, Zb: torch.Tensor, mask: torch.Tensor, jitter: float = 0.0) -> torch.Tensor:
+        K = _dense(self.kernel, Zb, Zb)
+        mm = (mask.unsqueeze(-1) & mask.unsqueeze(-2)).to(K.dtype)
+        noise = self.noise_var.unsqueeze(-1) * mask + (~mask).to(K.dtype)
+        if jitter:
+            noise = noise + jitter * K.diagonal(dim1=-2, dim2=-1).mean(-1, keepdim=True) * mask
+        return K * mm + torch.diag_embed(noise)
+
+    def _chol(self, Zb, mask) -> torch.Tensor:
+        jit = 0.0
+        for attempt in range(self.config.max_jitter_tries + 1):
+            K = self._kmat(Zb, mask, jit)
+            L, info = torch.linalg.cholesky_ex(K)
+            if not torch.any(info):
+                if attempt:
+                    log.warning("GP Cholesky needed jitter %.1e (relative)", jit)
+                return L
+            jit = self.config.jitter if jit == 0.0 else jit * 10
+        bad = int(torch.nonzero(info)[0])
+        Kb = K[bad].detach().numpy()
+        cond = np.linalg.cond(Kb) if np.all(np.isfinite(Kb)) else float("inf")
+        raise SolverError(f"Cholesky failed for the GP of output {self.output_names[bad]!r} even with relative "
+                          f"jitter {jit / 10:.1e}; condition number {cond:.3g}. Check for duplicated inputs "
+                          "with different targets, or raise noise_min")
+
+    def _neg_mll(self, Zb, Yb, mask) -> torch.Tensor:
+        L = self._chol(Zb, mask)
+        alpha = torch.cholesky_solve(Yb.unsqueeze(-1), L).squeeze(-1)
+        n = mask.sum(-1).to(Yb.dtype)
+        logdet = 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)  # padded diagonal is 1
+        mll = -0.5 * (Yb * alpha).sum(-1) - 0.5 * logdet - 0.5 * n * math.log(2 * math.pi)
+        return -(mll / n).sum()
+
+    def marginal_log_likelihood(self) -> NDArray[np.float64]:
+        """Exact log marginal likelihood of each output's GP on its (SOD) training set (m,)."""
+        c = self._cache
+        L = self._chol(c["Z"], c["mask"])
+        Yb = c["Y"]
+        alpha = torch.cholesky_solve(Yb.unsqueeze(-1), L).squeeze(-1)
+        n = c["mask"].sum(-1).to(Yb.dtype)
+        logdet = 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+        return (-0.5 * (Yb * alpha).sum(-1) - 0.5 * logdet - 0.5 * n * math.log(2 * math.pi)).detach().numpy()
+
+    def _snapshot(self) -> list[torch.Tensor]:
+        return [p.detach().clone() for p in self.parameters()]
+
+    def _restore(self, snap: list[torch.Tensor]) -> None:
+        with torch.no_grad():
+            for p, v in zip(self.parameters(), snap):
+                p.copy_(v)
+
+    def _optimize(self, Zb, Yb, mask) -> list[float]:
+        params = self.parameters()
+        losses: list[float] = []
+        if not params or self.config.max_iters == 0:
+            return losses
+        best = [math.inf, self._snapshot()]
+
+        def evaluate() -> torch.Tensor:
+            loss = self._neg_mll(Zb, Yb, mask)
+            if not torch.isfinite(loss):
+                raise SolverError("non-finite marginal likelihood")
+            value = float(loss.detach())
+            losses.append(value)
+            if value < best[0]:
+                best[0], best[1] = value, self._snapshot()
+            return loss
+
+        def adam(n: int) -> None:
+            opt = torch.optim.Adam(params, lr=self.config.lr if self.config.optimizer == "adam" else 0.01)
+            for _ in range(n):
+                opt.zero_grad()
+                evaluate().backward()
+                opt.step()
+
+        try:
+            if self.config.optimizer == "adam":
+                adam(self.config.max_iters)
+            else:
+                opt = torch.optim.LBFGS(params, lr=self.config.lr, max_iter=self.config.max_iters,
+                                        line_search_fn="strong_wolfe", tolerance_grad=1e-7, tolerance_change=1e-10,
+                                        history_size=20)
+
+                def closure():
+                    opt.zero_grad()
+                    loss = evaluate()
+                    loss.backward()
+                    return loss
+
+                opt.step(closure)
+        except SolverError as exc:
+            # A line search (or a large Adam step) reached hyperparameters where K is numerically
+            # singular: go back to the best point seen, and finish the budget with small Adam steps.
+            log.warning("GP optimisation hit a singular kernel matrix (%s); restoring the best point "
+                        "(loss %.4g) and continuing with Adam", exc, best[0])
+            self._restore(best[1])
+            remaining = max(0, self.config.max_iters - len(losses))
+            try:
+                adam(min(remaining, 200))
+            except SolverError:
+                pass
+        self._restore(best[1])
+        return losses
+
+    def _build_cache(self, Zb, Yb, mask, mu, sd) -> None:
+        with torch.no_grad():
+            L = self._chol(Zb, mask)
+            alpha = torch.cholesky_solve(Yb.unsqueeze(-1), L).squeeze(-1) * mask
+            Kinv = torch.cholesky_inverse(L) * (mask.unsqueeze(-1) & mask.unsqueeze(-2))
+        self._cache = {"Z": Zb, "Y": Yb, "mask": mask, "L": L, "alpha": alpha, "Kinv": Kinv, "mu": mu, "sd": sd,
+                       "noise": self.noise_var.detach().clone()}
+
+    # ------------------------------------------------------------------ SOD
+    def _select_sod(self, Z, Ys, sd, generator) -> list[NDArray[np.int64]]:
+        cfg = self.config.sod
+        N = Z.shape[0]
+        if cfg.permute:
+            if generator is None:
+                raise ValueError("SOD with permute=True needs a torch.Generator in fit(generator=...)")
+            order = torch.randperm(N, generator=generator).numpy()
+        else:
+            order = np.arange(N)
+        with torch.no_grad():
+            K = _dense(self.kernel, Z.expand(self.m, N, self.dim), Z.expand(self.m, N, self.dim)).numpy()
+            noise = self.noise_var.numpy()
+        kept_all = []
+        for j in range(self.m):
+            thr = cfg.threshold * math.sqrt(noise[j]) if cfg.mode == "relative" else cfg.threshold / float(sd[j])
+            Kj, s = K[j], noise[j]
+            kept = [order[0]]
+            L = np.array([[math.sqrt(Kj[order[0], order[0]] + s)]])
+            for i in order[1:]:
+                k = Kj[kept, i]
+                v = solve_triangular(L, k, lower=True, check_finite=False)
+                var = Kj[i, i] - v @ v
+                if var > thr**2:
+                    d = math.sqrt(max(var + s, 1e-300))
+                    n = L.shape[0]
+                    L2 = np.zeros((n + 1, n + 1))
+                    L2[:n, :n] = L
+                    L2[n, :n] = v
+                    L2[n, n] = d
+                    L = L2
+                    kept.append(i)
+            kept_all.append(np.sort(np.array(kept)))
+        return kept_all
+
+    # ------------------------------------------------------------------ prediction
+    def _check_fitted(self) -> dict[str, torch.Tensor]:
+        if self._cache is None:
+            raise RuntimeError("the model is not fitted; call fit(X, U, X_next) first")
+        return self._cache
+
+    def predict_outputs(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and variance of the learned outputs (P, m) in target units (prior included)."""
+        c = self._check_fitted()
+        if x.ndim != 2 or x.shape[1] != self.nx or u.shape != (x.shape[0], self.nu):
+            raise ShapeError(f"x {tuple(x.shape)}, u {tuple(u.shape)}: expected (P, {self.nx}) and (P, {self.nu})")
+        z = self.features(x, u)
+        P = z.shape[0]
+        zb = z.unsqueeze(0).expand(self.m, P, self.dim)
+        Ks = _dense(self.kernel, zb, c["Z"])  # (m, P, n)
+        mean = (Ks @ c["alpha"].unsqueeze(-1)).squeeze(-1)
+        kss = _dense(self.kernel, zb, zb, diag=True)
+        var = (kss - ((Ks @ c["Kinv"]) * Ks).sum(-1)).clamp_min(0.0)
+        if self.config.include_noise:
+            var = var + c["noise"].unsqueeze(-1)
+        mean = mean.T * c["sd"] + c["mu"]
+        var = var.T * c["sd"] ** 2
+        if self.prior is not None:
+            mean = mean + self._prior_targets(x, u)
+        return mean, var
+
+    def predict(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Next-state mean and (diagonal) variance, each (P, nx); differentiable in x and u."""
+        mean, var = self.predict_outputs(x, u)
+        return self.target.assemble(x, mean), self.target.assemble_var(var)
+
+    def sample(self, x: torch.Tensor, u: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
+        """Reparameterised next state (P, nx): outputs mean + std·eps, eps (P, m) standard normal."""
+        mean, var = self.predict_outputs(x, u)
+        if eps.shape != mean.shape:
+            raise ShapeError(f"eps has shape {tuple(eps.shape)}, expected {tuple(mean.shape)}")
+        return self.target.assemble(x, mean + var.clamp_min(1e-30).sqrt() * eps)
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, directory: str | os.PathLike[str]) -> Path:
+        """Write ``config.json``, ``state.pt`` (tensors only) and ``data.npz`` atomically."""
+        self._check_fitted()
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        cfg = {"format": "controlkit.GPDynamicsModel/1", "config": self.config.to_dict(),
+               "states": _signals_to_json(self.states), "nu": self.nu, "target": self.target.to_config(),
+               "prior": self.prior.describe() if self.prior is not None else None, "fit_log": {
+                   k: v for k, v in self.fit_log.items() if k != "losses"}}
+        state = {f"kernel.{k}": v for k, v in self.kernel.state_dict().items()}
+        state["raw_noise"] = self.raw_noise.detach()
+        c = self._cache
+        for k in ("mu", "sd"):
+            state[k] = c[k]
+        for name, write in (("config.json", lambda p: Path(p).write_text(json.dumps(cfg, indent=2))),
+                            ("state.pt", lambda p: torch.save(state, p)),
+                            ("data.npz", lambda p: np.savez(p, **self._data,
+                                                            **{f"idx{j}": i for j, i in enumerate(self._sod_idx)}))):
+            fd, tmp = tempfile.mkstemp(dir=d, suffix=".tmp")
+            os.close(fd)
+            try:
+                write(tmp)
+                os.replace(tmp, d / name)
+            finally:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+        return d
+
+    @classmethod
+    def load(cls, directory: str | os.PathLike[str], *, prior: PhysicsPrior | None = None) -> GPDynamicsModel:
+        """Rebuild a saved model (no retraining); pass the same ``prior`` if one was used."""
+        d = Path(directory)
+        cfg = json.loads((d / "config.json").read_text())
+        if cfg.get("format") != "controlkit.GPDynamicsModel/1":
+            raise ValueError(f"{d} does not hold a saved GPDynamicsModel")
+        if (cfg["prior"] is None) != (prior is None):
+            raise ValueError("the saved model " + ("used" if cfg["prior"] else "did not use")
+                             + " a physics prior; pass prior= accordingly")
+        states = _signals_from_json(cfg["states"])
+        model = cls(states, cfg["nu"], make_target(cfg["target"], states), GPConfig.from_dict(cfg["config"]),
+                    prior=prior)
+        with np.load(d / "data.npz") as data:
+            X, U, Xn = data["X"], data["U"], data["X_next"]
+            idx = [data[f"idx{j}"] for j in range(model.m)]
+        state = torch.load(d / "state.pt", weights_only=True)
+        Xt, Ut, Xnt = (torch.as_tensor(a) for a in (X, U, Xn))
+        Z = model.features(Xt, Ut)
+        model._init_params(Z)
+        model.kernel.load_state_dict({k[len("kernel."):]: v for k, v in state.items() if k.startswith("kernel.")})
+        with torch.no_grad():
+            model.raw_noise.copy_(state["raw_noise"])
+        model._set_trainable(False)
+        Y = model.target.targets(Xt, Xnt)
+        if prior is not None:
+            with torch.no_grad():
+                Y = Y - model._prior_targets(Xt, Ut)
+        Ys = (Y - state["mu"]) / state["sd"]
+        Zb, Yb, mask = model._pad(Z, Ys, idx)
+        model._build_cache(Zb, Yb, mask, state["mu"], state["sd"])
+        model._data, model._sod_idx = {"X": X, "U": U, "X_next": Xn}, idx
+        model.fit_log = cfg["fit_log"]
+        return model
