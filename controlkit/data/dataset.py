@@ -57,7 +57,8 @@ class TransitionDataset:
         """A new dataset with ``other``'s rows after this one's (trial indices shifted)."""
         shift = int(self.trial.max()) + 1 if len(self) else 0
         return TransitionDataset(np.vstack([self.X, other.X]), np.vstack([self.U, other.U]),
-                                 np.vstack([self.X_next, other.X_next]), np.concatenate([self.trial, other.trial + shift]))
+                                 np.vstack([self.X_next, other.X_next]),
+                                 np.concatenate([self.trial, other.trial + shift]))
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Atomic ``.npz`` write."""

@@ -165,7 +165,7 @@ class DeltaTarget(Target):
         return x_next - x
 
     def assemble(self, x, y):
-        """x + Δx."""
+        """X + Δx."""
         return x + y
 
     def assemble_var(self, var):
@@ -188,7 +188,7 @@ class NextStateTarget(Target):
         return x_next
 
     def assemble(self, x, y):
-        """y."""
+        """Y."""
         return y
 
     def assemble_var(self, var):

@@ -190,7 +190,8 @@ class GPDynamicsModel:
         self.config = config or GPConfig()
         self.prior = prior
         if prior is not None and (prior.plant.nx != self.nx or prior.plant.nu != self.nu):
-            raise ShapeError(f"prior plant has nx={prior.plant.nx}, nu={prior.plant.nu}; model has {self.nx}, {self.nu}")
+            raise ShapeError(f"prior plant has nx={prior.plant.nx}, nu={prior.plant.nu}; "
+                             f"model has {self.nx}, {self.nu}")
         self.features = AngleFeatures(states, nu)
         self.dim = self.features.dim
         self.m = target.n_outputs
@@ -234,8 +235,8 @@ class GPDynamicsModel:
                 w[..., 0] = 0.5
                 w[..., 1:] = 0.5 / (self.dim * ms)
                 k.weights = w
-        self.raw_noise = torch.nn.Parameter(
-            self._noise_constraint.inverse_transform(torch.full((self.m,), self.config.noise_init**2, dtype=torch.float64)))
+        noise0 = torch.full((self.m,), self.config.noise_init**2, dtype=torch.float64)
+        self.raw_noise = torch.nn.Parameter(self._noise_constraint.inverse_transform(noise0))
         self._flags = {id(p): p.requires_grad for p in self.kernel.parameters()}
 
     def _set_trainable(self, on: bool) -> None:
@@ -306,7 +307,7 @@ class GPDynamicsModel:
         self._build_cache(Zb, Yb, mask, mu, sd)
         self._data = {"X": X, "U": U, "X_next": X_next}
         self._sod_idx = idx
-        self.fit_log = {"n_points": N, "n_kept": [int(len(i)) for i in idx], "losses": losses,
+        self.fit_log = {"n_points": N, "n_kept": [len(i) for i in idx], "losses": losses,
                         "seconds": time.perf_counter() - t0, "iterations": len(losses),
                         "noise_std": (self.noise_var.sqrt() * sd).tolist()}
         log.info("GP fit: N=%d, kept %s, loss %.4g -> %.4g in %.2fs", N, self.fit_log["n_kept"],

@@ -1,10 +1,10 @@
-"""Kernels as gpytorch modules: SE with ARD (gpytorch's), MC-PILCO's polynomial kernel, their sum.
+r"""Kernels as gpytorch modules: SE with ARD (gpytorch's), MC-PILCO's polynomial kernel, their sum.
 
 The polynomial kernel of degree d (Amadio et al., IEEE T-RO 2022, eq. for P^(d)) is a product of
 d linear kernels on the input augmented with a constant,
 
 .. math::
-    k_{P^{(d)}}(x, x') = \\prod_{r=1}^{d} \\tilde x^T \\Sigma_r \\tilde x', \\qquad \\tilde x = [1, x],
+    k_{P^{(d)}}(x, x') = \prod_{r=1}^{d} \tilde x^T \Sigma_r \tilde x', \qquad \tilde x = [1, x],
 
 with each Σ_r diagonal and positive (trainable). Expanded, it is a weighted sum of all monomials
 of degree ≤ d — which is *not* gpytorch's ``PolynomialKernel`` ((xᵀx' + c)^d with one scale).
@@ -35,7 +35,8 @@ class PolynomialKernel(gpytorch.kernels.Kernel):
 
     has_lengthscale = False
 
-    def __init__(self, degree: int, ard_num_dims: int, batch_shape: torch.Size = torch.Size(), **kwargs) -> None:
+    def __init__(self, degree: int, ard_num_dims: int, batch_shape: torch.Size | None = None, **kwargs) -> None:
+        batch_shape = torch.Size() if batch_shape is None else torch.Size(batch_shape)
         super().__init__(batch_shape=batch_shape, **kwargs)
         self.degree = check_int("degree", degree, low=1)
         self.dim = check_int("ard_num_dims", ard_num_dims, low=1)
