@@ -35,12 +35,17 @@ class AngleFeatures:
     Args:
         states: The plant's state signals (angles flagged ``is_angle``).
         nu: Number of inputs.
+        drop: States left out of the features, e.g. ``("p",)`` for a cart position the dynamics
+            do not depend on (a translation-invariant plant); left in, a GP must extrapolate in
+            it whenever a new trajectory visits new positions.
     """
 
-    def __init__(self, states: SignalSpec, nu: int) -> None:
+    def __init__(self, states: SignalSpec, nu: int, drop: tuple[str, ...] = ()) -> None:
         self.states, self.nu = states, int(nu)
-        self.angle_idx = list(states.angles)
-        self.plain_idx = [i for i in range(len(states)) if i not in states.angles]
+        self.drop = tuple(drop)
+        dropped = set(states.indices(self.drop))
+        self.angle_idx = [i for i in states.angles if i not in dropped]
+        self.plain_idx = [i for i in range(len(states)) if i not in states.angles and i not in dropped]
         self.names = ([states.names[i] for i in self.plain_idx]
                       + [f"{f}_{states.names[i]}" for i in self.angle_idx for f in ("cos", "sin")]
                       + [f"u{j}" for j in range(self.nu)])
@@ -61,7 +66,7 @@ class AngleFeatures:
 
     def to_config(self) -> dict[str, Any]:
         """JSON description."""
-        return {"kind": "angle_features", "nu": self.nu}
+        return {"kind": "angle_features", "nu": self.nu, "drop": list(self.drop)}
 
 
 class Target(abc.ABC):

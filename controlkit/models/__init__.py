@@ -2,12 +2,15 @@
 
 from .base import DynamicsModel, rollout_mean, rollout_samples
 from .casadi_torch import CasadiTorch
+from .ensemble import EnsembleConfig, EnsembleDynamicsModel
 from .gp import GPConfig, GPDynamicsModel, PhysicsPrior, SODConfig
 from .kernels import KernelConfig, PolynomialKernel, make_kernel
 
 __all__ = [
     "CasadiTorch",
     "DynamicsModel",
+    "EnsembleConfig",
+    "EnsembleDynamicsModel",
     "GPConfig",
     "GPDynamicsModel",
     "KernelConfig",

@@ -84,6 +84,9 @@ class GPConfig:
         jitter: First diagonal jitter (relative to the mean diagonal) tried when Cholesky fails.
         max_jitter_tries: How many times the jitter is multiplied by 10 before giving up.
         include_noise: Add the noise variance to the predictive variance (default: latent f only).
+        variance: ``"cholesky"``: kss - |L⁻¹k|² (a triangular solve; rounding error grows with
+            √cond(K)); ``"inverse"``: kss - kᵀK⁻¹k with K⁻¹ cached (one matmul, faster, rounding error
+            grows with cond(K)).
         min_points: Fewest training points accepted.
         warm_start: Start a new ``fit`` from the previous hyperparameters.
     """
@@ -100,6 +103,7 @@ class GPConfig:
     jitter: float = 1e-8
     max_jitter_tries: int = 6
     include_noise: bool = False
+    variance: Literal["cholesky", "inverse"] = "cholesky"
     min_points: int = 3
     warm_start: bool = True
 
@@ -112,6 +116,8 @@ class GPConfig:
         check_positive("noise_min", self.noise_min)
         check_int("min_points", self.min_points, low=1)
         check_int("max_jitter_tries", self.max_jitter_tries, low=0)
+        if self.variance not in ("cholesky", "inverse"):
+            raise ConfigError(f"variance must be 'cholesky' or 'inverse', got {self.variance!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
@@ -159,6 +165,84 @@ def _dense(kernel: gpytorch.kernels.Kernel, x1: torch.Tensor, x2: torch.Tensor, 
     return kernel.forward(x1, x2, diag=diag)
 
 
+class _FastCross:
+    """Cross-kernel K(z, Z_train) for SE / P(d) / SE+P(d) with the fitted hyperparameters frozen.
+
+    Numerically the same kernel as the gpytorch modules (tested equal), written for the particle
+    hot path: training-side factors (scaled inputs, weighted inputs) are precomputed once, and the
+    SE distance uses one matmul without gpytorch's centring and ``where`` bookkeeping.
+    """
+
+    def __init__(self, kernel: gpytorch.kernels.Kernel, Z: torch.Tensor) -> None:
+        parts = kernel.kernels if isinstance(kernel, gpytorch.kernels.AdditiveKernel) else [kernel]
+        self.se = None
+        self.poly = None
+        with torch.no_grad():
+            for k in parts:
+                if isinstance(k, gpytorch.kernels.ScaleKernel):
+                    ell = k.base_kernel.lengthscale.detach()  # (m, 1, d)
+                    Zs = Z / ell
+                    log_s2 = torch.log(k.outputscale.detach()).view(-1, 1, 1)
+                    # exp(-|a - b|²/2) s² = exp(a·b - |a|²/2 - |b|²/2 + log s²): one baddbmm, one add, one exp
+                    self.se = (ell, Zs.transpose(-2, -1).contiguous(), -0.5 * (Zs * Zs).sum(-1).unsqueeze(-2),
+                               log_s2, k.outputscale.detach())
+                elif isinstance(k, PolynomialKernel):
+                    W = k.weights.detach()  # (m, deg, 1 + d)
+                    self.poly = [(W[:, r, 0].view(-1, 1, 1),
+                                  (Z * W[:, r, 1:].unsqueeze(1)).transpose(-2, -1).contiguous(),
+                                  W[:, r, 1:].unsqueeze(1)) for r in range(k.degree)]
+                else:  # pragma: no cover - make_kernel builds only these
+                    raise TypeError(f"unsupported kernel {type(k).__name__}")
+
+    def cross(self, z: torch.Tensor) -> torch.Tensor:
+        """K(z, Z) (m, P, n) for z (m, P, d)."""
+        out = None
+        if self.se is not None:
+            ell, ZsT, half_Zn, log_s2, _ = self.se
+            zs = z / ell
+            row = log_s2 - 0.5 * (zs * zs).sum(-1, keepdim=True)  # (m, P, 1)
+            out = torch.exp(torch.baddbmm(half_Zn, zs, ZsT) + row)
+        if self.poly is not None:
+            prod = None
+            for w0, ZwT, _ in self.poly:
+                lin = torch.baddbmm(w0, z, ZwT)
+                prod = lin if prod is None else prod * lin
+            out = prod if out is None else out + prod
+        return out
+
+    def diag(self, z: torch.Tensor) -> torch.Tensor:
+        """k(z, z) (m, P)."""
+        out = 0.0
+        if self.se is not None:
+            out = self.se[4].view(-1, 1).expand(z.shape[0], z.shape[1])
+        if self.poly is not None:
+            prod = None
+            for w0, _, wx in self.poly:
+                lin = w0.view(-1, 1) + (z * z * wx).sum(-1)
+                prod = lin if prod is None else prod * lin
+            out = out + prod
+        return out
+
+
+class _QuadForm(torch.autograd.Function):
+    """q_i = k_iᵀ S k_i for the rows k_i of K* with S symmetric and constant.
+
+    Autograd would spend a second (P, N, N) matmul on the backward; with S symmetric the gradient
+    is 2 (K* S) ⊙ g, reusing the forward product.
+    """
+
+    @staticmethod
+    def forward(ctx, Ks: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
+        M = Ks @ S
+        ctx.save_for_backward(M)
+        return (M * Ks).sum(-1)
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor):
+        (M,) = ctx.saved_tensors
+        return M * (2 * g).unsqueeze(-1), None
+
+
 def _signals_to_json(spec: SignalSpec) -> list[dict[str, Any]]:
     return [{"name": s.name, "unit": s.unit, "low": s.low if np.isfinite(s.low) else None,
              "high": s.high if np.isfinite(s.high) else None, "is_angle": s.is_angle,
@@ -180,11 +264,11 @@ class GPDynamicsModel:
         target: What is learned (`VelocityTarget`, `DeltaTarget`, `NextStateTarget`).
         config: `GPConfig`.
         prior: Optional `PhysicsPrior` (the GP then learns the residual).
-        output_names: Names of the outputs for messages (default: target-derived).
+        drop_inputs: States left out of the GP inputs (see `AngleFeatures`).
     """
 
     def __init__(self, states: SignalSpec, nu: int, target: Target, config: GPConfig | None = None, *,
-                 prior: PhysicsPrior | None = None) -> None:
+                 prior: PhysicsPrior | None = None, drop_inputs: tuple[str, ...] = ()) -> None:
         self.states, self.nu, self.target = states, int(nu), target
         self.nx = len(states)
         self.config = config or GPConfig()
@@ -192,7 +276,7 @@ class GPDynamicsModel:
         if prior is not None and (prior.plant.nx != self.nx or prior.plant.nu != self.nu):
             raise ShapeError(f"prior plant has nx={prior.plant.nx}, nu={prior.plant.nu}; "
                              f"model has {self.nx}, {self.nu}")
-        self.features = AngleFeatures(states, nu)
+        self.features = AngleFeatures(states, nu, drop=tuple(drop_inputs))
         self.dim = self.features.dim
         self.m = target.n_outputs
         vel = getattr(target, "vel_idx", list(range(self.nx)))
@@ -437,7 +521,8 @@ class GPDynamicsModel:
             alpha = torch.cholesky_solve(Yb.unsqueeze(-1), L).squeeze(-1) * mask
             Kinv = torch.cholesky_inverse(L) * (mask.unsqueeze(-1) & mask.unsqueeze(-2))
         self._cache = {"Z": Zb, "Y": Yb, "mask": mask, "L": L, "alpha": alpha, "Kinv": Kinv, "mu": mu, "sd": sd,
-                       "noise": self.noise_var.detach().clone()}
+                       "noise": self.noise_var.detach().clone(), "full": bool(mask.all())}
+        self._fast = _FastCross(self.kernel, Zb)
 
     # ------------------------------------------------------------------ SOD
     def _select_sod(self, Z, Ys, sd, generator) -> list[NDArray[np.int64]]:
@@ -488,10 +573,17 @@ class GPDynamicsModel:
         z = self.features(x, u)
         P = z.shape[0]
         zb = z.unsqueeze(0).expand(self.m, P, self.dim)
-        Ks = _dense(self.kernel, zb, c["Z"])  # (m, P, n)
+        Ks = self._fast.cross(zb)  # (m, P, n)
         mean = (Ks @ c["alpha"].unsqueeze(-1)).squeeze(-1)
-        kss = _dense(self.kernel, zb, zb, diag=True)
-        var = (kss - ((Ks @ c["Kinv"]) * Ks).sum(-1)).clamp_min(0.0)
+        kss = self._fast.diag(zb)
+        if self.config.variance == "inverse":
+            quad = _QuadForm.apply(Ks, c["Kinv"])
+        else:
+            v = torch.linalg.solve_triangular(c["L"], Ks.transpose(-2, -1), upper=False)  # (m, n, P)
+            if not c["full"]:  # padded (SOD) rows of v carry the padding, not data
+                v = v * c["mask"].unsqueeze(-1)
+            quad = (v * v).sum(-2)
+        var = (kss - quad).clamp_min(0.0)
         if self.config.include_noise:
             var = var + c["noise"].unsqueeze(-1)
         mean = mean.T * c["sd"] + c["mu"]
@@ -520,6 +612,7 @@ class GPDynamicsModel:
         d.mkdir(parents=True, exist_ok=True)
         cfg = {"format": "controlkit.GPDynamicsModel/1", "config": self.config.to_dict(),
                "states": _signals_to_json(self.states), "nu": self.nu, "target": self.target.to_config(),
+               "drop_inputs": list(self.features.drop),
                "prior": self.prior.describe() if self.prior is not None else None, "fit_log": {
                    k: v for k, v in self.fit_log.items() if k != "losses"}}
         state = {f"kernel.{k}": v for k, v in self.kernel.state_dict().items()}
@@ -527,10 +620,15 @@ class GPDynamicsModel:
         c = self._cache
         for k in ("mu", "sd"):
             state[k] = c[k]
+        arrays = {**self._data, **{f"idx{j}": i for j, i in enumerate(self._sod_idx)}}
+
+        def write_npz(p: str) -> None:
+            with open(p, "wb") as fh:  # a file object: np.savez would append ".npz" to a path
+                np.savez(fh, **arrays)
+
         for name, write in (("config.json", lambda p: Path(p).write_text(json.dumps(cfg, indent=2))),
                             ("state.pt", lambda p: torch.save(state, p)),
-                            ("data.npz", lambda p: np.savez(p, **self._data,
-                                                            **{f"idx{j}": i for j, i in enumerate(self._sod_idx)}))):
+                            ("data.npz", write_npz)):
             fd, tmp = tempfile.mkstemp(dir=d, suffix=".tmp")
             os.close(fd)
             try:
@@ -553,7 +651,7 @@ class GPDynamicsModel:
                              + " a physics prior; pass prior= accordingly")
         states = _signals_from_json(cfg["states"])
         model = cls(states, cfg["nu"], make_target(cfg["target"], states), GPConfig.from_dict(cfg["config"]),
-                    prior=prior)
+                    prior=prior, drop_inputs=tuple(cfg.get("drop_inputs", ())))
         with np.load(d / "data.npz") as data:
             X, U, Xn = data["X"], data["U"], data["X_next"]
             idx = [data[f"idx{j}"] for j in range(model.m)]

@@ -1,0 +1,279 @@
+"""GP dynamics models against the textbook equations, gpytorch's own MLL, gradcheck, and data."""
+
+
+import gpytorch
+import numpy as np
+import pytest
+import torch
+
+import plants
+from controlkit.core import DiscretizationSpec, NonFiniteError, ShapeError, SolverError
+from controlkit.data import DeltaTarget, VelocityTarget
+from controlkit.models import (
+    CasadiTorch,
+    GPConfig,
+    GPDynamicsModel,
+    KernelConfig,
+    PhysicsPrior,
+    PolynomialKernel,
+    SODConfig,
+    rollout_mean,
+    rollout_samples,
+)
+from controlkit.sim import Simulator
+from controlkit.testing import DoubleIntegrator
+
+torch.set_default_dtype(torch.float64)
+
+
+def _di_data(n=15, seed=0):
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-1, 1, (n, 2))
+    U = rng.uniform(-1, 1, (n, 1))
+    Xn = X + 0.1 * np.column_stack([X[:, 1], U[:, 0]]) + 0.05 * np.sin(3 * X) + 0.01 * rng.standard_normal((n, 2))
+    return X, U, Xn
+
+
+def _np_kernel(model, j, A, B):
+    """SE + P(d) written from the formulas with the model's hyperparameters (numpy)."""
+    K = np.zeros((A.shape[0], B.shape[0]))
+    kern = model.kernel
+    parts = kern.kernels if isinstance(kern, gpytorch.kernels.AdditiveKernel) else [kern]
+    for k in parts:
+        if isinstance(k, gpytorch.kernels.ScaleKernel):
+            ell = k.base_kernel.lengthscale.detach().numpy()[j, 0]
+            s2 = float(k.outputscale.detach().numpy()[j])
+            d2 = (((A[:, None, :] - B[None, :, :]) / ell) ** 2).sum(-1)
+            K += s2 * np.exp(-0.5 * d2)
+        else:
+            W = k.weights.detach().numpy()[j]
+            prod = np.ones_like(K)
+            for r in range(k.degree):
+                prod *= W[r, 0] + (A * W[r, 1:]) @ B.T
+            K += prod
+    return K
+
+
+@pytest.mark.parametrize("kind", ["se", "poly", "se+poly"])
+def test_posterior_equals_direct_numpy_gp(kind):
+    plant = DoubleIntegrator()
+    X, U, Xn = _di_data()
+    cfg = GPConfig(kernel=KernelConfig(kind=kind), max_iters=30)
+    model = GPDynamicsModel(plant.states, 1, DeltaTarget(plant.states), cfg)
+    model.fit(X, U, Xn)
+    Xs, Us, _ = _di_data(7, seed=1)
+    mean, var = model.predict_outputs(torch.tensor(Xs), torch.tensor(Us))
+    Z, Zs = np.hstack([X, U]), np.hstack([Xs, Us])
+    Y = Xn - X
+    for j in range(2):
+        mu, sd = Y[:, j].mean(), Y[:, j].std(ddof=1)
+        ys = (Y[:, j] - mu) / sd
+        s2 = float(model.noise_var[j])
+        K = _np_kernel(model, j, Z, Z) + s2 * np.eye(len(Z))
+        Ks = _np_kernel(model, j, Zs, Z)
+        kss = np.diag(_np_kernel(model, j, Zs, Zs))
+        m_np = mu + sd * Ks @ np.linalg.solve(K, ys)
+        v_np = sd**2 * (kss - np.einsum("ij,ji->i", Ks, np.linalg.solve(K, Ks.T)))
+        np.testing.assert_allclose(mean[:, j].detach().numpy(), m_np, rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(var[:, j].detach().numpy(), v_np, rtol=1e-7, atol=1e-10)
+
+
+def test_marginal_likelihood_equals_gpytorch_exact_mll():
+    plant = DoubleIntegrator()
+    X, U, Xn = _di_data(20)
+    model = GPDynamicsModel(plant.states, 1, DeltaTarget(plant.states), GPConfig(max_iters=20))
+    model.fit(X, U, Xn)
+    ours = model.marginal_log_likelihood()
+    Z = torch.tensor(np.hstack([X, U]))
+    c = model._cache
+    for j in range(2):
+        y = c["Y"][j]
+        lik = gpytorch.likelihoods.GaussianLikelihood(noise_constraint=gpytorch.constraints.GreaterThan(1e-12))
+        lik.noise = model.noise_var[j].detach()
+
+        class Single(gpytorch.models.ExactGP):
+            def __init__(self):
+                super().__init__(Z, y, lik)
+                self.mean_module = gpytorch.means.ZeroMean()
+
+            def forward(self, x):
+                K = model.kernel(x.expand(2, *x.shape), x.expand(2, *x.shape)).to_dense()[j]
+                return gpytorch.distributions.MultivariateNormal(self.mean_module(x), K)
+
+        gp = Single()
+        gp.train()
+        lik.train()
+        mll = gpytorch.mlls.ExactMarginalLogLikelihood(lik, gp)
+        with gpytorch.settings.fast_computations(False, False, False):
+            value = float(mll(gp(Z), y)) * len(y)
+        assert ours[j] == pytest.approx(value, rel=1e-9)
+
+
+def test_polynomial_kernel_is_the_product_of_linear_kernels_and_psd():
+    k = PolynomialKernel(3, 4)
+    k.weights = torch.rand(3, 5) + 0.1
+    A, B = torch.randn(6, 4), torch.randn(5, 4)
+    W = k.weights.detach()
+    expected = torch.ones(6, 5)
+    for r in range(3):
+        expected *= W[r, 0] + (A * W[r, 1:]) @ B.T
+    torch.testing.assert_close(k.forward(A, B), expected)
+    torch.testing.assert_close(k.forward(A, A, diag=True), torch.diagonal(k.forward(A, A)))
+    assert torch.linalg.eigvalsh(k.forward(A, A)).min() > -1e-10
+
+
+def _cartpole_model(kind="se+poly", prior=None, sod=None):
+    p = plants.MCPilcoCartPole()
+    return GPDynamicsModel(p.states, 1, VelocityTarget(p.states, 0.05),
+                           GPConfig(kernel=KernelConfig(kind=kind), max_iters=40, sod=sod), prior=prior)
+
+
+def _cartpole_data(seed, T=40):
+    p = plants.MCPilcoCartPole()
+    sim = Simulator.reference(p)
+    rng = np.random.default_rng(seed)
+    U = rng.uniform(-10, 10, (T, 1))
+    X = sim.simulate(rng.normal(0, 0.01, 4), U)
+    Y = X + rng.normal(0, 0.01, X.shape)
+    return Y[:-1], U, Y[1:], X
+
+
+def test_gradcheck_particle_prediction_and_samples():
+    X, U, Xn, _ = _cartpole_data(0, 25)
+    wrong = plants.MCPilcoCartPole(plants.MCPilcoCartPoleParams(pole_mass=0.4))
+    for prior in (None, PhysicsPrior(wrong, DiscretizationSpec(dt=0.05, scheme="rk4", substeps=2))):
+        model = _cartpole_model(prior=prior).fit(X, U, Xn)
+        x = torch.tensor(X[:5] + 0.1, requires_grad=True)
+        u = torch.tensor(U[:5] * 0.3, requires_grad=True)
+        eps = torch.randn(5, 2)
+        assert torch.autograd.gradcheck(lambda a, b: model.predict(a, b), (x, u), eps=1e-6, atol=1e-6)
+        assert torch.autograd.gradcheck(lambda a, b: model.sample(a, b, eps), (x, u), eps=1e-6, atol=1e-6)
+
+
+def test_casadi_torch_bridge_matches_casadi_and_gradcheck():
+    plant = plants.Qube()
+    F = plant.discretize(0.01, substeps=2)
+    bridge = CasadiTorch(F)
+    x = torch.randn(7, 4, requires_grad=True)
+    u = torch.randn(7, 1, requires_grad=True)
+    out = bridge(x, u)
+    expected = np.array([np.asarray(F(a, b)).ravel() for a, b in zip(x.detach().numpy(), u.detach().numpy())])
+    np.testing.assert_allclose(out.detach().numpy(), expected, rtol=1e-14)
+    assert torch.autograd.gradcheck(bridge, (x, u), eps=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match="expected"):
+        bridge(torch.zeros(3, 4), torch.zeros(2, 1))
+
+
+def test_sod_drops_duplicates_and_threshold_is_monotone():
+    X, U, Xn, _ = _cartpole_data(1, 40)
+    Xd, Ud, Xnd = np.vstack([X, X]), np.vstack([U, U]), np.vstack([Xn, Xn])
+    m = _cartpole_model(sod=SODConfig(threshold=1.0, mode="relative")).fit(Xd, Ud, Xnd)
+    for kept in m._sod_idx:
+        rows = {tuple(np.round(np.hstack([Xd[i], Ud[i]]), 12)) for i in kept}
+        assert len(rows) == len(kept), "a duplicated point was kept twice"
+        assert len(kept) <= 40
+    counts = []
+    for thr in (0.01, 0.5, 2.0, 50.0):
+        mm = _cartpole_model(sod=SODConfig(threshold=thr, mode="relative"))
+        mm.kernel = None
+        counts.append(mm.fit(X, U, Xn).fit_log["n_kept"])
+    assert all(a >= b for a, b in zip(counts[0], counts[1])) and counts[0] != counts[-1]
+    huge = _cartpole_model(sod=SODConfig(threshold=1e6, mode="absolute")).fit(X, U, Xn)
+    assert huge.fit_log["n_kept"] == [1, 1]
+
+
+def test_errors():
+    X, U, Xn, _ = _cartpole_data(2, 20)
+    m = _cartpole_model()
+    with pytest.raises(RuntimeError, match="not fitted"):
+        m.predict(torch.zeros(2, 4), torch.zeros(2, 1))
+    bad = X.copy()
+    bad[3, 2] = np.nan
+    with pytest.raises(NonFiniteError, match="row"):
+        m.fit(bad, U, Xn)
+    with pytest.raises(ValueError, match="too few"):
+        m.fit(X[:2], U[:2], Xn[:2])
+    with pytest.raises(ShapeError):
+        m.fit(X, U[:5], Xn)
+    m.fit(X, U, Xn)
+    with pytest.raises(ShapeError):
+        m.predict(torch.zeros(2, 3), torch.zeros(2, 1))
+    # Identical inputs with different targets, zero noise and no jitter: Cholesky must fail loudly.
+    p = plants.MCPilcoCartPole()
+    cfg = GPConfig(kernel=KernelConfig(kind="se"), train_noise=False, noise_init=1e-9, noise_min=1e-12,
+                   max_jitter_tries=0, max_iters=0, standardize=False)
+    strict = GPDynamicsModel(p.states, 1, VelocityTarget(p.states, 0.05), cfg)
+    Xs = np.vstack([X[:5], X[:5]])
+    with pytest.raises(SolverError, match="p_dot.*condition number"):
+        strict.fit(Xs, np.vstack([U[:5], U[:5]]), np.vstack([Xn[:5], Xn[:5] + 1.0]))
+
+
+def test_save_load_round_trip(tmp_path):
+    X, U, Xn, _ = _cartpole_data(3, 30)
+    wrong = plants.MCPilcoCartPole(plants.MCPilcoCartPoleParams(friction=0.3))
+    prior = PhysicsPrior(wrong, DiscretizationSpec(dt=0.05, scheme="rk4", substeps=2))
+    m = _cartpole_model(prior=prior, sod=SODConfig(threshold=0.3)).fit(X, U, Xn)
+    m.save(tmp_path / "gp")
+    back = GPDynamicsModel.load(tmp_path / "gp", prior=prior)
+    x, u = torch.tensor(X[:8] + 0.05), torch.tensor(U[:8])
+    for a, b in zip(m.predict(x, u), back.predict(x, u)):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="prior"):
+        GPDynamicsModel.load(tmp_path / "gp")
+    assert not list((tmp_path / "gp").glob("*.tmp"))
+
+
+def test_rollouts_shapes_and_determinism():
+    X, U, Xn, _ = _cartpole_data(4, 30)
+    m = _cartpole_model().fit(X, U, Xn)
+    mean = rollout_mean(m, X[0], U[:10], 10)
+    assert mean.shape == (11, 4)
+    x0 = torch.tensor(np.tile(X[0], (50, 1)))
+    a = rollout_samples(m, x0, U[:10], 10, torch.Generator().manual_seed(0))
+    b = rollout_samples(m, x0, U[:10], 10, torch.Generator().manual_seed(0))
+    assert a.shape == (11, 50, 4)
+    torch.testing.assert_close(a, b)
+    assert float(a[-1].std(0).max()) > 0
+
+
+def _accuracy(kind, prior, train_seed=10, test_seed=11):
+    p = plants.MCPilcoCartPole()
+    sim = Simulator.reference(p)
+    rng = np.random.default_rng(train_seed)
+    U = rng.uniform(-10, 10, (60, 1))
+    Xtrue = sim.simulate(rng.normal(0, 0.01, 4), U)
+    Y = Xtrue + rng.normal(0, 0.01, Xtrue.shape)
+    model = GPDynamicsModel(p.states, 1, VelocityTarget(p.states, 0.05),
+                            GPConfig(kernel=KernelConfig(kind=kind)), prior=prior).fit(Y[:-1], U, Y[1:])
+    rng = np.random.default_rng(test_seed)
+    Ut = rng.uniform(-10, 10, (60, 1))
+    Xt = sim.simulate(rng.normal(0, 0.01, 4), Ut)
+    Yt = Xt + rng.normal(0, 0.01, Xt.shape)
+    mean, _ = model.predict(torch.tensor(Yt[:-1]), torch.tensor(Ut))
+    one_step = np.sqrt(np.mean((mean.detach().numpy() - Xt[1:]) ** 2, axis=0))
+    roll = rollout_mean(model, Yt[0], Ut[:20], 20).detach().numpy()
+    rollout_err = np.sqrt(np.mean((roll - Xt[:21]) ** 2, axis=0))
+    return one_step, rollout_err, model.marginal_log_likelihood()
+
+
+def test_physics_prior_beats_se_and_structured_kernel_fits_better_on_cartpole():
+    """3 s of random forces at 0.05 s, noise 0.01 (issue 3). Full table: benchmarks/gp_models.py.
+
+    The prior (a cart-pole with a 20 % lighter pole and doubled friction) must beat the plain SE
+    model on held-out one-step velocity error and the 20-step rollout, in the median over seeds.
+    SE+P(2) nests SE, so its trained marginal likelihood must be at least SE's; whether it also
+    predicts held-out data better depends on coverage (see BENCHMARKS.md), so that is measured
+    there, not asserted here.
+    """
+    wrong = plants.MCPilcoCartPole(plants.MCPilcoCartPoleParams(pole_mass=0.4, friction=0.2))
+    prior = PhysicsPrior(wrong, DiscretizationSpec(dt=0.05, scheme="rk4", substeps=4))
+    se, phys, mll_gap = [], [], []
+    for seed in (10, 30, 50):
+        a = _accuracy("se", None, seed, seed + 1)
+        b = _accuracy("se", prior, seed, seed + 1)
+        c = _accuracy("se+poly", None, seed, seed + 1)
+        se.append((a[0][3], a[1][2]))
+        phys.append((b[0][3], b[1][2]))
+        mll_gap.append(c[2] - a[2])
+    assert np.all(np.median(phys, 0) < np.median(se, 0))
+    assert np.min(mll_gap) > -1.0  # nats; L-BFGS from a different start may land marginally lower
