@@ -163,7 +163,7 @@ class EnsembleDynamicsModel:
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
-                total += float(loss) * b.shape[1]
+                total += float(loss.detach()) * b.shape[1]
             losses.append(total / N)
         for p in self.net.parameters():
             p.requires_grad_(False)
