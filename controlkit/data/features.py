@@ -57,12 +57,20 @@ class AngleFeatures:
 
     def __call__(self, x: Any, u: Any) -> Any:
         """Features (..., d) of states (..., nx) and inputs (..., nu)."""
+        return _cat(_lib(x), [self.state_features(x), u])
+
+    def state_features(self, x: Any) -> Any:
+        """State part of the features (..., d - nu): non-angle states, then cos/sin of each angle."""
         lib = _lib(x)
         parts = [x[..., self.plain_idx]]
         for i in self.angle_idx:
             parts += [lib.cos(x[..., i : i + 1]), lib.sin(x[..., i : i + 1])]
-        parts.append(u)
         return _cat(lib, parts)
+
+    @property
+    def state_dim(self) -> int:
+        """Dimension of `state_features`."""
+        return self.dim - self.nu
 
     def to_config(self) -> dict[str, Any]:
         """JSON description."""

@@ -1,0 +1,8 @@
+"""MC-PILCO and MC-PILCO4PMS (policy search through GP particles)."""
+
+from .config import MCPilcoConfig, PMSConfig, PolicyOptConfig
+from .schedule import PlateauSchedule
+from .trainer import MCPilco, MCPilcoResult, load_policy, particle_rollout
+
+__all__ = ["MCPilco", "MCPilcoConfig", "MCPilcoResult", "PMSConfig", "PlateauSchedule", "PolicyOptConfig",
+           "load_policy", "particle_rollout"]

@@ -1,0 +1,145 @@
+"""MC-PILCO settings: frozen, validated, JSON round-trippable."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+from ...core.errors import ConfigError, check_int, check_nonnegative, check_positive
+from ...models.gp import GPConfig
+from ...policies.rbf import RBFPolicyConfig
+
+__all__ = ["MCPilcoConfig", "PMSConfig", "PolicyOptConfig"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class PolicyOptConfig:
+    """Policy optimisation on particles, with the paper's plateau schedule.
+
+    Attributes:
+        n_particles: Monte Carlo particles M.
+        max_steps: Most Adam steps in one trial.
+        lr: Initial learning rate.
+        lr_factor: Learning-rate multiplier at each plateau.
+        lr_min: Optimisation ends when the learning rate falls below this.
+        p_dropout: Initial basis-dropout probability.
+        p_dropout_reduction: Dropout decrease at each plateau.
+        alpha_s: Smoothing of the monitoring signal s_j.
+        sigma_s: Plateau threshold on |s_j|.
+        n_s: Consecutive steps with |s_j| < sigma_s that make a plateau.
+        min_steps: Steps before the monitor may act.
+        common_random_numbers: Reuse the same initial states, GP noise and dropout masks at every
+            step, so the objective is deterministic (a variance-reduction choice, not the paper's).
+        max_nan_resamples: Redraws of a step whose particle cost is NaN before the policy is
+            re-initialised.
+        n_snapshot_particles: Particles stored in the trial's snapshot.
+    """
+
+    n_particles: int = 400
+    max_steps: int = 2000
+    lr: float = 0.01
+    lr_factor: float = 0.5
+    lr_min: float = 0.0025
+    p_dropout: float = 0.25
+    p_dropout_reduction: float = 0.125
+    alpha_s: float = 0.99
+    sigma_s: float = 0.08
+    n_s: int = 200
+    min_steps: int = 200
+    common_random_numbers: bool = False
+    max_nan_resamples: int = 5
+    n_snapshot_particles: int = 50
+
+    def __post_init__(self) -> None:
+        check_int("n_particles", self.n_particles, low=1)
+        check_int("max_steps", self.max_steps, low=1)
+        check_positive("lr", self.lr)
+        check_positive("lr_min", self.lr_min)
+        if not 0 < self.lr_factor < 1:
+            raise ConfigError(f"lr_factor must be in (0, 1), got {self.lr_factor}")
+        if not 0 <= self.p_dropout < 1:
+            raise ConfigError(f"p_dropout must be in [0, 1), got {self.p_dropout}")
+        check_nonnegative("p_dropout_reduction", self.p_dropout_reduction)
+        if not 0 <= self.alpha_s < 1:
+            raise ConfigError(f"alpha_s must be in [0, 1), got {self.alpha_s}")
+        check_positive("sigma_s", self.sigma_s)
+        check_int("n_s", self.n_s, low=1)
+        check_int("min_steps", self.min_steps, low=0)
+        check_int("max_nan_resamples", self.max_nan_resamples, low=0)
+        check_int("n_snapshot_particles", self.n_snapshot_particles, low=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PMSConfig:
+    """MC-PILCO4PMS: only positions measured.
+
+    Attributes:
+        online_cutoff: Cut-off of the causal first-order Butterworth after the finite difference,
+            as a fraction of the Nyquist frequency (the guide: ``butter(1, 0.5)``).
+        online_order: Butterworth order (1 or 2).
+        offline_cutoff_hz: Cut-off of the zero-phase filter used on the GP's training data.
+    """
+
+    online_cutoff: float = 0.5
+    online_order: int = 1
+    offline_cutoff_hz: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.online_cutoff < 1:
+            raise ConfigError(f"online_cutoff is a fraction of Nyquist in (0, 1), got {self.online_cutoff}")
+        if self.online_order not in (1, 2):
+            raise ConfigError(f"online_order must be 1 or 2, got {self.online_order}")
+        check_positive("offline_cutoff_hz", self.offline_cutoff_hz)
+
+
+@dataclass(frozen=True, kw_only=True)
+class MCPilcoConfig:
+    """The whole MC-PILCO run.
+
+    Attributes:
+        n_trials: Policy trials after the exploration.
+        exploration_duration: Seconds of exploration data before trial 0.
+        exploration: ``"uniform"`` (u ~ U(-u_max, u_max) each step, the guide's) or ``"sinusoids"``.
+        policy: RBF policy settings.
+        gp: GP model settings.
+        drop_inputs: States left out of the GP inputs.
+        policy_opt: Policy optimisation settings for every trial...
+        first_policy_opt: ...except trial 0, when given.
+        pms: Partially-measured-system settings (None: all states measured).
+    """
+
+    n_trials: int = 5
+    exploration_duration: float = 3.0
+    exploration: Literal["uniform", "sinusoids"] = "uniform"
+    policy: RBFPolicyConfig = field(default_factory=RBFPolicyConfig)
+    gp: GPConfig = field(default_factory=GPConfig)
+    drop_inputs: tuple[str, ...] = ()
+    policy_opt: PolicyOptConfig = field(default_factory=lambda: PolicyOptConfig(max_steps=4000))
+    first_policy_opt: PolicyOptConfig | None = field(default_factory=lambda: PolicyOptConfig(max_steps=2000))
+    pms: PMSConfig | None = None
+
+    def __post_init__(self) -> None:
+        check_int("n_trials", self.n_trials, low=1)
+        check_positive("exploration_duration", self.exploration_duration)
+        if self.exploration not in ("uniform", "sinusoids"):
+            raise ConfigError(f"exploration must be 'uniform' or 'sinusoids', got {self.exploration!r}")
+
+    def policy_opt_for(self, trial: int) -> PolicyOptConfig:
+        """Settings of trial ``trial`` (0-based)."""
+        return self.first_policy_opt if trial == 0 and self.first_policy_opt is not None else self.policy_opt
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> MCPilcoConfig:
+        """Inverse of `to_dict`."""
+        d = dict(d)
+        d["policy"] = RBFPolicyConfig(**d["policy"])
+        d["gp"] = GPConfig.from_dict(d["gp"])
+        d["policy_opt"] = PolicyOptConfig(**d["policy_opt"])
+        d["first_policy_opt"] = PolicyOptConfig(**d["first_policy_opt"]) if d.get("first_policy_opt") else None
+        d["pms"] = PMSConfig(**d["pms"]) if d.get("pms") else None
+        d["drop_inputs"] = tuple(d.get("drop_inputs", ()))
+        return cls(**d)

@@ -1,0 +1,62 @@
+"""The plateau schedule of MC-PILCO's policy optimisation, as a small object.
+
+Monitoring signal (Amadio et al. 2022): with Ĵ_j the mean particle cost at step j and σ_j its
+standard deviation over particles, s_j = α_s s_{j-1} + (1 - α_s)(Ĵ_j - Ĵ_{j-1}) / σ_j. After
+``min_steps``, n_s consecutive steps with |s_j| < σ_s are a plateau: the learning rate is
+multiplied by ``lr_factor`` and the dropout probability reduced by ``p_dropout_reduction``; the
+optimisation stops when the learning rate falls below ``lr_min`` or at ``max_steps``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from .config import PolicyOptConfig
+
+__all__ = ["PlateauSchedule"]
+
+
+@dataclass
+class PlateauSchedule:
+    """Feed it the cost after every step; read ``lr``, ``p_dropout`` and ``stop``."""
+
+    config: PolicyOptConfig
+    lr: float = field(init=False)
+    p_dropout: float = field(init=False)
+    signal: float = field(init=False, default=0.0)
+    stop: bool = field(init=False, default=False)
+    events: list[dict[str, float]] = field(init=False, default_factory=list)
+    _prev: float | None = field(init=False, default=None)
+    _count: int = field(init=False, default=0)
+    _step: int = field(init=False, default=0)
+
+    def __post_init__(self) -> None:
+        self.lr = self.config.lr
+        self.p_dropout = self.config.p_dropout
+
+    def update(self, cost: float, cost_std: float) -> None:
+        """Register the cost of the step just taken."""
+        c = self.config
+        if self._prev is not None and math.isfinite(cost):
+            delta = (cost - self._prev) / max(cost_std, 1e-12)
+            self.signal = c.alpha_s * self.signal + (1 - c.alpha_s) * delta
+        if math.isfinite(cost):
+            self._prev = cost
+        self._step += 1
+        if self._step > c.min_steps:
+            self._count = self._count + 1 if abs(self.signal) < c.sigma_s else 0
+            if self._count >= c.n_s:
+                self._count = 0
+                self.lr *= c.lr_factor
+                self.p_dropout = max(0.0, self.p_dropout - c.p_dropout_reduction)
+                self.events.append({"step": self._step, "lr": self.lr, "p_dropout": self.p_dropout})
+                if self.lr < c.lr_min:
+                    self.stop = True
+        if self._step >= c.max_steps:
+            self.stop = True
+
+    @property
+    def steps(self) -> int:
+        """Steps registered so far."""
+        return self._step

@@ -1,0 +1,401 @@
+"""MC-PILCO and MC-PILCO4PMS: policy search through GP particles.
+
+``MCPilco(config).fit(sim, task, seed=...)`` runs: exploration rollout → for each trial: fit the GP
+model on all data → optimise the policy on M particles (reparameterised GP samples, pathwise
+gradients through the whole horizon, Adam, basis dropout, the plateau schedule) → apply the policy
+to the plant → append the data. With ``config.pms`` only positions are measured: the same causal
+velocity filter runs on the plant and inside every particle, and the GP trains on zero-phase
+filtered data.
+
+Every trial writes its artefacts to ``run_dir/trial_XX/`` and then ``run_dir/summary.json``
+(atomically); ``resume=True`` restarts after the last finished trial and reproduces an
+uninterrupted run bit for bit (every trial draws from its own seed, ``SeedSequence([seed, trial])``).
+
+References:
+    Amadio, Dalla Libera, Antonello, Nikovski, Carli, Romeres, "Model-based policy search using
+    Monte Carlo gradient estimation with real systems application", IEEE T-RO 38(6), 2022.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from scipy import signal
+from tqdm import tqdm
+
+from ...core.errors import ConfigError
+from ...core.task import Task
+from ...core.trajectory import Trajectory
+from ...data.dataset import TransitionDataset
+from ...data.features import VelocityTarget
+from ...estimators.lowpass import DifferentiatingFilter
+from ...estimators.smoothing import zero_phase_states
+from ...models.gp import GPDynamicsModel, PhysicsPrior, _signals_from_json, _signals_to_json
+from ...policies.exploration import SumOfSinusoids, UniformRandom
+from ...policies.rbf import RBFPolicy
+from ...rollout import rollout
+from ...sim.simulator import Simulator
+from ..policy import PolicyController
+from .config import MCPilcoConfig, PolicyOptConfig
+from .schedule import PlateauSchedule
+
+__all__ = ["MCPilco", "MCPilcoResult", "load_policy", "particle_rollout"]
+
+log = logging.getLogger(__name__)
+
+SuccessFn = Callable[[Trajectory], bool]
+
+
+def _atomic_write(path: Path, write: Callable[[str], None]) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _save_npz(path: Path, **arrays: Any) -> None:
+    def w(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
+    _atomic_write(path, w)
+
+
+def _trial_seeds(seed: int, trial: int) -> tuple[np.random.Generator, torch.Generator, int]:
+    ss = np.random.SeedSequence([seed, trial + 1])
+    state = ss.generate_state(2)
+    return np.random.default_rng(ss), torch.Generator().manual_seed(int(state[0])), int(state[1])
+
+
+@dataclass
+class MCPilcoResult:
+    """What `MCPilco.fit` returns."""
+
+    controller: PolicyController
+    policy: RBFPolicy
+    model: GPDynamicsModel
+    trials: list[dict[str, Any]]
+    rollouts: list[Trajectory]
+    run_dir: Path | None
+
+
+class _ParticleFilter:
+    """The online velocity filter of MC-PILCO4PMS, on particle tensors (P, n_pos)."""
+
+    def __init__(self, filt: DifferentiatingFilter, pos_idx: list[int], vel_idx: list[int], noise_std: np.ndarray):
+        self.b = torch.as_tensor(filt.b)
+        self.a = torch.as_tensor(filt.a)
+        self.zi = torch.as_tensor(signal.lfilter_zi(filt.b, filt.a))
+        self.pos_idx, self.vel_idx = pos_idx, vel_idx
+        self.noise_std = torch.as_tensor(noise_std)
+
+    def reset(self, p0: torch.Tensor) -> list[torch.Tensor]:
+        return [self.zi[i] * p0 for i in range(len(self.zi))]
+
+    def step(self, z: list[torch.Tensor], x: torch.Tensor, eps: torch.Tensor):
+        """Estimate (P, nx) from the true particle state x and noise eps (P, n_pos)."""
+        p = x[:, self.pos_idx] + self.noise_std * eps
+        v = self.b[0] * p + z[0]
+        new = []
+        for i in range(len(z)):
+            nxt = z[i + 1] if i + 1 < len(z) else 0.0
+            new.append(self.b[i + 1] * p + nxt - self.a[i + 1] * v)
+        cols = list(x.unbind(-1))
+        for j, i in enumerate(self.pos_idx):
+            cols[i] = p[:, j]
+        for j, i in enumerate(self.vel_idx):
+            cols[i] = v[:, j]
+        return torch.stack(cols, -1), new
+
+
+def particle_rollout(model: GPDynamicsModel, policy: torch.nn.Module, task: Task, x0: torch.Tensor,
+                     generator: torch.Generator | None = None, *, noise: torch.Tensor | None = None,
+                     pms: _ParticleFilter | None = None, pms_noise: torch.Tensor | None = None,
+                     dropout_masks: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Particles through the model under the policy.
+
+    Args:
+        model: The fitted GP model.
+        policy: The policy (train mode applies dropout).
+        task: Gives the horizon and the cost.
+        x0: Initial particles (P, nx).
+        generator: Randomness of the GP samples (and PMS measurement noise) when not given.
+        noise: Fixed GP noise (T, P, m) (common random numbers).
+        pms: The particle velocity filter (MC-PILCO4PMS).
+        pms_noise: Fixed measurement noise (T, P, n_pos).
+        dropout_masks: Fixed dropout masks (T, P, n_basis).
+
+    Returns:
+        States (T+1, P, nx), inputs (T, P, nu), per-particle total cost (P,).
+    """
+    T = task.n_steps
+    P = x0.shape[0]
+    x = x0
+    xs, us = [x0], []
+    total = torch.zeros(P, dtype=x0.dtype)
+    z = pms.reset(x0[:, pms.pos_idx]) if pms is not None else None
+    for k in range(T):
+        if pms is not None:
+            e = pms_noise[k] if pms_noise is not None else torch.randn(P, len(pms.pos_idx), generator=generator,
+                                                                         dtype=x.dtype)
+            x_in, z = pms.step(z, x, e)
+        else:
+            x_in = x
+        mask = dropout_masks[k] if dropout_masks is not None else None
+        u = policy(x_in, k, dropout_mask=mask)
+        total = total + task.cost.torch(x, u)
+        eps = noise[k] if noise is not None else torch.randn(P, model.n_outputs, generator=generator, dtype=x.dtype)
+        x = model.sample(x, u, eps)
+        xs.append(x)
+        us.append(u)
+    return torch.stack(xs), torch.stack(us), total
+
+
+class MCPilco:
+    """MC-PILCO trainer.
+
+    Args:
+        config: `MCPilcoConfig`.
+        prior: Optional physics prior for the GP.
+        success: ``success(trajectory) -> bool`` on the true states of a plant rollout.
+        name: Scenario name written into the summary.
+    """
+
+    def __init__(self, config: MCPilcoConfig, *, prior: PhysicsPrior | None = None,
+                 success: SuccessFn | None = None, name: str = "mcpilco") -> None:
+        self.config, self.prior, self.success, self.name = config, prior, success, name
+
+    # ------------------------------------------------------------------ helpers
+    def _check(self, sim: Simulator, task: Task) -> None:
+        if task.cost is None:
+            raise ConfigError(f"task {task.name!r} has no cost; MC-PILCO minimises task.cost")
+        if task.constraints.u_high is None:
+            raise ConfigError(f"task {task.name!r} needs input bounds (constraints.u_low/u_high) for the policy")
+        if not math.isclose(sim.dt, task.dt, rel_tol=1e-12):
+            raise ConfigError(f"sim.dt={sim.dt} differs from task.dt={task.dt}")
+        if self.config.pms is None and not sim.measurement.is_full_state:
+            raise ConfigError("the simulator measures only some states; set config.pms for MC-PILCO4PMS")
+
+    def _estimator(self, sim: Simulator) -> DifferentiatingFilter | None:
+        if self.config.pms is None:
+            return None
+        cutoff_hz = self.config.pms.online_cutoff * 0.5 / sim.dt
+        return DifferentiatingFilter.finite_difference_lowpass(sim.measurement, sim.dt, cutoff_hz,
+                                                               self.config.pms.online_order)
+
+    def _transitions(self, traj: Trajectory, sim: Simulator) -> TransitionDataset:
+        if self.config.pms is None:
+            S = traj.y
+        else:
+            S = zero_phase_states(traj.y, sim.measurement, sim.dt, cutoff_hz=self.config.pms.offline_cutoff_hz)
+        return TransitionDataset(S[:-1], traj.u, S[1:])
+
+    def _plant_rollout(self, sim, controller, task, rng) -> Trajectory:
+        return rollout(sim, controller, task, rng=rng, estimator=self._estimator(sim))
+
+    def _new_model(self, sim: Simulator) -> GPDynamicsModel:
+        states = sim.plant.states
+        return GPDynamicsModel(states, sim.plant.nu, VelocityTarget(states, sim.dt), self.config.gp,
+                               prior=self.prior, drop_inputs=self.config.drop_inputs)
+
+    # ------------------------------------------------------------------ policy optimisation
+    def optimize_policy(self, model: GPDynamicsModel, policy: RBFPolicy, task: Task, opt_cfg: PolicyOptConfig,
+                        rng: np.random.Generator, gen: torch.Generator, *, pms: _ParticleFilter | None = None,
+                        progress: bool = False, desc: str = "policy") -> dict[str, Any]:
+        """Adam on the mean particle cost with the plateau schedule. Returns the optimisation log."""
+        P, T = opt_cfg.n_particles, task.n_steps
+        sched = PlateauSchedule(opt_cfg)
+        opt = torch.optim.Adam(policy.parameters(), lr=sched.lr)
+        costs, stds, lrs, pds = [], [], [], []
+        nan_resamples, reinits = 0, []
+        crn = opt_cfg.common_random_numbers
+        if crn:
+            x0_fixed = torch.as_tensor(task.initial_state.sample(rng, P))
+            noise_fixed = torch.randn(T, P, model.n_outputs, generator=gen, dtype=torch.float64)
+            pms_noise = (torch.randn(T, P, len(pms.pos_idx), generator=gen, dtype=torch.float64)
+                         if pms is not None else None)
+        bar = tqdm(total=opt_cfg.max_steps, disable=not progress, desc=desc, leave=False)
+        policy.train()
+        while not sched.stop:
+            policy.p_dropout = sched.p_dropout
+            for g in opt.param_groups:
+                g["lr"] = sched.lr
+            for attempt in range(opt_cfg.max_nan_resamples + 1):
+                if crn:
+                    x0, noise, pn = x0_fixed, noise_fixed, pms_noise
+                    masks = None
+                    if sched.p_dropout > 0:
+                        keep = torch.rand(T, P, policy.config.n_basis, generator=gen, dtype=torch.float64)
+                        masks = (keep >= sched.p_dropout).to(torch.float64) / (1 - sched.p_dropout)
+                else:
+                    x0, noise, pn, masks = torch.as_tensor(task.initial_state.sample(rng, P)), None, None, None
+                    if sched.p_dropout > 0:
+                        keep = torch.rand(T, P, policy.config.n_basis, generator=gen, dtype=torch.float64)
+                        masks = (keep >= sched.p_dropout).to(torch.float64) / (1 - sched.p_dropout)
+                _, _, per = particle_rollout(model, policy, task, x0, gen, noise=noise, pms=pms, pms_noise=pn,
+                                             dropout_masks=masks)
+                if torch.all(torch.isfinite(per)):
+                    break
+                nan_resamples += 1
+                log.warning("%s: non-finite particle cost at step %d, resampling (%d)", desc, sched.steps, attempt + 1)
+            else:
+                reinits.append(sched.steps)
+                log.warning("%s: cost stayed non-finite after %d resamples; re-initialising the policy",
+                            desc, opt_cfg.max_nan_resamples)
+                policy.reinitialize(gen)
+                opt = torch.optim.Adam(policy.parameters(), lr=sched.lr)
+                continue
+            J = per.mean()
+            opt.zero_grad()
+            J.backward()
+            opt.step()
+            c, s = float(J.detach()), float(per.detach().std())
+            costs.append(c)
+            stds.append(s)
+            lrs.append(sched.lr)
+            pds.append(sched.p_dropout)
+            sched.update(c, s)
+            bar.update(1)
+            bar.set_postfix(cost=f"{c:.3f}", lr=f"{sched.lr:.4f}", p=f"{sched.p_dropout:.3f}")
+        bar.close()
+        policy.eval()
+        return {"cost": np.array(costs), "cost_std": np.array(stds), "lr": np.array(lrs), "p_dropout": np.array(pds),
+                "events": sched.events, "nan_resamples": nan_resamples, "reinitialised_at": reinits,
+                "steps": sched.steps}
+
+    # ------------------------------------------------------------------ the loop
+    def fit(self, sim: Simulator, task: Task, *, seed: int = 0, run_dir: str | os.PathLike[str] | None = None,
+            resume: bool = False, progress: bool = True) -> MCPilcoResult:
+        """Run MC-PILCO on ``sim`` for ``task``.
+
+        Args:
+            sim: The plant simulator (its measurement model says what is measured, with noise).
+            task: Timing, initial-state distribution, cost and input bounds.
+            seed: Seed of every random choice (exploration, particles, policy initialisation).
+            run_dir: Where artefacts go (None: nothing is written).
+            resume: Continue a run in ``run_dir`` after its last finished trial.
+            progress: Progress bars on trials and optimisation steps.
+
+        Returns:
+            `MCPilcoResult` with the final policy controller, the model and per-trial summaries.
+        """
+        self._check(sim, task)
+        cfg = self.config
+        u_max = np.asarray(task.constraints.u_high, dtype=np.float64)
+        out = Path(run_dir) if run_dir is not None else None
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+        summary: dict[str, Any] = {"scenario": self.name, "seed": seed, "trials": []}
+        rollouts: list[Trajectory] = []
+        pms = None
+        if cfg.pms is not None:
+            st = sim.plant.states
+            pos = [p for p, v in st.velocity_pairs() if st.names[p] in sim.measurement.measured]
+            vel = [v for p, v in st.velocity_pairs() if st.names[p] in sim.measurement.measured]
+            pms = _ParticleFilter(self._estimator(sim), pos, vel, sim.measurement.noise_std)
+        _, gen0, _ = _trial_seeds(seed, -1)
+        policy = RBFPolicy(sim.plant.states, u_max, cfg.policy, generator=gen0)
+        model = self._new_model(sim)
+        start = 0
+        if resume and out is not None and (out / "summary.json").exists():
+            summary = json.loads((out / "summary.json").read_text())
+            start = len(summary["trials"])
+            if start:
+                last = out / f"trial_{start - 1:02d}"
+                data = TransitionDataset.load(last / "data.npz")
+                model = GPDynamicsModel.load(last / "gp", prior=self.prior)
+                policy.load_state_dict(torch.load(last / "policy.pt", weights_only=True))
+                rollouts = [Trajectory.load(out / f"trial_{k:02d}" / "rollout.npz") for k in range(start)]
+                interaction = summary["trials"][-1]["interaction_s"]
+                log.info("resuming %s after trial %d", out, start - 1)
+        if start == 0:
+            rng_e, _, seed_e = _trial_seeds(seed, -1)
+            expl = (UniformRandom(u_max, seed=seed_e) if cfg.exploration == "uniform"
+                    else SumOfSinusoids(u_max, seed=seed_e))
+            expl_task = dataclasses.replace(task, duration=cfg.exploration_duration, name=task.name + "/exploration")
+            expl_traj = self._plant_rollout(sim, expl, expl_task, rng_e)
+            data = self._transitions(expl_traj, sim)
+            interaction = cfg.exploration_duration
+            if out is not None:
+                expl_traj.save(out / "exploration.npz")
+                _atomic_write(out / "config.json", lambda p: Path(p).write_text(json.dumps(
+                    {"scenario": self.name, "seed": seed, "config": cfg.to_dict(), "task": task.name,
+                     "states": _signals_to_json(sim.plant.states), "u_max": u_max.tolist(),
+                     "prior": self.prior.describe() if self.prior else None}, indent=2)))
+                _atomic_write(out / "summary.json", lambda p: Path(p).write_text(json.dumps(summary, indent=2)))
+        for trial in tqdm(range(start, cfg.n_trials), disable=not progress, desc=f"{self.name} seed {seed}"):
+            rng, gen, _ = _trial_seeds(seed, trial)
+            t0 = time.perf_counter()
+            X, U, Xn = data.arrays()
+            model.fit(X, U, Xn, generator=gen)
+            fit_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            opt_log = self.optimize_policy(model, policy, task, cfg.policy_opt_for(trial), rng, gen, pms=pms,
+                                           progress=progress, desc=f"trial {trial}")
+            policy_s = time.perf_counter() - t0
+            with torch.no_grad():
+                policy.eval()
+                P_eval = cfg.policy_opt_for(trial).n_particles
+                xs, _, per = particle_rollout(model, policy, task, torch.as_tensor(task.initial_state.sample(rng, P_eval)),
+                                              gen, pms=pms)
+            controller = PolicyController(policy, task.dt)
+            traj = self._plant_rollout(sim, controller, task, rng)
+            rollouts.append(traj)
+            data = data.append(self._transitions(traj, sim))
+            interaction += task.duration
+            ok = bool(self.success(traj)) if self.success is not None else None
+            row = {"trial": trial, "particle_cost": float(per.mean()), "particle_cost_std": float(per.std()),
+                   "rollout_cost": traj.total_cost, "success": ok, "interaction_s": interaction, "fit_s": fit_s,
+                   "policy_s": policy_s, "policy_steps": opt_log["steps"], "n_kept": model.fit_log["n_kept"],
+                   "nan_resamples": opt_log["nan_resamples"], "reinitialised_at": opt_log["reinitialised_at"],
+                   "schedule_events": opt_log["events"], "final_lr": float(opt_log["lr"][-1]) if opt_log["steps"] else None}
+            summary["trials"].append(row)
+            log.info("trial %d: particle cost %.3f, rollout cost %.3f, success %s", trial, row["particle_cost"],
+                     row["rollout_cost"], ok)
+            if out is not None:
+                d = out / f"trial_{trial:02d}"
+                d.mkdir(exist_ok=True)
+                data.save(d / "data.npz")
+                traj.save(d / "rollout.npz")
+                model.save(d / "gp")
+                _atomic_write(d / "policy.pt", lambda p: torch.save(policy.state_dict(), p))
+                _save_npz(d / "optimization.npz", **{k: opt_log[k] for k in ("cost", "cost_std", "lr", "p_dropout")})
+                n_snap = min(cfg.policy_opt_for(trial).n_snapshot_particles, xs.shape[1])
+                _save_npz(d / "particles.npz", x=xs[:, :n_snap].numpy(), t=np.arange(xs.shape[0]) * task.dt)
+                _atomic_write(out / "summary.json", lambda p: Path(p).write_text(json.dumps(summary, indent=2)))
+        policy.eval()
+        return MCPilcoResult(controller=PolicyController(policy, task.dt), policy=policy, model=model,
+                             trials=summary["trials"], rollouts=rollouts, run_dir=out)
+
+
+def load_policy(run_dir: str | os.PathLike[str], trial: int = -1) -> tuple[PolicyController, RBFPolicy]:
+    """The policy saved after ``trial`` (default: the last finished one) of a run directory."""
+    out = Path(run_dir)
+    cfg = json.loads((out / "config.json").read_text())
+    summary = json.loads((out / "summary.json").read_text())
+    if not summary["trials"]:
+        raise FileNotFoundError(f"{out} has no finished trial")
+    k = summary["trials"][trial]["trial"]
+    states = _signals_from_json(cfg["states"])
+    conf = MCPilcoConfig.from_dict(cfg["config"])
+    policy = RBFPolicy(states, np.asarray(cfg["u_max"]), conf.policy, generator=torch.Generator().manual_seed(0))
+    policy.load_state_dict(torch.load(out / f"trial_{k:02d}" / "policy.pt", weights_only=True))
+    policy.eval()
+    dt = Trajectory.load(out / f"trial_{k:02d}" / "rollout.npz").t[1]
+    return PolicyController(policy, float(dt)), policy
