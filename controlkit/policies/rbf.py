@@ -96,7 +96,8 @@ class RBFPolicy(torch.nn.Module):
             ang = (torch.rand(n, 1, generator=generator, dtype=torch.float64) * 2 - 1) * math.pi
             parts += [torch.cos(ang), torch.sin(ang)]
         if self.tracking:
-            parts.append((torch.rand(n, self.dim - f.state_dim, generator=generator, dtype=torch.float64) * 2 - 1) * 0.5)
+            extra = self.dim - f.state_dim
+            parts.append((torch.rand(n, extra, generator=generator, dtype=torch.float64) * 2 - 1) * 0.5)
         self.centers = torch.nn.Parameter(torch.cat(parts, 1))
         self.log_lengthscales = torch.nn.Parameter(torch.full((self.dim,), math.log(cfg.lengthscale_init),
                                                               dtype=torch.float64))

@@ -352,8 +352,8 @@ class MCPilco:
             with torch.no_grad():
                 policy.eval()
                 P_eval = cfg.policy_opt_for(trial).n_particles
-                xs, _, per = particle_rollout(model, policy, task, torch.as_tensor(task.initial_state.sample(rng, P_eval)),
-                                              gen, pms=pms)
+                x0_eval = torch.as_tensor(task.initial_state.sample(rng, P_eval))
+                xs, _, per = particle_rollout(model, policy, task, x0_eval, gen, pms=pms)
             controller = PolicyController(policy, task.dt)
             traj = self._plant_rollout(sim, controller, task, rng)
             rollouts.append(traj)
@@ -364,7 +364,8 @@ class MCPilco:
                    "rollout_cost": traj.total_cost, "success": ok, "interaction_s": interaction, "fit_s": fit_s,
                    "policy_s": policy_s, "policy_steps": opt_log["steps"], "n_kept": model.fit_log["n_kept"],
                    "nan_resamples": opt_log["nan_resamples"], "reinitialised_at": opt_log["reinitialised_at"],
-                   "schedule_events": opt_log["events"], "final_lr": float(opt_log["lr"][-1]) if opt_log["steps"] else None}
+                   "schedule_events": opt_log["events"],
+                   "final_lr": float(opt_log["lr"][-1]) if opt_log["steps"] else None}
             summary["trials"].append(row)
             log.info("trial %d: particle cost %.3f, rollout cost %.3f, success %s", trial, row["particle_cost"],
                      row["rollout_cost"], ok)
