@@ -210,6 +210,37 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_mcpilco(args: argparse.Namespace) -> int:
+    """Run one MC-PILCO scenario; writes DIR/summary.json, per-trial artefacts and plots."""
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(1)
+    from .controllers.mcpilco.scenarios import SCENARIOS, build
+
+    if args.scenario not in SCENARIOS:
+        raise UsageError(f"unknown scenario {args.scenario!r}; expected one of {list(SCENARIOS)}")
+    if args.trials is not None and args.trials < 1:
+        raise UsageError(f"--trials must be >= 1, got {args.trials}")
+    out = Path(args.out)
+    if (out / "summary.json").exists() and not args.resume:
+        raise UsageError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    sim, task, trainer = build(args.scenario, smoke_run=args.smoke, fast_run=args.fast, n_trials=args.trials,
+                               prior=args.prior)
+    res = trainer.fit(sim, task, seed=args.seed, run_dir=out, resume=args.resume, progress=not args.quiet)
+    from .compare.plots import plot_mcpilco_run
+
+    plot_mcpilco_run(out, out / "plots")
+    for r in res.trials:
+        print(f"trial {r['trial']}: particle cost {r['particle_cost']:.3f}, rollout cost {r['rollout_cost']:.3f}, "
+              f"success {r['success']}, {r['policy_steps']} steps, fit {r['fit_s']:.1f} s, "
+              f"policy {r['policy_s']:.1f} s")
+    print(f"wrote {out / 'summary.json'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for documentation and tests)."""
     p = argparse.ArgumentParser(prog="controlkit", description=__doc__.splitlines()[0])
@@ -234,6 +265,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="std of Gaussian input noise per step (Quanser cart-pole reference: 1e-6)")
     s.add_argument("--seed", type=int, default=0, help="seed of the action noise")
     s.set_defaults(func=cmd_simulate)
+
+    mc = sub.add_parser("mcpilco", help="run an MC-PILCO scenario")
+    mc.add_argument("scenario",
+                    help="cartpole-se-p2, cartpole-se, cartpole-bimodal, cartpole-pms, qube, quanser-cartpole")
+    mc.add_argument("--seed", type=int, default=0)
+    mc.add_argument("--out", required=True)
+    mc.add_argument("--trials", type=int, default=None)
+    mc.add_argument("--smoke", action="store_true", help="shrink every count (seconds, not hours)")
+    mc.add_argument("--fast", action="store_true", help="common random numbers, 100 particles, fewer steps")
+    mc.add_argument("--prior", action="store_true", help="GP with the nominal plant as physics prior mean")
+    mc.add_argument("--resume", action="store_true", help="continue after the last finished trial")
+    mc.add_argument("--quiet", action="store_true", help="no progress bars")
+    mc.set_defaults(func=cmd_mcpilco)
 
     m = sub.add_parser("demo", help="LQR balance of every pendulum plant (embedded defaults)")
     m.add_argument("--out", default="demo_out")

@@ -12,9 +12,10 @@ from typing import Any
 
 from .errors import unknown_name
 
-__all__ = ["available_plants", "load_plant", "make_plant", "register_plant"]
+__all__ = ["available_plants", "available_tasks", "load_plant", "make_plant", "make_task", "register_plant"]
 
 ENTRY_POINT_GROUP = "controlkit.plants"
+TASK_GROUP = "controlkit.tasks"
 _runtime: dict[str, Callable[..., Any]] = {}
 
 
@@ -45,3 +46,16 @@ def load_plant(name: str) -> Any:
 def make_plant(name: str, variant: str | None = None, **param_changes: float) -> Any:
     """Instantiate a registered plant, optionally a named variant with changed parameters."""
     return load_plant(name).from_variant(variant, **param_changes)
+
+
+def available_tasks() -> list[str]:
+    """Sorted names of the registered task factories (``plant/task``)."""
+    return sorted(ep.name for ep in entry_points(group=TASK_GROUP))
+
+
+def make_task(name: str, **kwargs: Any) -> Any:
+    """Build a registered task, e.g. ``make_task("qube/swing-up", dt=0.02)``."""
+    eps = {ep.name: ep for ep in entry_points(group=TASK_GROUP)}
+    if name not in eps:
+        raise unknown_name("task", name, sorted(eps))
+    return eps[name].load()(**kwargs)

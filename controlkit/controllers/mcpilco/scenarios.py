@@ -1,0 +1,187 @@
+"""The MC-PILCO guide's scenarios as data: plant, task, sensors, settings and the success rule.
+
+Plants and tasks are found through the registries (``controlkit.plants`` / ``controlkit.tasks``
+entry points), so this module does not import ``plants``.
+
+Success rule (fixed before any measurement): over the last second of the plant rollout, the pole
+stays within 10° of upright at every sample and, where the scenario has a cart, |cart position|
+< 0.1 m at every sample.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ...core.errors import unknown_name
+from ...core.measurement import MeasurementModel
+from ...core.plant import DiscretizationSpec
+from ...core.registry import make_plant, make_task
+from ...core.trajectory import Trajectory
+from ...models.gp import GPConfig, PhysicsPrior
+from ...models.kernels import KernelConfig
+from ...policies.rbf import RBFPolicyConfig
+from ...sim.simulator import Simulator
+from .config import MCPilcoConfig, PMSConfig, PolicyOptConfig
+from .trainer import MCPilco
+
+__all__ = ["SCENARIOS", "Scenario", "SuccessCriterion", "build"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class SuccessCriterion:
+    """Pole within ``angle_tol_deg`` of upright (and the cart near 0) over the last ``window`` s.
+
+    Attributes:
+        angle: Name of the pendulum angle.
+        upright: Upright angle (π for θ = 0 down).
+        use_abs: Compare |θ| with ``upright`` (unwrapped θ of the MC-PILCO cart-pole).
+        angle_tol_deg: Tolerance [deg].
+        position: Name of the cart position (None: no position condition).
+        position_tol: Tolerance [m].
+        window: Final window [s].
+    """
+
+    angle: str
+    upright: float = math.pi
+    use_abs: bool = False
+    angle_tol_deg: float = 10.0
+    position: str | None = None
+    position_tol: float = 0.1
+    window: float = 1.0
+
+    def __call__(self, traj: Trajectory) -> bool:
+        """Whether the rollout succeeded."""
+        last = traj.t >= traj.t[-1] - self.window - 1e-9
+        th = traj.state(self.angle)[last]
+        err = np.abs(np.abs(th) - self.upright) if self.use_abs else np.abs(
+            np.arctan2(np.sin(th - self.upright), np.cos(th - self.upright)))
+        ok = bool(np.all(err < np.deg2rad(self.angle_tol_deg)))
+        if self.position is not None:
+            ok = ok and bool(np.all(np.abs(traj.state(self.position)[last]) < self.position_tol))
+        return ok
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    """One runnable MC-PILCO scenario."""
+
+    name: str
+    plant: str
+    task: str
+    config: MCPilcoConfig
+    success: SuccessCriterion
+    variant: str | None = None
+    task_kwargs: dict[str, Any] = field(default_factory=dict)
+    measured: tuple[str, ...] | None = None
+    noise_std: float = 0.01
+    spec: Callable[[Any], DiscretizationSpec] | None = None
+    prior_changes: dict[str, float] | None = None
+    description: str = ""
+
+
+def _po(steps: int) -> PolicyOptConfig:
+    return PolicyOptConfig(max_steps=steps)
+
+
+_CARTPOLE = MCPilcoConfig(
+    n_trials=5, exploration_duration=3.0,
+    policy=RBFPolicyConfig(n_basis=200),
+    gp=GPConfig(kernel=KernelConfig(kind="se+poly", degree=2)),
+    policy_opt=_po(4000), first_policy_opt=_po(2000),
+)
+_CART_SUCCESS = SuccessCriterion(angle="theta", use_abs=True, position="p")
+
+
+def _qube_spec(plant: Any) -> DiscretizationSpec:
+    ref = plant.reference()
+    return DiscretizationSpec(dt=0.02, scheme=ref.scheme, substeps=4, input_map=ref.input_map,
+                              input_map_name=ref.input_map_name)
+
+
+def _qcp_spec(plant: Any) -> DiscretizationSpec:
+    return DiscretizationSpec(dt=0.02, scheme="semi-implicit-euler", substeps=10)
+
+
+SCENARIOS: dict[str, Scenario] = {
+    "cartpole-se-p2": Scenario(
+        name="cartpole-se-p2", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up", config=_CARTPOLE,
+        success=_CART_SUCCESS, description="Guide Scenario 1: SE+P(2) kernel, 0.05 s, 3 s, 5 trials"),
+    "cartpole-se": Scenario(
+        name="cartpole-se", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up",
+        config=dataclasses.replace(_CARTPOLE, gp=GPConfig(kernel=KernelConfig(kind="se"))),
+        success=_CART_SUCCESS, description="Scenario 1 with the SE kernel"),
+    "cartpole-bimodal": Scenario(
+        name="cartpole-bimodal", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up-bimodal",
+        config=_CARTPOLE, success=dataclasses.replace(_CART_SUCCESS, position_tol=1.1),
+        description="bimodal initial cart position (p = ±1); success: |p| < 1.1 m"),
+    "cartpole-pms": Scenario(
+        name="cartpole-pms", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up",
+        task_kwargs={"dt": 1 / 30}, config=dataclasses.replace(_CARTPOLE, pms=PMSConfig()),
+        success=_CART_SUCCESS, measured=("p", "theta"), noise_std=3e-3,
+        spec=lambda plant: DiscretizationSpec(dt=1 / 30, scheme="cvodes"),
+        description="MC-PILCO4PMS: positions only at 1/30 s, noise 3e-3, FD + butter(1, 0.5)"),
+    "qube": Scenario(
+        name="qube", plant="qube", task="qube/swing-up", task_kwargs={"dt": 0.02, "duration": 3.0},
+        config=dataclasses.replace(_CARTPOLE, gp=GPConfig(kernel=KernelConfig(kind="se+poly", degree=2))),
+        success=SuccessCriterion(angle="alpha"), noise_std=1e-3, spec=_qube_spec,
+        description="Qube swing-up, Qube-100 reward as cost 1 - r/dt, 0.02 s control, 3 s"),
+    "quanser-cartpole": Scenario(
+        name="quanser-cartpole", plant="quanser-cartpole", task="quanser-cartpole/swing-up",
+        task_kwargs={"dt": 0.02, "duration": 4.0}, config=_CARTPOLE,
+        success=SuccessCriterion(angle="theta", position="x"), noise_std=1e-3, spec=_qcp_spec,
+        description="Quanser linear cart-pole swing-up (short pole), 0.02 s control, 4 s"),
+}
+
+
+def smoke(config: MCPilcoConfig) -> MCPilcoConfig:
+    """Every count shrunk so a run takes seconds (for tests and CI)."""
+    po = PolicyOptConfig(n_particles=8, max_steps=4, min_steps=1, n_s=2, n_snapshot_particles=4)
+    return dataclasses.replace(config, n_trials=min(config.n_trials, 2), exploration_duration=1.0,
+                               policy=dataclasses.replace(config.policy, n_basis=8),
+                               gp=dataclasses.replace(config.gp, max_iters=5), policy_opt=po, first_policy_opt=po)
+
+
+def fast(config: MCPilcoConfig) -> MCPilcoConfig:
+    """A cheaper schedule: common random numbers, 100 particles, 300-600 steps."""
+    po = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=600, min_steps=50, n_s=50,
+                             common_random_numbers=True, sigma_s=0.05)
+    first = dataclasses.replace(po, max_steps=300)
+    return dataclasses.replace(config, policy_opt=po, first_policy_opt=first)
+
+
+def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trials: int | None = None,
+          prior: bool = False) -> tuple[Simulator, Any, MCPilco]:
+    """(simulator, task, trainer) of scenario ``name``."""
+    if name not in SCENARIOS:
+        raise unknown_name("MC-PILCO scenario", name, list(SCENARIOS))
+    sc = SCENARIOS[name]
+    plant = make_plant(sc.plant, sc.variant)
+    kwargs = dict(sc.task_kwargs)
+    if smoke_run:
+        kwargs["duration"] = 1.0
+    task = make_task(sc.task, **kwargs)
+    spec = sc.spec(plant) if sc.spec is not None else plant.reference()
+    meas = MeasurementModel(plant.states, sc.measured, noise_std=sc.noise_std)
+    sim = Simulator(plant, spec, measurement=meas)
+    cfg = sc.config
+    if fast_run:
+        cfg = fast(cfg)
+    if smoke_run:
+        cfg = smoke(cfg)
+    if n_trials is not None:
+        cfg = dataclasses.replace(cfg, n_trials=n_trials)
+    pr = None
+    if prior:
+        changes = sc.prior_changes or {}
+        nominal = make_plant(sc.plant, sc.variant, **changes)
+        pr = PhysicsPrior(nominal, spec)
+    success = sc.success
+    if smoke_run:
+        success = dataclasses.replace(success, window=0.5)
+    return sim, task, MCPilco(cfg, prior=pr, success=success, name=name)
