@@ -1,0 +1,196 @@
+"""MC-PILCO: objective gradients, the schedule, dropout, determinism, resume, load/apply, scenarios."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import plants
+from controlkit.cli import main
+from controlkit.controllers.mcpilco import (
+    MCPilco,
+    MCPilcoConfig,
+    PlateauSchedule,
+    PolicyOptConfig,
+    load_policy,
+    particle_rollout,
+)
+from controlkit.controllers.mcpilco.scenarios import SCENARIOS, build
+from controlkit.controllers.mcpilco.trainer import _ParticleFilter
+from controlkit.core import MeasurementModel, Trajectory
+from controlkit.data import VelocityTarget
+from controlkit.estimators import DifferentiatingFilter
+from controlkit.models import GPConfig, GPDynamicsModel, KernelConfig
+from controlkit.policies import RBFPolicy, RBFPolicyConfig
+from controlkit.sim import Simulator
+
+torch.set_default_dtype(torch.float64)
+
+
+def _tiny_model():
+    p = plants.MCPilcoCartPole()
+    sim = Simulator.reference(p)
+    rng = np.random.default_rng(0)
+    U = rng.uniform(-10, 10, (15, 1))
+    X = sim.simulate(np.zeros(4), U)
+    m = GPDynamicsModel(p.states, 1, VelocityTarget(p.states, 0.05),
+                        GPConfig(kernel=KernelConfig(kind="se+poly"), max_iters=10)).fit(X[:-1], U, X[1:])
+    return p, m
+
+
+def test_particle_objective_gradcheck():
+    p, model = _tiny_model()
+    task = plants.mcpilco_cartpole.swing_up_task(duration=0.15)
+    policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=3), generator=torch.Generator().manual_seed(0))
+    policy.eval()
+    x0 = torch.tensor(np.random.default_rng(1).normal(0, 0.1, (3, 4)))
+    noise = torch.randn(task.n_steps, 3, 2, generator=torch.Generator().manual_seed(2))
+    names = ["weights", "centers", "log_lengthscales"]
+    params = tuple(getattr(policy, n).detach().clone().requires_grad_() for n in names)
+
+    def J(*ps):
+        def pol(x, k, dropout_mask=None):
+            return torch.func.functional_call(policy, dict(zip(names, ps)), (x, k))
+
+        return particle_rollout(model, pol, task, x0, noise=noise)[2].mean()
+
+    assert torch.autograd.gradcheck(J, params, eps=1e-6, atol=1e-6)
+
+
+def _feed(sched, costs, std=1.0):
+    for c in costs:
+        sched.update(c, std)
+        if sched.stop:
+            break
+    return sched
+
+
+def test_schedule_on_synthetic_costs():
+    cfg = PolicyOptConfig(max_steps=10_000, lr=0.01, lr_min=0.0025, min_steps=20, n_s=30, sigma_s=0.08,
+                          p_dropout=0.25, p_dropout_reduction=0.125)
+    flat = _feed(PlateauSchedule(cfg), [5.0] * 10_000)
+    # plateaus at steps 50, 80, 110: lr 0.005, 0.0025, 0.00125 (< lr_min: stop)
+    assert [e["step"] for e in flat.events] == [50, 80, 110]
+    assert [e["lr"] for e in flat.events] == pytest.approx([0.005, 0.0025, 0.00125])
+    assert [e["p_dropout"] for e in flat.events] == pytest.approx([0.125, 0.0, 0.0])
+    assert flat.stop and flat.steps == 110
+    steep = _feed(PlateauSchedule(cfg), list(np.linspace(100, 0, 300)), std=0.01)
+    assert not steep.events and steep.lr == 0.01
+    capped = _feed(PlateauSchedule(dataclasses.replace(cfg, max_steps=40)), [1.0] * 100)
+    assert capped.stop and capped.steps == 40 and not capped.events
+
+
+def test_dropout_only_in_training():
+    p = plants.MCPilcoCartPole()
+    policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=20), generator=torch.Generator().manual_seed(0))
+    x = torch.randn(5, 4, generator=torch.Generator().manual_seed(1))
+    policy.p_dropout = 0.5
+    policy.train()
+    a, b = policy(x), policy(x)
+    assert not torch.allclose(a, b)
+    policy.eval()
+    torch.testing.assert_close(policy(x), policy(x))
+    from controlkit.controllers.policy import PolicyController
+
+    policy.train()
+    ctrl = PolicyController(policy, 0.05)
+    ctrl.reset()
+    u1, u2 = ctrl(0.0, x[0].numpy()), ctrl(0.0, x[0].numpy())
+    assert np.array_equal(u1, u2) and not policy.training
+    assert np.all(np.abs(policy(x).detach().numpy()) <= 10.0)
+
+
+def test_particle_filter_matches_numpy_filter():
+    p = plants.MCPilcoCartPole()
+    m = MeasurementModel(p.states, ["p", "theta"], noise_std=0.0)
+    f = DifferentiatingFilter.finite_difference_lowpass(m, 1 / 30, 7.5, 1)
+    pf = _ParticleFilter(f, [0, 2], [1, 3], np.zeros(2))
+    X = np.cumsum(np.random.default_rng(0).normal(0, 0.1, (20, 4)), axis=0)
+    f.reset(X[0])
+    z = pf.reset(torch.tensor(X[:1, [0, 2]]))
+    for k in range(20):
+        ref = f.update(X[k, [0, 2]])
+        est, z = pf.step(z, torch.tensor(X[k : k + 1]), torch.zeros(1, 2))
+        np.testing.assert_allclose(est[0].numpy(), ref, rtol=1e-12, atol=1e-12)
+
+
+def _run(tmp, name="cartpole-se-p2", trials=2, resume=False, seed=3):
+    sim, task, trainer = build(name, smoke_run=True, n_trials=trials)
+    return trainer.fit(sim, task, seed=seed, run_dir=tmp, resume=resume, progress=False)
+
+
+def _strip(trials):
+    return [{k: v for k, v in t.items() if not k.endswith("_s") or k == "interaction_s"} for t in trials]
+
+
+def test_seeded_runs_are_bit_identical(tmp_path):
+    a = _run(tmp_path / "a")
+    b = _run(tmp_path / "b")
+    assert _strip(a.trials) == _strip(b.trials)
+    for (ka, va), (kb, vb) in zip(a.policy.state_dict().items(), b.policy.state_dict().items()):
+        assert ka == kb and torch.equal(va, vb)
+    c = _run(tmp_path / "c", seed=4)
+    assert _strip(c.trials) != _strip(a.trials)
+
+
+def test_resume_after_crash_equals_uninterrupted(tmp_path):
+    full = _run(tmp_path / "full", trials=2)
+    part = _run(tmp_path / "crash", trials=1)
+    assert len(part.trials) == 1
+    # a crash in the middle of trial 1 leaves a half-written directory behind
+    (tmp_path / "crash" / "trial_01").mkdir()
+    (tmp_path / "crash" / "trial_01" / "policy.pt").write_bytes(b"garbage")
+    resumed = _run(tmp_path / "crash", trials=2, resume=True)
+    assert _strip(resumed.trials) == _strip(full.trials)
+    for va, vb in zip(full.policy.state_dict().values(), resumed.policy.state_dict().values()):
+        assert torch.equal(va, vb)
+    summary = json.loads((tmp_path / "crash" / "summary.json").read_text())
+    assert [t["trial"] for t in summary["trials"]] == [0, 1]
+
+
+def test_load_and_apply_reproduces_saved_rollout(tmp_path):
+    res = _run(tmp_path / "r", trials=1)
+    ctrl, _ = load_policy(tmp_path / "r")
+    tr = Trajectory.load(tmp_path / "r" / "trial_00" / "rollout.npz")
+    ctrl.reset()
+    U = np.array([ctrl(tr.t[k], tr.y[k]) for k in range(tr.n_steps)])
+    np.testing.assert_array_equal(U, tr.u)
+    sim, task, _ = build("cartpole-se-p2", smoke_run=True)
+    X = sim.simulate(tr.x[0], U)
+    np.testing.assert_allclose(X, tr.x, rtol=1e-12, atol=1e-14)
+    assert float(np.sum(task.cost.numpy(X[:-1], U))) == pytest.approx(res.trials[0]["rollout_cost"], rel=1e-12)
+
+
+@pytest.mark.parametrize("scenario", sorted(SCENARIOS))
+def test_smoke_each_scenario_from_the_cli(scenario, tmp_path, capsys):
+    out = tmp_path / scenario
+    assert main(["mcpilco", scenario, "--seed", "1", "--out", str(out), "--smoke", "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["scenario"] == scenario and s["seed"] == 1 and len(s["trials"]) == 2
+    for t in s["trials"]:
+        for key in ("particle_cost", "rollout_cost", "success", "interaction_s", "fit_s", "policy_s", "policy_steps"):
+            assert key in t
+        assert np.isfinite(t["particle_cost"]) and np.isfinite(t["rollout_cost"])
+    assert (out / "plots" / "cost_per_step.png").exists()
+    assert main(["mcpilco", scenario, "--seed", "1", "--out", str(out), "--smoke", "--quiet"]) == 2
+
+
+def test_cli_mcpilco_errors(tmp_path, capsys):
+    assert main(["mcpilco", "segway", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown scenario" in capsys.readouterr().err
+    assert main(["mcpilco", "qube", "--out", str(tmp_path / "y"), "--trials", "0"]) == 2
+
+
+def test_config_round_trip_and_checks():
+    cfg = SCENARIOS["cartpole-pms"].config
+    assert MCPilcoConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    with pytest.raises(ValueError, match="p_dropout"):
+        PolicyOptConfig(p_dropout=1.0)
+    with pytest.raises(ValueError, match="n_trials"):
+        MCPilcoConfig(n_trials=0)
+    p = plants.MCPilcoCartPole()
+    sim = Simulator(p, 0.05, measurement=MeasurementModel(p.states, ["p", "theta"]))
+    with pytest.raises(ValueError, match="pms"):
+        MCPilco(MCPilcoConfig()).fit(sim, plants.mcpilco_cartpole.swing_up_task(), progress=False)
