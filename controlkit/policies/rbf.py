@@ -122,9 +122,11 @@ class RBFPolicy(torch.nn.Module):
     def forward(self, x: torch.Tensor, k: int = 0, *, dropout_mask: torch.Tensor | None = None) -> torch.Tensor:
         """Inputs (P, nu) for states (P, nx) at step k."""
         z = self.phi(x, k)
-        ell = torch.exp(self.log_lengthscales)
-        d = (z.unsqueeze(1) - self.centers.unsqueeze(0)) / ell  # (P, n, d)
-        act = torch.exp(-0.5 * (d * d).sum(-1))  # (P, n)
+        inv_ell = torch.exp(-self.log_lengthscales)
+        zs, cs = z * inv_ell, self.centers * inv_ell
+        # |zs - cs|² expanded: a (P, n) matmul instead of a (P, n, d) difference tensor
+        sq = (zs * zs).sum(-1, keepdim=True) + (cs * cs).sum(-1) - 2 * zs @ cs.T
+        act = torch.exp(-0.5 * sq.clamp_min(0.0))  # (P, n)
         if dropout_mask is not None:
             act = act * dropout_mask
         elif self.training and self.p_dropout > 0:

@@ -148,11 +148,11 @@ def smoke(config: MCPilcoConfig) -> MCPilcoConfig:
 
 
 def fast(config: MCPilcoConfig) -> MCPilcoConfig:
-    """A cheaper schedule: common random numbers, 100 particles, 300-600 steps."""
-    po = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=600, min_steps=50, n_s=50,
-                             common_random_numbers=True, sigma_s=0.05)
-    first = dataclasses.replace(po, max_steps=300)
-    return dataclasses.replace(config, policy_opt=po, first_policy_opt=first)
+    """A cheaper schedule: common random numbers (deterministic objective), 100 particles, lr 0.02,
+    at most 800 steps, plateaus detected after 50 flat steps."""
+    po = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=800, min_steps=100, n_s=50,
+                             lr=0.02, lr_min=0.005, common_random_numbers=True)
+    return dataclasses.replace(config, policy_opt=po, first_policy_opt=po)
 
 
 def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trials: int | None = None,
