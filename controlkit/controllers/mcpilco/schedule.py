@@ -1,7 +1,8 @@
 """The plateau schedule of MC-PILCO's policy optimisation, as a small object.
 
-Monitoring signal (Amadio et al. 2022): with Ĵ_j the mean particle cost at step j and σ_j its
-standard deviation over particles, s_j = α_s s_{j-1} + (1 - α_s)(Ĵ_j - Ĵ_{j-1}) / σ_j. After
+Monitoring signal (after Amadio et al. 2022): with Ĵ_j the mean particle cost at step j and σ_j the
+Monte Carlo standard error of that mean (particle std / √M), s_j = α_s s_{j-1} + (1 - α_s)
+(Ĵ_j - Ĵ_{j-1}) / σ_j: the smoothed change of the cost in units of its own sampling noise. After
 ``min_steps``, n_s consecutive steps with |s_j| < σ_s are a plateau: the learning rate is
 multiplied by ``lr_factor`` and the dropout probability reduced by ``p_dropout_reduction``; the
 optimisation stops when the learning rate falls below ``lr_min`` or at ``max_steps``.
@@ -35,11 +36,11 @@ class PlateauSchedule:
         self.lr = self.config.lr
         self.p_dropout = self.config.p_dropout
 
-    def update(self, cost: float, cost_std: float) -> None:
-        """Register the cost of the step just taken."""
+    def update(self, cost: float, cost_sem: float) -> None:
+        """Register the mean cost of the step just taken and its standard error."""
         c = self.config
         if self._prev is not None and math.isfinite(cost):
-            delta = (cost - self._prev) / max(cost_std, 1e-12)
+            delta = (cost - self._prev) / max(cost_sem, 1e-12)
             self.signal = c.alpha_s * self.signal + (1 - c.alpha_s) * delta
         if math.isfinite(cost):
             self._prev = cost

@@ -270,7 +270,7 @@ class MCPilco:
             stds.append(s)
             lrs.append(sched.lr)
             pds.append(sched.p_dropout)
-            sched.update(c, s)
+            sched.update(c, s / math.sqrt(P))
             bar.update(1)
             bar.set_postfix(cost=f"{c:.3f}", lr=f"{sched.lr:.4f}", p=f"{sched.p_dropout:.3f}")
         bar.close()
