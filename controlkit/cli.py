@@ -55,15 +55,15 @@ def cmd_describe(args: argparse.Namespace) -> int:
     out = [f"{args.plant} ({d['class']})" + (f", variant {args.variant}" if args.variant else "")]
     out.append("states:")
     for i, s in enumerate(plant.states):
-        out.append(f"  {i:2d} {s.name:<14} [{s.unit}]  [{_fmt(s.low)}, {_fmt(s.high)}]"
+        out.append(f"  {i:2d} {s.name:<18} [{s.unit}]  [{_fmt(s.low)}, {_fmt(s.high)}]"
                    + ("  angle" if s.is_angle else "") + (f"  {s.description}" if s.description else ""))
     out.append("inputs:")
     for i, s in enumerate(plant.inputs):
-        out.append(f"  {i:2d} {s.name:<14} [{s.unit}]  [{_fmt(s.low)}, {_fmt(s.high)}]"
+        out.append(f"  {i:2d} {s.name:<18} [{s.unit}]  [{_fmt(s.low)}, {_fmt(s.high)}]"
                    + (f"  {s.description}" if s.description else ""))
     out.append("params:")
     for k, v in d["params"].items():
-        out.append(f"  {k:<14} {v:.8g}")
+        out.append(f"  {k:<14} {v:.8g}" if isinstance(v, (int, float)) else f"  {k:<14} {json.dumps(v)}")
     if "reference" in d:
         r = d["reference"]
         out.append(f"reference: dt={r['dt']} s, scheme={r['scheme']}, substeps={r['substeps']}"
@@ -156,13 +156,33 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise UsageError(f"--substeps must be >= 1, got {args.substeps}")
     x0 = _parse_x0(args.x0, plant)
     U = _read_inputs(args.inputs, plant)
-    spec = _spec(plant, args)
-    from .sim.simulator import Simulator
+    if hasattr(plant, "n_substeps") and not isinstance(plant, SymbolicPlant):  # a MuJoCo plant
+        if args.scheme != "reference":
+            raise UsageError(f"{args.plant} is stepped by MuJoCo with its own integrator; use --scheme reference")
+        n = plant.n_substeps
+        if args.dt is not None:
+            n = round(args.dt / plant.timestep)
+            if n < 1 or abs(n * plant.timestep - args.dt) > 1e-9 * args.dt:
+                raise UsageError(f"--dt {args.dt} is not a whole number of MuJoCo timesteps ({plant.timestep} s)")
+        if args.substeps is not None:
+            raise UsageError("--substeps does not apply to MuJoCo plants; --dt sets the physics steps per control step")
+        plant = type(plant)(n_substeps=n)
+        X = plant.simulate(x0, U)
+        dt = plant.dt
+        if args.render:
+            plant.save_video(X, args.render)
+            plant.frame_strip(X, Path(args.render).with_suffix(".png"))
+    else:
+        if args.render:
+            raise UsageError("--render is available for the MuJoCo plants (mujoco-cartpole, ur5)")
+        spec = _spec(plant, args)
+        from .sim.simulator import Simulator
 
-    sim = Simulator(plant, spec, action_noise_std=args.action_noise)
-    rng = np.random.default_rng(args.seed)
-    X = sim.simulate(x0, U, rng)
-    t = np.arange(X.shape[0]) * spec.dt
+        sim = Simulator(plant, spec, action_noise_std=args.action_noise)
+        rng = np.random.default_rng(args.seed)
+        X = sim.simulate(x0, U, rng)
+        dt = spec.dt
+    t = np.arange(X.shape[0]) * dt
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["t", *plant.state_names])
@@ -264,6 +284,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--action-noise", type=float, default=0.0,
                    help="std of Gaussian input noise per step (Quanser cart-pole reference: 1e-6)")
     s.add_argument("--seed", type=int, default=0, help="seed of the action noise")
+    s.add_argument("--render", default=None, help="MuJoCo plants: write the rollout as OUT.mp4 / OUT.gif "
+                   "(and a frame strip OUT.png)")
     s.set_defaults(func=cmd_simulate)
 
     mc = sub.add_parser("mcpilco", help="run an MC-PILCO scenario")

@@ -7,18 +7,22 @@ The CLI and ``controlkit.core.make_plant`` find the plant classes through the
 
 from __future__ import annotations
 
-from . import ball_balancer, mcpilco_cartpole, quanser_cartpole, qube
+from . import ball_balancer, mcpilco_cartpole, mujoco_cartpole, quanser_cartpole, qube, ur5
 from .ball_balancer import BallBalancer, BallBalancerParams
 from .envs import ENV_IDS, register_envs
 from .mcpilco_cartpole import MCPilcoCartPole, MCPilcoCartPoleParams
+from .mujoco_cartpole import MujocoCartPole, MujocoCartPoleODE
 from .quanser_cartpole import QuanserCartPole, QuanserCartPoleParams
 from .qube import Qube, QubeParams
+from .ur5 import UR5
 
 REGISTRY = {
     "mcpilco-cartpole": MCPilcoCartPole,
     "qube": Qube,
     "ball-balancer": BallBalancer,
     "quanser-cartpole": QuanserCartPole,
+    "mujoco-cartpole": MujocoCartPole,
+    "ur5": UR5,
 }
 
 
@@ -36,10 +40,13 @@ register_envs()
 __all__ = [
     "ENV_IDS",
     "REGISTRY",
+    "UR5",
     "BallBalancer",
     "BallBalancerParams",
     "MCPilcoCartPole",
     "MCPilcoCartPoleParams",
+    "MujocoCartPole",
+    "MujocoCartPoleODE",
     "QuanserCartPole",
     "QuanserCartPoleParams",
     "Qube",
@@ -47,6 +54,8 @@ __all__ = [
     "ball_balancer",
     "make_plant",
     "mcpilco_cartpole",
+    "mujoco_cartpole",
     "quanser_cartpole",
     "qube",
+    "ur5",
 ]

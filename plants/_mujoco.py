@@ -1,5 +1,7 @@
-"""MuJoCo plant base: state <-> (qpos, qvel), a checked number of physics steps per control step,
-divergence checks, and rigid-body quantities computed by MuJoCo itself (no Pinocchio).
+"""MuJoCo plant base, in the dm_control manner.
+
+State <-> (qpos, qvel), a checked number of physics steps per control step, divergence checks, and
+rigid-body quantities computed by MuJoCo itself (no Pinocchio).
 
 MUJOCO_GL must be set before mujoco is imported for offscreen rendering; this module sets it to
 ``egl`` when the caller has not chosen.
@@ -11,14 +13,14 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from typing import Any  # noqa: E402
+from typing import Any
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-from numpy.typing import ArrayLike, NDArray  # noqa: E402
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
-from controlkit.core import Signal, SignalSpec  # noqa: E402
-from controlkit.core.errors import (  # noqa: E402
+from controlkit.core import Signal, SignalSpec
+from controlkit.core.errors import (
     ConfigError,
     DivergenceError,
     ShapeError,
@@ -28,7 +30,7 @@ from controlkit.core.errors import (  # noqa: E402
     unknown_name,
 )
 
-__all__ = ["MujocoPlant"]
+__all__ = ["MujocoPlant", "MujocoSimulator"]
 
 
 class MujocoPlant:
@@ -46,6 +48,14 @@ class MujocoPlant:
 
     name = "mujoco_plant"
     default_camera: str | int = -1
+    variants: dict[str, Any] = {}
+
+    @classmethod
+    def from_variant(cls, variant: str | None = None, **changes: Any) -> MujocoPlant:
+        """The plant (MuJoCo plants have no parameter variants; ``n_substeps`` may be changed)."""
+        if variant is not None:
+            raise unknown_name(f"{cls.__name__} variant", variant, ["(none)"])
+        return cls(**changes)
 
     def __init__(self, xml: str, n_substeps: int, *, state_names: tuple[str, ...] | None = None) -> None:
         self.model = mujoco.MjModel.from_xml_string(xml)
@@ -72,7 +82,8 @@ class MujocoPlant:
         self.states = SignalSpec(sig)
         acts = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in range(m.nu)]
         self.inputs = SignalSpec([
-            Signal(name=acts[a], unit="-", low=float(m.actuator_ctrlrange[a, 0]) if m.actuator_ctrllimited[a] else -np.inf,
+            Signal(name=acts[a], unit="-",
+                   low=float(m.actuator_ctrlrange[a, 0]) if m.actuator_ctrllimited[a] else -np.inf,
                    high=float(m.actuator_ctrlrange[a, 1]) if m.actuator_ctrllimited[a] else np.inf,
                    description=f"actuator control, gear {m.actuator_gear[a, 0]:g}")
             for a in range(m.nu)])
@@ -161,6 +172,25 @@ class MujocoPlant:
         mujoco.mj_fullM(self.model, d, M)
         return M
 
+    @property
+    def implicit_damping(self) -> bool:
+        """True when MuJoCo's Euler integrator treats joint damping implicitly (``eulerdamp`` on)."""
+        m = self.model
+        return (m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+                and not (m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP) and bool(np.any(m.dof_damping)))
+
+    def step_mass_matrix(self, q: ArrayLike) -> NDArray[np.float64]:
+        """The inertia one physics step actually inverts: M(q) + h·D with implicit Euler damping, else M(q).
+
+        MuJoCo's Euler integrator solves (M + h D) q̈ = τ + passive - c, so an inverse-dynamics
+        controller that wants q̈ must use this matrix, not M alone (on the UR5 wrists h·D = 0.045-0.065
+        exceeds the link inertia).
+        """
+        M = self.mass_matrix(q)
+        if self.implicit_damping:
+            M = M + self.timestep * np.diag(self.model.dof_damping)
+        return M
+
     def bias(self, q: ArrayLike, qd: ArrayLike) -> NDArray[np.float64]:
         """Coriolis, centrifugal and gravity forces c(q, q̇) (nv,) (``qfrc_bias``)."""
         d = self.set_state(np.concatenate([as_vector("q", q, self.nq), as_vector("qd", qd, self.nq)]))
@@ -241,6 +271,18 @@ class MujocoPlant:
         self._renderer.update_scene(self.data, camera=self.default_camera if camera is None else camera)
         return self._renderer.render().copy()
 
+    def save_video(self, X: ArrayLike, path: Any, **kwargs: Any) -> Any:
+        """Write the rollout X (T+1, nx) as ``.mp4`` or ``.gif`` (see `plants.render.save_video`)."""
+        from .render import save_video
+
+        return save_video(self, np.asarray(X, dtype=np.float64), path, **kwargs)
+
+    def frame_strip(self, X: ArrayLike, path: Any, **kwargs: Any) -> Any:
+        """Write a PNG strip of frames of X (see `plants.render.frame_strip`)."""
+        from .render import frame_strip
+
+        return frame_strip(self, np.asarray(X, dtype=np.float64), path, **kwargs)
+
     def describe(self) -> dict[str, Any]:
         """JSON-ready description."""
         m = self.model
@@ -253,3 +295,35 @@ class MujocoPlant:
                            "integrator": int(m.opt.integrator), "bodies": bodies},
                 "variants": [], "equilibria": {},
                 "reference": {"dt": self.dt, "scheme": "mujoco", "substeps": self.n_substeps, "input_map": None}}
+
+
+class MujocoSimulator:
+    """The `Simulator` interface (``step``, ``measure``, ``dt``, ``plant``) over a `MujocoPlant`, for ``rollout``.
+
+    Args:
+        plant: The MuJoCo plant.
+        measurement: Measurement model (default: every state, noise-free).
+    """
+
+    def __init__(self, plant: MujocoPlant, measurement: Any = None) -> None:
+        from controlkit.core import MeasurementModel
+
+        self.plant = plant
+        self.measurement = measurement or MeasurementModel(plant.states)
+
+    @property
+    def dt(self) -> float:
+        """Control period [s]."""
+        return self.plant.dt
+
+    def step(self, x: ArrayLike, u: ArrayLike, rng: np.random.Generator | None = None) -> NDArray[np.float64]:
+        """One control step."""
+        return self.plant.step(x, u)
+
+    def measure(self, x: ArrayLike, rng: np.random.Generator | None = None) -> NDArray[np.float64]:
+        """Measurement of x."""
+        return self.measurement.measure(x, rng)
+
+    def simulate(self, x0: ArrayLike, U: ArrayLike, rng: np.random.Generator | None = None) -> NDArray[np.float64]:
+        """Open loop (T+1, nx)."""
+        return self.plant.simulate(x0, U)

@@ -315,6 +315,8 @@ ENV_IDS: dict[str, dict[str, Any]] = {
                                        "max_episode_steps": 10000,
                                        "kwargs": {"stabilization": True, "long_pole": True}},
     "controlkit/MCPilcoCartPole-v0": {"entry_point": "plants.envs:MCPilcoCartPoleEnv", "max_episode_steps": 60},
+    "controlkit/MujocoCartPole-v0": {"entry_point": "plants.envs_mujoco:MujocoCartPoleEnv", "max_episode_steps": 60},
+    "controlkit/UR5Tracking-v0": {"entry_point": "plants.envs_mujoco:UR5TrackingEnv", "max_episode_steps": 200},
 }
 
 

@@ -40,7 +40,7 @@ from controlkit.core import (
 
 from ._mujoco import MujocoPlant, mujoco
 
-__all__ = ["MujocoCartPole", "MujocoCartPoleODE", "MujocoCartPoleParams", "XML", "swing_up_task"]
+__all__ = ["XML", "MujocoCartPole", "MujocoCartPoleODE", "MujocoCartPoleParams", "swing_up_task"]
 
 XML = """
 <mujoco model="cartpole_swingup">

@@ -148,8 +148,11 @@ def smoke(config: MCPilcoConfig) -> MCPilcoConfig:
 
 
 def fast(config: MCPilcoConfig) -> MCPilcoConfig:
-    """A cheaper schedule: common random numbers (deterministic objective), 100 particles, lr 0.02,
-    at most 800 steps, plateaus detected after 50 flat steps."""
+    """A cheaper schedule than the paper's.
+
+    Common random numbers (a deterministic objective), 100 particles, lr 0.02, at most 800 steps,
+    plateaus detected after 50 flat steps.
+    """
     po = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=800, min_steps=100, n_s=50,
                              lr=0.02, lr_min=0.005, common_random_numbers=True)
     return dataclasses.replace(config, policy_opt=po, first_policy_opt=po)
