@@ -277,3 +277,13 @@ def test_physics_prior_beats_se_and_structured_kernel_fits_better_on_cartpole():
         mll_gap.append(c[2] - a[2])
     assert np.all(np.median(phys, 0) < np.median(se, 0))
     assert np.min(mll_gap) > -1.0  # nats; L-BFGS from a different start may land marginally lower
+
+
+def test_noise_floor_is_respected_in_target_units():
+    X, U, Xn, _ = _cartpole_data(5, 40)
+    p = plants.MCPilcoCartPole()
+    m = GPDynamicsModel(p.states, 1, VelocityTarget(p.states, 0.05),
+                        GPConfig(kernel=KernelConfig(kind="se+poly"), noise_floor=0.02, max_iters=50)).fit(X, U, Xn)
+    assert min(m.fit_log["noise_std"]) >= 0.02 * (1 - 1e-9)
+    with pytest.raises(ValueError, match="noise_floor"):
+        GPConfig(noise_floor=-1.0)

@@ -77,7 +77,9 @@ class GPConfig:
         max_iters: L-BFGS iterations or Adam epochs.
         lr: Learning rate (Adam) or initial step (L-BFGS).
         noise_init: Initial noise std, in standardised target units.
-        noise_min: Lower bound of the noise std.
+        noise_min: Lower bound of the noise std, in standardised units (numerical floor).
+        noise_floor: Lower bound of the noise std in target units (e.g. what a known measurement
+            noise puts on the targets); keeps a flexible kernel from interpolating the noise.
         train_noise: Train the noise.
         standardize: Standardise each output's targets (mean 0, std 1) before fitting.
         sod: Subset-of-data selection, or None for all points.
@@ -97,6 +99,7 @@ class GPConfig:
     lr: float = 1.0
     noise_init: float = 0.1
     noise_min: float = 1e-5
+    noise_floor: float | None = None
     train_noise: bool = True
     standardize: bool = True
     sod: SODConfig | None = None
@@ -114,6 +117,8 @@ class GPConfig:
         check_positive("lr", self.lr)
         check_positive("noise_init", self.noise_init)
         check_positive("noise_min", self.noise_min)
+        if self.noise_floor is not None:
+            check_positive("noise_floor", self.noise_floor)
         check_int("min_points", self.min_points, low=1)
         check_int("max_jitter_tries", self.max_jitter_tries, low=0)
         if self.variance not in ("cholesky", "inverse"):
@@ -284,6 +289,7 @@ class GPDynamicsModel:
         self.kernel: gpytorch.kernels.Kernel | None = None
         self.raw_noise: torch.nn.Parameter | None = None
         self._noise_constraint = GreaterThan(self.config.noise_min**2)
+        self._floor = torch.zeros(self.m, dtype=torch.float64)
         self.fit_log: dict[str, Any] = {}
         self._cache: dict[str, torch.Tensor] | None = None
         self._data: dict[str, NDArray[np.float64]] | None = None
@@ -296,8 +302,12 @@ class GPDynamicsModel:
 
     @property
     def noise_var(self) -> torch.Tensor:
-        """Noise variance per output (m,), standardised units."""
-        return self._noise_constraint.transform(self.raw_noise)
+        """Noise variance per output (m,), standardised units (the floor included)."""
+        return self._noise_constraint.transform(self.raw_noise) + self._floor
+
+    def _set_floor(self, sd: torch.Tensor) -> None:
+        floor = self.config.noise_floor
+        self._floor = (floor / sd) ** 2 if floor is not None else torch.zeros(self.m, dtype=torch.float64)
 
     def parameters(self) -> list[torch.nn.Parameter]:
         """Trainable hyperparameters."""
@@ -377,6 +387,7 @@ class GPDynamicsModel:
         else:
             mu, sd = torch.zeros(self.m, dtype=Y.dtype), torch.ones(self.m, dtype=Y.dtype)
         Ys = (Y - mu) / sd
+        self._set_floor(sd)
         if self.kernel is None or not self.config.warm_start:
             self._init_params(Z)
         self._set_trainable(True)
@@ -668,6 +679,7 @@ class GPDynamicsModel:
             with torch.no_grad():
                 Y = Y - model._prior_targets(Xt, Ut)
         Ys = (Y - state["mu"]) / state["sd"]
+        model._set_floor(state["sd"])
         Zb, Yb, mask = model._pad(Z, Ys, idx)
         model._build_cache(Zb, Yb, mask, state["mu"], state["sd"])
         model._data, model._sod_idx = {"X": X, "U": U, "X_next": Xn}, idx

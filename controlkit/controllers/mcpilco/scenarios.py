@@ -173,6 +173,10 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
     meas = MeasurementModel(plant.states, sc.measured, noise_std=sc.noise_std)
     sim = Simulator(plant, spec, measurement=meas)
     cfg = sc.config
+    if cfg.gp.noise_floor is None and sc.measured is None:
+        # Δv targets difference two noisy velocity samples: noise std √2·σ. Half of that is the floor
+        # below which a GP is interpolating measurement noise.
+        cfg = dataclasses.replace(cfg, gp=dataclasses.replace(cfg.gp, noise_floor=0.5 * math.sqrt(2) * sc.noise_std))
     if fast_run:
         cfg = fast(cfg)
     if smoke_run:
