@@ -194,3 +194,11 @@ def test_config_round_trip_and_checks():
     sim = Simulator(p, 0.05, measurement=MeasurementModel(p.states, ["p", "theta"]))
     with pytest.raises(ValueError, match="pms"):
         MCPilco(MCPilcoConfig()).fit(sim, plants.mcpilco_cartpole.swing_up_task(), progress=False)
+
+
+def test_prior_scenario_uses_a_wrong_nominal_model(tmp_path):
+    sim, task, trainer = build("cartpole-se-p2", smoke_run=True, prior=True)
+    assert trainer.prior is not None
+    assert trainer.prior.plant.params.pole_mass == 0.4 and sim.plant.params.pole_mass == 0.5
+    res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / "p", progress=False)
+    assert len(res.trials) == 2 and np.isfinite(res.trials[-1]["rollout_cost"])

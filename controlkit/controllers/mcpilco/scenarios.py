@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ...core.errors import unknown_name
+from ...core.errors import ConfigError, unknown_name
 from ...core.measurement import MeasurementModel
 from ...core.plant import DiscretizationSpec
 from ...core.registry import make_plant, make_task
@@ -96,6 +96,8 @@ _CARTPOLE = MCPilcoConfig(
     policy_opt=_po(4000), first_policy_opt=_po(2000),
 )
 _CART_SUCCESS = SuccessCriterion(angle="theta", use_abs=True, position="p")
+#: ``--prior``: a deliberately wrong nominal model (pole 20 % lighter, friction doubled).
+_CART_PRIOR = {"pole_mass": 0.4, "friction": 0.2}
 
 
 def _qube_spec(plant: Any) -> DiscretizationSpec:
@@ -111,30 +113,33 @@ def _qcp_spec(plant: Any) -> DiscretizationSpec:
 SCENARIOS: dict[str, Scenario] = {
     "cartpole-se-p2": Scenario(
         name="cartpole-se-p2", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up", config=_CARTPOLE,
-        success=_CART_SUCCESS, description="Guide Scenario 1: SE+P(2) kernel, 0.05 s, 3 s, 5 trials"),
+        success=_CART_SUCCESS, prior_changes=_CART_PRIOR,
+        description="Guide Scenario 1: SE+P(2) kernel, 0.05 s, 3 s, 5 trials"),
     "cartpole-se": Scenario(
         name="cartpole-se", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up",
         config=dataclasses.replace(_CARTPOLE, gp=GPConfig(kernel=KernelConfig(kind="se"))),
-        success=_CART_SUCCESS, description="Scenario 1 with the SE kernel"),
+        success=_CART_SUCCESS, prior_changes=_CART_PRIOR, description="Scenario 1 with the SE kernel"),
     "cartpole-bimodal": Scenario(
         name="cartpole-bimodal", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up-bimodal",
-        config=_CARTPOLE, success=dataclasses.replace(_CART_SUCCESS, position_tol=1.1),
+        config=_CARTPOLE, success=dataclasses.replace(_CART_SUCCESS, position_tol=1.1), prior_changes=_CART_PRIOR,
         description="bimodal initial cart position (p = ±1); success: |p| < 1.1 m"),
     "cartpole-pms": Scenario(
         name="cartpole-pms", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up",
         task_kwargs={"dt": 1 / 30}, config=dataclasses.replace(_CARTPOLE, pms=PMSConfig()),
-        success=_CART_SUCCESS, measured=("p", "theta"), noise_std=3e-3,
+        success=_CART_SUCCESS, measured=("p", "theta"), noise_std=3e-3, prior_changes=_CART_PRIOR,
         spec=lambda plant: DiscretizationSpec(dt=1 / 30, scheme="cvodes"),
         description="MC-PILCO4PMS: positions only at 1/30 s, noise 3e-3, FD + butter(1, 0.5)"),
     "qube": Scenario(
         name="qube", plant="qube", task="qube/swing-up", task_kwargs={"dt": 0.02, "duration": 3.0},
         config=dataclasses.replace(_CARTPOLE, gp=GPConfig(kernel=KernelConfig(kind="se+poly", degree=2))),
         success=SuccessCriterion(angle="alpha"), noise_std=1e-3, spec=_qube_spec,
+        prior_changes={"Mp": 0.02, "Dr": 1e-4},
         description="Qube swing-up, Qube-100 reward as cost 1 - r/dt, 0.02 s control, 3 s"),
     "quanser-cartpole": Scenario(
         name="quanser-cartpole", plant="quanser-cartpole", task="quanser-cartpole/swing-up",
         task_kwargs={"dt": 0.02, "duration": 4.0}, config=_CARTPOLE,
         success=SuccessCriterion(angle="theta", position="x"), noise_std=1e-3, spec=_qcp_spec,
+        prior_changes={"mp": 0.1, "Beq": 4.0},
         description="Quanser linear cart-pole swing-up (short pole), 0.02 s control, 4 s"),
 }
 
@@ -185,7 +190,9 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         cfg = dataclasses.replace(cfg, n_trials=n_trials)
     pr = None
     if prior:
-        changes = sc.prior_changes or {}
+        if sc.prior_changes is None:
+            raise ConfigError(f"scenario {name!r} defines no nominal (wrong) model for --prior")
+        changes = sc.prior_changes
         nominal = make_plant(sc.plant, sc.variant, **changes)
         pr = PhysicsPrior(nominal, spec)
     success = sc.success
