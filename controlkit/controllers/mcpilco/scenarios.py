@@ -155,11 +155,12 @@ def smoke(config: MCPilcoConfig) -> MCPilcoConfig:
 def fast(config: MCPilcoConfig) -> MCPilcoConfig:
     """A cheaper schedule than the paper's.
 
-    Common random numbers (a deterministic objective), 100 particles, lr 0.02, at most 800 steps,
-    plateaus detected after 50 flat steps.
+    Common random numbers (a deterministic objective), 100 particles, lr 0.02, at most 1500 steps.
+    With a deterministic objective the Monte Carlo standard error is no longer the noise of the
+    cost, so the plateau threshold is tightened (σ_s = 0.02 over 100 steps).
     """
-    po = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=800, min_steps=100, n_s=50,
-                             lr=0.02, lr_min=0.005, common_random_numbers=True)
+    po = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=1500, min_steps=200, n_s=100,
+                             sigma_s=0.02, lr=0.02, lr_min=0.005, common_random_numbers=True)
     return dataclasses.replace(config, policy_opt=po, first_policy_opt=po)
 
 
