@@ -108,6 +108,51 @@ def bench_particles(sizes, repeats):
     return rows
 
 
+def bench_approximations(n=300, repeats=3):
+    """Speed and accuracy of the approximate predictors against the exact one at N = n.
+
+    Accuracy: max |Δmean| / output std and max |Δvar| / max var on 200 training-like queries, and the
+    change of the MC-PILCO particle cost of a fixed policy (same random numbers for every predictor)
+    against the Monte Carlo standard error of that cost with 400 particles.
+    """
+    X, U, Xn = data(n, 1)
+    exact = model(max_iters=60, noise_floor=0.5 * 2**0.5 * 0.01).fit(X, U, Xn)
+    xq, uq = torch.tensor(X[:200] + 0.01), torch.tensor(U[:200])
+    m0, v0 = exact.predict_outputs(xq, uq)
+    c0, sem = particle_cost(exact)
+    rows = []
+    for kind, kw in (("exact", {}), ("float32", {}), ("sparse", {"n_inducing": 30}), ("sparse", {"n_inducing": 60}),
+                     ("sparse", {"n_inducing": 100})):
+        m = exact.approximate(kind, **kw)
+        mm, vv = m.predict_outputs(xq, uq)
+        particle_step(m)
+        ts = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            particle_step(m)
+            ts.append(time.perf_counter() - t)
+        c, _ = particle_cost(m)
+        rows.append({"predictor": kind + (f" M={kw['n_inducing']}" if kw else ""), "step_s": float(np.median(ts)),
+                     "mean_err_over_sd": float(((mm - m0).abs() / exact._cache["sd"]).max()),
+                     "var_err_over_max_var": float((vv - v0).abs().max() / v0.max()),
+                     "cost_change": float(c - c0), "cost_mc_sem": sem})
+    return rows
+
+
+def particle_cost(m, P=400, H=60):
+    """Mean particle cost of a fixed linear-tanh policy, with fixed random numbers, and its standard error."""
+    W = torch.randn(5, 1, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    x = torch.zeros(P, 4, dtype=torch.float64)
+    g = torch.Generator().manual_seed(1)
+    per = torch.zeros(P, dtype=torch.float64)
+    with torch.no_grad():
+        for _ in range(H):
+            u = 10 * torch.tanh(torch.cat([x, torch.ones(P, 1, dtype=torch.float64)], 1) @ W / 10)
+            x = m.sample(x, u, torch.randn(P, 2, generator=g, dtype=torch.float64))
+            per += 1 - torch.exp(-((x[:, 2].abs() - np.pi) / 3) ** 2 - x[:, 0] ** 2)
+    return float(per.mean()), float(per.std() / P**0.5)
+
+
 def bench_accuracy(seeds):
     wrong = plants.MCPilcoCartPole(plants.MCPilcoCartPoleParams(pole_mass=0.4, friction=0.2))
     prior = PhysicsPrior(wrong, DiscretizationSpec(dt=0.05, scheme="rk4", substeps=4))
@@ -139,6 +184,7 @@ def main():
     sizes = (60, 180, 300)
     reps = 1 if args.quick else 3
     res = {"fit": bench_fit(sizes, reps), "particles": bench_particles(sizes, 2 if args.quick else 5),
+           "approximations": bench_approximations(300, 2 if args.quick else 3),
            "accuracy": bench_accuracy(range(10, 40 if args.quick else 100, 10))}
     print("\n## Fit (2 GPs, SE+P(2))\n"
           "| N | L-BFGS fit s | evaluations | ms/eval | MLL | Adam 1501 fit s | ms/epoch | MLL |")
@@ -153,6 +199,11 @@ def main():
     for r in res["particles"]:
         print(f"| {r['N']} | {r['cholesky']['step_s']:.3f} | {r['inverse']['step_s']:.3f} | "
               f"{r['inverse']['max_mean_diff_vs_cholesky']:.1e} | {r['inverse']['max_var_diff_over_max_var']:.1e} |")
+    print("\n## Approximate predictors at N = 300\n| predictor | step s | max |Δmean|/sd | max |Δvar|/max var | "
+          "particle-cost change | MC standard error |\n|---|---|---|---|---|---|")
+    for r in res["approximations"]:
+        print(f"| {r['predictor']} | {r['step_s']:.3f} | {r['mean_err_over_sd']:.1e} | {r['var_err_over_max_var']:.1e} | "
+              f"{r['cost_change']:+.3f} | {r['cost_mc_sem']:.3f} |")
     print("\n## Accuracy (median over seeds): one-step RMSE ṗ, θ̇; 20-step rollout RMSE p, θ")
     print("| model | one-step ṗ | one-step θ̇ | rollout p | rollout θ |\n|---|---|---|---|---|")
     for k, v in res["accuracy"].items():

@@ -287,3 +287,27 @@ def test_noise_floor_is_respected_in_target_units():
     assert min(m.fit_log["noise_std"]) >= 0.02 * (1 - 1e-9)
     with pytest.raises(ValueError, match="noise_floor"):
         GPConfig(noise_floor=-1.0)
+
+
+def test_sparse_predictor_with_all_points_is_exact_and_float32_is_close_when_well_conditioned():
+    plant = DoubleIntegrator()
+    X, U, Xn = _di_data(25)
+    model = GPDynamicsModel(plant.states, 1, DeltaTarget(plant.states),
+                            GPConfig(kernel=KernelConfig(kind="se"), max_iters=20, noise_floor=0.01)).fit(X, U, Xn)
+    xq, uq = torch.tensor(X[:7] + 0.05), torch.tensor(U[:7])
+    m0, v0 = model.predict_outputs(xq, uq)
+    full = model.approximate("sparse", n_inducing=25)
+    m1, v1 = full.predict_outputs(xq, uq)
+    torch.testing.assert_close(m1, m0, rtol=1e-6, atol=1e-8)
+    torch.testing.assert_close(v1, v0, rtol=1e-4, atol=1e-8)
+    few = model.approximate("sparse", n_inducing=5)
+    assert few._approx["n_inducing"] == 5
+    m2, v2 = few.predict_outputs(xq, uq)
+    assert torch.all(v2 >= 0) and torch.all(torch.isfinite(m2))
+    f32 = model.approximate("float32")
+    m3, v3 = f32.predict_outputs(xq, uq)
+    assert m3.dtype == torch.float64 and torch.all(v3 >= 0)
+    torch.testing.assert_close(m3, m0, rtol=1e-3, atol=1e-4)
+    assert model._approx is None  # the original is untouched
+    with pytest.raises(ValueError, match="approximation kind"):
+        model.approximate("magic")

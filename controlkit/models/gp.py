@@ -178,7 +178,7 @@ class _FastCross:
     SE distance uses one matmul without gpytorch's centring and ``where`` bookkeeping.
     """
 
-    def __init__(self, kernel: gpytorch.kernels.Kernel, Z: torch.Tensor) -> None:
+    def __init__(self, kernel: gpytorch.kernels.Kernel, Z: torch.Tensor, dtype: torch.dtype = torch.float64) -> None:
         parts = kernel.kernels if isinstance(kernel, gpytorch.kernels.AdditiveKernel) else [kernel]
         self.se = None
         self.poly = None
@@ -186,11 +186,14 @@ class _FastCross:
             for k in parts:
                 if isinstance(k, gpytorch.kernels.ScaleKernel):
                     ell = k.base_kernel.lengthscale.detach()  # (m, 1, d)
-                    Zs = Z / ell
+                    # centred at the training mean: the SE kernel is shift-invariant, and the
+                    # expanded distance below then cancels far less (it matters in float32)
+                    center = Z.mean(-2, keepdim=True)
+                    Zs = (Z - center) / ell
                     log_s2 = torch.log(k.outputscale.detach()).view(-1, 1, 1)
                     # exp(-|a - b|²/2) s² = exp(a·b - |a|²/2 - |b|²/2 + log s²): one baddbmm, one add, one exp
                     self.se = (ell, Zs.transpose(-2, -1).contiguous(), -0.5 * (Zs * Zs).sum(-1).unsqueeze(-2),
-                               log_s2, k.outputscale.detach())
+                               log_s2, k.outputscale.detach(), center)
                 elif isinstance(k, PolynomialKernel):
                     W = k.weights.detach()  # (m, deg, 1 + d)
                     self.poly = [(W[:, r, 0].view(-1, 1, 1),
@@ -198,13 +201,19 @@ class _FastCross:
                                   W[:, r, 1:].unsqueeze(1)) for r in range(k.degree)]
                 else:  # pragma: no cover - make_kernel builds only these
                     raise TypeError(f"unsupported kernel {type(k).__name__}")
+        if dtype != torch.float64:
+            cast = lambda t: t.to(dtype)  # noqa: E731
+            if self.se is not None:
+                self.se = tuple(cast(t) for t in self.se)
+            if self.poly is not None:
+                self.poly = [tuple(cast(t) for t in p) for p in self.poly]
 
     def cross(self, z: torch.Tensor) -> torch.Tensor:
         """K(z, Z) (m, P, n) for z (m, P, d)."""
         out = None
         if self.se is not None:
-            ell, ZsT, half_Zn, log_s2, _ = self.se
-            zs = z / ell
+            ell, ZsT, half_Zn, log_s2, _, center = self.se
+            zs = (z - center) / ell
             row = log_s2 - 0.5 * (zs * zs).sum(-1, keepdim=True)  # (m, P, 1)
             out = torch.exp(torch.baddbmm(half_Zn, zs, ZsT) + row)
         if self.poly is not None:
@@ -246,6 +255,24 @@ class _QuadForm(torch.autograd.Function):
     def backward(ctx, g: torch.Tensor):
         (M,) = ctx.saved_tensors
         return M * (2 * g).unsqueeze(-1), None
+
+
+def _pivoted_cholesky_pivots(K: NDArray[np.float64], m: int) -> list[int]:
+    """Indices of the m pivots of a greedy pivoted Cholesky of K (largest residual variance first)."""
+    n = K.shape[0]
+    d = np.diag(K).astype(np.float64).copy()
+    L = np.zeros((m, n))
+    piv: list[int] = []
+    for i in range(m):
+        j = int(np.argmax(d))
+        if d[j] <= 1e-14 * max(1.0, float(np.max(np.diag(K)))):
+            break
+        piv.append(j)
+        row = (K[j] - L[:i, j] @ L[:i]) / np.sqrt(d[j])
+        L[i] = row
+        d = d - row**2
+        d[piv] = -np.inf
+    return piv
 
 
 def _signals_to_json(spec: SignalSpec) -> list[dict[str, Any]]:
@@ -534,6 +561,71 @@ class GPDynamicsModel:
         self._cache = {"Z": Zb, "Y": Yb, "mask": mask, "L": L, "alpha": alpha, "Kinv": Kinv, "mu": mu, "sd": sd,
                        "noise": self.noise_var.detach().clone(), "full": bool(mask.all())}
         self._fast = _FastCross(self.kernel, Zb)
+        self._approx: dict[str, Any] | None = None
+
+    # ------------------------------------------------------------------ approximate predictors
+    def approximate(self, kind: Literal["exact", "float32", "sparse"], *, n_inducing: int = 50) -> GPDynamicsModel:
+        """A copy of the fitted model whose particle predictor is approximated (hyperparameters shared).
+
+        Args:
+            kind: ``"exact"`` (a plain copy), ``"float32"`` (the exact predictive in single precision,
+                Cholesky-based variance clamped at zero), or ``"sparse"`` (the deterministic-training-
+                conditional predictive on ``n_inducing`` inducing inputs per GP chosen by pivoted
+                Cholesky among the training inputs: P·M² instead of P·N² per step).
+            n_inducing: Inducing inputs per GP (``sparse``).
+
+        Returns:
+            A new model object; the original is unchanged. Its accuracy is what it is: measure it
+            (``benchmarks/gp_models.py`` does).
+
+        References:
+            Quiñonero-Candela and Rasmussen, "A unifying view of sparse approximate Gaussian process
+            regression", JMLR 6, 2005 (DTC / projected process).
+        """
+        import copy
+
+        c = self._check_fitted()
+        new = copy.copy(self)
+        if kind == "exact":
+            new._approx = None
+            return new
+        if kind == "float32":
+            f32 = {k: (v.to(torch.float32) if torch.is_tensor(v) and v.is_floating_point() else v)
+                   for k, v in c.items()}
+            new._approx = {"kind": "float32", "cache": f32, "fast": _FastCross(self.kernel, c["Z"], torch.float32)}
+            return new
+        if kind != "sparse":
+            raise ConfigError(f"approximation kind must be 'exact', 'float32' or 'sparse', got {kind!r}")
+        check_int("n_inducing", n_inducing, low=1)
+        with torch.no_grad():
+            Z, Y, mask = c["Z"], c["Y"], c["mask"]
+            K = _dense(self.kernel, Z, Z)
+            noise = c["noise"]
+            M = min(n_inducing, int(mask.sum(-1).min()))
+            Zm = torch.empty(self.m, M, self.dim, dtype=Z.dtype)
+            for j in range(self.m):
+                valid = torch.nonzero(mask[j]).squeeze(-1)
+                Kj = K[j][valid][:, valid].numpy()
+                Zm[j] = Z[j, valid[torch.as_tensor(_pivoted_cholesky_pivots(Kj, M))]]
+            Kmm = _dense(self.kernel, Zm, Zm)
+            Kmn = _dense(self.kernel, Zm, Z) * mask.unsqueeze(-2)
+            jit = 1e-8 * Kmm.diagonal(dim1=-2, dim2=-1).mean(-1).view(-1, 1, 1) * torch.eye(M, dtype=Z.dtype)
+            Lm = torch.linalg.cholesky(Kmm + jit)
+            A = Kmm + (Kmn @ Kmn.transpose(-2, -1)) / noise.view(-1, 1, 1)
+            eye = torch.eye(M, dtype=Z.dtype)
+            scale = A.diagonal(dim1=-2, dim2=-1).mean(-1).view(-1, 1, 1)
+            for rel in (1e-12, 1e-10, 1e-8, 1e-6):
+                La, info = torch.linalg.cholesky_ex(A + rel * scale * eye)
+                if not torch.any(info):
+                    break
+            else:
+                raise SolverError("sparse predictive: K_mm + K_mn K_nm / σ² is not positive definite "
+                                  "even with jitter 1e-6 (relative); use fewer inducing inputs")
+            w = torch.cholesky_solve((Kmn @ Y.unsqueeze(-1)) / noise.view(-1, 1, 1), La).squeeze(-1)
+            S = torch.cholesky_inverse(Lm) - torch.cholesky_inverse(La)
+        new._approx = {"kind": "sparse", "w": w, "S": (S + S.transpose(-2, -1)) / 2,
+                       "fast": _FastCross(self.kernel, Zm), "n_inducing": M}
+        return new
 
     # ------------------------------------------------------------------ SOD
     def _select_sod(self, Z, Ys, sd, generator) -> list[NDArray[np.int64]]:
@@ -584,6 +676,8 @@ class GPDynamicsModel:
         z = self.features(x, u)
         P = z.shape[0]
         zb = z.unsqueeze(0).expand(self.m, P, self.dim)
+        if self._approx is not None:
+            return self._predict_approx(x, u, zb)
         Ks = self._fast.cross(zb)  # (m, P, n)
         mean = (Ks @ c["alpha"].unsqueeze(-1)).squeeze(-1)
         kss = self._fast.diag(zb)
@@ -595,6 +689,31 @@ class GPDynamicsModel:
                 v = v * c["mask"].unsqueeze(-1)
             quad = (v * v).sum(-2)
         var = (kss - quad).clamp_min(0.0)
+        if self.config.include_noise:
+            var = var + c["noise"].unsqueeze(-1)
+        mean = mean.T * c["sd"] + c["mu"]
+        var = var.T * c["sd"] ** 2
+        if self.prior is not None:
+            mean = mean + self._prior_targets(x, u)
+        return mean, var
+
+    def _predict_approx(self, x, u, zb) -> tuple[torch.Tensor, torch.Tensor]:
+        a = self._approx
+        c = self._cache
+        if a["kind"] == "float32":
+            c32 = a["cache"]
+            z32 = zb.to(torch.float32)
+            Ks = a["fast"].cross(z32)
+            mean = (Ks @ c32["alpha"].unsqueeze(-1)).squeeze(-1)
+            v = torch.linalg.solve_triangular(c32["L"], Ks.transpose(-2, -1), upper=False)
+            if not c["full"]:
+                v = v * c32["mask"].unsqueeze(-1)
+            var = (a["fast"].diag(z32) - (v * v).sum(-2)).clamp_min(0.0)  # clamped: float32 cancellation
+            mean, var = mean.to(x.dtype), var.to(x.dtype)
+        else:
+            Km = a["fast"].cross(zb)  # (m, P, M)
+            mean = (Km @ a["w"].unsqueeze(-1)).squeeze(-1)
+            var = (self._fast.diag(zb) - _QuadForm.apply(Km, a["S"])).clamp_min(0.0)
         if self.config.include_noise:
             var = var + c["noise"].unsqueeze(-1)
         mean = mean.T * c["sd"] + c["mu"]
