@@ -202,8 +202,8 @@ def main():
     print("\n## Approximate predictors at N = 300\n| predictor | step s | max |Δmean|/sd | max |Δvar|/max var | "
           "particle-cost change | MC standard error |\n|---|---|---|---|---|---|")
     for r in res["approximations"]:
-        print(f"| {r['predictor']} | {r['step_s']:.3f} | {r['mean_err_over_sd']:.1e} | {r['var_err_over_max_var']:.1e} | "
-              f"{r['cost_change']:+.3f} | {r['cost_mc_sem']:.3f} |")
+        print(f"| {r['predictor']} | {r['step_s']:.3f} | {r['mean_err_over_sd']:.1e} | "
+              f"{r['var_err_over_max_var']:.1e} | {r['cost_change']:+.3f} | {r['cost_mc_sem']:.3f} |")
     print("\n## Accuracy (median over seeds): one-step RMSE ṗ, θ̇; 20-step rollout RMSE p, θ")
     print("| model | one-step ṗ | one-step θ̇ | rollout p | rollout θ |\n|---|---|---|---|---|")
     for k, v in res["accuracy"].items():
