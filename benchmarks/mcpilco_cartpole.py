@@ -33,8 +33,54 @@ def run_seed(args: tuple[int, str, bool, bool, int, str]) -> dict:
     return {"seed": seed, "trials": res.trials, "wall_s": time.perf_counter() - t0}
 
 
+def step_timing(repeats: int = 5) -> None:
+    """Seconds per policy-optimisation step of the paper configuration (400 particles, 200 bases,
+    dropout 0.25, 60 steps, two SE+P(2) GPs) at N = 60, 180, 300 training points."""
+    import numpy as np
+    import torch
+
+    torch.set_num_threads(1)
+    from controlkit.controllers.mcpilco import particle_rollout
+    from controlkit.controllers.mcpilco.scenarios import build
+    from controlkit.policies import RBFPolicy
+
+    sim, task, trainer = build("cartpole-se-p2")
+    rng = np.random.default_rng(0)
+    print("| N | s / step (paper config, 400 particles) | reference (issue 4) |\n|---|---|---|")
+    for n, ref in ((60, 0.63), (180, 0.93), (300, 1.34)):
+        Xs, Us, Xn = [], [], []
+        while sum(len(x) for x in Xs) < n:
+            U = rng.uniform(-10, 10, (60, 1))
+            X = sim.simulate(rng.normal(0, 0.01, 4), U)
+            Y = X + rng.normal(0, 0.01, X.shape)
+            Xs.append(Y[:-1]), Us.append(U), Xn.append(Y[1:])
+        model = trainer._new_model(sim).fit(np.vstack(Xs)[:n], np.vstack(Us)[:n], np.vstack(Xn)[:n])
+        policy = RBFPolicy(sim.plant.states, np.array([10.0]), trainer.config.policy,
+                           generator=torch.Generator().manual_seed(0))
+        policy.train()
+        policy.p_dropout = 0.25
+        opt = torch.optim.Adam(policy.parameters(), lr=0.01)
+        g = torch.Generator().manual_seed(1)
+
+        def step():
+            x0 = torch.as_tensor(task.initial_state.sample(rng, 400))
+            _, _, per = particle_rollout(model, policy, task, x0, g)
+            opt.zero_grad()
+            per.mean().backward()
+            opt.step()
+
+        step()
+        ts = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            step()
+            ts.append(time.perf_counter() - t0)
+        print(f"| {n} | {np.median(ts):.3f} | {ref} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
+    ap.add_argument("--step-timing", action="store_true", help="only time optimisation steps of the paper config")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--scenario", default="cartpole-se-p2")
     ap.add_argument("--fast", action="store_true")
@@ -43,6 +89,9 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--out", default="mcpilco_bench")
     args = ap.parse_args()
+    if args.step_timing:
+        step_timing()
+        return
     jobs = [(s, args.scenario, args.fast, args.prior, args.trials, args.out) for s in args.seeds]
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as ex:
