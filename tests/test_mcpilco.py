@@ -202,3 +202,15 @@ def test_prior_scenario_uses_a_wrong_nominal_model(tmp_path):
     assert trainer.prior.plant.params.pole_mass == 0.4 and sim.plant.params.pole_mass == 0.5
     res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / "p", progress=False)
     assert len(res.trials) == 2 and np.isfinite(res.trials[-1]["rollout_cost"])
+
+
+def test_lbfgs_option_needs_a_deterministic_objective_and_runs():
+    with pytest.raises(ValueError, match="deterministic"):
+        PolicyOptConfig(optimizer="lbfgs")
+    po = PolicyOptConfig(optimizer="lbfgs", common_random_numbers=True, p_dropout=0.0, n_particles=8, max_steps=6)
+    p, model = _tiny_model()
+    task = plants.mcpilco_cartpole.swing_up_task(duration=0.3)
+    policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=5), generator=torch.Generator().manual_seed(0))
+    trainer = MCPilco(MCPilcoConfig(policy_opt=po, first_policy_opt=po))
+    log = trainer.optimize_policy(model, policy, task, po, np.random.default_rng(0), torch.Generator().manual_seed(0))
+    assert 1 <= log["steps"] <= 6 and log["cost"][-1] <= log["cost"][0]

@@ -33,6 +33,9 @@ class PolicyOptConfig:
         max_nan_resamples: Redraws of a step whose particle cost is NaN before the policy is
             re-initialised.
         n_snapshot_particles: Particles stored in the trial's snapshot.
+        optimizer: ``"adam"`` (the paper's) or ``"lbfgs"`` (quasi-Newton with a strong-Wolfe line
+            search; needs ``common_random_numbers`` and no dropout, so the objective is deterministic;
+            ``max_steps`` then counts objective evaluations).
     """
 
     n_particles: int = 400
@@ -49,6 +52,7 @@ class PolicyOptConfig:
     common_random_numbers: bool = False
     max_nan_resamples: int = 5
     n_snapshot_particles: int = 50
+    optimizer: Literal["adam", "lbfgs"] = "adam"
 
     def __post_init__(self) -> None:
         check_int("n_particles", self.n_particles, low=1)
@@ -67,6 +71,11 @@ class PolicyOptConfig:
         check_int("min_steps", self.min_steps, low=0)
         check_int("max_nan_resamples", self.max_nan_resamples, low=0)
         check_int("n_snapshot_particles", self.n_snapshot_particles, low=0)
+        if self.optimizer not in ("adam", "lbfgs"):
+            raise ConfigError(f"optimizer must be 'adam' or 'lbfgs', got {self.optimizer!r}")
+        if self.optimizer == "lbfgs" and (not self.common_random_numbers or self.p_dropout > 0):
+            raise ConfigError("optimizer='lbfgs' needs a deterministic objective: common_random_numbers=True "
+                              "and p_dropout=0")
 
 
 @dataclass(frozen=True, kw_only=True)

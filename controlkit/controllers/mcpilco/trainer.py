@@ -232,6 +232,41 @@ class MCPilco:
                          if pms is not None else None)
         bar = tqdm(total=opt_cfg.max_steps, disable=not progress, desc=desc, leave=False)
         policy.train()
+        if opt_cfg.optimizer == "lbfgs":
+            policy.p_dropout = 0.0
+            lbfgs = torch.optim.LBFGS(policy.parameters(), lr=1.0, max_iter=opt_cfg.max_steps,
+                                      max_eval=opt_cfg.max_steps, line_search_fn="strong_wolfe",
+                                      tolerance_grad=1e-9, tolerance_change=1e-9, history_size=20)
+
+            def closure():
+                lbfgs.zero_grad()
+                _, _, per = particle_rollout(model, policy, task, x0_fixed, gen, noise=noise_fixed, pms=pms,
+                                             pms_noise=pms_noise)
+                J = per.mean()
+                if not torch.isfinite(J):
+                    raise FloatingPointError("non-finite particle cost")
+                J.backward()
+                costs.append(float(J.detach()))
+                stds.append(float(per.detach().std()))
+                lrs.append(float("nan"))
+                pds.append(0.0)
+                bar.update(1)
+                return J
+
+            best = [p.detach().clone() for p in policy.parameters()]
+            try:
+                lbfgs.step(closure)
+            except FloatingPointError:
+                nan_resamples += 1
+                with torch.no_grad():
+                    for p, b in zip(policy.parameters(), best):
+                        p.copy_(b)
+                log.warning("%s: L-BFGS reached a non-finite cost; kept the last good parameters", desc)
+            bar.close()
+            policy.eval()
+            return {"cost": np.array(costs), "cost_std": np.array(stds), "lr": np.array(lrs),
+                    "p_dropout": np.array(pds), "events": [], "nan_resamples": nan_resamples,
+                    "reinitialised_at": reinits, "steps": len(costs)}
         while not sched.stop:
             policy.p_dropout = sched.p_dropout
             for g in opt.param_groups:
