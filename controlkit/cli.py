@@ -16,7 +16,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from .core.errors import ConfigError, DivergenceError, NonFiniteError, ShapeError, UnknownNameError
+from .core.io import atomic_write
 from .core.plant import SCHEMES, DiscretizationSpec, SymbolicPlant
 from .core.registry import available_plants, make_plant
 
@@ -136,15 +136,7 @@ def _spec(plant: SymbolicPlant, args: argparse.Namespace) -> DiscretizationSpec:
 
 def _write_atomic(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, lambda p: Path(p).write_text(text, newline=""))
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -232,8 +224,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_mcpilco(args: argparse.Namespace) -> int:
     """Run one MC-PILCO scenario; writes DIR/summary.json, per-trial artefacts and plots."""
-    import os
-
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -12,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import ShapeError
+from .io import save_npz
 
 __all__ = ["Trajectory"]
 
@@ -89,16 +89,7 @@ class Trajectory:
         for k in ("y", "x_hat", "cost"):
             if getattr(self, k) is not None:
                 arrays[k] = getattr(self, k)
-        fd, tmp = tempfile.mkstemp(dir=path.parent or ".", suffix=".npz.tmp")
-        os.close(fd)
-        try:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **arrays)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-        return path
+        return save_npz(path, **arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Trajectory:

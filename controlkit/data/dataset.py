@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -11,6 +10,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..core.errors import ShapeError, as_array
+from ..core.io import save_npz
 from ..core.trajectory import Trajectory
 
 __all__ = ["TransitionDataset"]
@@ -62,17 +62,7 @@ class TransitionDataset:
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Atomic ``.npz`` write."""
-        path = Path(path)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-        os.close(fd)
-        try:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, X=self.X, U=self.U, X_next=self.X_next, trial=self.trial)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-        return path
+        return save_npz(path, X=self.X, U=self.U, X_next=self.X_next, trial=self.trial)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> TransitionDataset:

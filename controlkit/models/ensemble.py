@@ -18,7 +18,6 @@ import itertools
 import json
 import math
 import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -29,6 +28,7 @@ import torch
 from numpy.typing import ArrayLike
 
 from ..core.errors import ConfigError, NonFiniteError, ShapeError, as_array, check_int, check_positive
+from ..core.io import atomic_write, atomic_write_text
 from ..core.signals import SignalSpec
 from ..data.features import AngleFeatures, DeltaTarget, Target, make_target
 from .gp import _signals_from_json, _signals_to_json
@@ -205,16 +205,8 @@ class EnsembleDynamicsModel:
                "states": _signals_to_json(self.states), "nu": self.nu, "target": self.target.to_config(),
                "seed": self.seed}
         state = {**{f"net.{k}": v for k, v in self.net.state_dict().items()}, **self.stats}
-        for name, write in (("config.json", lambda p: Path(p).write_text(json.dumps(cfg, indent=2))),
-                            ("state.pt", lambda p: torch.save(state, p))):
-            fd, tmp = tempfile.mkstemp(dir=d, suffix=".tmp")
-            os.close(fd)
-            try:
-                write(tmp)
-                os.replace(tmp, d / name)
-            finally:
-                if os.path.exists(tmp):
-                    os.unlink(tmp)
+        atomic_write(d / "state.pt", lambda p: torch.save(state, p))
+        atomic_write_text(d / "config.json", json.dumps(cfg, indent=2))
         return d
 
     @classmethod

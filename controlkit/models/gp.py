@@ -22,7 +22,6 @@ import json
 import logging
 import math
 import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -36,6 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_triangular
 
 from ..core.errors import ConfigError, NonFiniteError, ShapeError, SolverError, as_array, check_int, check_positive
+from ..core.io import atomic_write, atomic_write_text, save_npz
 from ..core.plant import DiscretizationSpec, SymbolicPlant
 from ..core.signals import Signal, SignalSpec
 from ..data.features import AngleFeatures, Target, make_target
@@ -750,23 +750,9 @@ class GPDynamicsModel:
         c = self._cache
         for k in ("mu", "sd"):
             state[k] = c[k]
-        arrays = {**self._data, **{f"idx{j}": i for j, i in enumerate(self._sod_idx)}}
-
-        def write_npz(p: str) -> None:
-            with open(p, "wb") as fh:  # a file object: np.savez would append ".npz" to a path
-                np.savez(fh, **arrays)
-
-        for name, write in (("config.json", lambda p: Path(p).write_text(json.dumps(cfg, indent=2))),
-                            ("state.pt", lambda p: torch.save(state, p)),
-                            ("data.npz", write_npz)):
-            fd, tmp = tempfile.mkstemp(dir=d, suffix=".tmp")
-            os.close(fd)
-            try:
-                write(tmp)
-                os.replace(tmp, d / name)
-            finally:
-                if os.path.exists(tmp):
-                    os.unlink(tmp)
+        save_npz(d / "data.npz", **self._data, **{f"idx{j}": i for j, i in enumerate(self._sod_idx)})
+        atomic_write(d / "state.pt", lambda p: torch.save(state, p))
+        atomic_write_text(d / "config.json", json.dumps(cfg, indent=2))
         return d
 
     @classmethod

@@ -23,7 +23,6 @@ import json
 import logging
 import math
 import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -36,6 +35,8 @@ from scipy import signal
 from tqdm import tqdm
 
 from ...core.errors import ConfigError
+from ...core.io import atomic_write as _atomic_write
+from ...core.io import save_npz as _save_npz
 from ...core.task import Task
 from ...core.trajectory import Trajectory
 from ...data.dataset import TransitionDataset
@@ -56,25 +57,6 @@ __all__ = ["MCPilco", "MCPilcoResult", "load_policy", "particle_rollout"]
 log = logging.getLogger(__name__)
 
 SuccessFn = Callable[[Trajectory], bool]
-
-
-def _atomic_write(path: Path, write: Callable[[str], None]) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def _save_npz(path: Path, **arrays: Any) -> None:
-    def w(tmp: str) -> None:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-
-    _atomic_write(path, w)
 
 
 def _trial_seeds(seed: int, trial: int) -> tuple[np.random.Generator, torch.Generator, int]:
