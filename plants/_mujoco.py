@@ -239,13 +239,31 @@ class MujocoPlant:
         mujoco.mj_energyVel(self.model, d)
         return float(d.energy[0] + d.energy[1])
 
-    def linearize_discrete(self, x: ArrayLike, u: ArrayLike, *, eps: float = 1e-6) -> tuple[NDArray, NDArray]:
-        """Ad (nx, nx), Bd (nx, nu) of the control-period map by central finite differences.
+    def linearize_discrete(self, x: ArrayLike, u: ArrayLike, *, eps: float = 1e-6,
+                           method: str = "auto") -> tuple[NDArray, NDArray]:
+        """Ad (nx, nx), Bd (nx, nu) of the control-period map.
 
-        (``mjd_transitionFD`` differentiates one physics step with its own integrator support; the
-        control-period map of n_substeps steps is differentiated here directly.)
+        ``method="auto"``: ``"mujoco"`` unless the model integrates with RK4, which
+        ``mjd_transitionFD`` does not support; then ``"fd"``.
+        ``method="mujoco"``: MuJoCo's ``mjd_transitionFD`` (centred) on each physics step along the
+        nominal sub-step trajectory, chained: A = A_n ⋯ A_1, B = Σ_i A_n ⋯ A_{i+1} B_i.
+        ``method="fd"``: central finite differences of the whole control step.
         """
         x, u = self.check_state(x), self.check_input(u)
+        if method == "auto":
+            method = "fd" if self.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4 else "mujoco"
+        if method == "mujoco":
+            m, d = self.model, self.set_state(x)
+            d.ctrl[:] = u
+            A_tot, B_tot = np.eye(self.nx), np.zeros((self.nx, self.nu))
+            Ai, Bi = np.zeros((self.nx, self.nx)), np.zeros((self.nx, self.nu))
+            for _ in range(self.n_substeps):
+                mujoco.mjd_transitionFD(m, d, eps, True, Ai, Bi, None, None)
+                A_tot, B_tot = Ai @ A_tot, Ai @ B_tot + Bi
+                mujoco.mj_step(m, d)
+            return A_tot, B_tot
+        if method != "fd":
+            raise unknown_name("linearisation method", method, ["mujoco", "fd"])
         Ad = np.column_stack([(self.step(x + eps * e, u) - self.step(x - eps * e, u)) / (2 * eps)
                               for e in np.eye(self.nx)])
         Bd = np.column_stack([(self.step(x, u + eps * e) - self.step(x, u - eps * e)) / (2 * eps)

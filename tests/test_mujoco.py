@@ -115,10 +115,19 @@ def test_casadi_twin_agrees_with_mujoco_cartpole():
     np.testing.assert_allclose(X, same_scheme, atol=1e-10)
     accurate = Simulator(ode, 0.05, scheme="cvodes").simulate(x0, U)
     assert np.abs(X - accurate).max() < 1e-4  # MuJoCo's RK4 truncation error at 0.01 s
-    Ad, Bd = p.linearize_discrete(x0, U[0])
-    Ad2, Bd2 = ode.linearize_discrete(x0, U[0], ode.reference())
-    np.testing.assert_allclose(Ad, Ad2, atol=1e-6)
-    np.testing.assert_allclose(Bd, Bd2, atol=1e-6)
+    Ad2, Bd2 = ode.linearize_discrete(x0, U[0], ode.reference())  # exact CasADi AD
+    with pytest.raises(mujoco.FatalError, match="RK4"):
+        p.linearize_discrete(x0, U[0], method="mujoco")
+    for method in ("auto", "fd"):
+        Ad, Bd = p.linearize_discrete(x0, U[0], method=method)
+        np.testing.assert_allclose(Ad, Ad2, atol=1e-6)
+        np.testing.assert_allclose(Bd, Bd2, atol=1e-6)
+    ur = UR5()
+    xu = np.concatenate([Q0, np.full(6, 0.1)])
+    A1, B1 = ur.linearize_discrete(xu, np.zeros(6), method="mujoco")
+    A2, B2 = ur.linearize_discrete(xu, np.zeros(6), method="fd")
+    np.testing.assert_allclose(A1, A2, atol=1e-5)
+    np.testing.assert_allclose(B1, B2, atol=1e-5)
     for name, (x, u) in ode.equilibria().items():
         assert np.abs(ode.f(x, u)).max() < 1e-12, name
         np.testing.assert_allclose(p.step(x, u), x, atol=1e-12)
