@@ -33,6 +33,8 @@ class PolicyOptConfig:
         max_nan_resamples: Redraws of a step whose particle cost is NaN before the policy is
             re-initialised.
         n_snapshot_particles: Particles stored in the trial's snapshot.
+        keep_best: With common random numbers, return the parameters of the lowest cost seen once
+            dropout is off (the objective is then deterministic) instead of the last iterate.
         optimizer: ``"adam"`` (the paper's) or ``"lbfgs"`` (quasi-Newton with a strong-Wolfe line
             search; needs ``common_random_numbers`` and no dropout, so the objective is deterministic;
             ``max_steps`` then counts objective evaluations).
@@ -52,6 +54,7 @@ class PolicyOptConfig:
     common_random_numbers: bool = False
     max_nan_resamples: int = 5
     n_snapshot_particles: int = 50
+    keep_best: bool = True
     optimizer: Literal["adam", "lbfgs"] = "adam"
 
     def __post_init__(self) -> None:

@@ -249,6 +249,9 @@ class MCPilco:
             return {"cost": np.array(costs), "cost_std": np.array(stds), "lr": np.array(lrs),
                     "p_dropout": np.array(pds), "events": [], "nan_resamples": nan_resamples,
                     "reinitialised_at": reinits, "steps": len(costs)}
+        # With common random numbers and no dropout the objective is deterministic: keep its best iterate.
+        keep_best = crn and opt_cfg.keep_best
+        best_cost, best_params = math.inf, None
         while not sched.stop:
             policy.p_dropout = sched.p_dropout
             for g in opt.param_groups:
@@ -279,10 +282,12 @@ class MCPilco:
                 opt = torch.optim.Adam(policy.parameters(), lr=sched.lr)
                 continue
             J = per.mean()
+            c, s = float(J.detach()), float(per.detach().std())
+            if keep_best and sched.p_dropout == 0 and c < best_cost:
+                best_cost, best_params = c, [p.detach().clone() for p in policy.parameters()]
             opt.zero_grad()
             J.backward()
             opt.step()
-            c, s = float(J.detach()), float(per.detach().std())
             costs.append(c)
             stds.append(s)
             lrs.append(sched.lr)
@@ -291,6 +296,10 @@ class MCPilco:
             bar.update(1)
             bar.set_postfix(cost=f"{c:.3f}", lr=f"{sched.lr:.4f}", p=f"{sched.p_dropout:.3f}")
         bar.close()
+        if best_params is not None:
+            with torch.no_grad():
+                for p, b in zip(policy.parameters(), best_params):
+                    p.copy_(b)
         policy.eval()
         return {"cost": np.array(costs), "cost_std": np.array(stds), "lr": np.array(lrs), "p_dropout": np.array(pds),
                 "events": sched.events, "nan_resamples": nan_resamples, "reinitialised_at": reinits,
