@@ -214,3 +214,20 @@ def test_lbfgs_option_needs_a_deterministic_objective_and_runs():
     trainer = MCPilco(MCPilcoConfig(policy_opt=po, first_policy_opt=po))
     log = trainer.optimize_policy(model, policy, task, po, np.random.default_rng(0), torch.Generator().manual_seed(0))
     assert 1 <= log["steps"] <= 6 and log["cost"][-1] <= log["cost"][0]
+
+
+def test_keep_best_returns_the_lowest_deterministic_cost():
+    p, model = _tiny_model()
+    task = plants.mcpilco_cartpole.swing_up_task(duration=0.3)
+    po = PolicyOptConfig(common_random_numbers=True, p_dropout=0.0, n_particles=6, max_steps=25, lr=0.5,
+                         min_steps=100, keep_best=True)
+    policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=5), generator=torch.Generator().manual_seed(0))
+    log = MCPilco(MCPilcoConfig()).optimize_policy(model, policy, task, po, np.random.default_rng(0),
+                                                    torch.Generator().manual_seed(0))
+    # the same common random numbers, drawn the same way
+    rng, gen = np.random.default_rng(0), torch.Generator().manual_seed(0)
+    x0 = torch.as_tensor(task.initial_state.sample(rng, 6))
+    noise = torch.randn(task.n_steps, 6, model.n_outputs, generator=gen, dtype=torch.float64)
+    with torch.no_grad():
+        cost = particle_rollout(model, policy, task, x0, noise=noise)[2].mean()
+    assert float(cost) == pytest.approx(log["cost"].min(), rel=1e-12)
