@@ -18,7 +18,7 @@ from .errors import (
 )
 from .measurement import MeasurementModel
 from .plant import SCHEMES, DiscretizationSpec, Params, SymbolicPlant
-from .registry import available_plants, load_plant, make_plant, register_plant
+from .registry import available_plants, available_tasks, load_plant, make_plant, make_task, register_plant
 from .signals import Signal, SignalSpec
 from .task import Constraints, FixedState, GaussianState, InitialStateDistribution, MixtureState, Task, UniformState
 from .timegrid import n_steps
@@ -53,8 +53,10 @@ __all__ = [
     "UniformState",
     "UnknownNameError",
     "available_plants",
+    "available_tasks",
     "load_plant",
     "make_plant",
+    "make_task",
     "n_steps",
     "register_plant",
 ]
