@@ -196,3 +196,25 @@ def test_measurement_model():
         MeasurementModel(plants.Qube.states, ["beta"])
     with pytest.raises(ValueError, match="rng"):
         m.measure(np.zeros(4), None)
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=200, deadline=None)
+@given(n=st.integers(1, 100_000), dt=st.floats(1e-5, 10.0, allow_nan=False))
+def test_n_steps_inverts_multiplication(n, dt):
+    assert n_steps(n * dt, dt) == n
+
+
+@settings(max_examples=50, deadline=None)
+@given(x=st.lists(st.floats(-50, 50), min_size=4, max_size=4), u=st.floats(-20, 20))
+def test_costs_backends_agree_on_random_points(x, u):
+    import casadi as ca
+
+    for c in (plants.mcpilco_cartpole.swing_up_task().cost, plants.qube.swing_up_task().cost):
+        v_np = float(c.numpy(np.array(x), np.array([u])))
+        v_ca = float(c.function()(np.array(x), np.array([u])))
+        assert v_np == pytest.approx(v_ca, rel=1e-12, abs=1e-15)
+        assert isinstance(ca.DM(v_ca), ca.DM)
