@@ -195,7 +195,10 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
             raise ConfigError(f"scenario {name!r} defines no nominal (wrong) model for --prior")
         changes = sc.prior_changes
         nominal = make_plant(sc.plant, sc.variant, **changes)
-        pr = PhysicsPrior(nominal, spec)
+        # RK4 for the prior: it is evaluated (and differentiated) for every particle at every step,
+        # where adaptive CVODES with sensitivities would cost more than the GP itself.
+        pr = PhysicsPrior(nominal, DiscretizationSpec(dt=spec.dt, scheme="rk4", substeps=4,
+                                                      input_map=spec.input_map, input_map_name=spec.input_map_name))
     success = sc.success
     if smoke_run:
         success = dataclasses.replace(success, window=0.5)
