@@ -33,8 +33,9 @@ class PolicyOptConfig:
         max_nan_resamples: Redraws of a step whose particle cost is NaN before the policy is
             re-initialised.
         n_snapshot_particles: Particles stored in the trial's snapshot.
-        keep_best: With common random numbers, return the parameters of the lowest cost seen once
-            dropout is off (the objective is then deterministic) instead of the last iterate.
+        keep_best: With common random numbers, return the parameters of the lowest cost seen, or
+            the last iterate if that is better once both are evaluated without dropout on the same
+            random numbers (guards against an optimisation that wanders off to a worse plateau).
         optimizer: ``"adam"`` (the paper's) or ``"lbfgs"`` (quasi-Newton with a strong-Wolfe line
             search; needs ``common_random_numbers`` and no dropout, so the objective is deterministic;
             ``max_steps`` then counts objective evaluations).

@@ -155,13 +155,16 @@ def smoke(config: MCPilcoConfig) -> MCPilcoConfig:
 def fast(config: MCPilcoConfig) -> MCPilcoConfig:
     """A cheaper schedule than the paper's.
 
-    Common random numbers (a deterministic objective), 100 particles, lr 0.02, at most 1500 steps.
+    Common random numbers (a deterministic objective), 100 particles, lr 0.02 on the first trial and
+    0.01 after, at most 1500 steps, the best iterate kept.
     With a deterministic objective the Monte Carlo standard error is no longer the noise of the
     cost, so the plateau threshold is tightened (σ_s = 0.02 over 100 steps).
     """
-    po = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=1500, min_steps=200, n_s=100,
-                             sigma_s=0.02, lr=0.02, lr_min=0.005, common_random_numbers=True)
-    return dataclasses.replace(config, policy_opt=po, first_policy_opt=po)
+    first = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=1500, min_steps=200, n_s=100,
+                                sigma_s=0.02, lr=0.02, lr_min=0.005, common_random_numbers=True)
+    # later trials start from a working policy: the paper's lr 0.01 keeps Adam from wandering off
+    return dataclasses.replace(config, policy_opt=dataclasses.replace(first, lr=0.01, lr_min=0.0025),
+                               first_policy_opt=first)
 
 
 def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trials: int | None = None,

@@ -283,7 +283,7 @@ class MCPilco:
                 continue
             J = per.mean()
             c, s = float(J.detach()), float(per.detach().std())
-            if keep_best and sched.p_dropout == 0 and c < best_cost:
+            if keep_best and c < best_cost:
                 best_cost, best_params = c, [p.detach().clone() for p in policy.parameters()]
             opt.zero_grad()
             J.backward()
@@ -297,9 +297,24 @@ class MCPilco:
             bar.set_postfix(cost=f"{c:.3f}", lr=f"{sched.lr:.4f}", p=f"{sched.p_dropout:.3f}")
         bar.close()
         if best_params is not None:
+            # The best cost may have been seen with dropout on: compare it with the last iterate on
+            # the same common random numbers, dropout off, and keep the better of the two.
+            def dropout_free_cost() -> float:
+                policy.eval()
+                with torch.no_grad():
+                    per = particle_rollout(model, policy, task, x0_fixed, gen, noise=noise_fixed, pms=pms,
+                                           pms_noise=pms_noise)[2]
+                return float(per.mean())
+
+            last = [p.detach().clone() for p in policy.parameters()]
+            c_last = dropout_free_cost()
             with torch.no_grad():
                 for p, b in zip(policy.parameters(), best_params):
                     p.copy_(b)
+            if dropout_free_cost() > c_last:
+                with torch.no_grad():
+                    for p, b in zip(policy.parameters(), last):
+                        p.copy_(b)
         policy.eval()
         return {"cost": np.array(costs), "cost_std": np.array(stds), "lr": np.array(lrs), "p_dropout": np.array(pds),
                 "events": sched.events, "nan_resamples": nan_resamples, "reinitialised_at": reinits,
