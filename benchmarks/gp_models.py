@@ -69,6 +69,17 @@ def bench_fit(sizes, repeats):
     return rows
 
 
+def median_time(fn, repeats: int) -> float:
+    """Median wall-clock of ``repeats`` calls after one warm-up call."""
+    fn()
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
 def particle_step(m, P=400, H=60):
     W = torch.randn(5, 1, dtype=torch.float64, generator=torch.Generator().manual_seed(0)).requires_grad_()
     x = torch.zeros(P, 4, dtype=torch.float64)
@@ -91,17 +102,12 @@ def bench_particles(sizes, repeats):
         base = model(max_iters=30).fit(X, U, Xn)
         for variance in ("cholesky", "inverse"):
             m = model(max_iters=30, variance=variance).fit(X, U, Xn)
-            particle_step(m)
-            ts = []
-            for _ in range(repeats):
-                t = time.perf_counter()
-                particle_step(m)
-                ts.append(time.perf_counter() - t)
+            step_s = median_time(lambda: particle_step(m), repeats)
             xq = torch.tensor(X[:50] + 0.01)
             uq = torch.tensor(U[:50])
             mean_b, var_b = base.predict(xq, uq)
             mean_m, var_m = m.predict(xq, uq)
-            res[variance] = {"step_s": float(np.median(ts)),
+            res[variance] = {"step_s": step_s,
                              "max_mean_diff_vs_cholesky": float((mean_m - mean_b).abs().max()),
                              "max_var_diff_over_max_var": float((var_m - var_b).abs().max() / var_b.abs().max())}
         rows.append(res)
@@ -125,14 +131,9 @@ def bench_approximations(n=300, repeats=3):
                      ("sparse", {"n_inducing": 100})):
         m = exact.approximate(kind, **kw)
         mm, vv = m.predict_outputs(xq, uq)
-        particle_step(m)
-        ts = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            particle_step(m)
-            ts.append(time.perf_counter() - t)
+        step_s = median_time(lambda: particle_step(m), repeats)
         c, _ = particle_cost(m)
-        rows.append({"predictor": kind + (f" M={kw['n_inducing']}" if kw else ""), "step_s": float(np.median(ts)),
+        rows.append({"predictor": kind + (f" M={kw['n_inducing']}" if kw else ""), "step_s": step_s,
                      "mean_err_over_sd": float(((mm - m0).abs() / exact._cache["sd"]).max()),
                      "var_err_over_max_var": float((vv - v0).abs().max() / v0.max()),
                      "cost_change": float(c - c0), "cost_mc_sem": sem})

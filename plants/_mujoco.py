@@ -29,11 +29,12 @@ from controlkit.core.errors import (
     check_int,
     unknown_name,
 )
+from controlkit.core.plant import PlantSignals
 
 __all__ = ["MujocoPlant", "MujocoSimulator"]
 
 
-class MujocoPlant:
+class MujocoPlant(PlantSignals):
     """A plant simulated by MuJoCo.
 
     State x = [qpos, qvel] (hinge and slide joints only, so nq = nv); input u = ``data.ctrl``
@@ -47,6 +48,7 @@ class MujocoPlant:
     """
 
     name = "mujoco_plant"
+    input_kind = "actuators"
     default_camera: str | int = -1
     variants: dict[str, Any] = {}
 
@@ -65,13 +67,13 @@ class MujocoPlant:
         if m.nq != m.nv:
             raise ConfigError("MujocoPlant supports hinge and slide joints only (nq == nv)")
         self.n_substeps = check_int("n_substeps", n_substeps, low=1)
-        self.nq, self.nu = m.nq, m.nu
-        self.nx = 2 * m.nq
+        self.nq = m.nq
+        nx = 2 * m.nq
         joints = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)]
         hinge = [m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE for j in range(m.njnt)]
         names = state_names or tuple(joints) + tuple(f"{j}_dot" for j in joints)
-        if len(names) != self.nx:
-            raise ShapeError(f"{len(names)} state names for {self.nx} states")
+        if len(names) != nx:
+            raise ShapeError(f"{len(names)} state names for {nx} states")
         sig = []
         for j in range(m.njnt):
             lo, hi = (m.jnt_range[j] if m.jnt_limited[j] else (-np.inf, np.inf))
@@ -99,28 +101,6 @@ class MujocoPlant:
     def dt(self) -> float:
         """Control period [s] = n_substeps · timestep."""
         return self.n_substeps * self.timestep
-
-    @property
-    def state_names(self) -> tuple[str, ...]:
-        """State names."""
-        return self.states.names
-
-    @property
-    def input_names(self) -> tuple[str, ...]:
-        """Input (actuator) names."""
-        return self.inputs.names
-
-    def check_state(self, x: ArrayLike, name: str = "x") -> NDArray[np.float64]:
-        """Validate one state (nx,)."""
-        return as_vector(name, x, self.nx, what=f"for {type(self).__name__} with states {self.state_names}")
-
-    def check_input(self, u: ArrayLike, name: str = "u") -> NDArray[np.float64]:
-        """Validate one control (nu,)."""
-        return as_vector(name, u, self.nu, what=f"for {type(self).__name__} with actuators {self.input_names}")
-
-    def complete_state(self, x0: ArrayLike) -> NDArray[np.float64]:
-        """Validate an initial state."""
-        return self.check_state(x0, "x0")
 
     def set_state(self, x: ArrayLike, data: mujoco.MjData | None = None) -> mujoco.MjData:
         """qpos, qvel from x, then ``mj_forward``."""

@@ -28,7 +28,7 @@ from .errors import (
 )
 from .signals import SignalSpec
 
-__all__ = ["SCHEMES", "DiscretizationSpec", "Params", "SymbolicPlant"]
+__all__ = ["SCHEMES", "DiscretizationSpec", "Params", "PlantSignals", "SymbolicPlant"]
 
 Scheme = Literal["rk4", "cvodes", "semi-implicit-euler", "euler"]
 SCHEMES: tuple[str, ...] = ("rk4", "cvodes", "semi-implicit-euler", "euler")
@@ -122,7 +122,49 @@ class DiscretizationSpec:
                 self.abstol, self.reltol)
 
 
-class SymbolicPlant(abc.ABC):
+class PlantSignals:
+    """Sizes, names and argument checks derived from ``states`` / ``inputs`` (shared by every plant kind)."""
+
+    states: SignalSpec
+    inputs: SignalSpec
+    #: How inputs are called in error messages ("inputs", "actuators", ...).
+    input_kind: ClassVar[str] = "inputs"
+
+    @property
+    def nx(self) -> int:
+        """Number of states."""
+        return len(self.states)
+
+    @property
+    def nu(self) -> int:
+        """Number of inputs."""
+        return len(self.inputs)
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """State names in order."""
+        return self.states.names
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        """Input names in order."""
+        return self.inputs.names
+
+    def check_state(self, x: ArrayLike, name: str = "x") -> NDArray[np.float64]:
+        """Validate one state vector, shape (nx,)."""
+        return as_vector(name, x, self.nx, what=f"for {type(self).__name__} with states {self.state_names}")
+
+    def check_input(self, u: ArrayLike, name: str = "u") -> NDArray[np.float64]:
+        """Validate one input vector, shape (nu,)."""
+        return as_vector(name, u, self.nu,
+                         what=f"for {type(self).__name__} with {self.input_kind} {self.input_names}")
+
+    def complete_state(self, x0: ArrayLike) -> NDArray[np.float64]:
+        """Turn a user-given initial state into a full state (plants with hidden states override)."""
+        return self.check_state(x0, "x0")
+
+
+class SymbolicPlant(PlantSignals, abc.ABC):
     """Base class of plants whose physics is a CasADi expression ``xdot = f(x, u)``.
 
     Subclasses set the class attributes ``name``, ``states``, ``inputs``, ``params_type`` and
@@ -182,39 +224,6 @@ class SymbolicPlant(abc.ABC):
     def reference(self) -> DiscretizationSpec:
         """The discretisation that reproduces this plant's reference simulator."""
         raise NotImplementedError(f"{type(self).__name__} declares no reference simulator")
-
-    # ------------------------------------------------------------------ sizes and checks
-    @property
-    def nx(self) -> int:
-        """Number of states."""
-        return len(self.states)
-
-    @property
-    def nu(self) -> int:
-        """Number of inputs."""
-        return len(self.inputs)
-
-    @property
-    def state_names(self) -> tuple[str, ...]:
-        """State names in order."""
-        return self.states.names
-
-    @property
-    def input_names(self) -> tuple[str, ...]:
-        """Input names in order."""
-        return self.inputs.names
-
-    def check_state(self, x: ArrayLike, name: str = "x") -> NDArray[np.float64]:
-        """Validate one state vector, shape (nx,)."""
-        return as_vector(name, x, self.nx, what=f"for {type(self).__name__} with states {self.state_names}")
-
-    def check_input(self, u: ArrayLike, name: str = "u") -> NDArray[np.float64]:
-        """Validate one input vector, shape (nu,)."""
-        return as_vector(name, u, self.nu, what=f"for {type(self).__name__} with inputs {self.input_names}")
-
-    def complete_state(self, x0: ArrayLike) -> NDArray[np.float64]:
-        """Turn a user-given initial state into a full state (plants with hidden states override)."""
-        return self.check_state(x0, "x0")
 
     # ------------------------------------------------------------------ symbolic functions
     def _sym(self) -> tuple[ca.SX, ca.SX]:

@@ -689,6 +689,11 @@ class GPDynamicsModel:
                 v = v * c["mask"].unsqueeze(-1)
             quad = (v * v).sum(-2)
         var = (kss - quad).clamp_min(0.0)
+        return self._to_target_units(mean, var, x, u)
+
+    def _to_target_units(self, mean, var, x, u) -> tuple[torch.Tensor, torch.Tensor]:
+        """Standardised (m, P) latent moments -> (P, m) target moments: noise, scaling, prior mean."""
+        c = self._cache
         if self.config.include_noise:
             var = var + c["noise"].unsqueeze(-1)
         mean = mean.T * c["sd"] + c["mu"]
@@ -714,13 +719,7 @@ class GPDynamicsModel:
             Km = a["fast"].cross(zb)  # (m, P, M)
             mean = (Km @ a["w"].unsqueeze(-1)).squeeze(-1)
             var = (self._fast.diag(zb) - _QuadForm.apply(Km, a["S"])).clamp_min(0.0)
-        if self.config.include_noise:
-            var = var + c["noise"].unsqueeze(-1)
-        mean = mean.T * c["sd"] + c["mu"]
-        var = var.T * c["sd"] ** 2
-        if self.prior is not None:
-            mean = mean + self._prior_targets(x, u)
-        return mean, var
+        return self._to_target_units(mean, var, x, u)
 
     def predict(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Next-state mean and (diagonal) variance, each (P, nx); differentiable in x and u."""
