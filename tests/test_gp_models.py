@@ -311,3 +311,27 @@ def test_sparse_predictor_with_all_points_is_exact_and_float32_is_close_when_wel
     assert model._approx is None  # the original is untouched
     with pytest.raises(ValueError, match="approximation kind"):
         model.approximate("magic")
+
+
+def test_fresh_restart_keeps_the_better_start_per_output():
+    """A warm start from hyperparameters fitted on other data can stay in a poor basin; with
+    ``fresh_restart`` the fit keeps, output by output, the higher marginal likelihood of the warm
+    and the fresh start, so it is never below either of them alone."""
+    X0, U0, Xn0 = _cartpole_data(3, T=20)[:3]
+    X1, U1, Xn1 = (np.vstack(a) for a in zip(_cartpole_data(4, T=40)[:3], _cartpole_data(5, T=40)[:3]))
+
+    def fitted(**cfg):
+        m = _cartpole_model("se+poly")
+        m.config = GPConfig(kernel=m.config.kernel, **cfg)
+        if cfg.get("warm_start", True):
+            m.fit(X0, U0, Xn0)
+        return m.fit(X1, U1, Xn1)
+
+    warm = fitted(fresh_restart=False).marginal_log_likelihood()
+    fresh = fitted(warm_start=False).marginal_log_likelihood()
+    both = fitted()
+    assert np.all(both.marginal_log_likelihood() >= np.maximum(warm, fresh) - 1e-6)
+    assert set(both.fit_log["start"]) <= {"warm", "fresh"}
+    for name, mll in (("warm", warm), ("fresh", fresh)):
+        picked = [j for j, s in enumerate(both.fit_log["start"]) if s == name]
+        np.testing.assert_allclose(both.marginal_log_likelihood()[picked], mll[picked], rtol=1e-8)

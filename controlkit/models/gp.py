@@ -91,6 +91,9 @@ class GPConfig:
             grows with cond(K)).
         min_points: Fewest training points accepted.
         warm_start: Start a new ``fit`` from the previous hyperparameters.
+        fresh_restart: When warm-starting, also fit from the initial hyperparameters and keep, per
+            output, whichever reaches the higher marginal likelihood (a warm start can stay in the
+            basin of an optimum that more data has made poor).
     """
 
     kernel: KernelConfig = field(default_factory=KernelConfig)
@@ -109,6 +112,7 @@ class GPConfig:
     variance: Literal["cholesky", "inverse"] = "cholesky"
     min_points: int = 3
     warm_start: bool = True
+    fresh_restart: bool = True
 
     def __post_init__(self) -> None:
         if self.optimizer not in ("lbfgs", "adam"):
@@ -415,7 +419,8 @@ class GPDynamicsModel:
             mu, sd = torch.zeros(self.m, dtype=Y.dtype), torch.ones(self.m, dtype=Y.dtype)
         Ys = (Y - mu) / sd
         self._set_floor(sd)
-        if self.kernel is None or not self.config.warm_start:
+        warm = self.kernel is not None and self.config.warm_start
+        if not warm:
             self._init_params(Z)
         self._set_trainable(True)
         N = Z.shape[0]
@@ -425,12 +430,15 @@ class GPDynamicsModel:
             idx = [np.arange(N)] * self.m
         Zb, Yb, mask = self._pad(Z, Ys, idx)
         losses = self._optimize(Zb, Yb, mask)
+        start = ["warm" if warm else "init"] * self.m
+        if warm and self.config.fresh_restart:
+            losses, start = self._fresh_restart(Z, Zb, Yb, mask, losses)
         self._set_trainable(False)
         self._build_cache(Zb, Yb, mask, mu, sd)
         self._data = {"X": X, "U": U, "X_next": X_next}
         self._sod_idx = idx
         self.fit_log = {"n_points": N, "n_kept": [len(i) for i in idx], "losses": losses,
-                        "seconds": time.perf_counter() - t0, "iterations": len(losses),
+                        "seconds": time.perf_counter() - t0, "iterations": len(losses), "start": start,
                         "noise_std": (self.noise_var.sqrt() * sd).tolist()}
         log.info("GP fit: N=%d, kept %s, loss %.4g -> %.4g in %.2fs", N, self.fit_log["n_kept"],
                  losses[0] if losses else float("nan"), losses[-1] if losses else float("nan"), self.fit_log["seconds"])
@@ -474,23 +482,45 @@ class GPDynamicsModel:
                           f"jitter {jit / 10:.1e}; condition number {cond:.3g}. Check for duplicated inputs "
                           "with different targets, or raise noise_min")
 
-    def _neg_mll(self, Zb, Yb, mask) -> torch.Tensor:
+    def _mll(self, Zb, Yb, mask) -> torch.Tensor:
+        """Log marginal likelihood of each output's GP (m,)."""
         L = self._chol(Zb, mask)
         alpha = torch.cholesky_solve(Yb.unsqueeze(-1), L).squeeze(-1)
         n = mask.sum(-1).to(Yb.dtype)
         logdet = 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)  # padded diagonal is 1
-        mll = -0.5 * (Yb * alpha).sum(-1) - 0.5 * logdet - 0.5 * n * math.log(2 * math.pi)
-        return -(mll / n).sum()
+        return -0.5 * (Yb * alpha).sum(-1) - 0.5 * logdet - 0.5 * n * math.log(2 * math.pi)
+
+    def _neg_mll(self, Zb, Yb, mask) -> torch.Tensor:
+        return -(self._mll(Zb, Yb, mask) / mask.sum(-1).to(Yb.dtype)).sum()
+
+    def _fresh_restart(self, Z, Zb, Yb, mask, losses) -> tuple[list[float], list[str]]:
+        """Refit from the initial hyperparameters; keep per output the start with the higher MLL."""
+        with torch.no_grad():
+            mll_warm = self._mll(Zb, Yb, mask)
+        warm_state = {k: v.detach().clone() for k, v in self.kernel.state_dict().items()}
+        warm_noise = self.raw_noise.detach().clone()
+        self._init_params(Z)
+        self._set_trainable(True)
+        try:
+            losses = losses + self._optimize(Zb, Yb, mask)
+            with torch.no_grad():
+                mll_fresh = self._mll(Zb, Yb, mask)
+        except SolverError:
+            mll_fresh = torch.full_like(mll_warm, -math.inf)
+        keep_warm = ~(mll_fresh > mll_warm)  # also where the fresh fit is NaN
+        with torch.no_grad():
+            state = self.kernel.state_dict()
+            for k, v in state.items():
+                if v.ndim and v.shape[0] == self.m:
+                    v[keep_warm] = warm_state[k][keep_warm]
+            self.raw_noise[keep_warm] = warm_noise[keep_warm]
+        return losses, ["warm" if w else "fresh" for w in keep_warm.tolist()]
 
     def marginal_log_likelihood(self) -> NDArray[np.float64]:
         """Exact log marginal likelihood of each output's GP on its (SOD) training set (m,)."""
         c = self._cache
-        L = self._chol(c["Z"], c["mask"])
-        Yb = c["Y"]
-        alpha = torch.cholesky_solve(Yb.unsqueeze(-1), L).squeeze(-1)
-        n = c["mask"].sum(-1).to(Yb.dtype)
-        logdet = 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
-        return (-0.5 * (Yb * alpha).sum(-1) - 0.5 * logdet - 0.5 * n * math.log(2 * math.pi)).detach().numpy()
+        with torch.no_grad():
+            return self._mll(c["Z"], c["Y"], c["mask"]).numpy()
 
     def _snapshot(self) -> list[torch.Tensor]:
         return [p.detach().clone() for p in self.parameters()]
