@@ -335,3 +335,20 @@ def test_fresh_restart_keeps_the_better_start_per_output():
     for name, mll in (("warm", warm), ("fresh", fresh)):
         picked = [j for j, s in enumerate(both.fit_log["start"]) if s == name]
         np.testing.assert_allclose(both.marginal_log_likelihood()[picked], mll[picked], rtol=1e-8)
+
+
+def test_velocity_target_round_trip_and_trapezoid_in_numpy_and_torch():
+    """assemble(x, targets(x, x⁺)) = x⁺ when x⁺ obeys the trapezoid rule, and the position update is
+    q + dt (v + v⁺)/2, written out by hand (interleaved p, ṗ, θ, θ̇ order)."""
+    p = plants.MCPilcoCartPole()
+    tgt = VelocityTarget(p.states, 0.05)
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(7, 4))
+    dv = rng.normal(size=(7, 2))
+    v_next = x[:, [1, 3]] + dv
+    expected = np.column_stack([x[:, 0] + 0.025 * (x[:, 1] + v_next[:, 0]), v_next[:, 0],
+                                x[:, 2] + 0.025 * (x[:, 3] + v_next[:, 1]), v_next[:, 1]])
+    np.testing.assert_allclose(tgt.assemble(x, dv), expected, rtol=0, atol=1e-14)
+    xt = torch.as_tensor(x, dtype=torch.float64)
+    np.testing.assert_allclose(tgt.assemble(xt, torch.as_tensor(dv)).numpy(), expected, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(tgt.targets(x, expected), dv, rtol=0, atol=1e-12)

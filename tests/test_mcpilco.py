@@ -82,6 +82,28 @@ def test_schedule_on_synthetic_costs():
     assert capped.stop and capped.steps == 40 and not capped.events
 
 
+def test_rbf_policy_equals_the_direct_formula_and_masks_apply():
+    """u = u_max tanh(Σ_i w_i m_i exp(-½ |(φ(x) - c_i)/ℓ|²) / u_max), φ = [p, ṗ, θ̇, cos θ, sin θ],
+    with the (P, n, d) difference tensor written out in numpy."""
+    p = plants.MCPilcoCartPole()
+    policy = RBFPolicy(p.states, 7.0, RBFPolicyConfig(n_basis=30), generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        policy.log_lengthscales.copy_(torch.linspace(-0.5, 0.5, 5))
+    x = torch.randn(9, 4, generator=torch.Generator().manual_seed(4)) * 2
+    mask = (torch.rand(9, 30, generator=torch.Generator().manual_seed(5)) > 0.3).double() / 0.7
+    xn = x.numpy()
+    phi = np.column_stack([xn[:, 0], xn[:, 1], xn[:, 3], np.cos(xn[:, 2]), np.sin(xn[:, 2])])
+    c = policy.centers.detach().numpy()
+    ell = np.exp(policy.log_lengthscales.detach().numpy())
+    act = np.exp(-0.5 * (((phi[:, None, :] - c[None]) / ell) ** 2).sum(-1))
+    w = policy.weights.detach().numpy()
+    for m in (None, mask):
+        a = act if m is None else act * m.numpy()
+        expected = 7.0 * np.tanh(a @ w.T / 7.0)
+        got = policy(x, dropout_mask=m).detach().numpy()
+        np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-12)
+
+
 def test_dropout_only_in_training():
     p = plants.MCPilcoCartPole()
     policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=20), generator=torch.Generator().manual_seed(0))

@@ -143,11 +143,29 @@ class VelocityTarget(Target):
         return x_next[..., self.vel_idx] - x[..., self.vel_idx]
 
     def assemble(self, x, y):
-        """Velocity update and trapezoidal position update."""
-        v = x[..., self.vel_idx]
-        v_next = v + y
-        q_next = x[..., self.pos_idx] + self.dt * (v + v_next) / 2
-        return _cat(_lib(x), [q_next, v_next])[..., self._order()]
+        """Velocity update and trapezoidal position update.
+
+        Linear in (x, y): x⁺ = x A + y B with v⁺ = v + y and q⁺ = q + dt v + (dt/2) y, written as two
+        small matrix products (a few ops on the particle hot path instead of gathers and a concat).
+        """
+        A, B = self._maps(x)
+        return x @ A + y @ B
+
+    def _maps(self, x):
+        lib = _lib(x)
+        key = (lib.__name__, getattr(x, "dtype", None), getattr(x, "device", None))
+        cache = self.__dict__.setdefault("_map_cache", {})
+        if key not in cache:
+            A = np.eye(self.nx)
+            B = np.zeros((self.n_outputs, self.nx))
+            for j, (q, v) in enumerate(zip(self.pos_idx, self.vel_idx)):
+                A[v, q] = self.dt
+                B[j, v] = 1.0
+                B[j, q] = self.dt / 2
+            if lib is not np:
+                A, B = (lib.as_tensor(M, dtype=x.dtype, device=x.device) for M in (A, B))
+            cache[key] = (A, B)
+        return cache[key]
 
     def assemble_var(self, var):
         """Var(v⁺) = var, Var(q⁺) = (dt/2)² var (diagonal; the q-v covariance is not returned)."""

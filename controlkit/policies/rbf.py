@@ -7,6 +7,7 @@ parameters come from an explicit ``torch.Generator``.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,18 +122,36 @@ class RBFPolicy(torch.nn.Module):
 
     def forward(self, x: torch.Tensor, k: int = 0, *, dropout_mask: torch.Tensor | None = None) -> torch.Tensor:
         """Inputs (P, nu) for states (P, nx) at step k."""
-        z = self.phi(x, k)
+        return self.prepared()(x, k, dropout_mask=dropout_mask)
+
+    def prepared(self) -> Callable[..., torch.Tensor]:
+        """The policy as a function with its parameter-only factors computed once.
+
+        A particle rollout calls the policy T times with the same parameters: the scaled centres,
+        their squared norms and the weights divided by u_max are then computed once per rollout
+        (gradients still reach the parameters through them). Same signature as `forward`.
+        """
         inv_ell = torch.exp(-self.log_lengthscales)
-        zs, cs = z * inv_ell, self.centers * inv_ell
-        # |zs - cs|² expanded: a (P, n) matmul instead of a (P, n, d) difference tensor
-        sq = (zs * zs).sum(-1, keepdim=True) + (cs * cs).sum(-1) - 2 * zs @ cs.T
-        act = torch.exp(-0.5 * sq.clamp_min(0.0))  # (P, n)
-        if dropout_mask is not None:
-            act = act * dropout_mask
-        elif self.training and self.p_dropout > 0:
-            keep = torch.rand_like(act) >= self.p_dropout
-            act = act * keep / (1 - self.p_dropout)
-        return self.squash(act @ self.weights.T)
+        cs = self.centers * inv_ell
+        csT = cs.T
+        half_cn = -0.5 * (cs * cs).sum(-1)  # (n,)
+        w_scaled = (self.weights / self.squash.u_max.unsqueeze(-1)).T  # (n, nu)
+        u_max = self.squash.u_max
+
+        def policy(x: torch.Tensor, k: int = 0, *, dropout_mask: torch.Tensor | None = None) -> torch.Tensor:
+            zs = self.phi(x, k) * inv_ell
+            # exp(-|zs - cs|²/2) expanded: one (P, n) matmul instead of a (P, n, d) difference
+            # tensor; the exponent is clamped at 0 (rounding of the expansion)
+            expo = torch.addmm(half_cn, zs, csT) - 0.5 * (zs * zs).sum(-1, keepdim=True)
+            act = torch.exp(expo.clamp_max(0.0))  # (P, n)
+            if dropout_mask is not None:
+                act = act * dropout_mask
+            elif self.training and self.p_dropout > 0:
+                keep = torch.rand_like(act) >= self.p_dropout
+                act = act * keep / (1 - self.p_dropout)
+            return u_max * torch.tanh(act @ w_scaled)
+
+        return policy
 
 
 class LinearPolicy(torch.nn.Module):

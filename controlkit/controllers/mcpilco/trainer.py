@@ -132,6 +132,7 @@ def particle_rollout(model: GPDynamicsModel, policy: torch.nn.Module, task: Task
     xs, us = [x0], []
     total = torch.zeros(P, dtype=x0.dtype)
     z = pms.reset(x0[:, pms.pos_idx]) if pms is not None else None
+    act = policy.prepared() if hasattr(policy, "prepared") else policy
     for k in range(T):
         if pms is not None:
             e = pms_noise[k] if pms_noise is not None else torch.randn(P, len(pms.pos_idx), generator=generator,
@@ -140,7 +141,7 @@ def particle_rollout(model: GPDynamicsModel, policy: torch.nn.Module, task: Task
         else:
             x_in = x
         mask = dropout_masks[k] if dropout_masks is not None else None
-        u = policy(x_in, k, dropout_mask=mask)
+        u = act(x_in, k, dropout_mask=mask)
         total = total + task.cost.torch(x, u)
         eps = noise[k] if noise is not None else torch.randn(P, model.n_outputs, generator=generator, dtype=x.dtype)
         x = model.sample(x, u, eps)
