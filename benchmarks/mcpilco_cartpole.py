@@ -1,7 +1,7 @@
 """MC-PILCO Scenario 1 (cart-pole swing-up, SE+P(2)) over several seeds.
 
 Usage: python benchmarks/mcpilco_cartpole.py [--seeds 0 1 2] [--fast] [--prior] [--trials 5]
-                                             [--out DIR] [--jobs 2]
+                                             [--out DIR] [--jobs 2] [--exploration sinusoids]
 
 Records per trial the success rate (rule in controlkit.controllers.mcpilco.scenarios), the
 interaction time to first success and the wall-clock per trial; each seed's run directory stays
@@ -20,14 +20,14 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def run_seed(args: tuple[int, str, bool, bool, int, str]) -> dict:
-    seed, scenario, fast, prior, trials, out = args
+def run_seed(args: tuple[int, str, bool, bool, int, str, str]) -> dict:
+    seed, scenario, fast, prior, trials, out, exploration = args
     import torch
 
     torch.set_num_threads(1)
     from controlkit.controllers.mcpilco.scenarios import build
 
-    sim, task, trainer = build(scenario, fast_run=fast, prior=prior, n_trials=trials)
+    sim, task, trainer = build(scenario, fast_run=fast, prior=prior, n_trials=trials, exploration=exploration)
     t0 = time.perf_counter()
     res = trainer.fit(sim, task, seed=seed, run_dir=Path(out) / f"seed_{seed}", resume=True, progress=False)
     return {"seed": seed, "trials": res.trials, "wall_s": time.perf_counter() - t0}
@@ -87,12 +87,13 @@ def main() -> None:
     ap.add_argument("--prior", action="store_true")
     ap.add_argument("--trials", type=int, default=5)
     ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--exploration", choices=["uniform", "sinusoids"], default="uniform")
     ap.add_argument("--out", default="mcpilco_bench")
     args = ap.parse_args()
     if args.step_timing:
         step_timing()
         return
-    jobs = [(s, args.scenario, args.fast, args.prior, args.trials, args.out) for s in args.seeds]
+    jobs = [(s, args.scenario, args.fast, args.prior, args.trials, args.out, args.exploration) for s in args.seeds]
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as ex:
             runs = list(ex.map(run_seed, jobs))
@@ -100,7 +101,7 @@ def main() -> None:
         runs = [run_seed(j) for j in jobs]
     n = args.trials
     print(f"\n{args.scenario} ({'fast' if args.fast else 'paper'} schedule{', physics prior' if args.prior else ''}), "
-          f"seeds {args.seeds}")
+          f"{args.exploration} exploration, seeds {args.seeds}")
     print("| trial | success rate | median policy s | median steps | median fit s |\n|---|---|---|---|---|")
     import numpy as np
 

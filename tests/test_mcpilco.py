@@ -199,6 +199,18 @@ def test_smoke_each_scenario_from_the_cli(scenario, tmp_path, capsys):
     assert main(["mcpilco", scenario, "--seed", "1", "--out", str(out), "--smoke", "--quiet"]) == 2
 
 
+def test_cli_exploration_override_reaches_the_run(tmp_path):
+    out = tmp_path / "sin"
+    args = ["mcpilco", "cartpole-se-p2", "--seed", "1", "--smoke", "--quiet", "--trials", "1"]
+    assert main([*args, "--out", str(out), "--exploration", "sinusoids"]) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["config"]["exploration"] == "sinusoids"
+    u = np.load(out / "exploration.npz")["u"][:, 0]
+    # smooth: uniform draws on [-10, 10] have E|du| = 20/3
+    assert np.all(np.abs(u) <= 10.0) and np.mean(np.abs(np.diff(u))) < 3.0
+    assert main([*args, "--out", str(tmp_path / "bad"), "--exploration", "chirp"]) == 2
+
+
 def test_cli_mcpilco_errors(tmp_path, capsys):
     assert main(["mcpilco", "segway", "--out", str(tmp_path / "x")]) == 2
     assert "unknown scenario" in capsys.readouterr().err

@@ -168,8 +168,17 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
 
 
 def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trials: int | None = None,
-          prior: bool = False) -> tuple[Simulator, Any, MCPilco]:
-    """(simulator, task, trainer) of scenario ``name``."""
+          prior: bool = False, exploration: str | None = None) -> tuple[Simulator, Any, MCPilco]:
+    """(simulator, task, trainer) of scenario ``name``.
+
+    Args:
+        name: One of `SCENARIOS`.
+        smoke_run: Shrink every count (tests, CI).
+        fast_run: The `fast` schedule.
+        n_trials: Override the number of trials.
+        prior: GP with the scenario's deliberately wrong nominal plant as physics prior mean.
+        exploration: Override the exploration policy (``"uniform"`` or ``"sinusoids"``).
+    """
     if name not in SCENARIOS:
         raise unknown_name("MC-PILCO scenario", name, list(SCENARIOS))
     sc = SCENARIOS[name]
@@ -192,6 +201,8 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         cfg = smoke(cfg)
     if n_trials is not None:
         cfg = dataclasses.replace(cfg, n_trials=n_trials)
+    if exploration is not None:
+        cfg = dataclasses.replace(cfg, exploration=exploration)
     pr = None
     if prior:
         if sc.prior_changes is None:
