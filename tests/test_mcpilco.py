@@ -208,7 +208,9 @@ def test_cli_exploration_override_reaches_the_run(tmp_path):
     u = np.load(out / "exploration.npz")["u"][:, 0]
     # smooth: uniform draws on [-10, 10] have E|du| = 20/3
     assert np.all(np.abs(u) <= 10.0) and np.mean(np.abs(np.diff(u))) < 3.0
-    assert main([*args, "--out", str(tmp_path / "bad"), "--exploration", "chirp"]) == 2
+    with pytest.raises(SystemExit) as exc:  # argparse's choices: usage line, exit status 2
+        main([*args, "--out", str(tmp_path / "bad"), "--exploration", "chirp"])
+    assert exc.value.code == 2 and not (tmp_path / "bad").exists()
 
 
 def test_cli_mcpilco_errors(tmp_path, capsys):
