@@ -33,9 +33,12 @@ def run_seed(args: tuple[int, str, bool, bool, int, str, str]) -> dict:
     return {"seed": seed, "trials": res.trials, "wall_s": time.perf_counter() - t0}
 
 
-def step_timing(repeats: int = 5) -> None:
+def step_timing(repeats: int = 5, variances: tuple[str, ...] = ("cholesky", "inverse")) -> None:
     """Seconds per policy-optimisation step of the paper configuration (400 particles, 200 bases,
-    dropout 0.25, 60 steps, two SE+P(2) GPs) at N = 60, 180, 300 training points."""
+    dropout 0.25, 60 steps, two SE+P(2) GPs) at N = 60, 180, 300 training points, for each GP
+    variance mode (wall-clock and process CPU time, medians of ``repeats``)."""
+    import dataclasses
+
     import numpy as np
     import torch
 
@@ -45,15 +48,18 @@ def step_timing(repeats: int = 5) -> None:
     from controlkit.policies import RBFPolicy
 
     sim, task, trainer = build("cartpole-se-p2")
-    rng = np.random.default_rng(0)
-    print("| N | s / step (paper config, 400 particles) | reference (issue 4) |\n|---|---|---|")
-    for n, ref in ((60, 0.63), (180, 0.93), (300, 1.34)):
+    print("| N | variance | wall s / step | CPU s / step | reference (issue 4) | ratio (wall) |")
+    print("|---|---|---|---|---|---|")
+    for (n, ref), variance in ((r, v) for r in ((60, 0.63), (180, 0.93), (300, 1.34)) for v in variances):
+        rng = np.random.default_rng(n)  # the same data for every variance mode
         Xs, Us, Xn = [], [], []
         while sum(len(x) for x in Xs) < n:
             U = rng.uniform(-10, 10, (60, 1))
             X = sim.simulate(rng.normal(0, 0.01, 4), U)
             Y = X + rng.normal(0, 0.01, X.shape)
             Xs.append(Y[:-1]), Us.append(U), Xn.append(Y[1:])
+        trainer.config = dataclasses.replace(trainer.config,
+                                             gp=dataclasses.replace(trainer.config.gp, variance=variance))
         model = trainer._new_model(sim).fit(np.vstack(Xs)[:n], np.vstack(Us)[:n], np.vstack(Xn)[:n])
         policy = RBFPolicy(sim.plant.states, np.array([10.0]), trainer.config.policy,
                            generator=torch.Generator().manual_seed(0))
@@ -70,12 +76,13 @@ def step_timing(repeats: int = 5) -> None:
             opt.step()
 
         step()
-        ts = []
+        ts, cs = [], []
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             step()
             ts.append(time.perf_counter() - t0)
-        print(f"| {n} | {np.median(ts):.3f} | {ref} |")
+            cs.append(time.process_time() - c0)
+        print(f"| {n} | {variance} | {np.median(ts):.3f} | {np.median(cs):.3f} | {ref} | {ref / np.median(ts):.2f}× |")
 
 
 def main() -> None:
