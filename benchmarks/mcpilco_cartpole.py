@@ -109,13 +109,15 @@ def main() -> None:
     n = args.trials
     print(f"\n{args.scenario} ({'fast' if args.fast else 'paper'} schedule{', physics prior' if args.prior else ''}), "
           f"{args.exploration} exploration, seeds {args.seeds}")
-    print("| trial | success rate | median policy s | median steps | median fit s |\n|---|---|---|---|---|")
+    print("| trial (0-based) | interaction s | success at this trial | first success by this trial | "
+          "median policy s | median steps | median fit s |\n|---|---|---|---|---|---|---|")
     import numpy as np
 
     for k in range(n):
         rows = [r["trials"][k] for r in runs if len(r["trials"]) > k]
-        rate = np.mean([bool(t["success"]) for t in rows])
-        print(f"| {k} | {rate:.2f} ({sum(bool(t['success']) for t in rows)}/{len(rows)}) | "
+        ok = sum(bool(t["success"]) for t in rows)
+        by = sum(any(bool(t["success"]) for t in r["trials"][: k + 1]) for r in runs if len(r["trials"]) > k)
+        print(f"| {k} | {rows[0]['interaction_s']:.0f} | {ok}/{len(rows)} | {by}/{len(rows)} | "
               f"{np.median([t['policy_s'] for t in rows]):.1f} | {np.median([t['policy_steps'] for t in rows]):.0f} | "
               f"{np.median([t['fit_s'] for t in rows]):.2f} |")
     first = []
