@@ -103,10 +103,15 @@ def plot_success_over_trials(summaries: list[dict], path: str | os.PathLike[str]
 
     n = max(len(s["trials"]) for s in summaries)
     rate = [np.mean([bool(s["trials"][k]["success"]) for s in summaries if len(s["trials"]) > k]) for k in range(n)]
+    first = [np.mean([any(bool(t["success"]) for t in s["trials"][: k + 1]) for s in summaries
+                      if len(s["trials"]) > k]) for k in range(n)]
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.plot(range(n), rate, "o-")
+    ax.plot(range(n), rate, "o-", label="success at this trial")
+    ax.plot(range(n), first, "s--", alpha=0.7, label="first success by this trial")
     ax.set_ylim(-0.05, 1.05)
-    ax.set_xlabel("trial")
+    ax.set_xticks(range(n))
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_xlabel("trial (0-based)")
     ax.set_ylabel(f"success rate ({len(summaries)} seeds)")
     ax.grid(alpha=0.3)
     fig.tight_layout()
