@@ -19,7 +19,7 @@ from controlkit.controllers.mcpilco import (
 )
 from controlkit.controllers.mcpilco.scenarios import SCENARIOS, build
 from controlkit.controllers.mcpilco.trainer import _ParticleFilter
-from controlkit.core import MeasurementModel, Trajectory
+from controlkit.core import ConfigError, MeasurementModel, Trajectory
 from controlkit.data import VelocityTarget
 from controlkit.estimators import DifferentiatingFilter
 from controlkit.models import GPConfig, GPDynamicsModel, KernelConfig
@@ -80,6 +80,14 @@ def test_schedule_on_synthetic_costs():
     assert not steep.events and steep.lr == 0.01
     capped = _feed(PlateauSchedule(dataclasses.replace(cfg, max_steps=40)), [1.0] * 100)
     assert capped.stop and capped.steps == 40 and not capped.events
+    # a decline of 0.01 per step with standard error 0.02: 0.5 SE per step keeps |s| above σ_s = 0.08
+    # after min_steps (no plateau in SE units); in raw cost units |s| <= 0.01: plateaus as when flat
+    slow = list(5.0 - 0.01 * np.arange(400))
+    assert not _feed(PlateauSchedule(cfg), slow, std=0.02).events
+    raw = _feed(PlateauSchedule(dataclasses.replace(cfg, monitor_units="cost")), slow, std=0.02)
+    assert [e["step"] for e in raw.events] == [50, 80, 110] and raw.stop
+    with pytest.raises(ConfigError):
+        PolicyOptConfig(monitor_units="nats")
 
 
 def test_rbf_policy_equals_the_direct_formula_and_masks_apply():

@@ -36,6 +36,11 @@ class PolicyOptConfig:
         keep_best: With common random numbers, return the parameters of the lowest cost seen, or
             the last iterate if that is better once both are evaluated without dropout on the same
             random numbers (guards against an optimisation that wanders off to a worse plateau).
+        monitor_units: ``"sem"``: the monitoring signal smooths cost changes divided by the Monte
+            Carlo standard error of the mean cost (σ/√M); ``"cost"``: raw cost changes. The plateau
+            threshold ``sigma_s`` is in these units. (The guide does not define the reference's
+            normalisation; with ``"sem"`` the paper schedule ran 2000 trial-0 steps where the
+            reference stopped after 1549.)
         optimizer: ``"adam"`` (the paper's) or ``"lbfgs"`` (quasi-Newton with a strong-Wolfe line
             search; needs ``common_random_numbers`` and no dropout, so the objective is deterministic;
             ``max_steps`` then counts objective evaluations).
@@ -56,6 +61,7 @@ class PolicyOptConfig:
     max_nan_resamples: int = 5
     n_snapshot_particles: int = 50
     keep_best: bool = True
+    monitor_units: Literal["sem", "cost"] = "sem"
     optimizer: Literal["adam", "lbfgs"] = "adam"
 
     def __post_init__(self) -> None:
@@ -75,6 +81,8 @@ class PolicyOptConfig:
         check_int("min_steps", self.min_steps, low=0)
         check_int("max_nan_resamples", self.max_nan_resamples, low=0)
         check_int("n_snapshot_particles", self.n_snapshot_particles, low=0)
+        if self.monitor_units not in ("sem", "cost"):
+            raise ConfigError(f"monitor_units must be 'sem' or 'cost', got {self.monitor_units!r}")
         if self.optimizer not in ("adam", "lbfgs"):
             raise ConfigError(f"optimizer must be 'adam' or 'lbfgs', got {self.optimizer!r}")
         if self.optimizer == "lbfgs" and (not self.common_random_numbers or self.p_dropout > 0):

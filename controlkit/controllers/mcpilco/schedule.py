@@ -6,6 +6,7 @@ Monte Carlo standard error of that mean (particle std / √M), s_j = α_s s_{j-1
 ``min_steps``, n_s consecutive steps with |s_j| < σ_s are a plateau: the learning rate is
 multiplied by ``lr_factor`` and the dropout probability reduced by ``p_dropout_reduction``; the
 optimisation stops when the learning rate falls below ``lr_min`` or at ``max_steps``.
+With ``monitor_units="cost"`` the changes are not divided by σ_j.
 """
 
 from __future__ import annotations
@@ -40,7 +41,9 @@ class PlateauSchedule:
         """Register the mean cost of the step just taken and its standard error."""
         c = self.config
         if self._prev is not None and math.isfinite(cost):
-            delta = (cost - self._prev) / max(cost_sem, 1e-12)
+            delta = cost - self._prev
+            if c.monitor_units == "sem":
+                delta /= max(cost_sem, 1e-12)
             self.signal = c.alpha_s * self.signal + (1 - c.alpha_s) * delta
         if math.isfinite(cost):
             self._prev = cost
