@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 from scipy import signal
+from torch.nn.utils import parameters_to_vector, vector_to_parameters
 from tqdm import tqdm
 
 from ...core.errors import ConfigError
@@ -236,14 +237,12 @@ class MCPilco:
                 bar.update(1)
                 return J
 
-            best = [p.detach().clone() for p in policy.parameters()]
+            best = parameters_to_vector(policy.parameters()).detach().clone()
             try:
                 lbfgs.step(closure)
             except FloatingPointError:
                 nan_resamples += 1
-                with torch.no_grad():
-                    for p, b in zip(policy.parameters(), best):
-                        p.copy_(b)
+                vector_to_parameters(best, policy.parameters())
                 log.warning("%s: L-BFGS reached a non-finite cost; kept the last good parameters", desc)
             bar.close()
             policy.eval()
@@ -285,7 +284,7 @@ class MCPilco:
             J = per.mean()
             c, s = float(J.detach()), float(per.detach().std())
             if keep_best and c < best_cost:
-                best_cost, best_params = c, [p.detach().clone() for p in policy.parameters()]
+                best_cost, best_params = c, parameters_to_vector(policy.parameters()).detach().clone()
             opt.zero_grad()
             J.backward()
             opt.step()
@@ -307,15 +306,11 @@ class MCPilco:
                                            pms_noise=pms_noise)[2]
                 return float(per.mean())
 
-            last = [p.detach().clone() for p in policy.parameters()]
+            last = parameters_to_vector(policy.parameters()).detach().clone()
             c_last = dropout_free_cost()
-            with torch.no_grad():
-                for p, b in zip(policy.parameters(), best_params):
-                    p.copy_(b)
+            vector_to_parameters(best_params, policy.parameters())
             if dropout_free_cost() > c_last:
-                with torch.no_grad():
-                    for p, b in zip(policy.parameters(), last):
-                        p.copy_(b)
+                vector_to_parameters(last, policy.parameters())
         policy.eval()
         return {"cost": np.array(costs), "cost_std": np.array(stds), "lr": np.array(lrs), "p_dropout": np.array(pds),
                 "events": sched.events, "nan_resamples": nan_resamples, "reinitialised_at": reinits,
