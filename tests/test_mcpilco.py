@@ -90,6 +90,31 @@ def test_schedule_on_synthetic_costs():
         PolicyOptConfig(monitor_units="nats")
 
 
+def test_stall_stop_on_synthetic_costs():
+    cfg = PolicyOptConfig(max_steps=5000, min_steps=50, n_s=10_000, stall_steps=100, stall_tol=0.005,
+                          stall_spread=0.02)
+    # converging: 10 + 5·exp(-j/20) gains < 0.05 over 100 steps once 5·exp(-(j-100)/20) < 0.05, j ≈ 192
+    j = np.arange(5000)
+    f = 10 + 5 * np.exp(-j / 20)
+    conv = _feed(PlateauSchedule(cfg), list(f))
+    expect = next(k + 1 for k in range(100, 5000) if f[k - 100] - f[k] < 0.005 * f[k])
+    assert conv.stop and conv.steps == expect and conv.events[-1]["stall"]
+    # a lucky early best (9.0) and then a long plateau at 11 (median 22 % above it), then a drop:
+    # the plateau must not stop it (the swing-up is found later)
+    plateau = [13.0] * 20 + [9.0] + [11.0] * 600 + list(9.0 - np.linspace(0, 1, 200)) + [8.0] * 300
+    pl = _feed(PlateauSchedule(cfg), plateau)
+    assert pl.steps > 821 and pl.stop and pl.events[-1]["stall"]
+    # a flat plateau at the best is converged: stops once min_steps and the window have passed
+    flat = _feed(PlateauSchedule(cfg), [5.0] * 1000)
+    assert flat.steps == 101 and flat.stop
+    # off by default
+    assert not _feed(PlateauSchedule(dataclasses.replace(cfg, stall_steps=None)), [5.0] * 1000).stop
+    with pytest.raises(ConfigError):
+        PolicyOptConfig(stall_steps=0)
+    with pytest.raises(ConfigError):
+        PolicyOptConfig(stall_tol=-1.0)
+
+
 def test_rbf_policy_equals_the_direct_formula_and_masks_apply():
     """u = u_max tanh(Σ_i w_i m_i exp(-½ |(φ(x) - c_i)/ℓ|²) / u_max), φ = [p, ṗ, θ̇, cos θ, sin θ],
     with the (P, n, d) difference tensor written out in numpy."""

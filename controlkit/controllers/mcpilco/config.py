@@ -41,6 +41,14 @@ class PolicyOptConfig:
             threshold ``sigma_s`` is in these units. (The guide does not define the reference's
             normalisation; with ``"sem"`` the paper schedule ran 2000 trial-0 steps where the
             reference stopped after 1549.)
+        stall_steps: Stop early (None: never) once, after ``min_steps``, the lowest cost seen has
+            improved by less than ``stall_tol`` (relative) over the last ``stall_steps`` steps *and*
+            the median cost of those steps lies within ``stall_spread`` (relative) of it: the
+            optimisation has converged rather than sitting on a plateau it may still leave (a long
+            flat stretch well above the best, as before a swing-up is found, does not stop it).
+            Not the paper's rule; meant for the common-random-numbers schedule with ``keep_best``.
+        stall_tol: See ``stall_steps``.
+        stall_spread: See ``stall_steps``.
         optimizer: ``"adam"`` (the paper's) or ``"lbfgs"`` (quasi-Newton with a strong-Wolfe line
             search; needs ``common_random_numbers`` and no dropout, so the objective is deterministic;
             ``max_steps`` then counts objective evaluations).
@@ -62,6 +70,9 @@ class PolicyOptConfig:
     n_snapshot_particles: int = 50
     keep_best: bool = True
     monitor_units: Literal["sem", "cost"] = "sem"
+    stall_steps: int | None = None
+    stall_tol: float = 0.005
+    stall_spread: float = 0.02
     optimizer: Literal["adam", "lbfgs"] = "adam"
 
     def __post_init__(self) -> None:
@@ -83,6 +94,10 @@ class PolicyOptConfig:
         check_int("n_snapshot_particles", self.n_snapshot_particles, low=0)
         if self.monitor_units not in ("sem", "cost"):
             raise ConfigError(f"monitor_units must be 'sem' or 'cost', got {self.monitor_units!r}")
+        if self.stall_steps is not None:
+            check_int("stall_steps", self.stall_steps, low=1)
+        check_nonnegative("stall_tol", self.stall_tol)
+        check_nonnegative("stall_spread", self.stall_spread)
         if self.optimizer not in ("adam", "lbfgs"):
             raise ConfigError(f"optimizer must be 'adam' or 'lbfgs', got {self.optimizer!r}")
         if self.optimizer == "lbfgs" and (not self.common_random_numbers or self.p_dropout > 0):

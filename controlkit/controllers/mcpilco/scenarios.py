@@ -159,9 +159,13 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
     0.01 after, at most 1500 steps, the best iterate kept.
     With a deterministic objective the Monte Carlo standard error is no longer the noise of the
     cost, so the plateau threshold is tightened (σ_s = 0.02 over 100 steps).
+    A trial also ends once it has converged (``stall_steps=200``: the best cost improved < 0.5 % in
+    200 steps and their median is within 2 % of it); measured on the 1500-step curves of the 8-seed
+    run (BENCHMARKS.md) this rule would have cut 46 % of the steps, mostly in trials 3 and 4.
     """
     first = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=1500, min_steps=200, n_s=100,
-                                sigma_s=0.02, lr=0.02, lr_min=0.005, common_random_numbers=True)
+                                sigma_s=0.02, lr=0.02, lr_min=0.005, common_random_numbers=True,
+                                stall_steps=200, stall_tol=0.005, stall_spread=0.02)
     # later trials start from a working policy: the paper's lr 0.01 keeps Adam from wandering off
     return dataclasses.replace(config, policy_opt=dataclasses.replace(first, lr=0.01, lr_min=0.0025),
                                first_policy_opt=first)

@@ -7,11 +7,16 @@ Monte Carlo standard error of that mean (particle std / √M), s_j = α_s s_{j-1
 multiplied by ``lr_factor`` and the dropout probability reduced by ``p_dropout_reduction``; the
 optimisation stops when the learning rate falls below ``lr_min`` or at ``max_steps``.
 With ``monitor_units="cost"`` the changes are not divided by σ_j.
+
+Optional convergence stop (``stall_steps`` = W, not the paper's): after ``min_steps``, stop when
+the lowest cost seen improved by less than ``stall_tol``·|best| over the last W steps and the
+median of those W costs is within ``stall_spread``·|best| of the best.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 from .config import PolicyOptConfig
@@ -32,6 +37,8 @@ class PlateauSchedule:
     _prev: float | None = field(init=False, default=None)
     _count: int = field(init=False, default=0)
     _step: int = field(init=False, default=0)
+    _best: float = field(init=False, default=math.inf)
+    _window: deque = field(init=False, default_factory=deque)  # (cost, best after it) of the last W + 1 steps
 
     def __post_init__(self) -> None:
         self.lr = self.config.lr
@@ -48,7 +55,9 @@ class PlateauSchedule:
         if math.isfinite(cost):
             self._prev = cost
         self._step += 1
-        if self._step > c.min_steps:
+        if c.stall_steps is not None:
+            self._stall_check(cost)
+        if self._step > c.min_steps and not self.stop:
             self._count = self._count + 1 if abs(self.signal) < c.sigma_s else 0
             if self._count >= c.n_s:
                 self._count = 0
@@ -60,7 +69,29 @@ class PlateauSchedule:
         if self._step >= c.max_steps:
             self.stop = True
 
+    def _stall_check(self, cost: float) -> None:
+        c = self.config
+        if math.isfinite(cost):
+            self._best = min(self._best, cost)
+        self._window.append((cost, self._best))
+        if len(self._window) > c.stall_steps + 1:
+            self._window.popleft()
+        if self._step <= c.min_steps or len(self._window) <= c.stall_steps or not math.isfinite(self._best):
+            return
+        best, scale = self._best, abs(self._best)
+        gain = self._window[0][1] - best  # improvement of the best over the last W steps
+        recent = [v for v, _ in list(self._window)[1:] if math.isfinite(v)]
+        if gain < c.stall_tol * scale and recent and float(_median(recent)) <= best + c.stall_spread * scale:
+            self.stop = True
+            self.events.append({"step": self._step, "lr": self.lr, "p_dropout": self.p_dropout, "stall": True})
+
     @property
     def steps(self) -> int:
         """Steps registered so far."""
         return self._step
+
+
+def _median(values: list[float]) -> float:
+    v = sorted(values)
+    n = len(v)
+    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
