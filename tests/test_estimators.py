@@ -228,3 +228,61 @@ def test_lqr_in_the_loop_with_kalman_estimators_from_positions_only(which):
         tr = rollout(sim, lqr, task, estimator=ests[name], rng=np.random.default_rng(0))
         assert tr.total_cost < 1.1 * base, name
         assert np.linalg.norm(tr.x[-1] - x_eq) < 0.05, name
+
+
+def _cv_kf_by_hand(Y, dt, q, r, v0_std, p0):
+    """A scalar-channel constant-velocity KF written out (no filterpy), one channel at a time."""
+    F = np.array([[1.0, dt], [0.0, 1.0]])
+    Q = q**2 * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
+    x, P = np.array([p0, 0.0]), np.diag([r**2, v0_std**2])
+    out = []
+    for k, y in enumerate(Y):
+        if k:
+            x, P = F @ x, F @ P @ F.T + Q
+        S = P[0, 0] + r**2
+        K = P[:, 0] / S
+        x = x + K * (y - x[0])
+        P = P - np.outer(K, P[0, :])
+        out.append(x.copy())
+    return np.array(out), K
+
+
+def test_kinematic_kf_matches_a_hand_written_filter_and_the_riccati_gain():
+    from scipy.linalg import solve_discrete_are
+
+    from controlkit.estimators import KinematicKalmanFilter
+
+    p = plants.MCPilcoCartPole()
+    dt, q, r = 1 / 30, (8.0, 20.0), (3e-3, 5e-3)
+    m = MeasurementModel(p.states, ["p", "theta"], noise_std=r)
+    kf = KinematicKalmanFilter(m, dt, accel_std=q, v0_std=0.2)
+    rng = np.random.default_rng(0)
+    X = np.cumsum(rng.normal(0, 0.05, (120, 4)), axis=0)
+    Y = X[:, [0, 2]] + rng.normal(0, 1, (120, 2)) * r
+    kf.reset(X[0])
+    est = np.array([kf.update(y) for y in Y])
+    for j, (pi, vi) in enumerate(((0, 1), (2, 3))):
+        ref, K_last = _cv_kf_by_hand(Y[:, j], dt, q[j], r[j], 0.2, X[0, pi])
+        np.testing.assert_allclose(est[:, pi], ref[:, 0], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(est[:, vi], ref[:, 1], rtol=1e-10, atol=1e-10)
+        # after 120 samples the gain is the steady-state (DARE) gain
+        F = np.array([[1.0, dt], [0.0, 1.0]])
+        Qj = q[j] ** 2 * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
+        Pinf = solve_discrete_are(F.T, np.array([[1.0], [0.0]]), Qj, np.array([[r[j] ** 2]]))
+        K_inf = Pinf[:, 0] / (Pinf[0, 0] + r[j] ** 2)
+        np.testing.assert_allclose(K_last, K_inf, rtol=1e-6)
+        G = kf.gains(120)
+        np.testing.assert_allclose(G[-1][[j, 2 + j], j], K_inf, rtol=1e-6)
+    # the gains do not depend on the data: a filter fed other measurements has the same K
+    assert np.allclose(kf.gains(5), KinematicKalmanFilter(m, dt, accel_std=q, v0_std=0.2).gains(5))
+    # NaN: skipped, reported, prediction kept (velocity unchanged, position advanced by dt·v)
+    before = est[-1]
+    after = kf.update(np.array([np.nan, 0.0]))
+    assert kf.n_skipped == 1
+    assert after[1] == pytest.approx(before[1]) and after[0] == pytest.approx(before[0] + dt * before[1])
+    with pytest.raises(ConfigError, match="noise std"):
+        KinematicKalmanFilter(MeasurementModel(p.states, ["p", "theta"], noise_std=0.0), dt)
+    with pytest.raises(ConfigError, match="accel_std"):
+        KinematicKalmanFilter(m, dt, accel_std=-1.0)
+    with pytest.raises(ConfigError, match="not measured"):
+        KinematicKalmanFilter(MeasurementModel(p.states, ["p"], noise_std=1e-3), dt)

@@ -13,15 +13,16 @@ from controlkit.controllers.mcpilco import (
     MCPilco,
     MCPilcoConfig,
     PlateauSchedule,
+    PMSConfig,
     PolicyOptConfig,
     load_policy,
     particle_rollout,
 )
 from controlkit.controllers.mcpilco.scenarios import SCENARIOS, build
-from controlkit.controllers.mcpilco.trainer import _ParticleFilter
+from controlkit.controllers.mcpilco.trainer import _ParticleFilter, _ParticleKalman
 from controlkit.core import ConfigError, MeasurementModel, Trajectory
 from controlkit.data import VelocityTarget
-from controlkit.estimators import DifferentiatingFilter
+from controlkit.estimators import DifferentiatingFilter, KinematicKalmanFilter
 from controlkit.models import GPConfig, GPDynamicsModel, KernelConfig
 from controlkit.policies import RBFPolicy, RBFPolicyConfig
 from controlkit.sim import Simulator
@@ -171,6 +172,27 @@ def test_particle_filter_matches_numpy_filter():
         np.testing.assert_allclose(est[0].numpy(), ref, rtol=1e-12, atol=1e-12)
 
 
+def test_particle_kalman_matches_the_plant_kalman_filter():
+    p = plants.MCPilcoCartPole()
+    m = MeasurementModel(p.states, ["p", "theta"], noise_std=(3e-3, 4e-3))
+    kf = KinematicKalmanFilter(m, 1 / 30, accel_std=(10.0, 30.0), v0_std=0.1)
+    pk = _ParticleKalman(kf, 25)
+    rng = np.random.default_rng(1)
+    X = np.cumsum(rng.normal(0, 0.1, (25, 3, 4)), axis=0)  # 3 particles
+    E = rng.standard_normal((25, 3, 2))
+    z = pk.reset(torch.tensor(X[0][:, [0, 2]]))
+    refs = []
+    for i in range(3):
+        kf.reset(X[0, i])
+        refs.append([kf.update(X[k, i, [0, 2]] + m.noise_std * E[k, i]) for k in range(25)])
+    for k in range(25):
+        est, z = pk.step(z, torch.tensor(X[k]), torch.tensor(E[k]))
+        for i in range(3):
+            np.testing.assert_allclose(est[i].numpy(), refs[i][k], rtol=1e-10, atol=1e-12)
+    with pytest.raises(IndexError):
+        pk.step(z, torch.tensor(X[0]), torch.tensor(E[0]))
+
+
 def _run(tmp, name="cartpole-se-p2", trials=2, resume=False, seed=3):
     sim, task, trainer = build(name, smoke_run=True, n_trials=trials)
     return trainer.fit(sim, task, seed=seed, run_dir=tmp, resume=resume, progress=False)
@@ -253,8 +275,13 @@ def test_cli_mcpilco_errors(tmp_path, capsys):
 
 
 def test_config_round_trip_and_checks():
-    cfg = SCENARIOS["cartpole-pms"].config
-    assert MCPilcoConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    for name in ("cartpole-pms", "cartpole-pms-kalman"):
+        cfg = SCENARIOS[name].config
+        assert MCPilcoConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    with pytest.raises(ValueError, match="online"):
+        PMSConfig(online="ekf")
+    with pytest.raises(ValueError, match="kalman_accel_std"):
+        PMSConfig(online="kalman", kalman_accel_std=(1.0, 0.0))
     with pytest.raises(ValueError, match="p_dropout"):
         PolicyOptConfig(p_dropout=1.0)
     with pytest.raises(ValueError, match="n_trials"):

@@ -2,6 +2,7 @@
 
 from .base import Estimator
 from .kalman import ExtendedKalmanFilter, LinearKalmanFilter, UnscentedKalmanFilter
+from .kinematic import KinematicKalmanFilter
 from .lowpass import DifferentiatingFilter
 from .smoothing import rts_smooth, zero_phase_states
 
@@ -9,6 +10,7 @@ __all__ = [
     "DifferentiatingFilter",
     "Estimator",
     "ExtendedKalmanFilter",
+    "KinematicKalmanFilter",
     "LinearKalmanFilter",
     "UnscentedKalmanFilter",
     "rts_smooth",

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
+import numpy as np
+
 from ...core.errors import ConfigError, check_int, check_nonnegative, check_positive
 from ...models.gp import GPConfig
 from ...policies.rbf import RBFPolicyConfig
@@ -110,19 +112,35 @@ class PMSConfig:
     """MC-PILCO4PMS: only positions measured.
 
     Attributes:
+        online: The online velocity estimator run on the plant and inside every particle:
+            ``"lowpass"`` (finite difference, then a Butterworth: the guide's) or ``"kalman"``
+            (`KinematicKalmanFilter`, a white-acceleration Kalman filter per measured position).
         online_cutoff: Cut-off of the causal first-order Butterworth after the finite difference,
             as a fraction of the Nyquist frequency (the guide: ``butter(1, 0.5)``).
         online_order: Butterworth order (1 or 2).
+        kalman_accel_std: ``"kalman"``: white-acceleration std q [units/s²], one value or one per
+            measured position with an unmeasured velocity (in state order).
+        kalman_v0_std: ``"kalman"``: prior velocity std at the start of a rollout.
         offline_cutoff_hz: Cut-off of the zero-phase filter used on the GP's training data.
     """
 
+    online: Literal["lowpass", "kalman"] = "lowpass"
     online_cutoff: float = 0.5
     online_order: int = 1
+    kalman_accel_std: float | tuple[float, ...] = 10.0
+    kalman_v0_std: float = 0.1
     offline_cutoff_hz: float = 5.0
 
     def __post_init__(self) -> None:
         if not 0 < self.online_cutoff < 1:
             raise ConfigError(f"online_cutoff is a fraction of Nyquist in (0, 1), got {self.online_cutoff}")
+        if self.online not in ("lowpass", "kalman"):
+            raise ConfigError(f"online must be 'lowpass' or 'kalman', got {self.online!r}")
+        if isinstance(self.kalman_accel_std, list):
+            object.__setattr__(self, "kalman_accel_std", tuple(self.kalman_accel_std))
+        for q in np.atleast_1d(self.kalman_accel_std):
+            check_positive("kalman_accel_std", float(q))
+        check_positive("kalman_v0_std", self.kalman_v0_std)
         if self.online_order not in (1, 2):
             raise ConfigError(f"online_order must be 1 or 2, got {self.online_order}")
         check_positive("offline_cutoff_hz", self.offline_cutoff_hz)

@@ -129,6 +129,14 @@ SCENARIOS: dict[str, Scenario] = {
         success=_CART_SUCCESS, measured=("p", "theta"), noise_std=3e-3, prior_changes=_CART_PRIOR,
         spec=lambda plant: DiscretizationSpec(dt=1 / 30, scheme="cvodes"),
         description="MC-PILCO4PMS: positions only at 1/30 s, noise 3e-3, FD + butter(1, 0.5)"),
+    "cartpole-pms-kalman": Scenario(
+        name="cartpole-pms-kalman", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up",
+        task_kwargs={"dt": 1 / 30},
+        config=dataclasses.replace(_CARTPOLE, pms=PMSConfig(online="kalman", kalman_accel_std=(10.0, 30.0))),
+        success=_CART_SUCCESS, measured=("p", "theta"), noise_std=3e-3, prior_changes=_CART_PRIOR,
+        spec=lambda plant: DiscretizationSpec(dt=1 / 30, scheme="cvodes"),
+        description="MC-PILCO4PMS with a white-acceleration Kalman filter (q = 10 m/s², 30 rad/s²) instead of "
+                    "FD + butter"),
     "qube": Scenario(
         name="qube", plant="qube", task="qube/swing-up", task_kwargs={"dt": 0.02, "duration": 3.0},
         config=dataclasses.replace(_CARTPOLE, gp=GPConfig(kernel=KernelConfig(kind="se+poly", degree=2))),

@@ -42,6 +42,7 @@ from ...core.task import Task
 from ...core.trajectory import Trajectory
 from ...data.dataset import TransitionDataset
 from ...data.features import VelocityTarget
+from ...estimators.kinematic import KinematicKalmanFilter
 from ...estimators.lowpass import DifferentiatingFilter
 from ...estimators.smoothing import zero_phase_states
 from ...models.gp import GPDynamicsModel, PhysicsPrior, _signals_from_json, _signals_to_json
@@ -107,9 +108,42 @@ class _ParticleFilter:
         return torch.stack(cols, -1), new
 
 
+class _ParticleKalman:
+    """The kinematic Kalman filter of MC-PILCO4PMS (``PMSConfig(online="kalman")``) on particles.
+
+    The plant filter's own (data-independent) gain sequence, applied to every particle tensor.
+    """
+
+    def __init__(self, kf: KinematicKalmanFilter, n_steps: int):
+        self.pos_idx, self.vel_idx = kf.pos_idx, kf.vel_idx
+        self.noise_std = torch.as_tensor(kf.measurement.noise_std[kf._src])
+        self.FT = torch.as_tensor(kf.F.T.copy())
+        self.KT = torch.as_tensor(kf.gains(n_steps).transpose(0, 2, 1).copy())  # (T, n, 2n)
+        self.n = kf.n
+
+    def reset(self, p0: torch.Tensor) -> list:
+        return [torch.cat([p0, torch.zeros_like(p0)], -1), 0]
+
+    def step(self, z: list, x: torch.Tensor, eps: torch.Tensor):
+        """Estimate (P, nx) from the true particle state x and noise eps (P, n_pos)."""
+        xhat, k = z
+        if k >= self.KT.shape[0]:
+            raise IndexError(f"the particle Kalman filter has gains for {self.KT.shape[0]} steps, step {k} asked")
+        p = x[:, self.pos_idx] + self.noise_std * eps
+        if k:
+            xhat = xhat @ self.FT
+        xhat = xhat + (p - xhat[:, : self.n]) @ self.KT[k]
+        cols = list(x.unbind(-1))
+        for j, i in enumerate(self.pos_idx):
+            cols[i] = xhat[:, j]
+        for j, i in enumerate(self.vel_idx):
+            cols[i] = xhat[:, self.n + j]
+        return torch.stack(cols, -1), [xhat, k + 1]
+
+
 def particle_rollout(model: GPDynamicsModel, policy: torch.nn.Module, task: Task, x0: torch.Tensor,
                      generator: torch.Generator | None = None, *, noise: torch.Tensor | None = None,
-                     pms: _ParticleFilter | None = None, pms_noise: torch.Tensor | None = None,
+                     pms: _ParticleFilter | _ParticleKalman | None = None, pms_noise: torch.Tensor | None = None,
                      dropout_masks: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Particles through the model under the policy.
 
@@ -120,7 +154,7 @@ def particle_rollout(model: GPDynamicsModel, policy: torch.nn.Module, task: Task
         x0: Initial particles (P, nx).
         generator: Randomness of the GP samples (and PMS measurement noise) when not given.
         noise: Fixed GP noise (T, P, m) (common random numbers).
-        pms: The particle velocity filter (MC-PILCO4PMS).
+        pms: The particle velocity filter or Kalman filter (MC-PILCO4PMS).
         pms_noise: Fixed measurement noise (T, P, n_pos).
         dropout_masks: Fixed dropout masks (T, P, n_basis).
 
@@ -176,9 +210,12 @@ class MCPilco:
         if self.config.pms is None and not sim.measurement.is_full_state:
             raise ConfigError("the simulator measures only some states; set config.pms for MC-PILCO4PMS")
 
-    def _estimator(self, sim: Simulator) -> DifferentiatingFilter | None:
+    def _estimator(self, sim: Simulator) -> DifferentiatingFilter | KinematicKalmanFilter | None:
         if self.config.pms is None:
             return None
+        if self.config.pms.online == "kalman":
+            return KinematicKalmanFilter(sim.measurement, sim.dt, accel_std=self.config.pms.kalman_accel_std,
+                                         v0_std=self.config.pms.kalman_v0_std)
         cutoff_hz = self.config.pms.online_cutoff * 0.5 / sim.dt
         return DifferentiatingFilter.finite_difference_lowpass(sim.measurement, sim.dt, cutoff_hz,
                                                                self.config.pms.online_order)
@@ -345,7 +382,9 @@ class MCPilco:
             st = sim.plant.states
             pos = [p for p, v in st.velocity_pairs() if st.names[p] in sim.measurement.measured]
             vel = [v for p, v in st.velocity_pairs() if st.names[p] in sim.measurement.measured]
-            pms = _ParticleFilter(self._estimator(sim), pos, vel, sim.measurement.noise_std)
+            est = self._estimator(sim)
+            pms = (_ParticleKalman(est, task.n_steps) if isinstance(est, KinematicKalmanFilter)
+                   else _ParticleFilter(est, pos, vel, sim.measurement.noise_std))
         _, gen0, _ = _trial_seeds(seed, -1)
         policy = RBFPolicy(sim.plant.states, u_max, cfg.policy, generator=gen0)
         model = self._new_model(sim)
