@@ -102,7 +102,7 @@ def rollout(
             u = np.clip(u, lo, hi)
         U[k] = u
         if cost is not None:
-            cost[k] = float(task.cost.numpy(x, u))
+            cost[k] = float(task.cost.at(k).numpy(x, u))
         x = sim.step(x, u, rng)
         X[k + 1] = x
         u_prev = u

@@ -17,6 +17,7 @@ from controlkit.core import (
     QuadraticCost,
     RewardAsCost,
     SaturatingCost,
+    SaturatingTrackingCost,
     ShapeError,
     Signal,
     SignalSpec,
@@ -158,6 +159,46 @@ def test_cost_formulas_against_hand_values():
     assert c_max == pytest.approx(93.10922016226553, rel=1e-7)
     with pytest.raises(ConfigError):
         QuadraticCost(-np.eye(2), np.eye(1))
+
+
+def test_saturating_tracking_cost_follows_its_reference():
+    torch = pytest.importorskip("torch")
+    t = np.linspace(0, 1, 11)
+    ref = np.stack([np.sin(t), np.cos(t), np.zeros_like(t), np.full_like(t, np.nan)], 1)  # NaN where unused
+    ls = [0.5, 0.2, np.inf, np.inf]
+    c = SaturatingTrackingCost(4, 1, lengthscales=ls, reference=ref)
+    assert c.time_varying and c.n_steps == 11 and not SaturatingCost(4, 1, lengthscales=ls, target=[0] * 4).time_varying
+    rng = np.random.default_rng(0)
+    for k in range(11):
+        assert c.at(k).numpy(ref[k].copy() * np.array([1, 1, 1, 0]) + [0, 0, 3.0, 9.0], [1.0]) == pytest.approx(0.0)
+        x = rng.normal(size=4)
+        hand = 1 - np.exp(-((x[0] - ref[k, 0]) / 0.5) ** 2 - ((x[1] - ref[k, 1]) / 0.2) ** 2)
+        assert c.at(k).numpy(x, [0.0]) == pytest.approx(hand, rel=1e-12)
+        assert float(c.at(k).torch(torch.tensor(x), torch.zeros(1))) == pytest.approx(hand, rel=1e-12)
+        assert float(c.at(k).function()(x, 0.0)) == pytest.approx(hand, rel=1e-12)
+    with pytest.raises(ConfigError, match="at\\(k\\)"):
+        c.numpy(np.zeros(4), np.zeros(1))
+    with pytest.raises(IndexError):
+        c.at(11)
+    with pytest.raises(ShapeError):
+        SaturatingTrackingCost(4, 1, lengthscales=ls, reference=ref[:, :3])
+    with pytest.raises(ConfigError, match="non-finite"):
+        SaturatingTrackingCost(4, 1, lengthscales=[1.0, 1.0, 1.0, 1.0], reference=ref)
+    # a task checks the reference covers its horizon; the rollout evaluates step k's cost at step k
+    with pytest.raises(ShapeError, match="covers 11 steps"):
+        Task(name="t", dt=0.05, duration=1.0, initial_state=FixedState([0, 0, 0, 0]), cost=c)
+    from controlkit.controllers import OpenLoop
+    from controlkit.rollout import rollout
+    from controlkit.sim import Simulator
+
+    p = plants.MCPilcoCartPole()
+    ref = rng.normal(size=(21, 4))
+    c = SaturatingTrackingCost(4, 1, lengthscales=[0.5, np.inf, 1.0, np.inf], reference=ref)
+    task = Task(name="t", dt=0.05, duration=1.0, initial_state=FixedState([0, 0, 0.1, 0]), cost=c,
+                constraints=Constraints(u_low=[-10.0], u_high=[10.0]))
+    traj = rollout(Simulator(p, 0.05), OpenLoop(np.full((20, 1), 2.0), 0.05), task)
+    by_hand = [1 - np.exp(-((x[0] - r[0]) / 0.5) ** 2 - ((x[2] - r[2]) / 1.0) ** 2) for x, r in zip(traj.x, ref)]
+    np.testing.assert_allclose(traj.cost, by_hand[:20], rtol=1e-12)
 
 
 def test_trajectory_validation_and_atomic_roundtrip(tmp_path):

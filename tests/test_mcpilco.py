@@ -60,6 +60,24 @@ def test_particle_objective_gradcheck():
     assert torch.autograd.gradcheck(J, params, eps=1e-6, atol=1e-6)
 
 
+def test_particle_cost_of_a_tracking_task_is_evaluated_per_step():
+    from controlkit.core import SaturatingTrackingCost
+
+    p, model = _tiny_model()
+    base = plants.mcpilco_cartpole.swing_up_task(duration=0.25)
+    ref = np.random.default_rng(3).normal(size=(base.n_steps + 1, 4))
+    cost = SaturatingTrackingCost(4, 1, lengthscales=[0.4, np.inf, 0.8, np.inf], reference=ref)
+    task = dataclasses.replace(base, cost=cost)
+    policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=3), generator=torch.Generator().manual_seed(0))
+    policy.eval()
+    x0 = torch.tensor(np.random.default_rng(1).normal(0, 0.1, (4, 4)))
+    xs, us, total = particle_rollout(model, policy, task, x0, torch.Generator().manual_seed(2))
+    X = xs.detach().numpy()
+    by_hand = sum(1 - np.exp(-((X[k, :, 0] - ref[k, 0]) / 0.4) ** 2 - ((X[k, :, 2] - ref[k, 2]) / 0.8) ** 2)
+                  for k in range(task.n_steps))
+    np.testing.assert_allclose(total.detach().numpy(), by_hand, rtol=1e-12)
+
+
 def _feed(sched, costs, std=1.0):
     for c in costs:
         sched.update(c, std)

@@ -6,6 +6,7 @@ from .costs import (
     QuadraticCost,
     RewardAsCost,
     SaturatingCost,
+    SaturatingTrackingCost,
     StageFunction,
 )
 from .errors import (
@@ -42,6 +43,7 @@ __all__ = [
     "QuadraticCost",
     "RewardAsCost",
     "SaturatingCost",
+    "SaturatingTrackingCost",
     "ShapeError",
     "Signal",
     "SignalSpec",

@@ -26,6 +26,7 @@ __all__ = [
     "QuadraticCost",
     "RewardAsCost",
     "SaturatingCost",
+    "SaturatingTrackingCost",
     "StageFunction",
 ]
 
@@ -93,6 +94,13 @@ class StageFunction(abc.ABC):
                           _torch_ops())
 
     __call__ = numpy
+
+    #: Whether the function depends on the time step (then evaluate ``at(k)``).
+    time_varying: bool = False
+
+    def at(self, k: int) -> StageFunction:
+        """The stage function of time step k (itself for a time-invariant one)."""
+        return self
 
 
 def _vec(name: str, v: ArrayLike | None, n: int, default: float = 0.0) -> NDArray[np.float64]:
@@ -182,6 +190,56 @@ class SaturatingCost(StageFunction):
                 g = ops.abs(x[i]) if i in self.abs_indices else x[i]
                 s = s + ((g - self.target[i]) / self.lengthscales[i]) ** 2
         return 1.0 - ops.exp(-s)
+
+
+class SaturatingTrackingCost(StageFunction):
+    r"""MC-PILCO's saturating tracking cost :math:`1 - \exp(-\sum_i ((x_i - r_i(t_k))/\ell_i)^2)`.
+
+    The `SaturatingCost` with a target that moves along a reference trajectory: ``at(k)`` is the
+    stage cost of step k (the UR5 trajectory-tracking scenario of the MC-PILCO guide). The
+    time-invariant forms (``numpy``/``torch``/``casadi`` without a step) raise: evaluate
+    ``cost.at(k)``; `controlkit.rollout` and the MC-PILCO particles do.
+
+    Args:
+        nx: State dimension.
+        nu: Input dimension.
+        lengthscales: (nx,) lengthscales; ``inf`` drops a state (e.g. the velocities).
+        reference: (T + 1, nx) reference states, one per time step (finite where the lengthscale is).
+    """
+
+    time_varying = True
+
+    def __init__(self, nx: int, nu: int, *, lengthscales: ArrayLike, reference: ArrayLike) -> None:
+        super().__init__(nx, nu)
+        ls = as_array("lengthscales", np.asarray(lengthscales, dtype=np.float64), (nx,), finite=False)
+        if np.any(np.isnan(ls)) or np.any(ls <= 0):
+            raise ConfigError(f"lengthscales must be > 0 (inf to ignore a state), got {ls}")
+        ref = np.asarray(reference, dtype=np.float64)
+        if ref.ndim != 2 or ref.shape[1] != nx or len(ref) == 0:
+            raise ShapeError(f"reference must be (T + 1, {nx}), got {ref.shape}")
+        used = np.isfinite(ls)
+        if not np.all(np.isfinite(ref[:, used])):
+            raise ConfigError("reference has non-finite values in states the cost uses")
+        self.lengthscales, self.reference = ls, ref
+        self._steps: dict[int, SaturatingCost] = {}
+
+    @property
+    def n_steps(self) -> int:
+        """Time steps the reference covers (T + 1)."""
+        return len(self.reference)
+
+    def at(self, k: int) -> SaturatingCost:
+        """The saturating cost with target r(t_k)."""
+        k = int(k)
+        if not 0 <= k < len(self.reference):
+            raise IndexError(f"step {k} is outside the reference (0..{len(self.reference) - 1})")
+        if k not in self._steps:
+            target = np.where(np.isfinite(self.lengthscales), self.reference[k], 0.0)
+            self._steps[k] = SaturatingCost(self.nx, self.nu, lengthscales=self.lengthscales, target=target)
+        return self._steps[k]
+
+    def _expr(self, x, u, ops):
+        raise ConfigError("SaturatingTrackingCost depends on the time step: evaluate cost.at(k)")
 
 
 class ExpQuadraticReward(StageFunction):

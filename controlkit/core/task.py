@@ -206,6 +206,8 @@ class Task:
             object.__setattr__(self, "target", as_vector("target", self.target, self.initial_state.dim))
         if self.cost is not None and self.cost.nx != self.initial_state.dim:
             raise ShapeError(f"cost expects nx={self.cost.nx}, initial state has {self.initial_state.dim}")
+        if self.cost is not None and self.cost.time_varying and self.cost.n_steps < self.n_steps:
+            raise ShapeError(f"the time-varying cost covers {self.cost.n_steps} steps, the task has {self.n_steps}")
 
     @property
     def n_steps(self) -> int:

@@ -177,7 +177,7 @@ def particle_rollout(model: GPDynamicsModel, policy: torch.nn.Module, task: Task
             x_in = x
         mask = dropout_masks[k] if dropout_masks is not None else None
         u = act(x_in, k, dropout_mask=mask)
-        total = total + task.cost.torch(x, u)
+        total = total + task.cost.at(k).torch(x, u)
         eps = noise[k] if noise is not None else torch.randn(P, model.n_outputs, generator=generator, dtype=x.dtype)
         x = model.sample(x, u, eps)
         xs.append(x)
