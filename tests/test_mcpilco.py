@@ -128,6 +128,20 @@ def test_stall_stop_on_synthetic_costs():
     assert flat.steps == 101 and flat.stop
     # off by default
     assert not _feed(PlateauSchedule(dataclasses.replace(cfg, stall_steps=None)), [5.0] * 1000).stop
+    # with the success gate: converged but predicted to fail -> keeps going; predicted to succeed -> stops
+    gated = dataclasses.replace(cfg, stall_min_success=0.9)
+    sched = PlateauSchedule(gated)
+    for q in [0.5] * 400 + [0.95] * 10:
+        sched.update(5.0, 1.0, q)
+        if sched.stop:
+            break
+    assert sched.steps == 401 and sched.events[-1]["stall"]
+    never = PlateauSchedule(gated)
+    for _ in range(1000):
+        never.update(5.0, 1.0)  # no quality given: the gate stays shut
+    assert not never.stop
+    with pytest.raises(ConfigError):
+        PolicyOptConfig(stall_min_success=1.5)
     with pytest.raises(ConfigError):
         PolicyOptConfig(stall_steps=0)
     with pytest.raises(ConfigError):
@@ -284,6 +298,34 @@ def test_cli_exploration_override_reaches_the_run(tmp_path):
     with pytest.raises(SystemExit) as exc:  # argparse's choices: usage line, exit status 2
         main([*args, "--out", str(tmp_path / "bad"), "--exploration", "chirp"])
     assert exc.value.code == 2 and not (tmp_path / "bad").exists()
+
+
+def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_path):
+    crit = SCENARIOS["cartpole-se-p2"].success
+    t = np.arange(61) * 0.05
+    rng = np.random.default_rng(0)
+    X = np.zeros((61, 6, 4))
+    X[..., 2] = np.pi + rng.normal(0, 0.1, (61, 6))  # some particles leave the ±10° band
+    X[..., 0] = rng.normal(0, 0.04, (61, 6))
+    X[:, 0, 2] = -np.pi  # |θ| = π: upright through the other side counts (unwrapped θ)
+    X[:, 0, 0] = 0.0
+    per = [crit(Trajectory(t=t, x=X[:, i], u=np.zeros((60, 1)), state_names=("p", "p_dot", "theta", "theta_dot"),
+                           input_names=("F",))) for i in range(6)]
+    assert crit.fraction(t, X, ("p", "p_dot", "theta", "theta_dot")) == pytest.approx(np.mean(per))
+    assert per[0] and not all(per)
+    # the trainer records the model-predicted success per step and needs a rule with fraction()
+    sim, task, trainer = build("cartpole-se-p2", smoke_run=True, n_trials=1)
+    po = dataclasses.replace(trainer.config.policy_opt, stall_steps=2, min_steps=1, max_steps=6,
+                             stall_min_success=0.0, common_random_numbers=True)
+    trainer.config = dataclasses.replace(trainer.config, policy_opt=po, first_policy_opt=po)
+    res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / "run", progress=False)
+    z = np.load(tmp_path / "run" / "trial_00" / "optimization.npz")
+    assert len(z["model_success"]) == res.trials[0]["policy_steps"] and np.all((z["model_success"] >= 0)
+                                                                                & (z["model_success"] <= 1))
+    assert res.trials[0]["schedule_events"][-1].get("stall")  # gate 0: a flat smoke objective stops at once
+    trainer.success = lambda traj: True
+    with pytest.raises(ConfigError, match="fraction"):
+        trainer.fit(sim, task, seed=0, progress=False)
 
 
 def test_cli_mcpilco_errors(tmp_path, capsys):

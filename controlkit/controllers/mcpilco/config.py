@@ -51,6 +51,10 @@ class PolicyOptConfig:
             Not the paper's rule; meant for the common-random-numbers schedule with ``keep_best``.
         stall_tol: See ``stall_steps``.
         stall_spread: See ``stall_steps``.
+        stall_min_success: The convergence stop also needs at least this fraction of the step's
+            particles to meet the trainer's success rule (in the model, no plant data); None: no
+            such condition. Needs a trainer whose ``success`` has a ``fraction`` method (the
+            scenarios' `SuccessCriterion`).
         optimizer: ``"adam"`` (the paper's) or ``"lbfgs"`` (quasi-Newton with a strong-Wolfe line
             search; needs ``common_random_numbers`` and no dropout, so the objective is deterministic;
             ``max_steps`` then counts objective evaluations).
@@ -75,6 +79,7 @@ class PolicyOptConfig:
     stall_steps: int | None = None
     stall_tol: float = 0.005
     stall_spread: float = 0.02
+    stall_min_success: float | None = None
     optimizer: Literal["adam", "lbfgs"] = "adam"
 
     def __post_init__(self) -> None:
@@ -100,6 +105,8 @@ class PolicyOptConfig:
             check_int("stall_steps", self.stall_steps, low=1)
         check_nonnegative("stall_tol", self.stall_tol)
         check_nonnegative("stall_spread", self.stall_spread)
+        if self.stall_min_success is not None and not 0 <= self.stall_min_success <= 1:
+            raise ConfigError(f"stall_min_success must be in [0, 1], got {self.stall_min_success}")
         if self.optimizer not in ("adam", "lbfgs"):
             raise ConfigError(f"optimizer must be 'adam' or 'lbfgs', got {self.optimizer!r}")
         if self.optimizer == "lbfgs" and (not self.common_random_numbers or self.p_dropout > 0):

@@ -57,13 +57,22 @@ class SuccessCriterion:
 
     def __call__(self, traj: Trajectory) -> bool:
         """Whether the rollout succeeded."""
-        last = traj.t >= traj.t[-1] - self.window - 1e-9
-        th = traj.state(self.angle)[last]
+        X = np.stack([traj.state(n) for n in traj.state_names], -1)
+        return bool(self._ok(traj.t, X[:, None, :], traj.state_names)[0])
+
+    def fraction(self, t: np.ndarray, X: np.ndarray, state_names: tuple[str, ...]) -> float:
+        """Fraction of the particles X (T+1, P, nx) at times t (T+1,) that meet the rule."""
+        return float(self._ok(t, X, state_names).mean())
+
+    def _ok(self, t: np.ndarray, X: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
+        names = list(names)
+        last = t >= t[-1] - self.window - 1e-9
+        th = X[last, :, names.index(self.angle)]
         err = np.abs(np.abs(th) - self.upright) if self.use_abs else np.abs(
             np.arctan2(np.sin(th - self.upright), np.cos(th - self.upright)))
-        ok = bool(np.all(err < np.deg2rad(self.angle_tol_deg)))
+        ok = np.all(err < np.deg2rad(self.angle_tol_deg), axis=0)
         if self.position is not None:
-            ok = ok and bool(np.all(np.abs(traj.state(self.position)[last]) < self.position_tol))
+            ok &= np.all(np.abs(X[last, :, names.index(self.position)]) < self.position_tol, axis=0)
         return ok
 
 
@@ -168,12 +177,13 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
     With a deterministic objective the Monte Carlo standard error is no longer the noise of the
     cost, so the plateau threshold is tightened (σ_s = 0.02 over 100 steps).
     A trial also ends once it has converged (``stall_steps=200``: the best cost improved < 0.5 % in
-    200 steps and their median is within 2 % of it); measured on the 1500-step curves of the 8-seed
-    run (BENCHMARKS.md) this rule would have cut 46 % of the steps, mostly in trials 3 and 4.
+    200 steps and their median is within 2 % of it) *and* at least 90 % of the particles meet the
+    scenario's success rule in the model (``stall_min_success``): without that gate a run stopped
+    in slow-swing-up local optima (BENCHMARKS.md, third session).
     """
     first = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=1500, min_steps=200, n_s=100,
                                 sigma_s=0.02, lr=0.02, lr_min=0.005, common_random_numbers=True,
-                                stall_steps=200, stall_tol=0.005, stall_spread=0.02)
+                                stall_steps=200, stall_tol=0.005, stall_spread=0.02, stall_min_success=0.9)
     # later trials start from a working policy: the paper's lr 0.01 keeps Adam from wandering off
     return dataclasses.replace(config, policy_opt=dataclasses.replace(first, lr=0.01, lr_min=0.0025),
                                first_policy_opt=first)

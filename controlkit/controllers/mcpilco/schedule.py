@@ -10,7 +10,9 @@ With ``monitor_units="cost"`` the changes are not divided by σ_j.
 
 Optional convergence stop (``stall_steps`` = W, not the paper's): after ``min_steps``, stop when
 the lowest cost seen improved by less than ``stall_tol``·|best| over the last W steps and the
-median of those W costs is within ``stall_spread``·|best| of the best.
+median of those W costs is within ``stall_spread``·|best| of the best (and, with
+``stall_min_success``, the ``quality`` passed with the step, the fraction of particles that meet
+the success rule in the model, is at least that).
 """
 
 from __future__ import annotations
@@ -44,8 +46,12 @@ class PlateauSchedule:
         self.lr = self.config.lr
         self.p_dropout = self.config.p_dropout
 
-    def update(self, cost: float, cost_sem: float) -> None:
-        """Register the mean cost of the step just taken and its standard error."""
+    def update(self, cost: float, cost_sem: float, quality: float | None = None) -> None:
+        """Register the step just taken: mean cost, its standard error, success fraction.
+
+        ``quality`` (for ``stall_min_success``) is the fraction of the step's particles that meet
+        the success rule in the model.
+        """
         c = self.config
         if self._prev is not None and math.isfinite(cost):
             delta = cost - self._prev
@@ -56,7 +62,7 @@ class PlateauSchedule:
             self._prev = cost
         self._step += 1
         if c.stall_steps is not None:
-            self._stall_check(cost)
+            self._stall_check(cost, quality)
         if self._step > c.min_steps and not self.stop:
             self._count = self._count + 1 if abs(self.signal) < c.sigma_s else 0
             if self._count >= c.n_s:
@@ -69,7 +75,7 @@ class PlateauSchedule:
         if self._step >= c.max_steps:
             self.stop = True
 
-    def _stall_check(self, cost: float) -> None:
+    def _stall_check(self, cost: float, quality: float | None) -> None:
         c = self.config
         if math.isfinite(cost):
             self._best = min(self._best, cost)
@@ -81,7 +87,8 @@ class PlateauSchedule:
         best, scale = self._best, abs(self._best)
         gain = self._window[0][1] - best  # improvement of the best over the last W steps
         recent = [v for v, _ in list(self._window)[1:] if math.isfinite(v)]
-        if gain < c.stall_tol * scale and recent and float(_median(recent)) <= best + c.stall_spread * scale:
+        gate = c.stall_min_success is None or (quality is not None and quality >= c.stall_min_success)
+        if gate and gain < c.stall_tol * scale and recent and float(_median(recent)) <= best + c.stall_spread * scale:
             self.stop = True
             self.events.append({"step": self._step, "lr": self.lr, "p_dropout": self.p_dropout, "stall": True})
 

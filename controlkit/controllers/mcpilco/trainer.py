@@ -242,6 +242,12 @@ class MCPilco:
         """Adam on the mean particle cost with the plateau schedule. Returns the optimisation log."""
         P, T = opt_cfg.n_particles, task.n_steps
         sched = PlateauSchedule(opt_cfg)
+        gate = opt_cfg.stall_steps is not None and opt_cfg.stall_min_success is not None
+        if gate and not hasattr(self.success, "fraction"):
+            raise ConfigError("stall_min_success needs a trainer success rule with a fraction(t, X, names) method "
+                              "(e.g. a scenario's SuccessCriterion)")
+        t_grid, names = np.arange(T + 1) * task.dt, tuple(model.states.names)
+        quality: list[float] = []
         opt = torch.optim.Adam(policy.parameters(), lr=sched.lr)
         costs, stds, lrs, pds = [], [], [], []
         nan_resamples, reinits = 0, []
@@ -305,8 +311,8 @@ class MCPilco:
                     if sched.p_dropout > 0:
                         keep = torch.rand(T, P, policy.config.n_basis, generator=gen, dtype=torch.float64)
                         masks = (keep >= sched.p_dropout).to(torch.float64) / (1 - sched.p_dropout)
-                _, _, per = particle_rollout(model, policy, task, x0, gen, noise=noise, pms=pms, pms_noise=pn,
-                                             dropout_masks=masks)
+                xs, _, per = particle_rollout(model, policy, task, x0, gen, noise=noise, pms=pms, pms_noise=pn,
+                                              dropout_masks=masks)
                 if torch.all(torch.isfinite(per)):
                     break
                 nan_resamples += 1
@@ -329,7 +335,10 @@ class MCPilco:
             stds.append(s)
             lrs.append(sched.lr)
             pds.append(sched.p_dropout)
-            sched.update(c, s / math.sqrt(P))
+            q = self.success.fraction(t_grid, xs.detach().numpy(), names) if gate else None
+            if q is not None:
+                quality.append(q)
+            sched.update(c, s / math.sqrt(P), q)
             bar.update(1)
             bar.set_postfix(cost=f"{c:.3f}", lr=f"{sched.lr:.4f}", p=f"{sched.p_dropout:.3f}")
         bar.close()
@@ -350,7 +359,8 @@ class MCPilco:
                 vector_to_parameters(last, policy.parameters())
         policy.eval()
         return {"cost": np.array(costs), "cost_std": np.array(stds), "lr": np.array(lrs), "p_dropout": np.array(pds),
-                "events": sched.events, "nan_resamples": nan_resamples, "reinitialised_at": reinits,
+                "model_success": np.array(quality), "events": sched.events, "nan_resamples": nan_resamples,
+                "reinitialised_at": reinits,
                 "steps": sched.steps}
 
     # ------------------------------------------------------------------ the loop
@@ -452,7 +462,8 @@ class MCPilco:
                 traj.save(d / "rollout.npz")
                 model.save(d / "gp")
                 _atomic_write(d / "policy.pt", lambda p: torch.save(policy.state_dict(), p))
-                _save_npz(d / "optimization.npz", **{k: opt_log[k] for k in ("cost", "cost_std", "lr", "p_dropout")})
+                keys = ("cost", "cost_std", "lr", "p_dropout", "model_success")
+                _save_npz(d / "optimization.npz", **{k: opt_log[k] for k in keys if k in opt_log})
                 n_snap = min(cfg.policy_opt_for(trial).n_snapshot_particles, xs.shape[1])
                 _save_npz(d / "particles.npz", x=xs[:, :n_snap].numpy(), t=np.arange(xs.shape[0]) * task.dt)
                 _atomic_write(out / "summary.json", lambda p: Path(p).write_text(json.dumps(summary, indent=2)))
