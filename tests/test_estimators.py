@@ -286,3 +286,7 @@ def test_kinematic_kf_matches_a_hand_written_filter_and_the_riccati_gain():
         KinematicKalmanFilter(m, dt, accel_std=-1.0)
     with pytest.raises(ConfigError, match="not measured"):
         KinematicKalmanFilter(MeasurementModel(p.states, ["p"], noise_std=1e-3), dt)
+    with pytest.raises(ConfigError, match="n_steps"):
+        kf.gains(0)
+    with pytest.raises(ShapeError):
+        kf.update(np.zeros(3))

@@ -20,7 +20,7 @@ from controlkit.controllers.mcpilco import (
 )
 from controlkit.controllers.mcpilco.scenarios import SCENARIOS, build
 from controlkit.controllers.mcpilco.trainer import _ParticleFilter, _ParticleKalman
-from controlkit.core import ConfigError, MeasurementModel, Trajectory
+from controlkit.core import ConfigError, MeasurementModel, ShapeError, Trajectory, UnknownNameError
 from controlkit.data import VelocityTarget
 from controlkit.estimators import DifferentiatingFilter, KinematicKalmanFilter
 from controlkit.models import GPConfig, GPDynamicsModel, KernelConfig
@@ -313,6 +313,10 @@ def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_pa
                            input_names=("F",))) for i in range(6)]
     assert crit.fraction(t, X, ("p", "p_dot", "theta", "theta_dot")) == pytest.approx(np.mean(per))
     assert per[0] and not all(per)
+    with pytest.raises(ShapeError):
+        crit.fraction(t, X[:, :, :3], ("p", "p_dot", "theta", "theta_dot"))
+    with pytest.raises(UnknownNameError, match="theta"):
+        crit.fraction(t, X, ("p", "p_dot", "phi", "phi_dot"))
     # the trainer records the model-predicted success per step and needs a rule with fraction()
     sim, task, trainer = build("cartpole-se-p2", smoke_run=True, n_trials=1)
     po = dataclasses.replace(trainer.config.policy_opt, stall_steps=2, min_steps=1, max_steps=6,

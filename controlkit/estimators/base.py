@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import logging
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..core.errors import ConfigError, ShapeError, as_array
 
-__all__ = ["Estimator", "check_covariance", "check_measurement"]
+__all__ = ["Estimator", "check_covariance", "check_measurement", "estimated_velocities"]
 
 log = logging.getLogger(__name__)
 
@@ -48,3 +48,27 @@ def check_measurement(y: ArrayLike, ny: int, names: tuple[str, ...]) -> tuple[ND
     if arr.shape != (ny,):
         raise ShapeError(f"y has shape {arr.shape}, expected ({ny},) for measured outputs {names}")
     return arr, bool(np.all(np.isfinite(arr)))
+
+
+def estimated_velocities(measurement: Any, name: str) -> list[tuple[int, int, int]]:
+    """(position state, velocity state, column of the position in y) for every unmeasured velocity.
+
+    Raises:
+        ConfigError: a velocity's position is not measured, or a state is neither measured nor the
+            velocity of a measured position (``name`` prefixes the message).
+    """
+    states = measurement.states
+    meas = list(measurement.measured)
+    pairs = []
+    for p, v in states.velocity_pairs():
+        if states.names[v] in meas:
+            continue
+        if states.names[p] not in meas:
+            raise ConfigError(f"{name}: velocity {states.names[v]!r} cannot be estimated, its position "
+                              f"{states.names[p]!r} is not measured (measured: {measurement.measured})")
+        pairs.append((p, v, meas.index(states.names[p])))
+    covered = set(measurement.indices) | {v for _, v, _ in pairs}
+    missing = [states.names[i] for i in range(len(states)) if i not in covered]
+    if missing:
+        raise ConfigError(f"{name}: states {missing} are neither measured nor velocities of measured positions")
+    return pairs

@@ -24,9 +24,9 @@ import numpy as np
 from filterpy.kalman import KalmanFilter as _FilterpyKF
 from numpy.typing import ArrayLike, NDArray
 
-from ..core.errors import ConfigError, check_positive
+from ..core.errors import ConfigError, check_int, check_positive
 from ..core.measurement import MeasurementModel
-from .base import check_measurement
+from .base import check_measurement, estimated_velocities
 
 __all__ = ["KinematicKalmanFilter"]
 
@@ -55,20 +55,7 @@ class KinematicKalmanFilter:
         self.v0_std = check_positive("v0_std", v0_std)
         self.measurement = measurement
         states = measurement.states
-        meas = list(measurement.measured)
-        pairs = []  # (position state, velocity state, column of the position in y)
-        for p, v in states.velocity_pairs():
-            if states.names[v] in meas:
-                continue
-            if states.names[p] not in meas:
-                raise ConfigError(f"kinematic KF: velocity {states.names[v]!r} cannot be estimated, its position "
-                                  f"{states.names[p]!r} is not measured (measured: {measurement.measured})")
-            pairs.append((p, v, meas.index(states.names[p])))
-        covered = set(measurement.indices) | {v for _, v, _ in pairs}
-        missing = [states.names[i] for i in range(len(states)) if i not in covered]
-        if missing:
-            raise ConfigError(f"kinematic KF: states {missing} are neither measured nor velocities of measured "
-                              "positions")
+        pairs = estimated_velocities(measurement, "kinematic KF")
         self.pos_idx = [p for p, _, _ in pairs]
         self.vel_idx = [v for _, v, _ in pairs]
         self._src = np.array([j for _, _, j in pairs], dtype=int)
@@ -131,6 +118,7 @@ class KinematicKalmanFilter:
 
         filterpy's covariance recursion on a copy; the gains do not depend on the measurements.
         """
+        n_steps = check_int("n_steps", n_steps, low=1)
         kf = copy.deepcopy(self._kf)
         kf.x = np.zeros((2 * self.n, 1))
         kf.P = self.P0.copy()

@@ -22,7 +22,7 @@ from scipy import signal
 
 from ..core.errors import ConfigError, check_positive, unknown_name
 from ..core.measurement import MeasurementModel
-from .base import check_measurement
+from .base import check_measurement, estimated_velocities
 
 __all__ = ["DifferentiatingFilter"]
 
@@ -58,24 +58,11 @@ class DifferentiatingFilter:
             raise ConfigError(f"{name}: the filter is unstable (poles {np.roots(self.a)})")
         self.name = name
         self.measurement = measurement
-        states = measurement.states
-        meas_idx = dict(zip(measurement.measured, measurement.indices))
-        self._pairs = []  # (velocity state, index of its position in y)
-        for p, v in states.velocity_pairs():
-            if states.names[v] in meas_idx:
-                continue
-            if states.names[p] not in meas_idx:
-                raise ConfigError(f"{name}: velocity {states.names[v]!r} cannot be estimated, its position "
-                                  f"{states.names[p]!r} is not measured (measured: {measurement.measured})")
-            self._pairs.append((v, measurement.measured.index(states.names[p])))
-        covered = set(measurement.indices) | {v for v, _ in self._pairs}
-        missing = [states.names[i] for i in range(len(states)) if i not in covered]
-        if missing:
-            raise ConfigError(f"{name}: states {missing} are neither measured nor velocities of measured positions")
+        self._pairs = [(v, j) for _, v, j in estimated_velocities(measurement, name)]  # (velocity, column in y)
         self._vel = np.array([v for v, _ in self._pairs], dtype=int)
         self._src = np.array([j for _, j in self._pairs], dtype=int)
         self._z = np.zeros((n - 1, len(self._pairs)))
-        self._x = np.zeros(len(states))
+        self._x = np.zeros(len(measurement.states))
         self.n_skipped = 0
 
     # ------------------------------------------------------------------ designs

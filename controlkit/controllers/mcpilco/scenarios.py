@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ...core.errors import ConfigError, unknown_name
+from ...core.errors import ConfigError, ShapeError, unknown_name
 from ...core.measurement import MeasurementModel
 from ...core.plant import DiscretizationSpec
 from ...core.registry import make_plant, make_task
@@ -66,6 +66,12 @@ class SuccessCriterion:
 
     def _ok(self, t: np.ndarray, X: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
         names = list(names)
+        t, X = np.asarray(t, dtype=np.float64), np.asarray(X, dtype=np.float64)
+        if X.ndim != 3 or t.shape != (X.shape[0],) or X.shape[2] != len(names):
+            raise ShapeError(f"X must be (T+1, P, {len(names)}) with t (T+1,), got X {X.shape}, t {t.shape}")
+        for n in (self.angle, self.position):
+            if n is not None and n not in names:
+                raise unknown_name("state", n, names)
         last = t >= t[-1] - self.window - 1e-9
         th = X[last, :, names.index(self.angle)]
         err = np.abs(np.abs(th) - self.upright) if self.use_abs else np.abs(

@@ -18,6 +18,7 @@ the success rule in the model, is at least that).
 from __future__ import annotations
 
 import math
+import statistics
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -88,7 +89,8 @@ class PlateauSchedule:
         gain = self._window[0][1] - best  # improvement of the best over the last W steps
         recent = [v for v, _ in list(self._window)[1:] if math.isfinite(v)]
         gate = c.stall_min_success is None or (quality is not None and quality >= c.stall_min_success)
-        if gate and gain < c.stall_tol * scale and recent and float(_median(recent)) <= best + c.stall_spread * scale:
+        converged = bool(recent) and statistics.median(recent) <= best + c.stall_spread * scale
+        if gate and gain < c.stall_tol * scale and converged:
             self.stop = True
             self.events.append({"step": self._step, "lr": self.lr, "p_dropout": self.p_dropout, "stall": True})
 
@@ -97,8 +99,3 @@ class PlateauSchedule:
         """Steps registered so far."""
         return self._step
 
-
-def _median(values: list[float]) -> float:
-    v = sorted(values)
-    n = len(v)
-    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
