@@ -168,12 +168,6 @@ def test_rbf_policy_equals_the_direct_formula_and_masks_apply():
         expected = 7.0 * np.tanh(a @ w.T / 7.0)
         got = policy(x, dropout_mask=m).detach().numpy()
         np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-12)
-    # a boolean keep-mask in train mode: the kept bases are rescaled by 1/(1 - p)
-    keep = mask > 0
-    policy.train()
-    policy.p_dropout = 0.3
-    expected = 7.0 * np.tanh((act * keep.numpy() / 0.7) @ w.T / 7.0)
-    np.testing.assert_allclose(policy(x, dropout_mask=keep).detach().numpy(), expected, rtol=1e-10, atol=1e-12)
 
 
 def test_dropout_only_in_training():

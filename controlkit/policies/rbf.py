@@ -137,9 +137,6 @@ class RBFPolicy(torch.nn.Module):
         half_cn = -0.5 * (cs * cs).sum(-1)  # (n,)
         w_scaled = (self.weights / self.squash.u_max.unsqueeze(-1)).T  # (n, nu)
         u_max = self.squash.u_max
-        # boolean keep-masks: the 1/(1 - p) rescaling of the kept bases, folded into the weights once
-        p_drop = self.p_dropout if self.training else 0.0
-        w_kept = w_scaled / (1 - p_drop) if p_drop > 0 else w_scaled
 
         def policy(x: torch.Tensor, k: int = 0, *, dropout_mask: torch.Tensor | None = None) -> torch.Tensor:
             zs = self.phi(x, k) * inv_ell
@@ -147,8 +144,6 @@ class RBFPolicy(torch.nn.Module):
             # tensor; the exponent is clamped at 0 (rounding of the expansion)
             expo = torch.addmm(half_cn, zs, csT) - 0.5 * (zs * zs).sum(-1, keepdim=True)
             act = torch.exp(expo.clamp_max(0.0))  # (P, n)
-            if dropout_mask is not None and dropout_mask.dtype == torch.bool:
-                return u_max * torch.tanh((act * dropout_mask) @ w_kept)
             if dropout_mask is not None:
                 act = act * dropout_mask
             elif self.training and self.p_dropout > 0:

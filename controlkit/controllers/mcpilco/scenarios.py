@@ -179,10 +179,7 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
     """A cheaper schedule than the paper's.
 
     Common random numbers (a deterministic objective), 100 particles, lr 0.02 on the first trial and
-    0.01 after, at most 750 steps on the first trial and 1500 after, the best iterate kept.
-    The first trial's model (3 s of random forces) never led to a success on the plant (0 of 12
-    seeds), and 10 of those 12 first-trial costs were within 6 % of their 1500-step value after
-    750 steps: its rollout gathers data, so it gets half the budget (BENCHMARKS.md, fourth session).
+    0.01 after, at most 1500 steps, the best iterate kept.
     With a deterministic objective the Monte Carlo standard error is no longer the noise of the
     cost, so the plateau threshold is tightened (σ_s = 0.02 over 100 steps).
     A trial also ends once it has converged (``stall_steps=200``: the best cost improved < 0.5 % in
@@ -190,11 +187,11 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
     scenario's success rule in the model (``stall_min_success``): without that gate a run stopped
     in slow-swing-up local optima (BENCHMARKS.md, third session).
     """
-    first = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=750, min_steps=200, n_s=100,
+    first = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=1500, min_steps=200, n_s=100,
                                 sigma_s=0.02, lr=0.02, lr_min=0.005, common_random_numbers=True,
                                 stall_steps=200, stall_tol=0.005, stall_spread=0.02, stall_min_success=0.9)
     # later trials start from a working policy: the paper's lr 0.01 keeps Adam from wandering off
-    return dataclasses.replace(config, policy_opt=dataclasses.replace(first, lr=0.01, lr_min=0.0025, max_steps=1500),
+    return dataclasses.replace(config, policy_opt=dataclasses.replace(first, lr=0.01, lr_min=0.0025),
                                first_policy_opt=first)
 
 

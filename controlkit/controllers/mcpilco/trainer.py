@@ -156,8 +156,7 @@ def particle_rollout(model: GPDynamicsModel, policy: torch.nn.Module, task: Task
         noise: Fixed GP noise (T, P, m) (common random numbers).
         pms: The particle velocity filter or Kalman filter (MC-PILCO4PMS).
         pms_noise: Fixed measurement noise (T, P, n_pos).
-        dropout_masks: Fixed dropout masks (T, P, n_basis): multiplicative (float) or keep-masks
-            (bool; an `RBFPolicy` in train mode rescales the kept bases by 1/(1 - p_dropout)).
+        dropout_masks: Fixed dropout masks (T, P, n_basis).
 
     Returns:
         States (T+1, P, nx), inputs (T, P, nu), per-particle total cost (P,).
@@ -303,12 +302,15 @@ class MCPilco:
             for attempt in range(opt_cfg.max_nan_resamples + 1):
                 if crn:
                     x0, noise, pn = x0_fixed, noise_fixed, pms_noise
+                    masks = None
+                    if sched.p_dropout > 0:
+                        keep = torch.rand(T, P, policy.config.n_basis, generator=gen, dtype=torch.float64)
+                        masks = (keep >= sched.p_dropout).to(torch.float64) / (1 - sched.p_dropout)
                 else:
-                    x0, noise, pn = torch.as_tensor(task.initial_state.sample(rng, P)), None, None
-                # boolean keep-masks from float32 uniforms (the policy rescales the kept bases by
-                # 1/(1 - p)): 1.2 M draws per step at 100 particles, half the cost of float64 ones
-                masks = (torch.rand(T, P, policy.config.n_basis, generator=gen, dtype=torch.float32) >= sched.p_dropout
-                         if sched.p_dropout > 0 else None)
+                    x0, noise, pn, masks = torch.as_tensor(task.initial_state.sample(rng, P)), None, None, None
+                    if sched.p_dropout > 0:
+                        keep = torch.rand(T, P, policy.config.n_basis, generator=gen, dtype=torch.float64)
+                        masks = (keep >= sched.p_dropout).to(torch.float64) / (1 - sched.p_dropout)
                 xs, _, per = particle_rollout(model, policy, task, x0, gen, noise=noise, pms=pms, pms_noise=pn,
                                               dropout_masks=masks)
                 if torch.all(torch.isfinite(per)):
