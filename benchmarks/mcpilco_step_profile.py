@@ -1,0 +1,102 @@
+"""Where the time of one MC-PILCO policy-optimisation step goes, on a saved run's model.
+
+Usage: python benchmarks/mcpilco_step_profile.py RUN_DIR [--trial 1] [--steps 100] [--scenario cartpole-se-p2]
+
+Loads trial K's GP (``RUN_DIR/trial_KK/gp``) and the policy of the trial before, then times with
+one thread (fixed seeds):
+1. ``MCPilco.optimize_policy`` for ``--steps`` steps with the `fast` settings (dropout included):
+   seconds per step;
+2. a dropout-free forward + backward through the horizon, whole and split into its parts: the GP
+   predictive alone, the RBF policy alone, the cost alone (medians of 15).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("run_dir")
+    ap.add_argument("--trial", type=int, default=1)
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--scenario", default="cartpole-se-p2")
+    args = ap.parse_args()
+
+    import numpy as np
+    import torch
+
+    torch.set_num_threads(1)
+    from controlkit.controllers.mcpilco.scenarios import build
+    from controlkit.controllers.mcpilco.trainer import load_policy
+    from controlkit.models.gp import GPDynamicsModel
+
+    sim, task, trainer = build(args.scenario, fast_run=True)
+    model = GPDynamicsModel.load(os.path.join(args.run_dir, f"trial_{args.trial:02d}", "gp"))
+    n_train = int(model._check_fitted()["alpha"].shape[-1])
+
+    _, policy = load_policy(args.run_dir, max(args.trial - 1, 0))
+    cfg = dataclasses.replace(trainer.config.policy_opt, max_steps=args.steps)
+    t0 = time.perf_counter()
+    log = trainer.optimize_policy(model, policy, task, cfg, np.random.default_rng(0), torch.Generator().manual_seed(0))
+    per_step = (time.perf_counter() - t0) / log["steps"]
+    print(f"trial {args.trial}: N = {n_train} training points, {cfg.n_particles} particles, {task.n_steps} model steps")
+    print(f"optimize_policy (fast settings, dropout {cfg.p_dropout}): {per_step:.4f} s per step "
+          f"over {log['steps']} steps")
+
+    _, policy = load_policy(args.run_dir, max(args.trial - 1, 0))
+    policy.train()
+    policy.p_dropout = 0.0
+    P, T = cfg.n_particles, task.n_steps
+    g = torch.Generator().manual_seed(1)
+    x0 = torch.as_tensor(task.initial_state.sample(np.random.default_rng(1), P))
+    noise = torch.randn(T, P, model.n_outputs, generator=g, dtype=torch.float64)
+    states = [x0 + 0.01 * k for k in range(T)]  # fixed inputs for the policy / cost alone
+
+    def whole():
+        x, total, act = x0, 0.0, policy.prepared()
+        for k in range(T):
+            u = act(x, k)
+            total = total + task.cost.at(k).torch(x, u)
+            x = model.sample(x, u, noise[k])
+        total.mean().backward()
+
+    def gp_alone():
+        x = x0.clone().requires_grad_(True)
+        u = torch.zeros(P, sim.plant.nu, dtype=torch.float64, requires_grad=True)
+        for k in range(T):
+            x = model.sample(x, 0.1 * u, noise[k])
+        x.sum().backward()
+
+    def policy_alone():
+        total, act = 0.0, policy.prepared()
+        for k in range(T):
+            total = total + act(states[k].clone().requires_grad_(True), k).sum()
+        total.backward()
+
+    def cost_alone():
+        total = 0.0
+        for k in range(T):
+            u = torch.zeros(P, sim.plant.nu, dtype=torch.float64, requires_grad=True)
+            total = total + task.cost.at(k).torch(states[k].clone().requires_grad_(True), u).sum()
+        total.backward()
+
+    print("| part (dropout-free forward + backward over the horizon) | ms |\n|---|---|")
+    for name, f in (("whole step", whole), ("GP predictive", gp_alone), ("RBF policy", policy_alone),
+                    ("cost", cost_alone)):
+        f()
+        ts = []
+        for _ in range(15):
+            t1 = time.perf_counter()
+            f()
+            ts.append(time.perf_counter() - t1)
+        print(f"| {name} | {1000 * float(np.median(ts)):.1f} |")
+
+
+if __name__ == "__main__":
+    main()
