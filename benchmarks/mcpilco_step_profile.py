@@ -32,13 +32,14 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
+    from controlkit.controllers.mcpilco import particle_rollout
     from controlkit.controllers.mcpilco.scenarios import build
     from controlkit.controllers.mcpilco.trainer import load_policy
     from controlkit.models.gp import GPDynamicsModel
 
     sim, task, trainer = build(args.scenario, fast_run=True)
     model = GPDynamicsModel.load(os.path.join(args.run_dir, f"trial_{args.trial:02d}", "gp"))
-    n_train = int(model._check_fitted()["alpha"].shape[-1])
+    n_train = int(model.fit_log["n_points"])
 
     _, policy = load_policy(args.run_dir, max(args.trial - 1, 0))
     cfg = dataclasses.replace(trainer.config.policy_opt, max_steps=args.steps)
@@ -59,12 +60,7 @@ def main() -> None:
     states = [x0 + 0.01 * k for k in range(T)]  # fixed inputs for the policy / cost alone
 
     def whole():
-        x, total, act = x0, 0.0, policy.prepared()
-        for k in range(T):
-            u = act(x, k)
-            total = total + task.cost.at(k).torch(x, u)
-            x = model.sample(x, u, noise[k])
-        total.mean().backward()
+        particle_rollout(model, policy, task, x0, noise=noise)[2].mean().backward()
 
     def gp_alone():
         x = x0.clone().requires_grad_(True)
