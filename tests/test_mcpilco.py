@@ -140,6 +140,27 @@ def test_stall_stop_on_synthetic_costs():
     for _ in range(1000):
         never.update(5.0, 1.0)  # no quality given: the gate stays shut
     assert not never.stop
+    # a callable gate is evaluated only while the other conditions hold, at most every stall_gate_every steps
+    calls = []
+
+    def lazy():
+        calls.append(sched.steps)
+        return 0.95 if len(calls) >= 3 else 0.5
+
+    sched = PlateauSchedule(dataclasses.replace(gated, stall_gate_every=25))
+    for c in [9.0] * 50 + list(9.0 - np.linspace(0, 4, 100)) + [5.0] * 1000:  # converged from step ~250
+        sched.update(c, 1.0, lazy)
+        if sched.stop:
+            break
+    first = calls[0]
+    assert first > 150 and calls == [first, first + 25, first + 50] and sched.stop and sched.steps == first + 50
+    assert sched.gate_evaluations == 3
+    with pytest.raises(ConfigError, match="common_random_numbers"):
+        PolicyOptConfig(stall_gate="dropout-free")
+    with pytest.raises(ConfigError, match="stall_gate"):
+        PolicyOptConfig(stall_gate="always", common_random_numbers=True)
+    with pytest.raises(ConfigError):
+        PolicyOptConfig(stall_gate_every=0)
     with pytest.raises(ConfigError):
         PolicyOptConfig(stall_min_success=1.5)
     with pytest.raises(ConfigError):
@@ -327,6 +348,30 @@ def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_pa
     assert len(z["model_success"]) == res.trials[0]["policy_steps"] and np.all((z["model_success"] >= 0)
                                                                                 & (z["model_success"] <= 1))
     assert res.trials[0]["schedule_events"][-1].get("stall")  # gate 0: a flat smoke objective stops at once
+    # the dropout-free gate: evaluated on demand on the deployed (dropout-free) policy, and logged
+    po_free = dataclasses.replace(po, stall_gate="dropout-free", stall_min_success=1.0, max_steps=8)
+    trainer.config = dataclasses.replace(trainer.config, policy_opt=po_free, first_policy_opt=po_free)
+    res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / "run_free", progress=False)
+    z = np.load(tmp_path / "run_free" / "trial_00" / "optimization.npz")
+    checks = z["gate_checks"]
+    assert len(z["model_success"]) == 0 and checks.shape[1] == 2 and len(checks) >= 1
+    assert np.all((checks[:, 1] >= 0) & (checks[:, 1] <= 1)) and np.all(checks[:, 0] <= res.trials[0]["policy_steps"])
+    stopped = any(e.get("stall") for e in res.trials[0]["schedule_events"])
+    assert stopped == bool(np.any(checks[:, 1] >= 1.0))
+    # the fraction is the dropout-free policy's, and the policy goes back to train mode
+    pol = res.policy
+    pol.train()
+    pol.p_dropout = 0.9
+    x0 = torch.as_tensor(task.initial_state.sample(np.random.default_rng(3), 16))
+    eps = torch.randn(task.n_steps, 16, res.model.n_outputs, generator=torch.Generator().manual_seed(4),
+                      dtype=torch.float64)
+    tg, nm = np.arange(task.n_steps + 1) * task.dt, tuple(res.model.states.names)
+    v = trainer._dropout_free_fraction(res.model, pol, task, x0, eps, None, None, tg, nm)
+    assert pol.training
+    pol.eval()
+    with torch.no_grad():
+        ref = trainer.success.fraction(tg, particle_rollout(res.model, pol, task, x0, noise=eps)[0].numpy(), nm)
+    assert v == ref
     trainer.success = lambda traj: True
     with pytest.raises(ConfigError, match="fraction"):
         trainer.fit(sim, task, seed=0, progress=False)

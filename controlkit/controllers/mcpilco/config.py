@@ -55,6 +55,12 @@ class PolicyOptConfig:
             particles to meet the trainer's success rule (in the model, no plant data); None: no
             such condition. Needs a trainer whose ``success`` has a ``fraction`` method (the
             scenarios' `SuccessCriterion`).
+        stall_gate: Which particles ``stall_min_success`` is measured on. ``"step"``: those of the
+            optimisation step itself (with its dropout masks). ``"dropout-free"``: the current
+            policy without dropout on the common random numbers (the policy that will be deployed;
+            needs ``common_random_numbers``), evaluated without gradients only while the other stall
+            conditions hold, at most every ``stall_gate_every`` steps.
+        stall_gate_every: See ``stall_gate``.
         optimizer: ``"adam"`` (the paper's) or ``"lbfgs"`` (quasi-Newton with a strong-Wolfe line
             search; needs ``common_random_numbers`` and no dropout, so the objective is deterministic;
             ``max_steps`` then counts objective evaluations).
@@ -80,6 +86,8 @@ class PolicyOptConfig:
     stall_tol: float = 0.005
     stall_spread: float = 0.02
     stall_min_success: float | None = None
+    stall_gate: Literal["step", "dropout-free"] = "step"
+    stall_gate_every: int = 20
     optimizer: Literal["adam", "lbfgs"] = "adam"
 
     def __post_init__(self) -> None:
@@ -107,6 +115,12 @@ class PolicyOptConfig:
         check_nonnegative("stall_spread", self.stall_spread)
         if self.stall_min_success is not None and not 0 <= self.stall_min_success <= 1:
             raise ConfigError(f"stall_min_success must be in [0, 1], got {self.stall_min_success}")
+        if self.stall_gate not in ("step", "dropout-free"):
+            raise ConfigError(f"stall_gate must be 'step' or 'dropout-free', got {self.stall_gate!r}")
+        check_int("stall_gate_every", self.stall_gate_every, low=1)
+        if self.stall_gate == "dropout-free" and not self.common_random_numbers:
+            raise ConfigError("stall_gate='dropout-free' evaluates the policy on the common random numbers: "
+                              "it needs common_random_numbers=True")
         if self.optimizer not in ("adam", "lbfgs"):
             raise ConfigError(f"optimizer must be 'adam' or 'lbfgs', got {self.optimizer!r}")
         if self.optimizer == "lbfgs" and (not self.common_random_numbers or self.p_dropout > 0):

@@ -191,8 +191,10 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
                                 sigma_s=0.02, lr=0.02, lr_min=0.005, common_random_numbers=True,
                                 stall_steps=200, stall_tol=0.005, stall_spread=0.02, stall_min_success=0.9)
     # later trials start from a working policy: the paper's lr 0.01 keeps Adam from wandering off
-    return dataclasses.replace(config, policy_opt=dataclasses.replace(first, lr=0.01, lr_min=0.0025),
-                               first_policy_opt=first)
+    # ...and from trial 1 on, the success gate is measured on the policy that will be deployed (no
+    # dropout), not on the step's dropout-perturbed particles, which under-read it
+    later = dataclasses.replace(first, lr=0.01, lr_min=0.0025, stall_gate="dropout-free")
+    return dataclasses.replace(config, policy_opt=later, first_policy_opt=first)
 
 
 def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trials: int | None = None,

@@ -12,7 +12,9 @@ Optional convergence stop (``stall_steps`` = W, not the paper's): after ``min_st
 the lowest cost seen improved by less than ``stall_tol``·|best| over the last W steps and the
 median of those W costs is within ``stall_spread``·|best| of the best (and, with
 ``stall_min_success``, the ``quality`` passed with the step, the fraction of particles that meet
-the success rule in the model, is at least that).
+the success rule in the model, is at least that). ``quality`` may be a zero-argument callable: it
+is then called only when the other stall conditions hold, and at most every ``stall_gate_every``
+steps (an evaluation that costs a rollout is not paid at every step).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from __future__ import annotations
 import math
 import statistics
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from .config import PolicyOptConfig
@@ -42,16 +45,18 @@ class PlateauSchedule:
     _step: int = field(init=False, default=0)
     _best: float = field(init=False, default=math.inf)
     _window: deque = field(init=False, default_factory=deque)  # (cost, best after it) of the last W + 1 steps
+    _last_gate: int | None = field(init=False, default=None)  # step of the last lazy quality evaluation
+    gate_evaluations: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
         self.lr = self.config.lr
         self.p_dropout = self.config.p_dropout
 
-    def update(self, cost: float, cost_sem: float, quality: float | None = None) -> None:
+    def update(self, cost: float, cost_sem: float, quality: float | Callable[[], float] | None = None) -> None:
         """Register the step just taken: mean cost, its standard error, success fraction.
 
-        ``quality`` (for ``stall_min_success``) is the fraction of the step's particles that meet
-        the success rule in the model.
+        ``quality`` (for ``stall_min_success``) is the fraction of the particles that meet the
+        success rule in the model, or a callable that returns it (called lazily, see the module).
         """
         c = self.config
         if self._prev is not None and math.isfinite(cost):
@@ -76,7 +81,7 @@ class PlateauSchedule:
         if self._step >= c.max_steps:
             self.stop = True
 
-    def _stall_check(self, cost: float, quality: float | None) -> None:
+    def _stall_check(self, cost: float, quality: float | Callable[[], float] | None) -> None:
         c = self.config
         if math.isfinite(cost):
             self._best = min(self._best, cost)
@@ -88,9 +93,17 @@ class PlateauSchedule:
         best, scale = self._best, abs(self._best)
         gain = self._window[0][1] - best  # improvement of the best over the last W steps
         recent = [v for v, _ in list(self._window)[1:] if math.isfinite(v)]
-        gate = c.stall_min_success is None or (quality is not None and quality >= c.stall_min_success)
         converged = bool(recent) and statistics.median(recent) <= best + c.stall_spread * scale
-        if gate and gain < c.stall_tol * scale and converged:
+        if not (gain < c.stall_tol * scale and converged):
+            return
+        if c.stall_min_success is not None and callable(quality):
+            if self._last_gate is not None and self._step - self._last_gate < c.stall_gate_every:
+                return
+            self._last_gate = self._step
+            self.gate_evaluations += 1
+            quality = quality()
+        gate = c.stall_min_success is None or (quality is not None and quality >= c.stall_min_success)
+        if gate:
             self.stop = True
             self.events.append({"step": self._step, "lr": self.lr, "p_dropout": self.p_dropout, "stall": True})
 

@@ -248,6 +248,7 @@ class MCPilco:
                               "(e.g. a scenario's SuccessCriterion)")
         t_grid, names = np.arange(T + 1) * task.dt, tuple(model.states.names)
         quality: list[float] = []
+        gate_log: list[tuple[int, float]] = []  # (step, dropout-free fraction) of stall_gate="dropout-free"
         opt = torch.optim.Adam(policy.parameters(), lr=sched.lr)
         costs, stds, lrs, pds = [], [], [], []
         nan_resamples, reinits = 0, []
@@ -335,9 +336,16 @@ class MCPilco:
             stds.append(s)
             lrs.append(sched.lr)
             pds.append(sched.p_dropout)
-            q = self.success.fraction(t_grid, xs.detach().numpy(), names) if gate else None
-            if q is not None:
-                quality.append(q)
+            if gate and opt_cfg.stall_gate == "dropout-free":
+                def q(steps=sched.steps + 1) -> float:  # the deployed policy's fraction, on demand
+                    v = self._dropout_free_fraction(model, policy, task, x0_fixed, noise_fixed, pms, pms_noise,
+                                                    t_grid, names)
+                    gate_log.append((steps, v))
+                    return v
+            else:
+                q = self.success.fraction(t_grid, xs.detach().numpy(), names) if gate else None
+                if q is not None:
+                    quality.append(q)
             sched.update(c, s / math.sqrt(P), q)
             bar.update(1)
             bar.set_postfix(cost=f"{c:.3f}", lr=f"{sched.lr:.4f}", p=f"{sched.p_dropout:.3f}")
@@ -359,9 +367,23 @@ class MCPilco:
                 vector_to_parameters(last, policy.parameters())
         policy.eval()
         return {"cost": np.array(costs), "cost_std": np.array(stds), "lr": np.array(lrs), "p_dropout": np.array(pds),
-                "model_success": np.array(quality), "events": sched.events, "nan_resamples": nan_resamples,
+                "model_success": np.array(quality), "gate_checks": np.array(gate_log, dtype=np.float64).reshape(-1, 2),
+                "events": sched.events, "nan_resamples": nan_resamples,
                 "reinitialised_at": reinits,
                 "steps": sched.steps}
+
+    def _dropout_free_fraction(self, model, policy, task, x0, noise, pms, pms_noise, t_grid, names) -> float:
+        """Success fraction of the common-random-number particles under the policy without dropout.
+
+        No gradients; the policy is left in train mode.
+        """
+        policy.eval()
+        try:
+            with torch.no_grad():
+                xs = particle_rollout(model, policy, task, x0, None, noise=noise, pms=pms, pms_noise=pms_noise)[0]
+        finally:
+            policy.train()
+        return self.success.fraction(t_grid, xs.numpy(), names)
 
     # ------------------------------------------------------------------ the loop
     def fit(self, sim: Simulator, task: Task, *, seed: int = 0, run_dir: str | os.PathLike[str] | None = None,
@@ -462,7 +484,7 @@ class MCPilco:
                 traj.save(d / "rollout.npz")
                 model.save(d / "gp")
                 _atomic_write(d / "policy.pt", lambda p: torch.save(policy.state_dict(), p))
-                keys = ("cost", "cost_std", "lr", "p_dropout", "model_success")
+                keys = ("cost", "cost_std", "lr", "p_dropout", "model_success", "gate_checks")
                 _save_npz(d / "optimization.npz", **{k: opt_log[k] for k in keys if k in opt_log})
                 n_snap = min(cfg.policy_opt_for(trial).n_snapshot_particles, xs.shape[1])
                 _save_npz(d / "particles.npz", x=xs[:, :n_snap].numpy(), t=np.arange(xs.shape[0]) * task.dt)

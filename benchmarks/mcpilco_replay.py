@@ -1,0 +1,147 @@
+"""Continue saved MC-PILCO runs from a given trial with the current code and settings.
+
+Usage: python benchmarks/mcpilco_replay.py SOURCE [SOURCE ...] --from-trial K [--seeds 0 1] [--fast] [--smoke]
+                                           [--scenario cartpole-se-p2] [--trials 5] [--jobs 2] --out DIR
+
+For each seed, the first K trials of SOURCE/seed_N (its exploration, config, trial directories and
+summary rows) are copied to DIR/seed_N and the run is resumed (``resume=True``) with the current
+scenario settings, so trials K, K+1, ... are run by the current code. Because every trial draws
+from its own seed and resuming is exact, this equals a full run of a configuration whose first K
+trials are those of the source run (the script refuses when the source's settings of those trials,
+or any setting they depend on, differ from the current ones). Per seed it reports the new trials
+and a whole-seed wall-clock: the source's wall-clock less the source's fit + policy seconds of the
+replaced trials, plus the replay's (an upper bound: the replaced trials' plant rollouts and saving,
+about a second each, are counted twice).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _settings(cfg: dict, k_reused: int) -> dict:
+    """The parts of a config dict that the first ``k_reused`` trials depend on."""
+    d = {key: v for key, v in cfg.items() if key not in ("policy_opt", "first_policy_opt", "n_trials")}
+    if k_reused >= 1:
+        d["trial_0"] = cfg["first_policy_opt"] or cfg["policy_opt"]
+    if k_reused >= 2:
+        d["later"] = cfg["policy_opt"]
+    return d
+
+
+def prepare(src: Path, dst: Path, k: int, current: dict) -> dict:
+    """Copy the first ``k`` trials of ``src`` to ``dst``; return the source's summary rows."""
+    from controlkit.controllers.mcpilco.config import MCPilcoConfig
+
+    saved = json.loads((src / "config.json").read_text())
+    # normalise through the dataclasses so that settings added since (at their defaults) compare equal
+    old = MCPilcoConfig.from_dict(saved["config"]).to_dict()
+    if _settings(old, k) != _settings(current, k):
+        diff = sorted(key for key in set(_settings(old, k)) | set(_settings(current, k))
+                      if _settings(old, k).get(key) != _settings(current, k).get(key))
+        raise SystemExit(f"{src}: the reused trials' settings differ from the current ones in {diff}")
+    summary = json.loads((src / "summary.json").read_text())
+    if len(summary["trials"]) < k:
+        raise SystemExit(f"{src} has {len(summary['trials'])} finished trials, fewer than --from-trial {k}")
+    if dst.exists():
+        raise SystemExit(f"{dst} exists; choose a fresh --out")
+    dst.mkdir(parents=True)
+    for name in ("exploration.npz", "config.json"):
+        shutil.copy2(src / name, dst / name)
+    for t in range(k):
+        shutil.copytree(src / f"trial_{t:02d}", dst / f"trial_{t:02d}")
+    rows = summary["trials"]
+    (dst / "summary.json").write_text(json.dumps({**summary, "trials": rows[:k]}, indent=2))
+    return {"source_trials": rows}
+
+
+def run_seed(args: tuple) -> dict:
+    seed, scenario, fast, smoke, trials, out = args
+    import torch
+
+    torch.set_num_threads(1)
+    from controlkit.controllers.mcpilco.scenarios import build
+
+    sim, task, trainer = build(scenario, fast_run=fast, smoke_run=smoke, n_trials=trials)
+    t0 = time.perf_counter()
+    res = trainer.fit(sim, task, seed=seed, run_dir=Path(out) / f"seed_{seed}", resume=True, progress=False)
+    return {"seed": seed, "trials": res.trials, "wall_s": time.perf_counter() - t0}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("sources", nargs="+", help="benchmark output folders holding seed_N run directories")
+    ap.add_argument("--from-trial", type=int, required=True)
+    ap.add_argument("--seeds", type=int, nargs="*", help="default: every seed_N found in the sources")
+    ap.add_argument("--scenario", default="cartpole-se-p2")
+    ap.add_argument("--fast", action="store_true")
+    ap.add_argument("--smoke", action="store_true", help="smoke-sized settings (to try the script)")
+    ap.add_argument("--trials", type=int, default=5)
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args()
+    from controlkit.controllers.mcpilco.scenarios import build
+
+    current = build(args.scenario, fast_run=args.fast, smoke_run=args.smoke, n_trials=args.trials)[2].config.to_dict()
+    found: dict[int, tuple[Path, float | None]] = {}
+    for s in args.sources:
+        res = Path(s) / "results.json"
+        walls = {r["seed"]: r["wall_s"] for r in json.loads(res.read_text())} if res.exists() else {}
+        for d in sorted(Path(s).glob("seed_*")):
+            found[int(d.name.split("_")[1])] = (d, walls.get(int(d.name.split("_")[1])))
+    seeds = args.seeds if args.seeds else sorted(found)
+    missing = [s for s in seeds if s not in found]
+    if missing:
+        raise SystemExit(f"seeds {missing} are in none of {args.sources}")
+    out = Path(args.out)
+    source_rows = {s: prepare(found[s][0], out / f"seed_{s}", args.from_trial, current)["source_trials"]
+                   for s in seeds}
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                            cwd=Path(__file__).parent).stdout.strip()
+    (out / "replay.json").write_text(json.dumps(
+        {"sources": {s: str(found[s][0]) for s in seeds}, "from_trial": args.from_trial, "commit": commit,
+         "scenario": args.scenario, "fast": args.fast, "config": current}, indent=2))
+    jobs = [(s, args.scenario, args.fast, args.smoke, args.trials, args.out) for s in seeds]
+    if args.jobs > 1:
+        with ProcessPoolExecutor(args.jobs) as ex:
+            runs = list(ex.map(run_seed, jobs))
+    else:
+        runs = [run_seed(j) for j in jobs]
+    import numpy as np
+
+    k0 = args.from_trial
+    for r in runs:
+        src_wall = found[r["seed"]][1]
+        replaced = sum(t["fit_s"] + t["policy_s"] for t in source_rows[r["seed"]][k0:])
+        r["seed_wall_s"] = None if src_wall is None else src_wall - replaced + r["wall_s"]
+        r["source_trials"] = source_rows[r["seed"]]
+    print(f"\n{args.scenario} replayed from trial {k0} ({'fast' if args.fast else 'paper'} schedule), seeds {seeds}")
+    print("| trial | success (replay) | success (source) | median policy s (replay / source) | "
+          "steps per seed (replay) |\n|---|---|---|---|---|")
+    for k in range(args.trials):
+        rows = [r["trials"][k] for r in runs if len(r["trials"]) > k]
+        src = [r["source_trials"][k] for r in runs if len(r["source_trials"]) > k]
+        ok = sum(bool(t["success"]) for t in rows)
+        ok_src = sum(bool(t["success"]) for t in src)
+        print(f"| {k} | {ok}/{len(rows)} | {ok_src}/{len(src)} | {np.median([t['policy_s'] for t in rows]):.1f} / "
+              f"{np.median([t['policy_s'] for t in src]) if src else float('nan'):.1f} | "
+              f"{' '.join(str(t['policy_steps']) for t in rows)} |")
+    walls = [r["seed_wall_s"] for r in runs if r["seed_wall_s"] is not None]
+    print("whole-seed wall-clock [s]:", [None if r["seed_wall_s"] is None else round(r["seed_wall_s"], 1)
+                                         for r in runs])
+    if walls:
+        print(f"median {np.median(walls):.1f} s")
+    (out / "results.json").write_text(json.dumps(runs, indent=2))
+
+
+if __name__ == "__main__":
+    main()
