@@ -141,6 +141,9 @@ def main() -> None:
     if walls:
         print(f"median {np.median(walls):.1f} s")
     (out / "results.json").write_text(json.dumps(runs, indent=2))
+    from controlkit.compare.plots import plot_success_over_trials
+
+    plot_success_over_trials([{"trials": r["trials"]} for r in runs], out / "success_over_trials.png")
 
 
 if __name__ == "__main__":

@@ -185,7 +185,9 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
     A trial also ends once it has converged (``stall_steps=200``: the best cost improved < 0.5 % in
     200 steps and their median is within 2 % of it) *and* at least 90 % of the particles meet the
     scenario's success rule in the model (``stall_min_success``): without that gate a run stopped
-    in slow-swing-up local optima (BENCHMARKS.md, third session).
+    in slow-swing-up local optima (BENCHMARKS.md, third session). From trial 1 on, that fraction is
+    measured on the policy without dropout, the one deployed (``stall_gate="dropout-free"``; the
+    step's dropout-perturbed particles under-read it, BENCHMARKS.md, fifth session).
     """
     first = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=1500, min_steps=200, n_s=100,
                                 sigma_s=0.02, lr=0.02, lr_min=0.005, common_random_numbers=True,
