@@ -105,8 +105,11 @@ def main() -> None:
     out = Path(args.out)
     source_rows = {s: prepare(found[s][0], out / f"seed_{s}", args.from_trial, current)["source_trials"]
                    for s in seeds}
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                            cwd=Path(__file__).parent).stdout.strip()
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                cwd=Path(__file__).parent).stdout.strip() or None
+    except OSError:  # no git on this machine
+        commit = None
     (out / "replay.json").write_text(json.dumps(
         {"sources": {s: str(found[s][0]) for s in seeds}, "from_trial": args.from_trial, "commit": commit,
          "scenario": args.scenario, "fast": args.fast, "config": current}, indent=2))

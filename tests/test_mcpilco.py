@@ -377,6 +377,23 @@ def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_pa
         trainer.fit(sim, task, seed=0, progress=False)
 
 
+@pytest.mark.parametrize("name", ["cartpole-pms", "cartpole-pms-kalman"])
+def test_dropout_free_gate_with_online_estimators(tmp_path, name):
+    # the gate's rollout runs the particles' online velocity estimator too (MC-PILCO4PMS)
+    sim, task, trainer = build(name, smoke_run=True, n_trials=1)
+    po = dataclasses.replace(trainer.config.policy_opt, stall_steps=2, min_steps=1, max_steps=6, stall_min_success=0.0,
+                             common_random_numbers=True, stall_gate="dropout-free")
+    trainer.config = dataclasses.replace(trainer.config, policy_opt=po, first_policy_opt=po)
+    res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / name, progress=False)
+    checks = np.load(tmp_path / name / "trial_00" / "optimization.npz")["gate_checks"]
+    assert len(checks) == 1 and res.trials[0]["schedule_events"][-1].get("stall")
+    assert res.trials[0]["policy_steps"] == int(checks[0, 0]) < 6
+    # the fast schedule uses it from trial 1 on and keeps the step gate on trial 0; it round-trips
+    cfg = build(name, fast_run=True)[2].config
+    assert cfg.policy_opt.stall_gate == "dropout-free" and cfg.first_policy_opt.stall_gate == "step"
+    assert MCPilcoConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+
 def test_cli_mcpilco_errors(tmp_path, capsys):
     assert main(["mcpilco", "segway", "--out", str(tmp_path / "x")]) == 2
     assert "unknown scenario" in capsys.readouterr().err
@@ -438,3 +455,26 @@ def test_keep_best_returns_the_lowest_deterministic_cost():
     # the best recorded iterate, or the final one if that is better still
     assert float(cost) <= log["cost"].min() * (1 + 1e-12)
     assert float(cost) <= log["cost"][-1]
+
+
+def test_replay_benchmark_equals_an_uninterrupted_run(tmp_path, monkeypatch):
+    """benchmarks/mcpilco_replay.py: trials re-run from a saved trial equal the original run's."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import mcpilco_replay
+
+    sim, task, trainer = build("cartpole-se-p2", smoke_run=True, n_trials=2)
+    ref = trainer.fit(sim, task, seed=3, run_dir=tmp_path / "src" / "seed_3", progress=False)
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "src"), "--from-trial", "1", "--smoke", "--trials", "2",
+                                      "--out", str(tmp_path / "out")])
+    mcpilco_replay.main()
+    runs = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert [t["rollout_cost"] for t in runs[0]["trials"]] == [t["rollout_cost"] for t in ref.trials]
+    assert json.loads((tmp_path / "out" / "replay.json").read_text())["from_trial"] == 1
+    # settings that differ from those the reused trials ran with are refused
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "src"), "--from-trial", "1", "--fast", "--trials", "2",
+                                      "--out", str(tmp_path / "out2")])
+    with pytest.raises(SystemExit, match="differ"):
+        mcpilco_replay.main()
