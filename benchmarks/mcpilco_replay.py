@@ -1,7 +1,8 @@
 """Continue saved MC-PILCO runs from a given trial with the current code and settings.
 
-Usage: python benchmarks/mcpilco_replay.py SOURCE [SOURCE ...] --from-trial K [--seeds 0 1] [--fast] [--smoke]
-                                           [--scenario cartpole-se-p2] [--trials 5] [--jobs 2] --out DIR
+Usage: python benchmarks/mcpilco_replay.py SOURCE [SOURCE ...] --from-trial K [--seeds 0 1] [--fast]
+                                           [--scenario cartpole-se-p2] [--trials 5] [--jobs 2] [--smoke]
+                                           [--set KEY=VALUE ...] --out DIR
 
 For each seed, the first K trials of SOURCE/seed_N (its exploration, config, trial directories and
 summary rows) are copied to DIR/seed_N and the run is resumed (``resume=True``) with the current
@@ -64,14 +65,42 @@ def prepare(src: Path, dst: Path, k: int, current: dict) -> dict:
     return {"source_trials": rows}
 
 
+def _parse_sets(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set wants KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
 def run_seed(args: tuple) -> dict:
-    seed, scenario, fast, smoke, trials, out = args
+    seed, scenario, fast, smoke, trials, out, from_trial, sets = args
+    import dataclasses
+
     import torch
 
     torch.set_num_threads(1)
+    from controlkit.controllers.mcpilco.config import MCPilcoConfig
     from controlkit.controllers.mcpilco.scenarios import build
 
     sim, task, trainer = build(scenario, fast_run=fast, smoke_run=smoke, n_trials=trials)
+    if sets:
+        override = dataclasses.replace(trainer.config.policy_opt, **sets)
+
+        @dataclasses.dataclass(frozen=True, kw_only=True)
+        class FromTrial(MCPilcoConfig):
+            """The replayed trials (>= from_trial) optimise with the --set overrides."""
+
+            def policy_opt_for(self, trial: int):
+                return override if trial >= from_trial else super().policy_opt_for(trial)
+
+        trainer.config = FromTrial(**{f.name: getattr(trainer.config, f.name)
+                                      for f in dataclasses.fields(MCPilcoConfig)})
     t0 = time.perf_counter()
     res = trainer.fit(sim, task, seed=seed, run_dir=Path(out) / f"seed_{seed}", resume=True, progress=False)
     return {"seed": seed, "trials": res.trials, "wall_s": time.perf_counter() - t0}
@@ -88,6 +117,9 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=5)
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--out", required=True)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="policy-optimisation setting for the replayed trials only (an experiment, e.g. "
+                         "stall_anneal=true); recorded in DIR/replay.json")
     args = ap.parse_args()
     from controlkit.controllers.mcpilco.scenarios import build
 
@@ -112,8 +144,10 @@ def main() -> None:
         commit = None
     (out / "replay.json").write_text(json.dumps(
         {"sources": {s: str(found[s][0]) for s in seeds}, "from_trial": args.from_trial, "commit": commit,
-         "scenario": args.scenario, "fast": args.fast, "config": current}, indent=2))
-    jobs = [(s, args.scenario, args.fast, args.smoke, args.trials, args.out) for s in seeds]
+         "scenario": args.scenario, "fast": args.fast, "config": current,
+         "set_for_replayed_trials": _parse_sets(args.set)}, indent=2))
+    sets = _parse_sets(args.set)
+    jobs = [(s, args.scenario, args.fast, args.smoke, args.trials, args.out, args.from_trial, sets) for s in seeds]
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as ex:
             runs = list(ex.map(run_seed, jobs))

@@ -61,6 +61,9 @@ class PolicyOptConfig:
             needs ``common_random_numbers``), evaluated without gradients only while the other stall
             conditions hold, at most every ``stall_gate_every`` steps.
         stall_gate_every: See ``stall_gate``.
+        stall_anneal: When the stall conditions hold but the gate fails, take the plateau step
+            (``lr_factor``, ``p_dropout_reduction``; stop below ``lr_min``) and restart the stall
+            window, instead of running on unchanged.
         optimizer: ``"adam"`` (the paper's) or ``"lbfgs"`` (quasi-Newton with a strong-Wolfe line
             search; needs ``common_random_numbers`` and no dropout, so the objective is deterministic;
             ``max_steps`` then counts objective evaluations).
@@ -88,6 +91,7 @@ class PolicyOptConfig:
     stall_min_success: float | None = None
     stall_gate: Literal["step", "dropout-free"] = "step"
     stall_gate_every: int = 20
+    stall_anneal: bool = False
     optimizer: Literal["adam", "lbfgs"] = "adam"
 
     def __post_init__(self) -> None:

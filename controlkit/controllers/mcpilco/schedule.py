@@ -14,7 +14,9 @@ median of those W costs is within ``stall_spread``·|best| of the best (and, wit
 ``stall_min_success``, the ``quality`` passed with the step, the fraction of particles that meet
 the success rule in the model, is at least that). ``quality`` may be a zero-argument callable: it
 is then called only when the other stall conditions hold, and at most every ``stall_gate_every``
-steps (an evaluation that costs a rollout is not paid at every step).
+steps (an evaluation that costs a rollout is not paid at every step). With ``stall_anneal``, a
+stall whose gate fails takes the plateau step instead (learning rate and dropout lowered, stop
+below ``lr_min``) and the stall window starts afresh.
 """
 
 from __future__ import annotations
@@ -73,11 +75,7 @@ class PlateauSchedule:
             self._count = self._count + 1 if abs(self.signal) < c.sigma_s else 0
             if self._count >= c.n_s:
                 self._count = 0
-                self.lr *= c.lr_factor
-                self.p_dropout = max(0.0, self.p_dropout - c.p_dropout_reduction)
-                self.events.append({"step": self._step, "lr": self.lr, "p_dropout": self.p_dropout})
-                if self.lr < c.lr_min:
-                    self.stop = True
+                self._plateau()
         if self._step >= c.max_steps:
             self.stop = True
 
@@ -106,6 +104,19 @@ class PlateauSchedule:
         if gate:
             self.stop = True
             self.events.append({"step": self._step, "lr": self.lr, "p_dropout": self.p_dropout, "stall": True})
+        elif c.stall_anneal:
+            # converged but predicted to fail: the paper's plateau action, then a fresh window
+            self._window.clear()
+            self._last_gate = None
+            self._plateau(stall_anneal=True)
+
+    def _plateau(self, **tag: bool) -> None:
+        c = self.config
+        self.lr *= c.lr_factor
+        self.p_dropout = max(0.0, self.p_dropout - c.p_dropout_reduction)
+        self.events.append({"step": self._step, "lr": self.lr, "p_dropout": self.p_dropout, **tag})
+        if self.lr < c.lr_min:
+            self.stop = True
 
     @property
     def steps(self) -> int:
