@@ -29,27 +29,42 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def _settings(cfg: dict, k_reused: int) -> dict:
-    """The parts of a config dict that the first ``k_reused`` trials depend on."""
+def _trial_settings(cfg: dict, trial: int, sets: dict | None = None) -> dict:
+    """The settings trial ``trial`` runs with under config dict ``cfg`` (and ``--set`` overrides)."""
+    from controlkit.controllers.mcpilco.config import MCPilcoConfig
+
+    # normalise through the dataclasses so that settings added since (at their defaults) compare equal
+    cfg = MCPilcoConfig.from_dict(cfg).to_dict()
     d = {key: v for key, v in cfg.items() if key not in ("policy_opt", "first_policy_opt", "n_trials")}
-    if k_reused >= 1:
-        d["trial_0"] = cfg["first_policy_opt"] or cfg["policy_opt"]
-    if k_reused >= 2:
-        d["later"] = cfg["policy_opt"]
+    d["policy_opt"] = {**(cfg["first_policy_opt"] if trial == 0 and cfg["first_policy_opt"] else cfg["policy_opt"]),
+                       **(sets or {})}
     return d
+
+
+def _ran_with(src: Path, trial: int) -> dict:
+    """The settings trial ``trial`` of run directory ``src`` ran with.
+
+    A run made by this script has DIR/replay.json beside it: its config holds for every trial (the
+    reused ones were checked equal to it), its overrides for the trials it replayed.
+    """
+    replay = src.parent / "replay.json"
+    if replay.exists():
+        r = json.loads(replay.read_text())
+        sets = r.get("set_for_replayed_trials") if trial >= r["from_trial"] else None
+        return _trial_settings(r["config"], trial, sets)
+    return _trial_settings(json.loads((src / "config.json").read_text())["config"], trial)
 
 
 def prepare(src: Path, dst: Path, k: int, current: dict) -> dict:
     """Copy the first ``k`` trials of ``src`` to ``dst``; return the source's summary rows."""
-    from controlkit.controllers.mcpilco.config import MCPilcoConfig
-
-    saved = json.loads((src / "config.json").read_text())
-    # normalise through the dataclasses so that settings added since (at their defaults) compare equal
-    old = MCPilcoConfig.from_dict(saved["config"]).to_dict()
-    if _settings(old, k) != _settings(current, k):
-        diff = sorted(key for key in set(_settings(old, k)) | set(_settings(current, k))
-                      if _settings(old, k).get(key) != _settings(current, k).get(key))
-        raise SystemExit(f"{src}: the reused trials' settings differ from the current ones in {diff}")
+    for t in range(k):
+        old, new = _ran_with(src, t), _trial_settings(current, t)
+        if old != new:
+            diff = sorted(key for key in set(old) | set(new) if old.get(key) != new.get(key))
+            if "policy_opt" in diff:
+                diff += sorted(f"policy_opt.{f}" for f in set(old["policy_opt"]) | set(new["policy_opt"])
+                               if old["policy_opt"].get(f) != new["policy_opt"].get(f))
+            raise SystemExit(f"{src}: trial {t} ran with settings that differ from the current ones in {diff}")
     summary = json.loads((src / "summary.json").read_text())
     if len(summary["trials"]) < k:
         raise SystemExit(f"{src} has {len(summary['trials'])} finished trials, fewer than --from-trial {k}")
