@@ -155,6 +155,21 @@ def test_stall_stop_on_synthetic_costs():
     first = calls[0]
     assert first > 150 and calls == [first, first + 25, first + 50] and sched.stop and sched.steps == first + 50
     assert sched.gate_evaluations == 3
+    # stall_anneal: a converged stall that the gate refuses takes the plateau step and a fresh window
+    ann = PlateauSchedule(dataclasses.replace(gated, stall_anneal=True, lr=0.01, lr_min=0.0025, p_dropout=0.25))
+    for _ in range(1000):
+        ann.update(5.0, 1.0, 0.5)
+        if ann.stop:
+            break
+    assert [(e["step"], e["lr"], e["p_dropout"]) for e in ann.events] == [
+        (101, 0.005, 0.125), (202, 0.0025, 0.0), (303, 0.00125, 0.0)]
+    assert all(e["stall_anneal"] for e in ann.events) and ann.stop and ann.steps == 303
+    ann = PlateauSchedule(dataclasses.replace(gated, stall_anneal=True))
+    for q in [0.5] * 150 + [0.95] * 200:  # annealed once at 101, then the gate opens at the next stall
+        ann.update(5.0, 1.0, q)
+        if ann.stop:
+            break
+    assert ann.steps == 202 and ann.events[0]["stall_anneal"] and ann.events[-1]["stall"]
     with pytest.raises(ConfigError, match="common_random_numbers"):
         PolicyOptConfig(stall_gate="dropout-free")
     with pytest.raises(ConfigError, match="stall_gate"):
