@@ -63,7 +63,8 @@ class PolicyOptConfig:
         stall_gate_every: See ``stall_gate``.
         stall_anneal: When the stall conditions hold but the gate fails, take the plateau step
             (``lr_factor``, ``p_dropout_reduction``; stop below ``lr_min``) and restart the stall
-            window, instead of running on unchanged.
+            window, instead of running on unchanged. Measured worse on the cart-pole's third
+            trial (9/16 against 11/16; BENCHMARKS.md, run E): off in every scenario.
         optimizer: ``"adam"`` (the paper's) or ``"lbfgs"`` (quasi-Newton with a strong-Wolfe line
             search; needs ``common_random_numbers`` and no dropout, so the objective is deterministic;
             ``max_steps`` then counts objective evaluations).
