@@ -20,6 +20,14 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+def map_jobs(fn, jobs: list, n_jobs: int) -> list:
+    """``[fn(j) for j in jobs]``, in ``n_jobs`` processes when ``n_jobs`` > 1."""
+    if n_jobs > 1:
+        with ProcessPoolExecutor(n_jobs) as ex:
+            return list(ex.map(fn, jobs))
+    return [fn(j) for j in jobs]
+
+
 def run_seed(args: tuple[int, str, bool, bool, int, str, str]) -> dict:
     seed, scenario, fast, prior, trials, out, exploration = args
     import torch
@@ -101,11 +109,7 @@ def main() -> None:
         step_timing()
         return
     jobs = [(s, args.scenario, args.fast, args.prior, args.trials, args.out, args.exploration) for s in args.seeds]
-    if args.jobs > 1:
-        with ProcessPoolExecutor(args.jobs) as ex:
-            runs = list(ex.map(run_seed, jobs))
-    else:
-        runs = [run_seed(j) for j in jobs]
+    runs = map_jobs(run_seed, jobs, args.jobs)
     n = args.trials
     print(f"\n{args.scenario} ({'fast' if args.fast else 'paper'} schedule{', physics prior' if args.prior else ''}), "
           f"{args.exploration} exploration, seeds {args.seeds}")

@@ -23,8 +23,9 @@ import os
 import shutil
 import subprocess
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+
+from mcpilco_cartpole import map_jobs  # the sibling benchmark (this folder is on sys.path when run)
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -139,6 +140,16 @@ def main() -> None:
     from controlkit.controllers.mcpilco.scenarios import build
 
     current = build(args.scenario, fast_run=args.fast, smoke_run=args.smoke, n_trials=args.trials)[2].config.to_dict()
+    sets = _parse_sets(args.set)
+    import dataclasses
+
+    from controlkit.controllers.mcpilco.config import PolicyOptConfig
+
+    known = {f.name for f in dataclasses.fields(PolicyOptConfig)}
+    if set(sets) - known:
+        raise SystemExit(f"--set: unknown policy-optimisation settings {sorted(set(sets) - known)}; "
+                         f"known: {sorted(known)}")
+    PolicyOptConfig(**{**current["policy_opt"], **sets})  # range checks before any copying
     found: dict[int, tuple[Path, float | None]] = {}
     for s in args.sources:
         res = Path(s) / "results.json"
@@ -160,14 +171,9 @@ def main() -> None:
     (out / "replay.json").write_text(json.dumps(
         {"sources": {s: str(found[s][0]) for s in seeds}, "from_trial": args.from_trial, "commit": commit,
          "scenario": args.scenario, "fast": args.fast, "config": current,
-         "set_for_replayed_trials": _parse_sets(args.set)}, indent=2))
-    sets = _parse_sets(args.set)
+         "set_for_replayed_trials": sets}, indent=2))
     jobs = [(s, args.scenario, args.fast, args.smoke, args.trials, args.out, args.from_trial, sets) for s in seeds]
-    if args.jobs > 1:
-        with ProcessPoolExecutor(args.jobs) as ex:
-            runs = list(ex.map(run_seed, jobs))
-    else:
-        runs = [run_seed(j) for j in jobs]
+    runs = map_jobs(run_seed, jobs, args.jobs)
     import numpy as np
 
     k0 = args.from_trial

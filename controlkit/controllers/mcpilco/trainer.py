@@ -185,6 +185,21 @@ def particle_rollout(model: GPDynamicsModel, policy: torch.nn.Module, task: Task
     return torch.stack(xs), torch.stack(us), total
 
 
+def _dropout_free_rollout(model, policy, task, x0, noise, pms, pms_noise) -> tuple[torch.Tensor, torch.Tensor]:
+    """(states, per-particle cost) of the policy without dropout on fixed random numbers, no gradients.
+
+    The policy's train/eval mode is restored afterwards.
+    """
+    was_training = policy.training
+    policy.eval()
+    try:
+        with torch.no_grad():
+            xs, _, per = particle_rollout(model, policy, task, x0, None, noise=noise, pms=pms, pms_noise=pms_noise)
+    finally:
+        policy.train(was_training)
+    return xs, per
+
+
 class MCPilco:
     """MC-PILCO trainer.
 
@@ -303,15 +318,12 @@ class MCPilco:
             for attempt in range(opt_cfg.max_nan_resamples + 1):
                 if crn:
                     x0, noise, pn = x0_fixed, noise_fixed, pms_noise
-                    masks = None
-                    if sched.p_dropout > 0:
-                        keep = torch.rand(T, P, policy.config.n_basis, generator=gen, dtype=torch.float64)
-                        masks = (keep >= sched.p_dropout).to(torch.float64) / (1 - sched.p_dropout)
                 else:
-                    x0, noise, pn, masks = torch.as_tensor(task.initial_state.sample(rng, P)), None, None, None
-                    if sched.p_dropout > 0:
-                        keep = torch.rand(T, P, policy.config.n_basis, generator=gen, dtype=torch.float64)
-                        masks = (keep >= sched.p_dropout).to(torch.float64) / (1 - sched.p_dropout)
+                    x0, noise, pn = torch.as_tensor(task.initial_state.sample(rng, P)), None, None
+                masks = None
+                if sched.p_dropout > 0:
+                    keep = torch.rand(T, P, policy.config.n_basis, generator=gen, dtype=torch.float64)
+                    masks = (keep >= sched.p_dropout).to(torch.float64) / (1 - sched.p_dropout)
                 xs, _, per = particle_rollout(model, policy, task, x0, gen, noise=noise, pms=pms, pms_noise=pn,
                                               dropout_masks=masks)
                 if torch.all(torch.isfinite(per)):
@@ -354,10 +366,7 @@ class MCPilco:
             # The best cost may have been seen with dropout on: compare it with the last iterate on
             # the same common random numbers, dropout off, and keep the better of the two.
             def dropout_free_cost() -> float:
-                policy.eval()
-                with torch.no_grad():
-                    per = particle_rollout(model, policy, task, x0_fixed, gen, noise=noise_fixed, pms=pms,
-                                           pms_noise=pms_noise)[2]
+                per = _dropout_free_rollout(model, policy, task, x0_fixed, noise_fixed, pms, pms_noise)[1]
                 return float(per.mean())
 
             last = parameters_to_vector(policy.parameters()).detach().clone()
@@ -377,12 +386,7 @@ class MCPilco:
 
         No gradients; the policy is left in train mode.
         """
-        policy.eval()
-        try:
-            with torch.no_grad():
-                xs = particle_rollout(model, policy, task, x0, None, noise=noise, pms=pms, pms_noise=pms_noise)[0]
-        finally:
-            policy.train()
+        xs = _dropout_free_rollout(model, policy, task, x0, noise, pms, pms_noise)[0]
         return self.success.fraction(t_grid, xs.numpy(), names)
 
     # ------------------------------------------------------------------ the loop
