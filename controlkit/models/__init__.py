@@ -3,7 +3,7 @@
 from .base import DynamicsModel, rollout_mean, rollout_samples
 from .casadi_torch import CasadiTorch
 from .ensemble import EnsembleConfig, EnsembleDynamicsModel
-from .gp import GPConfig, GPDynamicsModel, PhysicsPrior, SODConfig
+from .gp import GPConfig, GPDynamicsModel, GPFunctionSamples, PhysicsPrior, SODConfig
 from .kernels import KernelConfig, PolynomialKernel, make_kernel
 
 __all__ = [
@@ -13,6 +13,7 @@ __all__ = [
     "EnsembleDynamicsModel",
     "GPConfig",
     "GPDynamicsModel",
+    "GPFunctionSamples",
     "KernelConfig",
     "PhysicsPrior",
     "PolynomialKernel",

@@ -65,6 +65,14 @@ class PolicyOptConfig:
             (``lr_factor``, ``p_dropout_reduction``; stop below ``lr_min``) and restart the stall
             window, instead of running on unchanged. Measured worse on the cart-pole's third
             trial (9/16 against 11/16; BENCHMARKS.md, run E): off in every scenario.
+        sampling: How particles draw from the GP. ``"per-step"`` (the paper's): a fresh
+            reparameterised draw of the predictive at every step, so a particle's model error is white
+            in time. ``"paths"``: each particle follows one function drawn from the GP posterior for
+            the whole rollout (`GPFunctionSamples`: pathwise conditioning, random Fourier features for
+            the SE prior), so systematic model errors (a bias near the upright, where data are few)
+            appear in the particles as consistent drifts. With common random numbers the functions
+            are drawn once per trial.
+        n_path_features: Random Fourier features of the SE prior for ``sampling="paths"``.
         optimizer: ``"adam"`` (the paper's) or ``"lbfgs"`` (quasi-Newton with a strong-Wolfe line
             search; needs ``common_random_numbers`` and no dropout, so the objective is deterministic;
             ``max_steps`` then counts objective evaluations).
@@ -93,6 +101,8 @@ class PolicyOptConfig:
     stall_gate: Literal["step", "dropout-free"] = "step"
     stall_gate_every: int = 20
     stall_anneal: bool = False
+    sampling: Literal["per-step", "paths"] = "per-step"
+    n_path_features: int = 256
     optimizer: Literal["adam", "lbfgs"] = "adam"
 
     def __post_init__(self) -> None:
@@ -126,6 +136,9 @@ class PolicyOptConfig:
         if self.stall_gate == "dropout-free" and not self.common_random_numbers:
             raise ConfigError("stall_gate='dropout-free' evaluates the policy on the common random numbers: "
                               "it needs common_random_numbers=True")
+        if self.sampling not in ("per-step", "paths"):
+            raise ConfigError(f"sampling must be 'per-step' or 'paths', got {self.sampling!r}")
+        check_int("n_path_features", self.n_path_features, low=1)
         if self.optimizer not in ("adam", "lbfgs"):
             raise ConfigError(f"optimizer must be 'adam' or 'lbfgs', got {self.optimizer!r}")
         if self.optimizer == "lbfgs" and (not self.common_random_numbers or self.p_dropout > 0):

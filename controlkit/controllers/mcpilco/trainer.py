@@ -45,7 +45,7 @@ from ...data.features import VelocityTarget
 from ...estimators.kinematic import KinematicKalmanFilter
 from ...estimators.lowpass import DifferentiatingFilter
 from ...estimators.smoothing import zero_phase_states
-from ...models.gp import GPDynamicsModel, PhysicsPrior, _signals_from_json, _signals_to_json
+from ...models.gp import GPDynamicsModel, GPFunctionSamples, PhysicsPrior, _signals_from_json, _signals_to_json
 from ...policies.exploration import SumOfSinusoids, UniformRandom
 from ...policies.rbf import RBFPolicy
 from ...rollout import rollout
@@ -141,14 +141,14 @@ class _ParticleKalman:
         return torch.stack(cols, -1), [xhat, k + 1]
 
 
-def particle_rollout(model: GPDynamicsModel, policy: torch.nn.Module, task: Task, x0: torch.Tensor,
+def particle_rollout(model: GPDynamicsModel | GPFunctionSamples, policy: torch.nn.Module, task: Task, x0: torch.Tensor,
                      generator: torch.Generator | None = None, *, noise: torch.Tensor | None = None,
                      pms: _ParticleFilter | _ParticleKalman | None = None, pms_noise: torch.Tensor | None = None,
                      dropout_masks: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Particles through the model under the policy.
 
     Args:
-        model: The fitted GP model.
+        model: The fitted GP model (per-step draws), or function samples of it, one per particle.
         policy: The policy (train mode applies dropout).
         task: Gives the horizon and the cost.
         x0: Initial particles (P, nx).
@@ -273,6 +273,7 @@ class MCPilco:
             noise_fixed = torch.randn(T, P, model.n_outputs, generator=gen, dtype=torch.float64)
             pms_noise = (torch.randn(T, P, len(pms.pos_idx), generator=gen, dtype=torch.float64)
                          if pms is not None else None)
+            dyn_fixed = self._dynamics(model, P, opt_cfg, gen)
         bar = tqdm(total=opt_cfg.max_steps, disable=not progress, desc=desc, leave=False)
         policy.train()
         if opt_cfg.optimizer == "lbfgs":
@@ -283,7 +284,7 @@ class MCPilco:
 
             def closure():
                 lbfgs.zero_grad()
-                _, _, per = particle_rollout(model, policy, task, x0_fixed, gen, noise=noise_fixed, pms=pms,
+                _, _, per = particle_rollout(dyn_fixed, policy, task, x0_fixed, gen, noise=noise_fixed, pms=pms,
                                              pms_noise=pms_noise)
                 J = per.mean()
                 if not torch.isfinite(J):
@@ -317,14 +318,15 @@ class MCPilco:
                 g["lr"] = sched.lr
             for attempt in range(opt_cfg.max_nan_resamples + 1):
                 if crn:
-                    x0, noise, pn = x0_fixed, noise_fixed, pms_noise
+                    x0, noise, pn, dyn = x0_fixed, noise_fixed, pms_noise, dyn_fixed
                 else:
                     x0, noise, pn = torch.as_tensor(task.initial_state.sample(rng, P)), None, None
+                    dyn = self._dynamics(model, P, opt_cfg, gen)
                 masks = None
                 if sched.p_dropout > 0:
                     keep = torch.rand(T, P, policy.config.n_basis, generator=gen, dtype=torch.float64)
                     masks = (keep >= sched.p_dropout).to(torch.float64) / (1 - sched.p_dropout)
-                xs, _, per = particle_rollout(model, policy, task, x0, gen, noise=noise, pms=pms, pms_noise=pn,
+                xs, _, per = particle_rollout(dyn, policy, task, x0, gen, noise=noise, pms=pms, pms_noise=pn,
                                               dropout_masks=masks)
                 if torch.all(torch.isfinite(per)):
                     break
@@ -350,7 +352,7 @@ class MCPilco:
             pds.append(sched.p_dropout)
             if gate and opt_cfg.stall_gate == "dropout-free":
                 def q(steps=sched.steps + 1) -> float:  # the deployed policy's fraction, on demand
-                    v = self._dropout_free_fraction(model, policy, task, x0_fixed, noise_fixed, pms, pms_noise,
+                    v = self._dropout_free_fraction(dyn_fixed, policy, task, x0_fixed, noise_fixed, pms, pms_noise,
                                                     t_grid, names)
                     gate_log.append((steps, v))
                     return v
@@ -366,7 +368,7 @@ class MCPilco:
             # The best cost may have been seen with dropout on: compare it with the last iterate on
             # the same common random numbers, dropout off, and keep the better of the two.
             def dropout_free_cost() -> float:
-                per = _dropout_free_rollout(model, policy, task, x0_fixed, noise_fixed, pms, pms_noise)[1]
+                per = _dropout_free_rollout(dyn_fixed, policy, task, x0_fixed, noise_fixed, pms, pms_noise)[1]
                 return float(per.mean())
 
             last = parameters_to_vector(policy.parameters()).detach().clone()
@@ -380,6 +382,14 @@ class MCPilco:
                 "events": sched.events, "nan_resamples": nan_resamples,
                 "reinitialised_at": reinits,
                 "steps": sched.steps}
+
+    @staticmethod
+    def _dynamics(model: GPDynamicsModel, P: int, opt_cfg: PolicyOptConfig,
+                  gen: torch.Generator) -> GPDynamicsModel | GPFunctionSamples:
+        """What the particles step through: the model (per-step draws) or P function samples of it."""
+        if opt_cfg.sampling == "paths":
+            return model.draw_paths(P, gen, n_features=opt_cfg.n_path_features)
+        return model
 
     def _dropout_free_fraction(self, model, policy, task, x0, noise, pms, pms_noise, t_grid, names) -> float:
         """Success fraction of the common-random-number particles under the policy without dropout.
@@ -465,7 +475,8 @@ class MCPilco:
                 policy.eval()
                 P_eval = cfg.policy_opt_for(trial).n_particles
                 x0_eval = torch.as_tensor(task.initial_state.sample(rng, P_eval))
-                xs, _, per = particle_rollout(model, policy, task, x0_eval, gen, pms=pms)
+                dyn = self._dynamics(model, P_eval, cfg.policy_opt_for(trial), gen)
+                xs, _, per = particle_rollout(dyn, policy, task, x0_eval, gen, pms=pms)
             controller = PolicyController(policy, task.dt)
             traj = self._plant_rollout(sim, controller, task, rng)
             rollouts.append(traj)
