@@ -352,3 +352,77 @@ def test_velocity_target_round_trip_and_trapezoid_in_numpy_and_torch():
     xt = torch.as_tensor(x, dtype=torch.float64)
     np.testing.assert_allclose(tgt.assemble(xt, torch.as_tensor(dv)).numpy(), expected, rtol=0, atol=1e-14)
     np.testing.assert_allclose(tgt.targets(x, expected), dv, rtol=0, atol=1e-12)
+
+
+def _posterior_cov_numpy(model, j, za, zb):
+    """Latent posterior covariance of output j between feature rows za and zb, target units (numpy)."""
+    c = model._cache
+    Z = c["Z"][j].numpy()
+    Ky = _np_kernel(model, j, Z, Z) + float(c["noise"][j]) * np.eye(Z.shape[0])
+    cov = _np_kernel(model, j, za, zb) - _np_kernel(model, j, za, Z) @ np.linalg.solve(Ky, _np_kernel(model, j, Z, zb))
+    return cov * float(c["sd"][j]) ** 2
+
+
+@pytest.mark.parametrize("kind", ["se", "poly", "se+poly"])
+def test_function_samples_have_the_posterior_moments_and_covariance(kind):
+    """Whole-function draws: at one input, the predictive mean and variance; between two nearby
+    inputs, the posterior correlation (which independent per-step draws do not have: theirs is zero).
+    Checked against the GP equations in numpy, with Monte Carlo tolerances; the polynomial prior is
+    exact, the SE prior's Fourier features add an error that the conditioning carries into posterior
+    variances much smaller than the prior's (0.95-1.10 of the exact variance measured here)."""
+    X, U, Xn, _ = _cartpole_data(0, 40)
+    model = _cartpole_model(kind).fit(X, U, Xn)
+    n = 5000
+    paths = model.draw_paths(n, torch.Generator().manual_seed(0), n_features=2048)
+    rows = [5, 17, 30]
+    xa, ua = torch.as_tensor(X[rows]), torch.as_tensor(U[rows])
+    xb, ub = xa + 0.02, ua + 0.2
+    fa = torch.stack([paths.predict_outputs(xa[i].expand(n, 4), ua[i].expand(n, 1)) for i in range(3)])
+    fb = torch.stack([paths.predict_outputs(xb[i].expand(n, 4), ub[i].expand(n, 1)) for i in range(3)])
+    mean, var = model.predict_outputs(xa, ua)  # (3, m)
+    assert torch.all((fa.mean(1) - mean).abs() < 5 * (var / n).sqrt())
+    tol_var = 0.1 if kind == "poly" else 0.2  # 5 Monte Carlo sd of a variance: 5 √(2/n) = 0.1
+    np.testing.assert_allclose((fa.var(1) / var).numpy(), 1.0, atol=tol_var)
+    za, zb = model.features(xa, ua).numpy(), model.features(xb, ub).numpy()
+    checked = 0
+    for j in range(model.m):
+        for i in range(3):
+            a, b = za[i:i + 1], zb[i:i + 1]
+            var_a, var_b = _posterior_cov_numpy(model, j, a, a)[0, 0], _posterior_cov_numpy(model, j, b, b)[0, 0]
+            exact = _posterior_cov_numpy(model, j, a, b)[0, 0] / np.sqrt(var_a * var_b)
+            emp = float(torch.corrcoef(torch.stack([fa[i, :, j], fb[i, :, j]]))[0, 1])
+            if np.isfinite(exact):
+                assert abs(emp - exact) < 0.05, (kind, j, i, emp, exact)  # 0.01-0.02 measured
+                checked += exact > 0.5
+    # correlated inputs, where a per-step draw (correlation 0) fails; the SE+P(2) fit here has a short
+    # SE lengthscale and correlations of 0.02-0.03 only
+    assert checked >= (0 if kind == "se+poly" else 4)
+
+
+def test_function_samples_gradients_noise_and_errors():
+    X, U, Xn, _ = _cartpole_data(1, 25)
+    model = _cartpole_model().fit(X, U, Xn)
+    paths = model.draw_paths(3, torch.Generator().manual_seed(1), n_features=16)
+    x = torch.as_tensor(X[:3]).clone().requires_grad_()
+    u = torch.as_tensor(U[:3]).clone().requires_grad_()
+    assert torch.autograd.gradcheck(lambda a, b: paths.predict_outputs(a, b), (x, u), eps=1e-4, atol=1e-6)
+    # without the model's noise, eps is ignored: a particle follows its function exactly
+    eps = torch.randn(3, 2, generator=torch.Generator().manual_seed(2))
+    torch.testing.assert_close(paths.sample(x, u, eps), paths.sample(x, u, torch.zeros(3, 2)))
+    same = model.draw_paths(3, torch.Generator().manual_seed(1), n_features=16)
+    torch.testing.assert_close(same.predict_outputs(x, u), paths.predict_outputs(x, u), rtol=0, atol=0)
+    noisy = _cartpole_model()
+    noisy.config = GPConfig(kernel=noisy.config.kernel, max_iters=40, include_noise=True)
+    noisy.fit(X, U, Xn)
+    p = noisy.draw_paths(3, torch.Generator().manual_seed(1), n_features=16)
+    step = p.sample(x, u, eps) - p.sample(x, u, torch.zeros(3, 2))
+    noise_sd = noisy._cache["noise"].sqrt() * noisy._cache["sd"]
+    torch.testing.assert_close(step[:, [1, 3]], noise_sd * eps)
+    with pytest.raises(ShapeError, match="one row per function sample"):
+        paths.predict_outputs(x[:2], u[:2])
+    with pytest.raises(ShapeError, match="eps"):
+        paths.sample(x, u, torch.zeros(3, 3))
+    with pytest.raises(ValueError, match="exact predictor"):
+        model.approximate("float32").draw_paths(3)
+    with pytest.raises(ValueError, match="n_features"):
+        model.draw_paths(3, n_features=0)

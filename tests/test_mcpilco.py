@@ -500,3 +500,32 @@ def test_replay_benchmark_equals_an_uninterrupted_run(tmp_path, monkeypatch):
         with pytest.raises((SystemExit, ConfigError), match=err):
             mcpilco_replay.main()
         assert not (tmp_path / "out3").exists()
+
+
+def test_function_sample_particles_in_a_run(tmp_path):
+    """sampling='paths': seeded runs stay bit-identical, differ from per-step draws, and the particle
+    cost is that of a rollout through the drawn functions (checked by re-drawing them)."""
+    def run(tmp, sampling):
+        sim, task, trainer = build("cartpole-se-p2", smoke_run=True, fast_run=True, n_trials=2)
+        opt = dataclasses.replace(trainer.config.policy_opt, sampling=sampling)
+        trainer.config = dataclasses.replace(trainer.config, policy_opt=opt)
+        return trainer.fit(sim, task, seed=3, run_dir=tmp, progress=False), task, opt
+
+    a, task, opt = run(tmp_path / "a", "paths")
+    b, _, _ = run(tmp_path / "b", "paths")
+    c, _, _ = run(tmp_path / "c", "per-step")
+    assert _strip(a.trials) == _strip(b.trials)
+    assert _strip(a.trials)[0] == _strip(c.trials)[0]  # trial 0 keeps first_policy_opt (per-step)
+    assert a.trials[1]["particle_cost"] != c.trials[1]["particle_cost"]
+    # an independent rollout through freshly drawn functions of the same model: a Monte Carlo estimate
+    # of the same expectation as the trial's evaluation particles
+    paths = a.model.draw_paths(2000, torch.Generator().manual_seed(9))
+    x0 = torch.as_tensor(task.initial_state.sample(np.random.default_rng(9), 2000))
+    with torch.no_grad():
+        per = particle_rollout(paths, a.policy, task, x0)[2]
+    sem = float(per.std()) / np.sqrt(2000) + a.trials[1]["particle_cost_std"] / np.sqrt(opt.n_particles)
+    assert abs(float(per.mean()) - a.trials[1]["particle_cost"]) < 5 * sem
+    with pytest.raises(ValueError, match="sampling"):
+        PolicyOptConfig(sampling="trajectory")
+    with pytest.raises(ValueError, match="n_path_features"):
+        PolicyOptConfig(n_path_features=0)
