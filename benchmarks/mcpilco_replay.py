@@ -2,7 +2,7 @@
 
 Usage: python benchmarks/mcpilco_replay.py SOURCE [SOURCE ...] --from-trial K [--seeds 0 1] [--fast]
                                            [--scenario cartpole-se-p2] [--trials 5] [--jobs 2] [--smoke]
-                                           [--set KEY=VALUE ...] --out DIR
+                                           [--set KEY=VALUE ...] [--set-from-trial J] --out DIR
 
 For each seed, the first K trials of SOURCE/seed_N (its exploration, config, trial directories and
 summary rows) are copied to DIR/seed_N and the run is resumed (``resume=True``) with the current
@@ -12,7 +12,12 @@ trials are those of the source run (the script refuses when the source's setting
 or any setting they depend on, differ from the current ones). Per seed it reports the new trials
 and a whole-seed wall-clock: the source's wall-clock less the source's fit + policy seconds of the
 replaced trials, plus the replay's (an upper bound: the replaced trials' plant rollouts and saving,
-about a second each, are counted twice).
+about a second each, are counted twice); a source that is itself a replay contributes its own
+whole-seed figure.
+
+``--set KEY=VALUE`` overrides policy-optimisation settings of the replayed trials; with
+``--set-from-trial J`` (J <= K) the overrides hold from trial J on, and the reused trials J..K-1 must
+have run with them (e.g. continue a replay whose trial 2 ran with ``--set sampling=paths``).
 """
 
 from __future__ import annotations
@@ -51,15 +56,19 @@ def _ran_with(src: Path, trial: int) -> dict:
     replay = src.parent / "replay.json"
     if replay.exists():
         r = json.loads(replay.read_text())
-        sets = r.get("set_for_replayed_trials") if trial >= r["from_trial"] else None
+        sets = r.get("set_for_replayed_trials") if trial >= r.get("set_from_trial", r["from_trial"]) else None
         return _trial_settings(r["config"], trial, sets)
     return _trial_settings(json.loads((src / "config.json").read_text())["config"], trial)
 
 
-def prepare(src: Path, dst: Path, k: int, current: dict) -> dict:
-    """Copy the first ``k`` trials of ``src`` to ``dst``; return the source's summary rows."""
+def prepare(src: Path, dst: Path, k: int, current: dict, sets: dict | None = None, set_from: int | None = None) -> dict:
+    """Copy the first ``k`` trials of ``src`` to ``dst``; return the source's summary rows.
+
+    Reused trials from ``set_from`` on are checked against the current settings with ``sets``.
+    """
+    set_from = k if set_from is None else set_from
     for t in range(k):
-        old, new = _ran_with(src, t), _trial_settings(current, t)
+        old, new = _ran_with(src, t), _trial_settings(current, t, sets if t >= set_from else None)
         if old != new:
             diff = sorted(key for key in set(old) | set(new) if old.get(key) != new.get(key))
             if "policy_opt" in diff:
@@ -95,7 +104,7 @@ def _parse_sets(items: list[str]) -> dict:
 
 
 def run_seed(args: tuple) -> dict:
-    seed, scenario, fast, smoke, trials, out, from_trial, sets = args
+    seed, scenario, fast, smoke, trials, out, set_from, sets = args
     import dataclasses
 
     import torch
@@ -110,10 +119,10 @@ def run_seed(args: tuple) -> dict:
 
         @dataclasses.dataclass(frozen=True, kw_only=True)
         class FromTrial(MCPilcoConfig):
-            """The replayed trials (>= from_trial) optimise with the --set overrides."""
+            """Trials >= set_from (the replayed ones by default) optimise with the --set overrides."""
 
             def policy_opt_for(self, trial: int):
-                return override if trial >= from_trial else super().policy_opt_for(trial)
+                return override if trial >= set_from else super().policy_opt_for(trial)
 
         trainer.config = FromTrial(**{f.name: getattr(trainer.config, f.name)
                                       for f in dataclasses.fields(MCPilcoConfig)})
@@ -136,6 +145,9 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="policy-optimisation setting for the replayed trials only (an experiment, e.g. "
                          "stall_anneal=true); recorded in DIR/replay.json")
+    ap.add_argument("--set-from-trial", type=int, default=None, metavar="J",
+                    help="the --set overrides hold from trial J <= --from-trial on; the reused trials J.. "
+                         "must have run with them (default: --from-trial)")
     args = ap.parse_args()
     from controlkit.controllers.mcpilco.scenarios import build
 
@@ -153,7 +165,9 @@ def main() -> None:
     found: dict[int, tuple[Path, float | None]] = {}
     for s in args.sources:
         res = Path(s) / "results.json"
-        walls = {r["seed"]: r["wall_s"] for r in json.loads(res.read_text())} if res.exists() else {}
+        # a replay's results carry its whole-seed figure; a plain benchmark's wall_s is the whole seed
+        walls = ({r["seed"]: r.get("seed_wall_s", r["wall_s"]) for r in json.loads(res.read_text())}
+                 if res.exists() else {})
         for d in sorted(Path(s).glob("seed_*")):
             found[int(d.name.split("_")[1])] = (d, walls.get(int(d.name.split("_")[1])))
     seeds = args.seeds if args.seeds else sorted(found)
@@ -161,8 +175,11 @@ def main() -> None:
     if missing:
         raise SystemExit(f"seeds {missing} are in none of {args.sources}")
     out = Path(args.out)
-    source_rows = {s: prepare(found[s][0], out / f"seed_{s}", args.from_trial, current)["source_trials"]
-                   for s in seeds}
+    set_from = args.from_trial if args.set_from_trial is None else args.set_from_trial
+    if not 0 <= set_from <= args.from_trial:
+        raise SystemExit(f"--set-from-trial must be in [0, --from-trial={args.from_trial}], got {set_from}")
+    source_rows = {s: prepare(found[s][0], out / f"seed_{s}", args.from_trial, current, sets,
+                              set_from)["source_trials"] for s in seeds}
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                                 cwd=Path(__file__).parent).stdout.strip() or None
@@ -171,8 +188,8 @@ def main() -> None:
     (out / "replay.json").write_text(json.dumps(
         {"sources": {s: str(found[s][0]) for s in seeds}, "from_trial": args.from_trial, "commit": commit,
          "scenario": args.scenario, "fast": args.fast, "config": current,
-         "set_for_replayed_trials": sets}, indent=2))
-    jobs = [(s, args.scenario, args.fast, args.smoke, args.trials, args.out, args.from_trial, sets) for s in seeds]
+         "set_for_replayed_trials": sets, "set_from_trial": set_from}, indent=2))
+    jobs = [(s, args.scenario, args.fast, args.smoke, args.trials, args.out, set_from, sets) for s in seeds]
     runs = map_jobs(run_seed, jobs, args.jobs)
     import numpy as np
 

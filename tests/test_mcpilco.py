@@ -500,6 +500,35 @@ def test_replay_benchmark_equals_an_uninterrupted_run(tmp_path, monkeypatch):
         with pytest.raises((SystemExit, ConfigError), match=err):
             mcpilco_replay.main()
         assert not (tmp_path / "out3").exists()
+    # chained replays with overrides: trial 1 re-run with an override, then continued from trial 2
+    # with the override holding from trial 1 equals one run with the override from trial 1 on; the
+    # whole-seed wall-clock chains through the first replay's figure
+    (tmp_path / "src" / "results.json").write_text(json.dumps([{"seed": 3, "wall_s": 100.0}]))
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "src"), "--from-trial", "1", "--smoke", "--trials", "2",
+                                      "--set", "lr=0.03", "--out", str(tmp_path / "a")])
+    mcpilco_replay.main()
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "a"), "--from-trial", "2", "--smoke", "--trials", "3",
+                                      "--set", "lr=0.03", "--set-from-trial", "1", "--out", str(tmp_path / "b")])
+    mcpilco_replay.main()
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "src"), "--from-trial", "1", "--smoke", "--trials", "3",
+                                      "--set", "lr=0.03", "--out", str(tmp_path / "c")])
+    mcpilco_replay.main()
+    b, c = (json.loads((tmp_path / d / "results.json").read_text())[0] for d in ("b", "c"))
+    assert [t["rollout_cost"] for t in b["trials"]] == [t["rollout_cost"] for t in c["trials"]]
+    a = json.loads((tmp_path / "a" / "results.json").read_text())[0]
+    replaced = sum(t["fit_s"] + t["policy_s"] for t in ref.trials[1:])
+    assert a["seed_wall_s"] == pytest.approx(100.0 - replaced + a["wall_s"])
+    assert b["seed_wall_s"] == pytest.approx(a["seed_wall_s"] + b["wall_s"])  # a has no trial 2 to replace
+    # without --set-from-trial the reused trial 1 (run with lr=0.03) differs from the settings: refused
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "a"), "--from-trial", "2", "--smoke", "--trials", "3",
+                                      "--set", "lr=0.03", "--out", str(tmp_path / "d")])
+    with pytest.raises(SystemExit, match="differ"):
+        mcpilco_replay.main()
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "a"), "--from-trial", "2", "--smoke",
+                                      "--set-from-trial", "3", "--out", str(tmp_path / "e")])
+    with pytest.raises(SystemExit, match="set-from-trial"):
+        mcpilco_replay.main()
+    assert not (tmp_path / "d").exists() and not (tmp_path / "e").exists()
 
 
 def test_function_sample_particles_in_a_run(tmp_path):
