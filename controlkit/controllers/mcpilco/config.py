@@ -71,8 +71,9 @@ class PolicyOptConfig:
             the whole rollout (`GPFunctionSamples`: pathwise conditioning, random Fourier features for
             the SE prior), so systematic model errors (a bias near the upright, where data are few)
             appear in the particles as consistent drifts. With common random numbers the functions
-            are drawn once per trial. Measured on the cart-pole's third trial (BENCHMARKS.md, run H):
-            12/16 against 11/16 at 18 % more policy time; off in every scenario.
+            are drawn once per trial. Measured on the cart-pole from trial 2 on (BENCHMARKS.md, runs
+            H and J): 12/16 against 11/16 at the third trial, at a median whole-seed wall-clock of
+            753.8 s against 709.2 s; off in every scenario.
         n_path_features: Random Fourier features of the SE prior for ``sampling="paths"``.
         optimizer: ``"adam"`` (the paper's) or ``"lbfgs"`` (quasi-Newton with a strong-Wolfe line
             search; needs ``common_random_numbers`` and no dropout, so the objective is deterministic;
