@@ -558,3 +558,21 @@ def test_function_sample_particles_in_a_run(tmp_path):
         PolicyOptConfig(sampling="trajectory")
     with pytest.raises(ValueError, match="n_path_features"):
         PolicyOptConfig(n_path_features=0)
+
+
+def test_paths_figure_script(tmp_path, monkeypatch, capsys):
+    """benchmarks/mcpilco_paths_figure.py draws a saved trial's particles both ways and reports fractions."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import mcpilco_paths_figure
+
+    _run(tmp_path / "r", trials=1)
+    png = tmp_path / "fig.png"
+    monkeypatch.setattr(sys, "argv", ["fig", str(tmp_path / "r"), "--trial", "0", "--smoke", "--particles", "8",
+                                      "--out", str(png)])
+    mcpilco_paths_figure.main()
+    out = capsys.readouterr().out
+    assert png.stat().st_size > 10_000
+    assert "per-step draws: model success" in out and "function samples: model success" in out
