@@ -726,11 +726,15 @@ class GPDynamicsModel:
         c = self._cache
         if self.config.include_noise:
             var = var + c["noise"].unsqueeze(-1)
+        return self._mean_to_target_units(mean, x, u), var.T * c["sd"] ** 2
+
+    def _mean_to_target_units(self, mean, x, u) -> torch.Tensor:
+        """Standardised (m, P) latent values -> (P, m) targets: scaling and prior mean."""
+        c = self._cache
         mean = mean.T * c["sd"] + c["mu"]
-        var = var.T * c["sd"] ** 2
         if self.prior is not None:
             mean = mean + self._prior_targets(x, u)
-        return mean, var
+        return mean
 
     def _predict_approx(self, x, u, zb) -> tuple[torch.Tensor, torch.Tensor]:
         a = self._approx
@@ -919,7 +923,7 @@ class GPFunctionSamples:
                              f"({self.n}, {self.model.nu}), one row per function sample")
         zb = self.model.features(x, u).unsqueeze(0).expand(self.n_outputs, self.n, self.model.dim)
         f = (self.model._fast.cross(zb) * self._vT).sum(-1) + self._prior(zb)  # (m, n)
-        return self.model._to_target_units(f, torch.zeros_like(f), x, u)[0]
+        return self.model._mean_to_target_units(f, x, u)
 
     def sample(self, x: torch.Tensor, u: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
         """Next state (n, nx) of every particle under its own function.
