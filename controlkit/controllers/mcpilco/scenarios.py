@@ -242,8 +242,11 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         changes = sc.prior_changes
         nominal = make_plant(sc.plant, sc.variant, **changes)
         # RK4 for the prior: it is evaluated (and differentiated) for every particle at every step,
-        # where adaptive CVODES with sensitivities would cost more than the GP itself.
-        pr = PhysicsPrior(nominal, DiscretizationSpec(dt=spec.dt, scheme="rk4", substeps=4,
+        # where adaptive CVODES with sensitivities would cost more than the GP itself. One RK4 step
+        # per sample: 60 forward + backward calls on 100 particles take 27 ms against 48 ms with four
+        # substeps, and the two differ by at most 0.013 on state increments of up to 3 (random states,
+        # |u| up to 15 N): far below the prior's deliberate error (pole 20 % light), which the GP learns.
+        pr = PhysicsPrior(nominal, DiscretizationSpec(dt=spec.dt, scheme="rk4", substeps=1,
                                                       input_map=spec.input_map, input_map_name=spec.input_map_name))
     success = sc.success
     if smoke_run:
