@@ -20,6 +20,7 @@ from controlkit.models import (
     rollout_mean,
     rollout_samples,
 )
+from controlkit.models.casadi_torch import c_compiler
 from controlkit.sim import Simulator
 from controlkit.testing import DoubleIntegrator
 
@@ -162,6 +163,31 @@ def test_casadi_torch_bridge_matches_casadi_and_gradcheck():
     assert torch.autograd.gradcheck(bridge, (x, u), eps=1e-6, atol=1e-7)
     with pytest.raises(ValueError, match="expected"):
         bridge(torch.zeros(3, 4), torch.zeros(2, 1))
+
+
+@pytest.mark.skipif(c_compiler() is None, reason="no C compiler")
+def test_compiled_casadi_torch_bridge_equals_the_virtual_machine(monkeypatch):
+    F = plants.MCPilcoCartPole().discretize(DiscretizationSpec(dt=0.05, scheme="rk4", substeps=1))
+    vm, cc = CasadiTorch(F), CasadiTorch(F, compile=True)
+    assert cc.compiled and not vm.compiled
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(9, 4, generator=g, dtype=torch.float64) * torch.tensor([0.5, 2.0, 3.0, 6.0], dtype=torch.float64)
+    u = torch.randn(9, 1, generator=g, dtype=torch.float64) * 5
+    w = torch.randn(9, 4, generator=g, dtype=torch.float64)
+    outs = []
+    for b in (vm, cc):
+        xx, uu = x.clone().requires_grad_(), u.clone().requires_grad_()
+        y = b(xx, uu)
+        (y * w).sum().backward()
+        outs.append((y.detach(), xx.grad, uu.grad))
+    for a, b in zip(*outs):
+        torch.testing.assert_close(b, a, rtol=1e-13, atol=1e-13)
+    assert not torch.equal(outs[0][0], x)  # it stepped
+    assert torch.autograd.gradcheck(cc, (x[:4].clone().requires_grad_(), u[:4].clone().requires_grad_()),
+                                    eps=1e-6, atol=1e-7)
+    monkeypatch.setenv("CC", "/nonexistent/cc-for-test")
+    with pytest.raises(RuntimeError, match="needs a C compiler"):
+        CasadiTorch(F, compile=True)
 
 
 def test_sod_drops_duplicates_and_threshold_is_monotone():

@@ -147,11 +147,13 @@ class PhysicsPrior:
     Args:
         plant: The plant with nominal (possibly wrong) parameters.
         spec: Its discretisation at the model's sampling time.
+        compile: Evaluate the discrete map as compiled C (`CasadiTorch` ``compile=True``; the same
+            function, several times faster than CasADi's virtual machine inside particle rollouts).
     """
 
-    def __init__(self, plant: SymbolicPlant, spec: DiscretizationSpec) -> None:
+    def __init__(self, plant: SymbolicPlant, spec: DiscretizationSpec, *, compile: bool = False) -> None:
         self.plant, self.spec = plant, spec
-        self.step = CasadiTorch(plant.discretize(spec))
+        self.step = CasadiTorch(plant.discretize(spec), compile=compile)
 
     def __call__(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Nominal next state (P, nx), differentiable through CasADi's reverse mode."""
@@ -160,7 +162,8 @@ class PhysicsPrior:
     def describe(self) -> dict[str, Any]:
         """What the prior is (for the saved config)."""
         return {"plant": type(self.plant).__name__, "params": self.plant.params.to_dict(),
-                "dt": self.spec.dt, "scheme": self.spec.scheme, "substeps": self.spec.substeps}
+                "dt": self.spec.dt, "scheme": self.spec.scheme, "substeps": self.spec.substeps,
+                "compiled": self.step.compiled}
 
 
 def _dense(kernel: gpytorch.kernels.Kernel, x1: torch.Tensor, x2: torch.Tensor, diag: bool = False) -> torch.Tensor:

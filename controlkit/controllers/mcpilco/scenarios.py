@@ -23,6 +23,7 @@ from ...core.measurement import MeasurementModel
 from ...core.plant import DiscretizationSpec
 from ...core.registry import make_plant, make_task
 from ...core.trajectory import Trajectory
+from ...models.casadi_torch import c_compiler
 from ...models.gp import GPConfig, PhysicsPrior
 from ...models.kernels import KernelConfig
 from ...policies.rbf import RBFPolicyConfig
@@ -208,7 +209,8 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         smoke_run: Shrink every count (tests, CI).
         fast_run: The `fast` schedule.
         n_trials: Override the number of trials.
-        prior: GP with the scenario's deliberately wrong nominal plant as physics prior mean.
+        prior: GP with the scenario's deliberately wrong nominal plant as physics prior mean (with
+            ``fast_run``, the first trial's success gate is then also read dropout-free).
         exploration: Override the exploration policy (``"uniform"`` or ``"sinusoids"``).
     """
     if name not in SCENARIOS:
@@ -229,6 +231,11 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         cfg = dataclasses.replace(cfg, gp=dataclasses.replace(cfg.gp, noise_floor=0.5 * math.sqrt(2) * sc.noise_std))
     if fast_run:
         cfg = fast(cfg)
+        if prior:
+            # with a physics prior the first trial can already succeed (BENCHMARKS.md, seventh
+            # session): read its success gate on the deployed, dropout-free policy too, as later trials do
+            cfg = dataclasses.replace(cfg, first_policy_opt=dataclasses.replace(cfg.first_policy_opt,
+                                                                                stall_gate="dropout-free"))
     if smoke_run:
         cfg = smoke(cfg)
     if n_trials is not None:
@@ -246,8 +253,10 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         # per sample: 60 forward + backward calls on 100 particles take 27 ms against 48 ms with four
         # substeps, and the two differ by at most 0.013 on state increments of up to 3 (random states,
         # |u| up to 15 N): far below the prior's deliberate error (pole 20 % light), which the GP learns.
+        # Compiled C when a compiler is there (the same function; recorded in the saved config).
         pr = PhysicsPrior(nominal, DiscretizationSpec(dt=spec.dt, scheme="rk4", substeps=1,
-                                                      input_map=spec.input_map, input_map_name=spec.input_map_name))
+                                                      input_map=spec.input_map, input_map_name=spec.input_map_name),
+                          compile=c_compiler() is not None)
     success = sc.success
     if smoke_run:
         success = dataclasses.replace(success, window=0.5)
