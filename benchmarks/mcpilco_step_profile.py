@@ -1,6 +1,7 @@
 """Where the time of one MC-PILCO policy-optimisation step goes, on a saved run's model.
 
 Usage: python benchmarks/mcpilco_step_profile.py RUN_DIR [--trial 1] [--steps 100] [--scenario cartpole-se-p2]
+       [--prior]
 
 Loads trial K's GP (``RUN_DIR/trial_KK/gp``) and the policy of the trial before, then times with
 one thread (fixed seeds):
@@ -8,6 +9,10 @@ one thread (fixed seeds):
    seconds per step;
 2. a dropout-free forward + backward through the horizon, whole and split into its parts: the GP
    predictive alone, the RBF policy alone, the cost alone (medians of 15).
+
+``--prior`` profiles a run made with the physics prior (``--prior`` of mcpilco_cartpole.py), and then
+times the whole step and the GP alone twice more, with the prior evaluated by CasADi's virtual
+machine and as compiled C (`CasadiTorch` ``compile``), alternating, medians of 15 each.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ def main() -> None:
     ap.add_argument("--trial", type=int, default=1)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--scenario", default="cartpole-se-p2")
+    ap.add_argument("--prior", action="store_true", help="the run used the physics prior")
     args = ap.parse_args()
 
     import numpy as np
@@ -35,10 +41,11 @@ def main() -> None:
     from controlkit.controllers.mcpilco import particle_rollout
     from controlkit.controllers.mcpilco.scenarios import build
     from controlkit.controllers.mcpilco.trainer import load_policy
-    from controlkit.models.gp import GPDynamicsModel
+    from controlkit.models.gp import GPDynamicsModel, PhysicsPrior
 
-    sim, task, trainer = build(args.scenario, fast_run=True)
-    model = GPDynamicsModel.load(os.path.join(args.run_dir, f"trial_{args.trial:02d}", "gp"))
+    sim, task, trainer = build(args.scenario, fast_run=True, prior=args.prior)
+    gp_dir = os.path.join(args.run_dir, f"trial_{args.trial:02d}", "gp")
+    model = GPDynamicsModel.load(gp_dir, prior=trainer.prior)
     n_train = int(model.fit_log["n_points"])
 
     _, policy = load_policy(args.run_dir, max(args.trial - 1, 0))
@@ -59,10 +66,10 @@ def main() -> None:
     noise = torch.randn(T, P, model.n_outputs, generator=g, dtype=torch.float64)
     states = [x0 + 0.01 * k for k in range(T)]  # fixed inputs for the policy / cost alone
 
-    def whole():
+    def whole(model=model):
         particle_rollout(model, policy, task, x0, noise=noise)[2].mean().backward()
 
-    def gp_alone():
+    def gp_alone(model=model):
         x = x0.clone().requires_grad_(True)
         u = torch.zeros(P, sim.plant.nu, dtype=torch.float64, requires_grad=True)
         for k in range(T):
@@ -82,16 +89,32 @@ def main() -> None:
             total = total + task.cost.at(k).torch(states[k].clone().requires_grad_(True), u).sum()
         total.backward()
 
-    print("| part (dropout-free forward + backward over the horizon) | ms |\n|---|---|")
-    for name, f in (("whole step", whole), ("GP predictive", gp_alone), ("RBF policy", policy_alone),
-                    ("cost", cost_alone)):
+    def median_ms(f, reps=15):
         f()
         ts = []
-        for _ in range(15):
+        for _ in range(reps):
             t1 = time.perf_counter()
             f()
             ts.append(time.perf_counter() - t1)
-        print(f"| {name} | {1000 * float(np.median(ts)):.1f} |")
+        return 1000 * float(np.median(ts))
+
+    print("| part (dropout-free forward + backward over the horizon) | ms |\n|---|---|")
+    for name, f in (("whole step", whole), ("GP predictive", gp_alone), ("RBF policy", policy_alone),
+                    ("cost", cost_alone)):
+        print(f"| {name} | {median_ms(f):.1f} |")
+
+    if args.prior:
+        pr = trainer.prior
+        models = {c: GPDynamicsModel.load(gp_dir, prior=PhysicsPrior(pr.plant, pr.spec, compile=c))
+                  for c in (False, True)}
+        out = {(c, part): [] for c in models for part in ("whole", "gp")}
+        for _ in range(3):  # alternate the backends: a shared machine drifts
+            for c, m in models.items():
+                out[(c, "whole")].append(median_ms(lambda m=m: whole(m), 5))
+                out[(c, "gp")].append(median_ms(lambda m=m: gp_alone(m), 5))
+        print("\n| prior evaluated by | whole step, ms | GP predictive (prior included), ms |\n|---|---|---|")
+        for c, label in ((False, "CasADi virtual machine"), (True, "compiled C")):
+            print(f"| {label} | {float(np.median(out[(c, 'whole')])):.1f} | {float(np.median(out[(c, 'gp')])):.1f} |")
 
 
 if __name__ == "__main__":

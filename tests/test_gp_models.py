@@ -190,6 +190,30 @@ def test_compiled_casadi_torch_bridge_equals_the_virtual_machine(monkeypatch):
         CasadiTorch(F, compile=True)
 
 
+def test_fast_cross_kernel_with_a_collapsed_lengthscale_is_exact_and_finite():
+    # a lengthscale fitted to ~1e-119 (seen under the physics prior) puts the SE exponent near -1e238;
+    # the floored exponent must still give the exact kernel (SE part zero) and zero, finite gradients
+    from controlkit.models.gp import _dense, _FastCross
+    from controlkit.models.kernels import make_kernel
+
+    g = torch.Generator().manual_seed(0)
+    Z = torch.randn(2, 30, 3, generator=g, dtype=torch.float64)
+    kern = make_kernel(KernelConfig(kind="se+poly"), 3, torch.Size([2])).to(torch.float64)
+    se = kern.kernels[0]
+    se.base_kernel.lengthscale = torch.tensor([[[0.7, 1.3, 2.0]], [[1e-119, 0.9, 1.1]]], dtype=torch.float64)
+    fast = _FastCross(kern, Z)
+    z = torch.randn(2, 5, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    Ks = fast.cross(z)
+    with torch.no_grad():
+        ref, poly_only = _dense(kern, z, Z), _dense(kern.kernels[1], z, Z)
+    torch.testing.assert_close(Ks.detach(), ref, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(Ks[1].detach(), poly_only[1], rtol=1e-12, atol=0)  # SE part exactly gone
+    (gz,) = torch.autograd.grad((Ks[1] ** 2).sum(), z)
+    (gp,) = torch.autograd.grad((_dense(kern.kernels[1], z, Z)[1] ** 2).sum(), z)
+    assert torch.isfinite(gz).all()
+    torch.testing.assert_close(gz, gp, rtol=1e-12, atol=1e-12)
+
+
 def test_sod_drops_duplicates_and_threshold_is_monotone():
     X, U, Xn, _ = _cartpole_data(1, 40)
     Xd, Ud, Xnd = np.vstack([X, X]), np.vstack([U, U]), np.vstack([Xn, Xn])

@@ -177,6 +177,10 @@ def _dense(kernel: gpytorch.kernels.Kernel, x1: torch.Tensor, x2: torch.Tensor, 
     return kernel.forward(x1, x2, diag=diag)
 
 
+#: Floor of the SE cross-kernel's exponent in `_FastCross` (exp(-700) ~ 1e-304).
+_EXP_FLOOR = -700.0
+
+
 class _FastCross:
     """Cross-kernel K(z, Z_train) for SE / P(d) / SE+P(d) with the fitted hyperparameters frozen.
 
@@ -222,7 +226,10 @@ class _FastCross:
             ell, ZsT, half_Zn, log_s2, _, center = self.se
             zs = (z - center) / ell
             row = log_s2 - 0.5 * (zs * zs).sum(-1, keepdim=True)  # (m, P, 1)
-            out = torch.exp(torch.baddbmm(half_Zn, zs, ZsT) + row)
+            # floored at -700 (exp = 1e-304, zero against any other term): below about -745 exp
+            # underflows to zero on a scalar slow path, 25-40x slower per element than the vector
+            # path (a collapsed lengthscale puts whole cross-kernels there; BENCHMARKS.md, seventh session)
+            out = torch.exp((torch.baddbmm(half_Zn, zs, ZsT) + row).clamp_min_(_EXP_FLOOR))
         if self.poly is not None:
             prod = None
             for w0, ZwT, _ in self.poly:
