@@ -1,6 +1,8 @@
 """GP dynamics models against the textbook equations, gpytorch's own MLL, gradcheck, and data."""
 
 
+import weakref
+
 import gpytorch
 import numpy as np
 import pytest
@@ -185,6 +187,11 @@ def test_compiled_casadi_torch_bridge_equals_the_virtual_machine(monkeypatch):
     assert not torch.equal(outs[0][0], x)  # it stepped
     assert torch.autograd.gradcheck(cc, (x[:4].clone().requires_grad_(), u[:4].clone().requires_grad_()),
                                     eps=1e-6, atol=1e-7)
+    for b in (vm, cc):  # nothing keeps a call's output alive once it is dropped (no reference cycle)
+        y = b(x.clone().requires_grad_(), u)
+        alive = weakref.ref(y)
+        del y
+        assert alive() is None
     monkeypatch.setenv("CC", "/nonexistent/cc-for-test")
     with pytest.raises(RuntimeError, match="needs a C compiler"):
         CasadiTorch(F, compile=True)

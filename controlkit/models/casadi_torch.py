@@ -143,7 +143,10 @@ class _Apply(torch.autograd.Function):
         if bridge._c is not None:
             ins = [t.detach().cpu().to(torch.float64).contiguous() for t in inputs]
             (out,) = bridge._c(bridge.fn.name(), ins)
-            ctx.ins, ctx.out = ins, out
+            # a detached alias, not the returned tensor itself: the output on ctx would close a
+            # reference cycle through its grad_fn that Python's collector cannot free (it leaked
+            # gigabytes over a run)
+            ctx.ins, ctx.out = ins, out.detach()
             return out.to(dtype=inputs[0].dtype, device=inputs[0].device)
         arrays = [t.detach().cpu().numpy().T for t in inputs]
         out = np.asarray(bridge.mapped(n)(*arrays)).T.reshape(n, bridge.n_out)
