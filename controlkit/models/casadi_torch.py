@@ -141,7 +141,7 @@ class _Apply(torch.autograd.Function):
         ctx.bridge = bridge
         ctx.meta = [(t.dtype, t.device) for t in inputs]
         if bridge._c is not None:
-            ins = [t.detach().cpu().to(torch.float64).contiguous() for t in inputs]
+            ins = [t.detach().cpu() for t in inputs]  # _Compiled makes them float64 and contiguous
             (out,) = bridge._c(bridge.fn.name(), ins)
             # a detached alias, not the returned tensor itself: the output on ctx would close a
             # reference cycle through its grad_fn that Python's collector cannot free (it leaked
