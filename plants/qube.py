@@ -26,12 +26,14 @@ import casadi as ca
 import numpy as np
 
 from controlkit.core import (
+    ConfigError,
     Constraints,
     DiscretizationSpec,
     ExpQuadraticReward,
     GaussianState,
     Params,
     RewardAsCost,
+    SaturatingCost,
     Signal,
     SignalSpec,
     SymbolicPlant,
@@ -158,18 +160,36 @@ def swing_up_reward(dt_ctrl: float = 0.01) -> ExpQuadraticReward:
     return ExpQuadraticReward([1e-1, 1.0, 2e-2, 5e-3], [3e-3], scale=dt_ctrl, mod_indices=[1])
 
 
-def swing_up_task(*, dt: float = 0.01, duration: float = 6.0) -> Task:
+def swing_up_task(*, dt: float = 0.01, duration: float = 6.0, cost: str = "reward",
+                  lengthscales: tuple[float, float] = (1.0, 3.0)) -> Task:
     """``Qube-100-v0`` swing-up: 600 steps of 0.01 s, x0 ~ N(0, 0.01² I), Qube-100 reward.
 
-    The cost is the reward turned into ``1 - r/dt`` (in [0, 1], zero when upright and still).
+    Args:
+        dt: Control period [s].
+        duration: Episode length [s].
+        cost: ``"reward"``: the Qube-100 reward turned into ``1 - r/dt`` (in [0, 1], zero when
+            upright and still). ``"saturating"``: MC-PILCO's saturating cost
+            ``1 - exp(-(θ/ℓ_θ)² - ((|α| - π)/ℓ_α)²)`` (`SaturatingCost`), the form the MC-PILCO
+            cart-pole uses. The reward's weight 1 on α² is a lengthscale of 1 rad: from hanging
+            (|α_mod| = π) the cost is 1 - 5e-5 and its gradient ~3e-4, flat where every swing-up
+            starts; ℓ_α = 3 rad keeps a slope there. The task's ``reward`` stays Qube-100's.
+        lengthscales: (ℓ_θ, ℓ_α) of the saturating cost [rad].
     """
     reward = swing_up_reward(dt)
+    if cost == "reward":
+        c = RewardAsCost(reward, offset=dt, scale=dt)
+    elif cost == "saturating":
+        lt, la = (float(v) for v in lengthscales)
+        c = SaturatingCost(4, 1, lengthscales=[lt, la, np.inf, np.inf], target=[0.0, np.pi, 0.0, 0.0],
+                           abs_indices=[1])
+    else:
+        raise ConfigError(f"Qube swing-up cost must be 'reward' or 'saturating', got {cost!r}")
     return Task(
         name="qube/swing_up", dt=dt, duration=duration,
         initial_state=GaussianState(np.zeros(4), std=0.01),
-        cost=RewardAsCost(reward, offset=dt, scale=dt), reward=reward,
+        cost=c, reward=reward,
         target=np.array([0.0, np.pi, 0.0, 0.0]),
         constraints=Constraints(u_low=np.array([-V_MAX]), u_high=np.array([V_MAX]),
                                 x_low=Qube.states.low, x_high=Qube.states.high),
-        info={"reference": "Qube-100-v0 (quanser_robots 0.1.1)", "max_episode_steps": 600},
+        info={"reference": "Qube-100-v0 (quanser_robots 0.1.1)", "max_episode_steps": 600, "cost": cost},
     )

@@ -226,6 +226,36 @@ def test_task_and_constraints_checks():
     assert task.constraints.state_ok(np.zeros(4)) and not task.constraints.state_ok(np.array([2.1, 0, 0, 0]))
 
 
+def test_qube_saturating_cost_has_a_slope_where_the_reward_is_flat():
+    import torch
+
+    sat = plants.qube.swing_up_task(dt=0.02, cost="saturating")
+    rew = plants.qube.swing_up_task(dt=0.02)
+    assert sat.reward is not None and sat.info["cost"] == "saturating"
+    hang, up = np.zeros(4), np.array([0.0, np.pi, 0.0, 0.0])
+    u0 = np.zeros(1)
+    # closed forms: 1 - exp(-(pi/3)^2) at hanging, 0 upright (either way round), theta enters with l = 1
+    assert float(sat.cost.numpy(hang, u0)) == pytest.approx(1 - np.exp(-(np.pi / 3) ** 2), rel=1e-12)
+    assert float(sat.cost.numpy(up, u0)) == pytest.approx(0.0, abs=1e-15)
+    assert float(sat.cost.numpy(-up, u0)) == pytest.approx(0.0, abs=1e-15)
+    assert float(sat.cost.numpy(np.array([0.5, np.pi, 0, 0]), u0)) == pytest.approx(1 - np.exp(-0.25), rel=1e-12)
+
+    def slope(task, a):  # d cost / d alpha, torch autograd
+        x = torch.tensor([[0.0, a, 0.0, 0.0]], dtype=torch.float64, requires_grad=True)
+        task.cost.torch(x, torch.zeros(1, 1, dtype=torch.float64)).sum().backward()
+        return abs(float(x.grad[0, 1]))
+
+    # a small swing away from hanging (d = pi - a from upright): closed-form slopes 2d e^(-d^2) for the
+    # reward's cost (1.8e-3, flat) and 2d/9 e^(-(d/3)^2) for the saturating one (0.26)
+    a = 0.3
+    d = np.pi - a
+    assert slope(rew, a) == pytest.approx(2 * d * np.exp(-d**2), rel=1e-9)
+    assert slope(sat, a) == pytest.approx(2 * d / 9 * np.exp(-((d / 3) ** 2)), rel=1e-12)
+    assert slope(sat, a) > 100 * slope(rew, a)
+    with pytest.raises(ConfigError, match="saturating"):
+        plants.qube.swing_up_task(cost="quadratic")
+
+
 def test_measurement_model():
     m = MeasurementModel(plants.Qube.states, ["theta", "alpha"], noise_std=0.01)
     assert m.C.shape == (2, 4) and m.C[1, 1] == 1 and not m.is_full_state
@@ -254,7 +284,8 @@ def test_n_steps_inverts_multiplication(n, dt):
 def test_costs_backends_agree_on_random_points(x, u):
     import casadi as ca
 
-    for c in (plants.mcpilco_cartpole.swing_up_task().cost, plants.qube.swing_up_task().cost):
+    for c in (plants.mcpilco_cartpole.swing_up_task().cost, plants.qube.swing_up_task().cost,
+              plants.qube.swing_up_task(cost="saturating").cost):
         v_np = float(c.numpy(np.array(x), np.array([u])))
         v_ca = float(c.function()(np.array(x), np.array([u])))
         assert v_np == pytest.approx(v_ca, rel=1e-12, abs=1e-15)
