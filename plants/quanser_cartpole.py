@@ -33,12 +33,14 @@ import casadi as ca
 import numpy as np
 
 from controlkit.core import (
+    ConfigError,
     Constraints,
     CosineHeightReward,
     DiscretizationSpec,
     MixtureState,
     Params,
     RewardAsCost,
+    SaturatingCost,
     Signal,
     SignalSpec,
     SymbolicPlant,
@@ -180,8 +182,17 @@ def height_reward() -> CosineHeightReward:
     return CosineHeightReward(4, 1, angle_index=1)
 
 
-def _task(name: str, stabilization: bool, dt: float, duration: float) -> Task:
+def _task(name: str, stabilization: bool, dt: float, duration: float, cost: str = "reward",
+          lengthscales: tuple[float, float] = (0.3, 3.0)) -> Task:
     reward = height_reward()
+    if cost == "reward":
+        c = RewardAsCost(reward, offset=2.0, scale=2.0)
+    elif cost == "saturating":
+        lx, lt = (float(v) for v in lengthscales)
+        c = SaturatingCost(4, 1, lengthscales=[lx, lt, np.inf, np.inf], target=[0.0, np.pi, 0.0, 0.0],
+                           abs_indices=[1])
+    else:
+        raise ConfigError(f"Quanser cart-pole cost must be 'reward' or 'saturating', got {cost!r}")
     if stabilization:
         x0 = MixtureState([UniformState([0, -np.pi, 0, 0], [0, -np.pi + 0.1, 0, 0]),
                            UniformState([0, np.pi - 0.1, 0, 0], [0, np.pi, 0, 0])])
@@ -190,18 +201,30 @@ def _task(name: str, stabilization: bool, dt: float, duration: float) -> Task:
     x_done = X_LIM - SAFE_RANGE
     return Task(
         name=name, dt=dt, duration=duration, initial_state=x0, reward=reward,
-        cost=RewardAsCost(reward, offset=2.0, scale=2.0), target=np.array([0.0, np.pi, 0.0, 0.0]),
+        cost=c, target=np.array([0.0, np.pi, 0.0, 0.0]),
         constraints=Constraints(u_low=np.array([-V_ACTION]), u_high=np.array([V_ACTION]),
                                 x_low=np.array([-x_done, -np.inf, -np.inf, -np.inf]),
                                 x_high=np.array([x_done, np.inf, np.inf, np.inf])),
         info={"stabilization": stabilization, "max_episode_steps": 10000,
-              "stabilization_th": STABILIZATION_TH, "reference": "quanser_robots 0.1.1 Cartpole"},
+              "stabilization_th": STABILIZATION_TH, "reference": "quanser_robots 0.1.1 Cartpole", "cost": cost},
     )
 
 
-def swing_up_task(*, dt: float = 0.002, duration: float = 20.0) -> Task:
-    """``CartpoleSwing*-v0``: 10000 steps of 0.002 s from θ ~ 0.01·U(-π, π), reward 1 - cos θ."""
-    return _task("quanser_cartpole/swing_up", False, dt, duration)
+def swing_up_task(*, dt: float = 0.002, duration: float = 20.0, cost: str = "reward",
+                  lengthscales: tuple[float, float] = (0.3, 3.0)) -> Task:
+    """``CartpoleSwing*-v0``: 10000 steps of 0.002 s from θ ~ 0.01·U(-π, π), reward 1 - cos θ.
+
+    Args:
+        dt: Control period [s].
+        duration: Episode length [s].
+        cost: ``"reward"``: the reference reward as the cost ``(1 + cos θ)/2``; it has no cart term
+            (the reference ends the episode instead when |x| > 0.307 m, which a model-based
+            rollout does not see). ``"saturating"``: MC-PILCO's saturating cost
+            ``1 - exp(-(x/ℓ_x)² - ((|θ| - π)/ℓ_θ)²)``, which keeps the cart on the 0.814 m track.
+        lengthscales: (ℓ_x [m], ℓ_θ [rad]) of the saturating cost; ℓ_x = 0.3 m is about the
+            reference's safe half-range.
+    """
+    return _task("quanser_cartpole/swing_up", False, dt, duration, cost, lengthscales)
 
 
 def stabilize_task(*, dt: float = 0.002, duration: float = 20.0) -> Task:

@@ -256,6 +256,21 @@ def test_qube_saturating_cost_has_a_slope_where_the_reward_is_flat():
         plants.qube.swing_up_task(cost="quadratic")
 
 
+def test_quanser_cartpole_saturating_cost_charges_the_cart():
+    ref = plants.quanser_cartpole.swing_up_task(dt=0.02)
+    sat = plants.quanser_cartpole.swing_up_task(dt=0.02, cost="saturating")
+    u0 = np.zeros(1)
+    up_off = np.array([0.4, np.pi, 0.0, 0.0])  # upright, cart at the end of the 0.814 m track
+    # the reference reward's cost ignores the cart; the saturating cost charges 1 - exp(-(0.4/0.3)^2)
+    assert float(ref.cost.numpy(up_off, u0)) == pytest.approx(0.0, abs=1e-15)
+    assert float(sat.cost.numpy(up_off, u0)) == pytest.approx(1 - np.exp(-((0.4 / 0.3) ** 2)), rel=1e-12)
+    assert float(sat.cost.numpy(np.array([0.0, -np.pi, 0, 0]), u0)) == pytest.approx(0.0, abs=1e-15)
+    assert float(sat.cost.numpy(np.zeros(4), u0)) == pytest.approx(1 - np.exp(-((np.pi / 3) ** 2)), rel=1e-12)
+    assert sat.info["cost"] == "saturating" and sat.reward is not None
+    with pytest.raises(ConfigError, match="saturating"):
+        plants.quanser_cartpole.swing_up_task(cost="huber")
+
+
 def test_measurement_model():
     m = MeasurementModel(plants.Qube.states, ["theta", "alpha"], noise_std=0.01)
     assert m.C.shape == (2, 4) and m.C[1, 1] == 1 and not m.is_full_state
@@ -285,7 +300,8 @@ def test_costs_backends_agree_on_random_points(x, u):
     import casadi as ca
 
     for c in (plants.mcpilco_cartpole.swing_up_task().cost, plants.qube.swing_up_task().cost,
-              plants.qube.swing_up_task(cost="saturating").cost):
+              plants.qube.swing_up_task(cost="saturating").cost,
+              plants.quanser_cartpole.swing_up_task(cost="saturating").cost):
         v_np = float(c.numpy(np.array(x), np.array([u])))
         v_ca = float(c.function()(np.array(x), np.array([u])))
         assert v_np == pytest.approx(v_ca, rel=1e-12, abs=1e-15)

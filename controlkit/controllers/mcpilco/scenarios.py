@@ -173,6 +173,13 @@ SCENARIOS: dict[str, Scenario] = {
         success=SuccessCriterion(angle="theta", position="x"), noise_std=1e-3, spec=_qcp_spec,
         prior_changes={"mp": 0.1, "Beq": 4.0},
         description="Quanser linear cart-pole swing-up (short pole), 0.02 s control, 4 s"),
+    "quanser-cartpole-saturating": Scenario(
+        name="quanser-cartpole-saturating", plant="quanser-cartpole", task="quanser-cartpole/swing-up",
+        task_kwargs={"dt": 0.02, "duration": 3.0, "cost": "saturating"}, config=_CARTPOLE,
+        success=SuccessCriterion(angle="theta", position="x"), noise_std=1e-3, spec=_qcp_spec,
+        prior_changes={"mp": 0.1, "Beq": 4.0},
+        description="Quanser linear cart-pole swing-up with MC-PILCO's saturating cost (l_x = 0.3 m, l_theta = 3 "
+                    "rad; the reference reward has no cart term and the cart left the 0.814 m track), 0.02 s, 3 s"),
 }
 
 
