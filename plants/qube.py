@@ -161,7 +161,7 @@ def swing_up_reward(dt_ctrl: float = 0.01) -> ExpQuadraticReward:
 
 
 def swing_up_task(*, dt: float = 0.01, duration: float = 6.0, cost: str = "reward",
-                  lengthscales: tuple[float, float] = (1.0, 3.0)) -> Task:
+                  lengthscales: tuple[float, float] = (10**0.5, 3.0)) -> Task:
     """``Qube-100-v0`` swing-up: 600 steps of 0.01 s, x0 ~ N(0, 0.01² I), Qube-100 reward.
 
     Args:
@@ -172,8 +172,10 @@ def swing_up_task(*, dt: float = 0.01, duration: float = 6.0, cost: str = "rewar
             ``1 - exp(-(θ/ℓ_θ)² - ((|α| - π)/ℓ_α)²)`` (`SaturatingCost`), the form the MC-PILCO
             cart-pole uses. The reward's weight 1 on α² is a lengthscale of 1 rad: from hanging
             (|α_mod| = π) the cost is 1 - 5e-5 and its gradient ~3e-4, flat where every swing-up
-            starts; ℓ_α = 3 rad keeps a slope there. The task's ``reward`` stays Qube-100's.
-        lengthscales: (ℓ_θ, ℓ_α) of the saturating cost [rad].
+            starts; ℓ_α = 3 rad keeps a slope there. ℓ_θ = √10 rad is the reward's own arm weight
+            (0.1 θ²). The task's ``reward`` stays Qube-100's.
+        lengthscales: (ℓ_θ, ℓ_α) of the saturating cost [rad]. (ℓ_θ = 1 rad, tried first, made
+            "do not swing" the optimum: a full run's policy stopped moving; BENCHMARKS.md.)
     """
     reward = swing_up_reward(dt)
     if cost == "reward":

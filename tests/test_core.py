@@ -234,11 +234,12 @@ def test_qube_saturating_cost_has_a_slope_where_the_reward_is_flat():
     assert sat.reward is not None and sat.info["cost"] == "saturating"
     hang, up = np.zeros(4), np.array([0.0, np.pi, 0.0, 0.0])
     u0 = np.zeros(1)
-    # closed forms: 1 - exp(-(pi/3)^2) at hanging, 0 upright (either way round), theta enters with l = 1
+    # closed forms: 1 - exp(-(pi/3)^2) at hanging, 0 upright (either way round), the arm with the
+    # reward's weight 0.1 (l = sqrt(10))
     assert float(sat.cost.numpy(hang, u0)) == pytest.approx(1 - np.exp(-(np.pi / 3) ** 2), rel=1e-12)
     assert float(sat.cost.numpy(up, u0)) == pytest.approx(0.0, abs=1e-15)
     assert float(sat.cost.numpy(-up, u0)) == pytest.approx(0.0, abs=1e-15)
-    assert float(sat.cost.numpy(np.array([0.5, np.pi, 0, 0]), u0)) == pytest.approx(1 - np.exp(-0.25), rel=1e-12)
+    assert float(sat.cost.numpy(np.array([0.5, np.pi, 0, 0]), u0)) == pytest.approx(1 - np.exp(-0.025), rel=1e-12)
 
     def slope(task, a):  # d cost / d alpha, torch autograd
         x = torch.tensor([[0.0, a, 0.0, 0.0]], dtype=torch.float64, requires_grad=True)

@@ -165,8 +165,9 @@ SCENARIOS: dict[str, Scenario] = {
         config=dataclasses.replace(_CARTPOLE, gp=GPConfig(kernel=KernelConfig(kind="se+poly", degree=2))),
         success=SuccessCriterion(angle="alpha"), noise_std=1e-3, spec=_qube_spec,
         prior_changes={"Mp": 0.02, "Dr": 1e-4},
-        description="Qube swing-up with MC-PILCO's saturating cost (l_theta = 1, l_alpha = 3 rad) instead of the "
-                    "Qube-100 reward, whose cost is flat (1 - 5e-5) at the hanging start"),
+        description="Qube swing-up with MC-PILCO's saturating cost (l_theta = sqrt(10), the reward's arm weight; "
+                    "l_alpha = 3 rad) instead of the Qube-100 reward, whose cost is flat (1 - 5e-5) at the hanging "
+                    "start"),
     "quanser-cartpole": Scenario(
         name="quanser-cartpole", plant="quanser-cartpole", task="quanser-cartpole/swing-up",
         task_kwargs={"dt": 0.02, "duration": 4.0}, config=_CARTPOLE,
