@@ -33,19 +33,18 @@ import casadi as ca
 import numpy as np
 
 from controlkit.core import (
-    ConfigError,
     Constraints,
     CosineHeightReward,
     DiscretizationSpec,
     MixtureState,
     Params,
     RewardAsCost,
-    SaturatingCost,
     Signal,
     SignalSpec,
     SymbolicPlant,
     Task,
     UniformState,
+    swing_up_cost,
 )
 
 __all__ = [
@@ -185,14 +184,8 @@ def height_reward() -> CosineHeightReward:
 def _task(name: str, stabilization: bool, dt: float, duration: float, cost: str = "reward",
           lengthscales: tuple[float, float] = (0.3, 3.0)) -> Task:
     reward = height_reward()
-    if cost == "reward":
-        c = RewardAsCost(reward, offset=2.0, scale=2.0)
-    elif cost == "saturating":
-        lx, lt = (float(v) for v in lengthscales)
-        c = SaturatingCost(4, 1, lengthscales=[lx, lt, np.inf, np.inf], target=[0.0, np.pi, 0.0, 0.0],
-                           abs_indices=[1])
-    else:
-        raise ConfigError(f"Quanser cart-pole cost must be 'reward' or 'saturating', got {cost!r}")
+    c = swing_up_cost(cost, RewardAsCost(reward, offset=2.0, scale=2.0), position=0, angle=1,
+                      lengthscales=lengthscales, what="Quanser cart-pole")
     if stabilization:
         x0 = MixtureState([UniformState([0, -np.pi, 0, 0], [0, -np.pi + 0.1, 0, 0]),
                            UniformState([0, np.pi - 0.1, 0, 0], [0, np.pi, 0, 0])])

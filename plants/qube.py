@@ -26,18 +26,17 @@ import casadi as ca
 import numpy as np
 
 from controlkit.core import (
-    ConfigError,
     Constraints,
     DiscretizationSpec,
     ExpQuadraticReward,
     GaussianState,
     Params,
     RewardAsCost,
-    SaturatingCost,
     Signal,
     SignalSpec,
     SymbolicPlant,
     Task,
+    swing_up_cost,
 )
 
 __all__ = ["Qube", "QubeParams", "action_limiter", "swing_up_reward", "swing_up_task"]
@@ -174,18 +173,12 @@ def swing_up_task(*, dt: float = 0.01, duration: float = 6.0, cost: str = "rewar
             (|α_mod| = π) the cost is 1 - 5e-5 and its gradient ~3e-4, flat where every swing-up
             starts; ℓ_α = 3 rad keeps a slope there. ℓ_θ = √10 rad is the reward's own arm weight
             (0.1 θ²). The task's ``reward`` stays Qube-100's.
-        lengthscales: (ℓ_θ, ℓ_α) of the saturating cost [rad]. (ℓ_θ = 1 rad, tried first, made
-            "do not swing" the optimum: a full run's policy stopped moving; BENCHMARKS.md.)
+        lengthscales: (ℓ_θ, ℓ_α) of the saturating cost [rad]. (With ℓ_θ = 1 rad, tried first, a
+            full run's optimisation settled on not swinging; BENCHMARKS.md.)
     """
     reward = swing_up_reward(dt)
-    if cost == "reward":
-        c = RewardAsCost(reward, offset=dt, scale=dt)
-    elif cost == "saturating":
-        lt, la = (float(v) for v in lengthscales)
-        c = SaturatingCost(4, 1, lengthscales=[lt, la, np.inf, np.inf], target=[0.0, np.pi, 0.0, 0.0],
-                           abs_indices=[1])
-    else:
-        raise ConfigError(f"Qube swing-up cost must be 'reward' or 'saturating', got {cost!r}")
+    c = swing_up_cost(cost, RewardAsCost(reward, offset=dt, scale=dt), position=0, angle=1,
+                      lengthscales=lengthscales, what="Qube swing-up")
     return Task(
         name="qube/swing_up", dt=dt, duration=duration,
         initial_state=GaussianState(np.zeros(4), std=0.01),

@@ -272,6 +272,15 @@ def test_quanser_cartpole_saturating_cost_charges_the_cart():
         plants.quanser_cartpole.swing_up_task(cost="huber")
 
 
+def test_swing_up_cost_rejects_bad_lengthscales():
+    for bad, err in (((1.0,), ShapeError), ((1.0, 2.0, 3.0), ShapeError), ((1.0, np.nan), NonFiniteError),
+                     ((1.0, np.inf), NonFiniteError)):
+        with pytest.raises(err, match="lengthscales"):
+            plants.qube.swing_up_task(cost="saturating", lengthscales=bad)
+    with pytest.raises(ConfigError, match="lengthscales"):
+        plants.quanser_cartpole.swing_up_task(cost="saturating", lengthscales=(0.0, 3.0))
+
+
 def test_measurement_model():
     m = MeasurementModel(plants.Qube.states, ["theta", "alpha"], noise_std=0.01)
     assert m.C.shape == (2, 4) and m.C[1, 1] == 1 and not m.is_full_state

@@ -8,6 +8,7 @@ from .costs import (
     SaturatingCost,
     SaturatingTrackingCost,
     StageFunction,
+    swing_up_cost,
 )
 from .errors import (
     ConfigError,
@@ -61,4 +62,5 @@ __all__ = [
     "make_task",
     "n_steps",
     "register_plant",
+    "swing_up_cost",
 ]

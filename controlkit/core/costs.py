@@ -28,6 +28,7 @@ __all__ = [
     "SaturatingCost",
     "SaturatingTrackingCost",
     "StageFunction",
+    "swing_up_cost",
 ]
 
 _NP = SimpleNamespace(sin=np.sin, cos=np.cos, exp=np.exp, abs=np.abs, floor=np.floor, atan2=np.arctan2)
@@ -190,6 +191,33 @@ class SaturatingCost(StageFunction):
                 g = ops.abs(x[i]) if i in self.abs_indices else x[i]
                 s = s + ((g - self.target[i]) / self.lengthscales[i]) ** 2
         return 1.0 - ops.exp(-s)
+
+
+def swing_up_cost(cost: str, reward_cost: StageFunction, *, position: int, angle: int,
+                  lengthscales: ArrayLike, what: str) -> StageFunction:
+    r"""A swing-up task's cost: its reward's cost, or MC-PILCO's saturating cost on one position and one angle.
+
+    The saturating form is :math:`1 - \exp(-(q/\ell_q)^2 - ((|\theta| - \pi)/\ell_\theta)^2)` with θ = 0
+    hanging (upright either way round) and every other state ignored.
+
+    Args:
+        cost: ``"reward"`` (return ``reward_cost``) or ``"saturating"``.
+        reward_cost: The reference reward turned into a cost.
+        position: Index of the position (cart or arm) in the state.
+        angle: Index of the pendulum angle.
+        lengthscales: (ℓ_q, ℓ_θ), finite and > 0.
+        what: The task, for error messages.
+    """
+    if cost == "reward":
+        return reward_cost
+    if cost != "saturating":
+        raise ConfigError(f"{what} cost must be 'reward' or 'saturating', got {cost!r}")
+    lq, lt = as_array("lengthscales", lengthscales, (2,), what="(position, angle) lengthscales")
+    ls = np.full(reward_cost.nx, np.inf)
+    ls[position], ls[angle] = lq, lt
+    target = np.zeros(reward_cost.nx)
+    target[angle] = np.pi
+    return SaturatingCost(reward_cost.nx, reward_cost.nu, lengthscales=ls, target=target, abs_indices=[angle])
 
 
 class SaturatingTrackingCost(StageFunction):
