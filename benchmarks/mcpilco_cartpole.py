@@ -1,7 +1,7 @@
 """MC-PILCO Scenario 1 (cart-pole swing-up, SE+P(2)) over several seeds.
 
 Usage: python benchmarks/mcpilco_cartpole.py [--seeds 0 1 2] [--fast] [--prior] [--trials 5]
-                                             [--out DIR] [--jobs 2] [--exploration sinusoids]
+                                             [--out DIR] [--jobs 2] [--exploration sinusoids] [--compile]
 
 Records per trial the success rate (rule in controlkit.controllers.mcpilco.scenarios), the
 interaction time to first success and the wall-clock per trial; each seed's run directory stays
@@ -18,6 +18,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")  # --compile: compile in the worker, no extra pool
 
 
 def map_jobs(fn, jobs: list, n_jobs: int) -> list:
@@ -28,14 +29,15 @@ def map_jobs(fn, jobs: list, n_jobs: int) -> list:
     return [fn(j) for j in jobs]
 
 
-def run_seed(args: tuple[int, str, bool, bool, int, str, str]) -> dict:
-    seed, scenario, fast, prior, trials, out, exploration = args
+def run_seed(args: tuple[int, str, bool, bool, int, str, str, bool]) -> dict:
+    seed, scenario, fast, prior, trials, out, exploration, compile_ = args
     import torch
 
     torch.set_num_threads(1)
     from controlkit.controllers.mcpilco.scenarios import build
 
-    sim, task, trainer = build(scenario, fast_run=fast, prior=prior, n_trials=trials, exploration=exploration)
+    sim, task, trainer = build(scenario, fast_run=fast, prior=prior, n_trials=trials, exploration=exploration,
+                               compile=compile_)
     t0 = time.perf_counter()
     res = trainer.fit(sim, task, seed=seed, run_dir=Path(out) / f"seed_{seed}", resume=True, progress=False)
     return {"seed": seed, "trials": res.trials, "wall_s": time.perf_counter() - t0}
@@ -103,15 +105,18 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=5)
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--exploration", choices=["uniform", "sinusoids"], default="uniform")
+    ap.add_argument("--compile", action="store_true", help="fuse the particle step with torch.compile")
     ap.add_argument("--out", default="mcpilco_bench")
     args = ap.parse_args()
     if args.step_timing:
         step_timing()
         return
-    jobs = [(s, args.scenario, args.fast, args.prior, args.trials, args.out, args.exploration) for s in args.seeds]
+    jobs = [(s, args.scenario, args.fast, args.prior, args.trials, args.out, args.exploration, args.compile)
+            for s in args.seeds]
     runs = map_jobs(run_seed, jobs, args.jobs)
     n = args.trials
-    print(f"\n{args.scenario} ({'fast' if args.fast else 'paper'} schedule{', physics prior' if args.prior else ''}), "
+    print(f"\n{args.scenario} ({'fast' if args.fast else 'paper'} schedule{', physics prior' if args.prior else ''}"
+          f"{', compiled step' if args.compile else ''}), "
           f"{args.exploration} exploration, seeds {args.seeds}")
     print("| trial (0-based) | interaction s | success at this trial | first success by this trial | "
           "median policy s | median steps | median fit s |\n|---|---|---|---|---|---|---|")

@@ -238,7 +238,7 @@ def cmd_mcpilco(args: argparse.Namespace) -> int:
     if (out / "summary.json").exists() and not args.resume:
         raise UsageError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     sim, task, trainer = build(args.scenario, smoke_run=args.smoke, fast_run=args.fast, n_trials=args.trials,
-                               prior=args.prior, exploration=args.exploration)
+                               prior=args.prior, exploration=args.exploration, compile=args.compile)
     res = trainer.fit(sim, task, seed=args.seed, run_dir=out, resume=args.resume, progress=not args.quiet)
     from .compare.plots import plot_mcpilco_run
 
@@ -290,6 +290,8 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--prior", action="store_true", help="GP with the nominal plant as physics prior mean")
     mc.add_argument("--exploration", choices=["uniform", "sinusoids"], default=None,
                     help="exploration inputs (default: the scenario's, uniform random)")
+    mc.add_argument("--compile", action="store_true",
+                    help="fuse the optimisation's particle step with torch.compile (needs a C++ compiler)")
     mc.add_argument("--resume", action="store_true", help="continue after the last finished trial")
     mc.add_argument("--quiet", action="store_true", help="no progress bars")
     mc.set_defaults(func=cmd_mcpilco)

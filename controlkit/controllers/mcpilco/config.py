@@ -89,6 +89,13 @@ class PolicyOptConfig:
             even learn to balance when started upright, and did with a 1 s horizon (BENCHMARKS.md,
             ninth session).
         horizon_stage_steps: Steps of each horizon stage.
+        compile: Run the optimisation steps' particle step (policy, stage cost, GP draw) through
+            ``torch.compile`` (inductor, needs a C++ compiler), which fuses the many small
+            elementwise passes over the (outputs, particles, training points) tensors that bound a
+            step's time. Numerically the same steps up to floating-point rounding (~1e-11), not bit
+            for bit the eager ones. Applies to full-state rollouts with a policy that does not track
+            a reference; otherwise, or if compilation fails, the eager step runs and the trial's log
+            says why (``compiled``, ``compile_note``). No-gradient evaluations stay eager.
     """
 
     n_particles: int = 400
@@ -119,6 +126,7 @@ class PolicyOptConfig:
     optimizer: Literal["adam", "lbfgs"] = "adam"
     horizon_stages: tuple[float, ...] = ()
     horizon_stage_steps: int = 300
+    compile: bool = False
 
     def __post_init__(self) -> None:
         check_int("n_particles", self.n_particles, low=1)
@@ -130,6 +138,8 @@ class PolicyOptConfig:
             raise ConfigError(f"horizon_stages must be finite, positive and increasing, got {stages}")
         object.__setattr__(self, "horizon_stages", stages)
         check_int("horizon_stage_steps", self.horizon_stage_steps, low=1)
+        if not isinstance(self.compile, bool):
+            raise ConfigError(f"compile must be True or False, got {self.compile!r}")
         if stages and self.optimizer != "adam":
             raise ConfigError("horizon_stages needs optimizer='adam'")
         check_int("max_steps", self.max_steps, low=1)

@@ -235,7 +235,7 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
 
 
 def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trials: int | None = None,
-          prior: bool = False, exploration: str | None = None) -> tuple[Simulator, Any, MCPilco]:
+          prior: bool = False, exploration: str | None = None, compile: bool = False) -> tuple[Simulator, Any, MCPilco]:
     """(simulator, task, trainer) of scenario ``name``.
 
     Args:
@@ -246,6 +246,8 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         prior: GP with the scenario's deliberately wrong nominal plant as physics prior mean (with
             ``fast_run``, the first trial's success gate is then also read dropout-free).
         exploration: Override the exploration policy (``"uniform"`` or ``"sinusoids"``).
+        compile: Fuse the optimisation's particle step with ``torch.compile`` in every trial
+            (`PolicyOptConfig.compile`).
     """
     if name not in SCENARIOS:
         raise unknown_name("MC-PILCO scenario", name, list(SCENARIOS))
@@ -279,6 +281,10 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         cfg = dataclasses.replace(cfg, n_trials=n_trials)
     if exploration is not None:
         cfg = dataclasses.replace(cfg, exploration=exploration)
+    if compile:
+        first = cfg.first_policy_opt
+        cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, compile=True),
+                                  first_policy_opt=dataclasses.replace(first, compile=True) if first else None)
     pr = None
     if prior:
         if sc.prior_changes is None:

@@ -35,7 +35,7 @@ from scipy import signal
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 from tqdm import tqdm
 
-from ...core.errors import ConfigError
+from ...core.errors import ConfigError, ShapeError
 from ...core.io import atomic_write as _atomic_write
 from ...core.io import save_npz as _save_npz
 from ...core.task import Task
@@ -144,7 +144,9 @@ class _ParticleKalman:
 def particle_rollout(model: GPDynamicsModel | GPFunctionSamples, policy: torch.nn.Module, task: Task, x0: torch.Tensor,
                      generator: torch.Generator | None = None, *, noise: torch.Tensor | None = None,
                      pms: _ParticleFilter | _ParticleKalman | None = None, pms_noise: torch.Tensor | None = None,
-                     dropout_masks: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                     dropout_masks: torch.Tensor | None = None,
+                     step: ParticleStep | None = None,
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Particles through the model under the policy.
 
     Args:
@@ -157,6 +159,8 @@ def particle_rollout(model: GPDynamicsModel | GPFunctionSamples, policy: torch.n
         pms: The particle velocity filter or Kalman filter (MC-PILCO4PMS).
         pms_noise: Fixed measurement noise (T, P, n_pos).
         dropout_masks: Fixed dropout masks (T, P, n_basis).
+        step: The same particle step as one function ``(x, eps, mask) -> (x_next, u, stage cost)``
+            (`compiled_particle_step`); full-state rollouts only.
 
     Returns:
         States (T+1, P, nx), inputs (T, P, nu), per-particle total cost (P,).
@@ -166,6 +170,16 @@ def particle_rollout(model: GPDynamicsModel | GPFunctionSamples, policy: torch.n
     x = x0
     xs, us = [x0], []
     total = torch.zeros(P, dtype=x0.dtype)
+    if step is not None:
+        if pms is not None:
+            raise ValueError("a fused particle step covers full-state rollouts only (pms is set)")
+        for k in range(T):
+            eps = noise[k] if noise is not None else torch.randn(P, model.n_outputs, generator=generator, dtype=x.dtype)
+            x, u, c = step(x, eps, dropout_masks[k] if dropout_masks is not None else None)
+            total = total + c
+            xs.append(x)
+            us.append(u)
+        return torch.stack(xs), torch.stack(us), total
     z = pms.reset(x0[:, pms.pos_idx]) if pms is not None else None
     act = policy.prepared() if hasattr(policy, "prepared") else policy
     for k in range(T):
@@ -183,6 +197,39 @@ def particle_rollout(model: GPDynamicsModel | GPFunctionSamples, policy: torch.n
         xs.append(x)
         us.append(u)
     return torch.stack(xs), torch.stack(us), total
+
+
+#: ``(x, eps, dropout mask or None) -> (next state, input, stage cost)``
+ParticleStep = Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None],
+                        tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
+
+
+def compiled_particle_step(model: GPDynamicsModel | GPFunctionSamples, policy: torch.nn.Module,
+                           task: Task) -> tuple[ParticleStep | None, str]:
+    """One particle step, policy → stage cost → GP draw, through ``torch.compile`` (inductor).
+
+    Eager PyTorch runs the step as ~65 small operations whose elementwise passes over the
+    (outputs, particles, training points) cross-kernel tensors are memory-bound; inductor fuses them
+    into a few C++ loops, forward and backward (BENCHMARKS.md, tenth session). The function refers
+    to ``model``, ``policy`` and the task's cost, so a refit model or new policy parameters are seen
+    at the next call (guarded recompilation: a new training-set size triggers one recompile with a
+    dynamic size, then none).
+
+    Returns:
+        ``(step, "")``, or ``(None, why)`` when the step depends on the time index (a tracking policy,
+        a time-varying cost), which the fused step does not take.
+    """
+    if getattr(policy, "tracking", False):
+        return None, "the policy tracks a reference (its input depends on the step)"
+    cost = task.cost.at(0)
+    if task.cost.at(task.n_steps - 1) is not cost:
+        return None, "the stage cost depends on the step"
+
+    def step(x: torch.Tensor, eps: torch.Tensor, mask: torch.Tensor | None):
+        u = policy(x, 0, dropout_mask=mask)
+        return model.sample(x, u, eps), u, cost.torch(x, u)
+
+    return torch.compile(step), ""
 
 
 def _dropout_free_rollout(model, policy, task, x0, noise, pms, pms_noise) -> tuple[torch.Tensor, torch.Tensor]:
@@ -310,7 +357,18 @@ class MCPilco:
             policy.eval()
             return {"cost": np.array(costs), "cost_std": np.array(stds), "lr": np.array(lrs),
                     "p_dropout": np.array(pds), "events": [], "nan_resamples": nan_resamples,
-                    "reinitialised_at": reinits, "steps": len(costs)}
+                    "reinitialised_at": reinits, "steps": len(costs), "compiled": False,
+                    "compile_note": "the L-BFGS path runs eager steps" if opt_cfg.compile else ""}
+        step_fn, compile_note = None, ""
+        if opt_cfg.compile:
+            if pms is not None:
+                compile_note = "MC-PILCO4PMS rollouts carry an estimator state: eager steps"
+            elif not crn and opt_cfg.sampling == "paths":
+                compile_note = "function samples are redrawn every step without common random numbers: eager steps"
+            else:
+                step_fn, compile_note = compiled_particle_step(dyn_fixed if crn else model, policy, task)
+            if compile_note:
+                log.info("%s: compile=True not applied: %s", desc, compile_note)
         # With common random numbers and no dropout the objective is deterministic: keep its best iterate.
         keep_best = crn and opt_cfg.keep_best
         best_cost, best_params = math.inf, None
@@ -328,8 +386,19 @@ class MCPilco:
                 if sched.p_dropout > 0:
                     keep = torch.rand(T, P, policy.config.n_basis, generator=gen, dtype=torch.float64)
                     masks = (keep >= sched.p_dropout).to(torch.float64) / (1 - sched.p_dropout)
-                xs, _, per = particle_rollout(dyn, policy, task, x0, gen, noise=noise, pms=pms, pms_noise=pn,
-                                              dropout_masks=masks)
+                if step_fn is not None:
+                    try:
+                        xs, _, per = particle_rollout(dyn, policy, task, x0, gen, noise=noise, dropout_masks=masks,
+                                                      step=step_fn)
+                    except Exception as e:  # inductor needs a working C++ toolchain; say so and go on eagerly
+                        if not opt_cfg.compile or sched.steps > 0 or isinstance(e, (ShapeError, ValueError)):
+                            raise
+                        step_fn = None
+                        compile_note = f"torch.compile failed ({type(e).__name__}: {str(e).splitlines()[0][:200]})"
+                        log.warning("%s: %s; eager steps", desc, compile_note)
+                if step_fn is None:
+                    xs, _, per = particle_rollout(dyn, policy, task, x0, gen, noise=noise, pms=pms, pms_noise=pn,
+                                                  dropout_masks=masks)
                 if torch.all(torch.isfinite(per)):
                     break
                 nan_resamples += 1
@@ -383,7 +452,7 @@ class MCPilco:
                 "model_success": np.array(quality), "gate_checks": np.array(gate_log, dtype=np.float64).reshape(-1, 2),
                 "events": sched.events, "nan_resamples": nan_resamples,
                 "reinitialised_at": reinits,
-                "steps": sched.steps}
+                "steps": sched.steps, "compiled": step_fn is not None, "compile_note": compile_note}
 
     def _optimize_staged(self, model, policy, task, opt_cfg, rng, gen, *, pms, progress, desc) -> dict[str, Any]:
         """`optimize_policy` over ``opt_cfg.horizon_stages``, then the full horizon; one merged log.
@@ -419,6 +488,8 @@ class MCPilco:
             events.append({"step": start, "horizon_steps": int(n), "stage": True})
             events += [{**e, "step": e["step"] + start} for e in r["events"]]
             start += r["steps"]
+        out["compiled"] = all(r.get("compiled", False) for _, r in runs)
+        out["compile_note"] = "; ".join(dict.fromkeys(r["compile_note"] for _, r in runs if r.get("compile_note")))
         out.update(events=events, steps=start, nan_resamples=sum(r["nan_resamples"] for _, r in runs),
                    reinitialised_at=[s0 + i for s0, (_, r) in zip(out["stages"], runs) for i in r["reinitialised_at"]])
         return out
@@ -528,6 +599,7 @@ class MCPilco:
                    "policy_s": policy_s, "policy_steps": opt_log["steps"], "n_kept": model.fit_log["n_kept"],
                    "nan_resamples": opt_log["nan_resamples"], "reinitialised_at": opt_log["reinitialised_at"],
                    "schedule_events": opt_log["events"],
+                   "compiled": opt_log.get("compiled", False), "compile_note": opt_log.get("compile_note", ""),
                    "final_lr": float(opt_log["lr"][-1]) if opt_log["steps"] else None}
             summary["trials"].append(row)
             log.info("trial %d: particle cost %.3f, rollout cost %.3f, success %s", trial, row["particle_cost"],
