@@ -675,3 +675,79 @@ def test_fast_schedule_keeps_a_scenarios_cap_and_its_changes():
     cp = build("cartpole-se-p2", fast_run=True)[2].config
     assert (cp.first_policy_opt.max_steps, cp.first_policy_opt.lr, cp.policy_opt.lr) == (1500, 0.02, 0.01)
     assert cp.policy_opt.horizon_stages == () and cp.policy.state_scales == ()
+
+
+def test_compiled_particle_step_equals_the_eager_rollout_after_refits_and_updates():
+    """torch.compile's fused step gives the eager rollout's states, costs and policy gradients up to
+    rounding, and still does after the model is refitted on more data (a new training-set size) and
+    the policy's parameters change in place (no stale compiled constants)."""
+    from controlkit.controllers.mcpilco.trainer import compiled_particle_step
+
+    p, model = _tiny_model()
+    task = plants.mcpilco_cartpole.swing_up_task(duration=0.25)
+    policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=5), generator=torch.Generator().manual_seed(0))
+    policy.train()
+    g = torch.Generator().manual_seed(4)
+    x0 = torch.tensor(np.random.default_rng(1).normal(0, 0.5, (6, 4)))
+    noise = torch.randn(task.n_steps, 6, 2, generator=g)
+    masks = (torch.rand(task.n_steps, 6, 5, generator=g) >= 0.25).double() / 0.75
+    step, note = compiled_particle_step(model, policy, task)
+    assert step is not None and note == ""
+
+    def run(step):
+        policy.zero_grad()
+        xs, us, per = particle_rollout(model, policy, task, x0, noise=noise, dropout_masks=masks, step=step)
+        per.mean().backward()
+        return [xs.detach(), us.detach(), per.detach()] + [q.grad.clone() for q in policy.parameters()]
+
+    def check():
+        eager, fused = run(None), run(step)
+        for a, b in zip(eager, fused, strict=True):
+            torch.testing.assert_close(b, a, rtol=1e-9, atol=1e-12)
+        return eager
+
+    first = check()
+    sim = Simulator.reference(p)
+    U = np.random.default_rng(5).uniform(-10, 10, (25, 1))
+    X = sim.simulate(np.full(4, 0.1), U)
+    model.fit(X[:-1], U, X[1:])  # 25 points instead of 15
+    with torch.no_grad():
+        policy.weights.mul_(1.5)
+    second = check()
+    assert not torch.allclose(first[2], second[2])  # the refit and the new weights did change the rollout
+    with pytest.raises(ValueError, match="full-state"):
+        particle_rollout(model, policy, task, x0, noise=noise, step=step, pms=object())
+
+
+def test_compile_option_in_the_trainer_and_where_it_does_not_apply():
+    from controlkit.controllers.mcpilco.trainer import compiled_particle_step
+    from controlkit.core import SaturatingTrackingCost
+
+    p, model = _tiny_model()
+    task = plants.mcpilco_cartpole.swing_up_task(duration=0.2)
+    po = PolicyOptConfig(n_particles=4, max_steps=3, min_steps=1, n_s=2, common_random_numbers=True, compile=True)
+    trainer = MCPilco(MCPilcoConfig(policy_opt=po))
+    policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=5), generator=torch.Generator().manual_seed(0))
+    log = trainer.optimize_policy(model, policy, task, po, np.random.default_rng(0), torch.Generator().manual_seed(0))
+    assert log["compiled"] and log["compile_note"] == "" and log["steps"] == 3
+    # the same run without compile: the same costs up to rounding
+    policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=5), generator=torch.Generator().manual_seed(0))
+    eager = trainer.optimize_policy(model, policy, task, dataclasses.replace(po, compile=False),
+                                    np.random.default_rng(0), torch.Generator().manual_seed(0))
+    assert not eager["compiled"]
+    np.testing.assert_allclose(log["cost"], eager["cost"], rtol=1e-9)
+    # a time-varying cost and a tracking policy are not fused, and say why
+    ref = np.zeros((task.n_steps + 1, 4))
+    tracking = dataclasses.replace(task, cost=SaturatingTrackingCost(4, 1, lengthscales=[1, np.inf, 1, np.inf],
+                                                                     reference=ref))
+    assert compiled_particle_step(model, policy, tracking) == (None, "the stage cost depends on the step")
+    tp = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=3, tracking=True), reference=ref,
+                   generator=torch.Generator().manual_seed(0))
+    assert "tracks a reference" in compiled_particle_step(model, tp, task)[1]
+    with pytest.raises(ConfigError, match="compile"):
+        PolicyOptConfig(compile="yes")
+    # the scenarios' switch reaches every trial's settings and round-trips through the saved JSON
+    cfg = build("cartpole-se-p2", fast_run=True, compile=True)[2].config
+    assert cfg.policy_opt.compile and cfg.first_policy_opt.compile
+    assert MCPilcoConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    assert not build("cartpole-se-p2", fast_run=True)[2].config.policy_opt.compile
