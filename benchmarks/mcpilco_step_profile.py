@@ -1,7 +1,7 @@
 """Where the time of one MC-PILCO policy-optimisation step goes, on a saved run's model.
 
 Usage: python benchmarks/mcpilco_step_profile.py RUN_DIR [--trial 1] [--steps 100] [--scenario cartpole-se-p2]
-       [--prior]
+       [--prior] [--compile]
 
 Loads trial K's GP (``RUN_DIR/trial_KK/gp``) and the policy of the trial before, then times with
 one thread (fixed seeds):
@@ -13,6 +13,11 @@ one thread (fixed seeds):
 ``--prior`` profiles a run made with the physics prior (``--prior`` of mcpilco_cartpole.py), and then
 times the whole step and the GP alone twice more, with the prior evaluated by CasADi's virtual
 machine and as compiled C (`CasadiTorch` ``compile``), alternating, medians of 15 each.
+
+``--compile`` then times ``optimize_policy`` (the same `fast` settings, ``--steps`` steps from the
+same policy) eager and with the particle step fused by ``torch.compile``
+(`PolicyOptConfig.compile`), alternating three times after one warm-up run of each (which holds
+the compilation): seconds per step, medians.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--scenario", default="cartpole-se-p2")
     ap.add_argument("--prior", action="store_true", help="the run used the physics prior")
+    ap.add_argument("--compile", action="store_true", help="time eager against torch.compile'd steps")
     args = ap.parse_args()
 
     import numpy as np
@@ -115,6 +121,25 @@ def main() -> None:
         print("\n| prior evaluated by | whole step, ms | GP predictive (prior included), ms |\n|---|---|---|")
         for c, label in ((False, "CasADi virtual machine"), (True, "compiled C")):
             print(f"| {label} | {float(np.median(out[(c, 'whole')])):.1f} | {float(np.median(out[(c, 'gp')])):.1f} |")
+
+    if args.compile:
+        rates: dict[bool, list[float]] = {False: [], True: []}
+        for rep in range(4):  # the first of each is the warm-up (it compiles)
+            for c in (False, True):
+                _, pol = load_policy(args.run_dir, max(args.trial - 1, 0))
+                t1 = time.perf_counter()
+                lg = trainer.optimize_policy(model, pol, task, dataclasses.replace(cfg, compile=c),
+                                             np.random.default_rng(0), torch.Generator().manual_seed(0))
+                dt = time.perf_counter() - t1
+                if c and not lg["compiled"]:
+                    raise SystemExit(f"torch.compile did not apply: {lg['compile_note']}")
+                if rep:
+                    rates[c].append(dt / lg["steps"])
+                else:
+                    print(f"warm-up, {'compiled' if c else 'eager'}: {dt:.1f} s for {lg['steps']} steps")
+        e, f = float(np.median(rates[False])), float(np.median(rates[True]))
+        print(f"\n| optimize_policy, s / step (medians of 3) | eager | torch.compile | ratio |\n|---|---|---|---|\n"
+              f"| trial {args.trial}, N = {n_train} | {e:.4f} | {f:.4f} | {e / f:.2f} |")
 
 
 if __name__ == "__main__":

@@ -35,11 +35,19 @@ _NP = SimpleNamespace(sin=np.sin, cos=np.cos, exp=np.exp, abs=np.abs, floor=np.f
 _CA = SimpleNamespace(sin=ca.sin, cos=ca.cos, exp=ca.exp, abs=ca.fabs, floor=ca.floor, atan2=ca.atan2)
 
 
-def _torch_ops() -> SimpleNamespace:
-    import torch  # lazily: core must import without torch
+_TORCH_OPS: SimpleNamespace | None = None
 
-    return SimpleNamespace(sin=torch.sin, cos=torch.cos, exp=torch.exp, abs=torch.abs,
-                           floor=torch.floor, atan2=torch.atan2)
+
+def _torch_ops() -> SimpleNamespace:
+    # built once: torch.compile (PolicyOptConfig.compile) cannot trace a SimpleNamespace being
+    # constructed and would split the fused particle step there
+    global _TORCH_OPS
+    if _TORCH_OPS is None:
+        import torch  # lazily: core must import without torch
+
+        _TORCH_OPS = SimpleNamespace(sin=torch.sin, cos=torch.cos, exp=torch.exp, abs=torch.abs,
+                                     floor=torch.floor, atan2=torch.atan2)
+    return _TORCH_OPS
 
 
 def _wrap(ops: SimpleNamespace, a: Any) -> Any:
@@ -183,13 +191,16 @@ class SaturatingCost(StageFunction):
             raise ConfigError(f"lengthscales must be > 0 (inf to ignore a state), got {self.lengthscales}")
         self.target = _vec("target", target, nx)
         self.abs_indices = tuple(int(i) for i in abs_indices)
+        # (index, |x|?, target, lengthscale) of the states that count, as Python scalars: no numpy
+        # inside the expression (torch.compile would trace it as tensors and branch on them)
+        self._terms = tuple((i, i in self.abs_indices, float(self.target[i]), float(self.lengthscales[i]))
+                            for i in range(nx) if np.isfinite(self.lengthscales[i]))
 
     def _expr(self, x, u, ops):
         s = 0.0
-        for i in range(self.nx):
-            if np.isfinite(self.lengthscales[i]):
-                g = ops.abs(x[i]) if i in self.abs_indices else x[i]
-                s = s + ((g - self.target[i]) / self.lengthscales[i]) ** 2
+        for i, absolute, target, ell in self._terms:
+            g = ops.abs(x[i]) if absolute else x[i]
+            s = s + ((g - target) / ell) ** 2
         return 1.0 - ops.exp(-s)
 
 

@@ -224,6 +224,7 @@ def compiled_particle_step(model: GPDynamicsModel | GPFunctionSamples, policy: t
     cost = task.cost.at(0)
     if task.cost.at(task.n_steps - 1) is not cost:
         return None, "the stage cost depends on the step"
+    cost.torch(torch.zeros(1, cost.nx, dtype=torch.float64), torch.zeros(1, cost.nu, dtype=torch.float64))  # its ops
 
     def step(x: torch.Tensor, eps: torch.Tensor, mask: torch.Tensor | None):
         u = policy(x, 0, dropout_mask=mask)
