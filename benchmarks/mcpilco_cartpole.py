@@ -1,7 +1,7 @@
 """MC-PILCO Scenario 1 (cart-pole swing-up, SE+P(2)) over several seeds.
 
 Usage: python benchmarks/mcpilco_cartpole.py [--seeds 0 1 2] [--fast] [--prior] [--trials 5]
-                                             [--out DIR] [--jobs 2] [--exploration sinusoids] [--compile]
+                                             [--out DIR] [--jobs 2] [--exploration sinusoids] [--[no-]compile]
 
 Records per trial the success rate (rule in controlkit.controllers.mcpilco.scenarios), the
 interaction time to first success and the wall-clock per trial; each seed's run directory stays
@@ -29,7 +29,7 @@ def map_jobs(fn, jobs: list, n_jobs: int) -> list:
     return [fn(j) for j in jobs]
 
 
-def run_seed(args: tuple[int, str, bool, bool, int, str, str, bool]) -> dict:
+def run_seed(args: tuple[int, str, bool, bool, int, str, str, bool | None]) -> dict:
     seed, scenario, fast, prior, trials, out, exploration, compile_ = args
     import torch
 
@@ -105,7 +105,8 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=5)
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--exploration", choices=["uniform", "sinusoids"], default="uniform")
-    ap.add_argument("--compile", action="store_true", help="fuse the particle step with torch.compile")
+    ap.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
+                    help="fuse the particle step with torch.compile (default: on with --fast)")
     ap.add_argument("--out", default="mcpilco_bench")
     args = ap.parse_args()
     if args.step_timing:
@@ -116,7 +117,7 @@ def main() -> None:
     runs = map_jobs(run_seed, jobs, args.jobs)
     n = args.trials
     print(f"\n{args.scenario} ({'fast' if args.fast else 'paper'} schedule{', physics prior' if args.prior else ''}"
-          f"{', compiled step' if args.compile else ''}), "
+          f"{'' if args.compile is None else ', compile ' + ('on' if args.compile else 'off')}), "
           f"{args.exploration} exploration, seeds {args.seeds}")
     print("| trial (0-based) | interaction s | success at this trial | first success by this trial | "
           "median policy s | median steps | median fit s |\n|---|---|---|---|---|---|---|")

@@ -290,8 +290,9 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--prior", action="store_true", help="GP with the nominal plant as physics prior mean")
     mc.add_argument("--exploration", choices=["uniform", "sinusoids"], default=None,
                     help="exploration inputs (default: the scenario's, uniform random)")
-    mc.add_argument("--compile", action="store_true",
-                    help="fuse the optimisation's particle step with torch.compile (needs a C++ compiler)")
+    mc.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
+                    help="fuse the optimisation's particle step with torch.compile (needs a C++ compiler); "
+                         "default: on with --fast, off otherwise")
     mc.add_argument("--resume", action="store_true", help="continue after the last finished trial")
     mc.add_argument("--quiet", action="store_true", help="no progress bars")
     mc.set_defaults(func=cmd_mcpilco)

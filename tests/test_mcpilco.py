@@ -747,7 +747,43 @@ def test_compile_option_in_the_trainer_and_where_it_does_not_apply():
     with pytest.raises(ConfigError, match="compile"):
         PolicyOptConfig(compile="yes")
     # the scenarios' switch reaches every trial's settings and round-trips through the saved JSON
-    cfg = build("cartpole-se-p2", fast_run=True, compile=True)[2].config
-    assert cfg.policy_opt.compile and cfg.first_policy_opt.compile
+    # the fast schedule compiles, the paper's and the smoke settings do not, unless told
+    def flags(**kw):
+        c = build("cartpole-se-p2", **kw)[2].config
+        return c.first_policy_opt.compile, c.policy_opt.compile
+
+    assert flags(fast_run=True) == (True, True) and flags(fast_run=True, compile=False) == (False, False)
+    assert flags() == (False, False) and flags(compile=True) == (True, True)
+    assert flags(fast_run=True, smoke_run=True) == (False, False)
+    cfg = build("cartpole-se-p2", fast_run=True)[2].config
     assert MCPilcoConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
-    assert not build("cartpole-se-p2", fast_run=True)[2].config.policy_opt.compile
+
+
+def test_a_failing_compiled_step_falls_back_to_eager_and_says_so(monkeypatch, caplog):
+    """Without a working compiler (simulated: the compiled step raises) the trial goes on eagerly,
+    with the same costs as an eager run, and the log and the trial's record say why."""
+    import controlkit.controllers.mcpilco.trainer as tr
+
+    def broken(fn):
+        def call(*a, **k):
+            raise RuntimeError("InvalidCxxCompiler: no working C++ compiler found\nmore")
+
+        return call
+
+    p, model = _tiny_model()
+    task = plants.mcpilco_cartpole.swing_up_task(duration=0.2)
+    po = PolicyOptConfig(n_particles=4, max_steps=3, min_steps=1, n_s=2, common_random_numbers=True, compile=True)
+    trainer = MCPilco(MCPilcoConfig(policy_opt=po))
+
+    def run(cfg):
+        policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=5), generator=torch.Generator().manual_seed(0))
+        return trainer.optimize_policy(model, policy, task, cfg, np.random.default_rng(0),
+                                       torch.Generator().manual_seed(0))
+
+    eager = run(dataclasses.replace(po, compile=False))
+    monkeypatch.setattr(tr.torch, "compile", broken)
+    with caplog.at_level("WARNING"):
+        log = run(po)
+    assert not log["compiled"] and "failed at step 0 (RuntimeError: InvalidCxxCompiler" in log["compile_note"]
+    assert "eager steps from there" in caplog.text
+    np.testing.assert_array_equal(log["cost"], eager["cost"])

@@ -207,6 +207,9 @@ class CasadiTorch:
             self._rmaps[n] = self._rev.map(n)
         return self._rmaps[n]
 
+    # CasADi and ctypes calls cannot be traced: inside a torch.compile'd function (the MC-PILCO
+    # particle step with a physics prior) this runs eagerly between the compiled parts
+    @torch.compiler.disable
     def __call__(self, *inputs: torch.Tensor) -> torch.Tensor:
         """Evaluate on (P, n_i) tensors; differentiable."""
         if len(inputs) != len(self.n_in):

@@ -222,6 +222,7 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
     in slow-swing-up local optima (BENCHMARKS.md, third session). From trial 1 on, that fraction is
     measured on the policy without dropout, the one deployed (``stall_gate="dropout-free"``; the
     step's dropout-perturbed particles under-read it, BENCHMARKS.md, fifth session).
+    The optimisation's particle step runs through ``torch.compile`` (`PolicyOptConfig.compile`).
     """
     first = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=min(1500, config.policy_opt.max_steps),
                                 min_steps=200, n_s=100,
@@ -231,11 +232,15 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
     # ...and from trial 1 on, the success gate is measured on the policy that will be deployed (no
     # dropout), not on the step's dropout-perturbed particles, which under-read it
     later = dataclasses.replace(first, lr=0.01, lr_min=0.0025, stall_gate="dropout-free")
+    # the particle step fused by torch.compile: the same steps up to rounding, 1.5-1.6x faster per
+    # step (BENCHMARKS.md, tenth session); eager where it does not apply or cannot compile
+    first, later = (dataclasses.replace(c, compile=True) for c in (first, later))
     return dataclasses.replace(config, policy_opt=later, first_policy_opt=first)
 
 
 def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trials: int | None = None,
-          prior: bool = False, exploration: str | None = None, compile: bool = False) -> tuple[Simulator, Any, MCPilco]:
+          prior: bool = False, exploration: str | None = None,
+          compile: bool | None = None) -> tuple[Simulator, Any, MCPilco]:
     """(simulator, task, trainer) of scenario ``name``.
 
     Args:
@@ -247,7 +252,8 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
             ``fast_run``, the first trial's success gate is then also read dropout-free).
         exploration: Override the exploration policy (``"uniform"`` or ``"sinusoids"``).
         compile: Fuse the optimisation's particle step with ``torch.compile`` in every trial
-            (`PolicyOptConfig.compile`).
+            (`PolicyOptConfig.compile`): True or False; None keeps the schedule's choice (the `fast`
+            schedule compiles, the paper's and the smoke settings do not).
     """
     if name not in SCENARIOS:
         raise unknown_name("MC-PILCO scenario", name, list(SCENARIOS))
@@ -281,10 +287,10 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         cfg = dataclasses.replace(cfg, n_trials=n_trials)
     if exploration is not None:
         cfg = dataclasses.replace(cfg, exploration=exploration)
-    if compile:
+    if compile is not None:
         first = cfg.first_policy_opt
-        cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, compile=True),
-                                  first_policy_opt=dataclasses.replace(first, compile=True) if first else None)
+        cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, compile=bool(compile)),
+                                  first_policy_opt=dataclasses.replace(first, compile=bool(compile)) if first else None)
     pr = None
     if prior:
         if sc.prior_changes is None:

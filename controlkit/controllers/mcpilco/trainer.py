@@ -35,7 +35,7 @@ from scipy import signal
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 from tqdm import tqdm
 
-from ...core.errors import ConfigError, ShapeError
+from ...core.errors import ConfigError
 from ...core.io import atomic_write as _atomic_write
 from ...core.io import save_npz as _save_npz
 from ...core.task import Task
@@ -391,12 +391,14 @@ class MCPilco:
                     try:
                         xs, _, per = particle_rollout(dyn, policy, task, x0, gen, noise=noise, dropout_masks=masks,
                                                       step=step_fn)
-                    except Exception as e:  # inductor needs a working C++ toolchain; say so and go on eagerly
-                        if not opt_cfg.compile or sched.steps > 0 or isinstance(e, (ShapeError, ValueError)):
-                            raise
+                    except Exception as e:
+                        # inductor needs a working C++ toolchain (and compiles again on a new graph):
+                        # say so, record it and redo the step eagerly, which raises if the error is ours
                         step_fn = None
-                        compile_note = f"torch.compile failed ({type(e).__name__}: {str(e).splitlines()[0][:200]})"
-                        log.warning("%s: %s; eager steps", desc, compile_note)
+                        msg = (str(e).strip().splitlines() or [""])[0][:200]
+                        compile_note = (f"the compiled step failed at step {sched.steps} ({type(e).__name__}: {msg}); "
+                                        "eager steps from there")
+                        log.warning("%s: %s", desc, compile_note)
                 if step_fn is None:
                     xs, _, per = particle_rollout(dyn, policy, task, x0, gen, noise=noise, pms=pms, pms_noise=pn,
                                                   dropout_masks=masks)
