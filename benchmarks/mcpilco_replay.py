@@ -18,6 +18,8 @@ whole-seed figure.
 ``--set KEY=VALUE`` overrides policy-optimisation settings of the replayed trials; with
 ``--set-from-trial J`` (J <= K) the overrides hold from trial J on, and the reused trials J..K-1 must
 have run with them (e.g. continue a replay whose trial 2 ran with ``--set sampling=paths``).
+The `fast` schedule compiles its particle step since the tenth session; a run saved before (eager)
+is replayed with ``--fast --set compile=false`` (its saved settings say ``compile: false`` or nothing).
 """
 
 from __future__ import annotations
