@@ -2,6 +2,7 @@
 
 Usage: python benchmarks/mcpilco_cartpole.py [--seeds 0 1 2] [--fast] [--prior] [--trials 5]
                                              [--out DIR] [--jobs 2] [--exploration sinusoids] [--[no-]compile]
+       python benchmarks/mcpilco_cartpole.py --step-timing [--compile]
 
 Records per trial the success rate (rule in controlkit.controllers.mcpilco.scenarios), the
 interaction time to first success and the wall-clock per trial; each seed's run directory stays
@@ -43,10 +44,14 @@ def run_seed(args: tuple[int, str, bool, bool, int, str, str, bool | None]) -> d
     return {"seed": seed, "trials": res.trials, "wall_s": time.perf_counter() - t0}
 
 
-def step_timing(repeats: int = 5, variances: tuple[str, ...] = ("cholesky", "inverse")) -> None:
+def step_timing(repeats: int = 5, variances: tuple[str, ...] = ("cholesky", "inverse"), compiled: bool = False) -> None:
     """Seconds per policy-optimisation step of the paper configuration (400 particles, 200 bases,
     dropout 0.25, 60 steps, two SE+P(2) GPs) at N = 60, 180, 300 training points, for each GP
-    variance mode (wall-clock and process CPU time, medians of ``repeats``)."""
+    variance mode (wall-clock and process CPU time, medians of ``repeats``).
+
+    ``compiled``: the default (Cholesky) variance only, eager and with the particle step through
+    ``torch.compile`` (`compiled_particle_step`), both with the dropout masks drawn outside the step
+    as `MCPilco.optimize_policy` does; the compiled row's first step (the compilation) is not timed."""
     import dataclasses
 
     import numpy as np
@@ -55,12 +60,14 @@ def step_timing(repeats: int = 5, variances: tuple[str, ...] = ("cholesky", "inv
     torch.set_num_threads(1)
     from controlkit.controllers.mcpilco import particle_rollout
     from controlkit.controllers.mcpilco.scenarios import build
+    from controlkit.controllers.mcpilco.trainer import compiled_particle_step
     from controlkit.policies import RBFPolicy
 
     sim, task, trainer = build("cartpole-se-p2")
-    print("| N | variance | wall s / step | CPU s / step | reference (issue 4) | ratio (wall) |")
-    print("|---|---|---|---|---|---|")
-    for (n, ref), variance in ((r, v) for r in ((60, 0.63), (180, 0.93), (300, 1.34)) for v in variances):
+    modes = [("cholesky", False), ("cholesky", True)] if compiled else [(v, False) for v in variances]
+    print("| N | variance | step | wall s / step | CPU s / step | reference (issue 4) | ratio (wall) |")
+    print("|---|---|---|---|---|---|---|")
+    for (n, ref), (variance, comp) in ((r, m) for r in ((60, 0.63), (180, 0.93), (300, 1.34)) for m in modes):
         rng = np.random.default_rng(n)  # the same data for every variance mode
         Xs, Us, Xn = [], [], []
         while sum(len(x) for x in Xs) < n:
@@ -78,9 +85,15 @@ def step_timing(repeats: int = 5, variances: tuple[str, ...] = ("cholesky", "inv
         opt = torch.optim.Adam(policy.parameters(), lr=0.01)
         g = torch.Generator().manual_seed(1)
 
+        fused = compiled_particle_step(model, policy, task)[0] if comp else None
+
         def step():
             x0 = torch.as_tensor(task.initial_state.sample(rng, 400))
-            _, _, per = particle_rollout(model, policy, task, x0, g)
+            if compiled:  # masks drawn outside the step, as optimize_policy does
+                masks = (torch.rand(task.n_steps, 400, policy.config.n_basis, generator=g) >= 0.25).double() / 0.75
+                _, _, per = particle_rollout(model, policy, task, x0, g, dropout_masks=masks, step=fused)
+            else:
+                _, _, per = particle_rollout(model, policy, task, x0, g)
             opt.zero_grad()
             per.mean().backward()
             opt.step()
@@ -92,7 +105,9 @@ def step_timing(repeats: int = 5, variances: tuple[str, ...] = ("cholesky", "inv
             step()
             ts.append(time.perf_counter() - t0)
             cs.append(time.process_time() - c0)
-        print(f"| {n} | {variance} | {np.median(ts):.3f} | {np.median(cs):.3f} | {ref} | {ref / np.median(ts):.2f}× |")
+        kind = "compiled" if comp else "eager"
+        print(f"| {n} | {variance} | {kind} | {np.median(ts):.3f} | {np.median(cs):.3f} | {ref} | "
+              f"{ref / np.median(ts):.2f}× |", flush=True)
 
 
 def main() -> None:
@@ -110,7 +125,7 @@ def main() -> None:
     ap.add_argument("--out", default="mcpilco_bench")
     args = ap.parse_args()
     if args.step_timing:
-        step_timing()
+        step_timing(compiled=bool(args.compile))
         return
     jobs = [(s, args.scenario, args.fast, args.prior, args.trials, args.out, args.exploration, args.compile)
             for s in args.seeds]
