@@ -232,8 +232,8 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
     # ...and from trial 1 on, the success gate is measured on the policy that will be deployed (no
     # dropout), not on the step's dropout-perturbed particles, which under-read it
     later = dataclasses.replace(first, lr=0.01, lr_min=0.0025, stall_gate="dropout-free")
-    # the particle step fused by torch.compile: the same steps up to rounding, 1.5-1.6x faster per
-    # step (BENCHMARKS.md, tenth session); eager where it does not apply or cannot compile
+    # the particle step fused by torch.compile: the same steps up to rounding, 1.3-1.7x faster per
+    # step, 1.46x per seed (BENCHMARKS.md, tenth session); eager where it does not apply or cannot compile
     first, later = (dataclasses.replace(c, compile=True) for c in (first, later))
     return dataclasses.replace(config, policy_opt=later, first_policy_opt=first)
 
