@@ -744,6 +744,7 @@ def test_compile_option_in_the_trainer_and_where_it_does_not_apply():
     tp = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=3, tracking=True), reference=ref,
                    generator=torch.Generator().manual_seed(0))
     assert "tracks a reference" in compiled_particle_step(model, tp, task)[1]
+    assert "estimator state" in compiled_particle_step(model, policy, task, pms=object())[1]
     with pytest.raises(ConfigError, match="compile"):
         PolicyOptConfig(compile="yes")
     # the scenarios' switch reaches every trial's settings and round-trips through the saved JSON

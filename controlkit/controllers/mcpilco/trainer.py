@@ -204,8 +204,8 @@ ParticleStep = Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None],
                         tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
 
 
-def compiled_particle_step(model: GPDynamicsModel | GPFunctionSamples, policy: torch.nn.Module,
-                           task: Task) -> tuple[ParticleStep | None, str]:
+def compiled_particle_step(model: GPDynamicsModel | GPFunctionSamples, policy: torch.nn.Module, task: Task, *,
+                           pms: _ParticleFilter | _ParticleKalman | None = None) -> tuple[ParticleStep | None, str]:
     """One particle step, policy → stage cost → GP draw, through ``torch.compile`` (inductor).
 
     Eager PyTorch runs the step as ~65 small operations whose elementwise passes over the
@@ -217,8 +217,11 @@ def compiled_particle_step(model: GPDynamicsModel | GPFunctionSamples, policy: t
 
     Returns:
         ``(step, "")``, or ``(None, why)`` when the step depends on the time index (a tracking policy,
-        a time-varying cost), which the fused step does not take.
+        a time-varying cost) or carries an estimator state (``pms``, MC-PILCO4PMS), which the fused
+        step does not take.
     """
+    if pms is not None:
+        return None, "MC-PILCO4PMS rollouts carry an estimator state"
     if getattr(policy, "tracking", False):
         return None, "the policy tracks a reference (its input depends on the step)"
     cost = task.cost.at(0)
@@ -362,14 +365,12 @@ class MCPilco:
                     "compile_note": "the L-BFGS path runs eager steps" if opt_cfg.compile else ""}
         step_fn, compile_note = None, ""
         if opt_cfg.compile:
-            if pms is not None:
-                compile_note = "MC-PILCO4PMS rollouts carry an estimator state: eager steps"
-            elif not crn and opt_cfg.sampling == "paths":
-                compile_note = "function samples are redrawn every step without common random numbers: eager steps"
+            if not crn and opt_cfg.sampling == "paths":  # no one model object to refer to
+                compile_note = "function samples are redrawn every step without common random numbers"
             else:
-                step_fn, compile_note = compiled_particle_step(dyn_fixed if crn else model, policy, task)
+                step_fn, compile_note = compiled_particle_step(dyn_fixed if crn else model, policy, task, pms=pms)
             if compile_note:
-                log.info("%s: compile=True not applied: %s", desc, compile_note)
+                log.info("%s: compile=True not applied (eager steps): %s", desc, compile_note)
         # With common random numbers and no dropout the objective is deterministic: keep its best iterate.
         keep_best = crn and opt_cfg.keep_best
         best_cost, best_params = math.inf, None
