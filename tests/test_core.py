@@ -144,6 +144,33 @@ def test_costs_agree_across_casadi_numpy_torch():
     assert x.shape == (4, 1)
 
 
+def test_task_costs_trace_whole_under_torch_compile():
+    """Every registered task's cost (and the quadratic cost) is one graph for torch.compile: no
+    numpy reads or data-dependent branches that would split MC-PILCO's fused particle step. The
+    traced function gives the eager values (a second evaluation path)."""
+    torch = pytest.importorskip("torch")
+    from controlkit.core.costs import _torch_ops
+    from controlkit.core.registry import available_tasks, make_task
+
+    _torch_ops()  # the op table is built once per process, outside any trace (as the trainer's warm-up)
+    costs = {name: make_task(name).cost for name in available_tasks()}
+    costs = {k: (c.at(0) if c.time_varying else c) for k, c in costs.items() if c is not None}
+    costs["qube/swing-up saturating"] = make_task("qube/swing-up", cost="saturating").cost
+    costs["quadratic"] = QuadraticCost(np.diag([1.0, 0.5, 2.0, 0.1]), [[0.3, 0.1], [0.1, 0.2]],
+                                       x_ref=[0, np.pi, 0, 0], u_ref=[0.5, 0], angle_indices=[1])
+    assert len(costs) >= 8
+    g = torch.Generator().manual_seed(0)
+    for name, c in costs.items():
+        x = torch.randn(64, c.nx, dtype=torch.float64, generator=g) * 3
+        u = torch.randn(64, c.nu, dtype=torch.float64, generator=g)
+        torch._dynamo.reset()
+        explained = torch._dynamo.explain(c.torch)(x, u)
+        assert explained.graph_break_count == 0, (name, [str(r.reason)[:200] for r in explained.break_reasons])
+        traced = torch.compile(c.torch, backend="eager", fullgraph=True)(x, u)
+        np.testing.assert_allclose(traced.numpy(), c.numpy(x.numpy(), u.numpy()), rtol=1e-13, atol=1e-15)
+    torch._dynamo.reset()
+
+
 def test_cost_formulas_against_hand_values():
     sat = SaturatingCost(4, 1, lengthscales=[1.0, np.inf, 3.0, np.inf], target=[0, 0, np.pi, 0], abs_indices=[2])
     assert sat.numpy([0, 5, np.pi, 7], [3]) == pytest.approx(0.0)

@@ -146,21 +146,24 @@ class QuadraticCost(StageFunction):
         self.x_ref = _vec("x_ref", x_ref, nx)
         self.u_ref = _vec("u_ref", u_ref, nu)
         self.angle_indices = tuple(int(i) for i in angle_indices)
+        # the expression's constants as Python scalars, not numpy: torch.compile would trace numpy
+        # reads as tensors and split the fused particle step at the branches (same values)
+        self._refs = (tuple(float(v) for v in self.x_ref), tuple(float(v) for v in self.u_ref))
+        self._terms = tuple(tuple((i, k, float(M[i, k])) for i in range(len(M)) for k in range(len(M))
+                                  if M[i, k] != 0.0) for M in (self.Q, self.R))
 
     def _expr(self, x, u, ops):
-        e = [x[i] - self.x_ref[i] for i in range(self.nx)]
+        x_ref, u_ref = self._refs
+        e = [x[i] - x_ref[i] for i in range(self.nx)]
         for i in self.angle_indices:
             e[i] = _wrap(ops, e[i])
-        d = [u[j] - self.u_ref[j] for j in range(self.nu)]
+        d = [u[j] - u_ref[j] for j in range(self.nu)]
+        q_terms, r_terms = self._terms
         total = 0.0
-        for i in range(self.nx):
-            for k in range(self.nx):
-                if self.Q[i, k] != 0.0:
-                    total = total + self.Q[i, k] * e[i] * e[k]
-        for i in range(self.nu):
-            for k in range(self.nu):
-                if self.R[i, k] != 0.0:
-                    total = total + self.R[i, k] * d[i] * d[k]
+        for i, k, w in q_terms:
+            total = total + w * e[i] * e[k]
+        for i, k, w in r_terms:
+            total = total + w * d[i] * d[k]
         return total
 
 
@@ -309,21 +312,23 @@ class ExpQuadraticReward(StageFunction):
         self.scale = float(scale)
         self.target = _vec("target", target, self.nx)
         self.mod_indices = tuple(int(i) for i in mod_indices)
+        # Python scalars, not numpy, inside the expression (as in QuadraticCost)
+        self._terms = (tuple((i, i in self.mod_indices, float(self.target[i]), float(w[i]))
+                             for i in range(self.nx) if w[i] != 0.0),
+                       tuple((j, float(r[j])) for j in range(self.nu) if r[j] != 0.0))
 
     def _expr(self, x, u, ops):
         s = 0.0
         two_pi = 2.0 * math.pi
-        for i in range(self.nx):
-            if self.state_weights[i] == 0.0:
-                continue
-            if i in self.mod_indices:
+        state_terms, input_terms = self._terms
+        for i, mod, target, w in state_terms:
+            if mod:
                 e = x[i] - two_pi * ops.floor(x[i] / two_pi) - math.pi
             else:
-                e = x[i] - self.target[i]
-            s = s + self.state_weights[i] * e**2
-        for j in range(self.nu):
-            if self.input_weights[j] != 0.0:
-                s = s + self.input_weights[j] * u[j] ** 2
+                e = x[i] - target
+            s = s + w * e**2
+        for j, w in input_terms:
+            s = s + w * u[j] ** 2
         return self.scale * ops.exp(-s)
 
 
