@@ -238,7 +238,8 @@ def cmd_mcpilco(args: argparse.Namespace) -> int:
     if (out / "summary.json").exists() and not args.resume:
         raise UsageError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     sim, task, trainer = build(args.scenario, smoke_run=args.smoke, fast_run=args.fast, n_trials=args.trials,
-                               prior=args.prior, exploration=args.exploration, compile=args.compile)
+                               prior=args.prior, exploration=args.exploration, compile=args.compile,
+                               drop_inputs=tuple(args.drop_inputs) if args.drop_inputs else None)
     res = trainer.fit(sim, task, seed=args.seed, run_dir=out, resume=args.resume, progress=not args.quiet)
     from .compare.plots import plot_mcpilco_run
 
@@ -293,6 +294,8 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
                     help="fuse the optimisation's particle step with torch.compile (needs a C++ compiler); "
                          "default: on with --fast, off otherwise")
+    mc.add_argument("--drop-inputs", nargs="+", default=None, metavar="STATE",
+                    help="states left out of the GP inputs, e.g. p for the cart-pole (default: none)")
     mc.add_argument("--resume", action="store_true", help="continue after the last finished trial")
     mc.add_argument("--quiet", action="store_true", help="no progress bars")
     mc.set_defaults(func=cmd_mcpilco)

@@ -240,7 +240,7 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
 
 def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trials: int | None = None,
           prior: bool = False, exploration: str | None = None,
-          compile: bool | None = None) -> tuple[Simulator, Any, MCPilco]:
+          compile: bool | None = None, drop_inputs: tuple[str, ...] | None = None) -> tuple[Simulator, Any, MCPilco]:
     """(simulator, task, trainer) of scenario ``name``.
 
     Args:
@@ -254,6 +254,9 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         compile: Fuse the optimisation's particle step with ``torch.compile`` in every trial
             (`PolicyOptConfig.compile`): True or False; None keeps the schedule's choice (the `fast`
             schedule compiles, the paper's and the smoke settings do not).
+        drop_inputs: States left out of the GP inputs (`MCPilcoConfig.drop_inputs`), e.g. ``("p",)``:
+            the cart-pole's dynamics do not depend on the cart position. None keeps the scenario's (all
+            states in, as the guide's).
     """
     if name not in SCENARIOS:
         raise unknown_name("MC-PILCO scenario", name, list(SCENARIOS))
@@ -287,6 +290,12 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         cfg = dataclasses.replace(cfg, n_trials=n_trials)
     if exploration is not None:
         cfg = dataclasses.replace(cfg, exploration=exploration)
+    if drop_inputs is not None:
+        names = tuple(drop_inputs)
+        unknown = [n for n in names if n not in plant.states.names]
+        if unknown:
+            raise unknown_name("state to drop from the GP inputs", unknown[0], list(plant.states.names))
+        cfg = dataclasses.replace(cfg, drop_inputs=names)
     if compile is not None:
         first = cfg.first_policy_opt
         cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, compile=bool(compile)),
