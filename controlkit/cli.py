@@ -316,7 +316,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args))
-    except UsageError as exc:
+    except (UsageError, UnknownNameError) as exc:  # a name the user typed (e.g. --drop-inputs) is not known
         print(f"controlkit: error: {exc}", file=sys.stderr)
         return 2
     except (DivergenceError, NonFiniteError, ConfigError, ShapeError) as exc:

@@ -366,6 +366,22 @@ def test_cli_exploration_override_reaches_the_run(tmp_path):
     assert exc.value.code == 2 and not (tmp_path / "bad").exists()
 
 
+def test_cli_drop_inputs_reaches_the_gp(tmp_path, capsys):
+    """--drop-inputs p: the run's config and its saved GP leave the cart position out, and the GP's
+    prediction does not move with p (a translation-invariant model); an unknown state is an error."""
+    out = tmp_path / "nop"
+    args = ["mcpilco", "cartpole-se-p2", "--seed", "1", "--smoke", "--quiet", "--trials", "1"]
+    assert main([*args, "--out", str(out), "--drop-inputs", "p"]) == 0
+    assert json.loads((out / "config.json").read_text())["config"]["drop_inputs"] == ["p"]
+    model = GPDynamicsModel.load(out / "trial_00" / "gp")
+    x = torch.tensor([[0.0, 0.3, 2.0, -1.0], [0.7, 0.3, 2.0, -1.0]], dtype=torch.float64)
+    mean, var = model.predict(x, torch.full((2, 1), 1.5, dtype=torch.float64))
+    torch.testing.assert_close((mean - x)[0], (mean - x)[1], rtol=0, atol=1e-12)  # same increment at both p
+    torch.testing.assert_close(var[0], var[1], rtol=0, atol=1e-12)
+    assert main([*args, "--out", str(tmp_path / "bad"), "--drop-inputs", "cart"]) == 2
+    assert "'cart'" in capsys.readouterr().err and not (tmp_path / "bad" / "summary.json").exists()
+
+
 def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_path):
     crit = SCENARIOS["cartpole-se-p2"].success
     t = np.arange(61) * 0.05
