@@ -2,6 +2,7 @@
 
 Usage: python benchmarks/mcpilco_replay.py SOURCE [SOURCE ...] --from-trial K [--seeds 0 1] [--fast]
                                            [--scenario cartpole-se-p2] [--trials 5] [--jobs 2] [--smoke]
+                                           [--drop-inputs STATE ...]
                                            [--set KEY=VALUE ...] [--set-from-trial J] --out DIR
 
 For each seed, the first K trials of SOURCE/seed_N (its exploration, config, trial directories and
@@ -106,7 +107,7 @@ def _parse_sets(items: list[str]) -> dict:
 
 
 def run_seed(args: tuple) -> dict:
-    seed, scenario, fast, smoke, trials, out, set_from, sets = args
+    seed, scenario, fast, smoke, trials, out, set_from, sets, drop = args
     import dataclasses
 
     import torch
@@ -115,7 +116,7 @@ def run_seed(args: tuple) -> dict:
     from controlkit.controllers.mcpilco.config import MCPilcoConfig
     from controlkit.controllers.mcpilco.scenarios import build
 
-    sim, task, trainer = build(scenario, fast_run=fast, smoke_run=smoke, n_trials=trials)
+    sim, task, trainer = build(scenario, fast_run=fast, smoke_run=smoke, n_trials=trials, drop_inputs=drop)
     if sets:
         override = dataclasses.replace(trainer.config.policy_opt, **sets)
 
@@ -150,10 +151,15 @@ def main() -> None:
     ap.add_argument("--set-from-trial", type=int, default=None, metavar="J",
                     help="the --set overrides hold from trial J <= --from-trial on; the reused trials J.. "
                          "must have run with them (default: --from-trial)")
+    ap.add_argument("--drop-inputs", nargs="+", default=None, metavar="STATE",
+                    help="states left out of the GP inputs in every trial, as the source ran "
+                         "(benchmarks/mcpilco_cartpole.py --drop-inputs)")
     args = ap.parse_args()
     from controlkit.controllers.mcpilco.scenarios import build
 
-    current = build(args.scenario, fast_run=args.fast, smoke_run=args.smoke, n_trials=args.trials)[2].config.to_dict()
+    drop = None if args.drop_inputs is None else tuple(args.drop_inputs)
+    current = build(args.scenario, fast_run=args.fast, smoke_run=args.smoke, n_trials=args.trials,
+                    drop_inputs=drop)[2].config.to_dict()
     sets = _parse_sets(args.set)
     import dataclasses
 
@@ -191,7 +197,7 @@ def main() -> None:
         {"sources": {s: str(found[s][0]) for s in seeds}, "from_trial": args.from_trial, "commit": commit,
          "scenario": args.scenario, "fast": args.fast, "config": current,
          "set_for_replayed_trials": sets, "set_from_trial": set_from}, indent=2))
-    jobs = [(s, args.scenario, args.fast, args.smoke, args.trials, args.out, set_from, sets) for s in seeds]
+    jobs = [(s, args.scenario, args.fast, args.smoke, args.trials, args.out, set_from, sets, drop) for s in seeds]
     runs = map_jobs(run_seed, jobs, args.jobs)
     import numpy as np
 

@@ -617,6 +617,18 @@ def test_replay_benchmark_equals_an_uninterrupted_run(tmp_path, monkeypatch):
     with pytest.raises(SystemExit, match="set-from-trial"):
         mcpilco_replay.main()
     assert not (tmp_path / "d").exists() and not (tmp_path / "e").exists()
+    # a source run without p in the GP inputs is replayed with --drop-inputs p, and refused without it
+    sim, task, trainer = build("cartpole-se-p2", smoke_run=True, n_trials=2, drop_inputs=("p",))
+    ref = trainer.fit(sim, task, seed=3, run_dir=tmp_path / "nop" / "seed_3", progress=False)
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "nop"), "--from-trial", "1", "--smoke", "--trials", "2",
+                                      "--out", str(tmp_path / "f")])
+    with pytest.raises(SystemExit, match="drop_inputs"):
+        mcpilco_replay.main()
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "nop"), "--from-trial", "1", "--smoke", "--trials", "2",
+                                      "--drop-inputs", "p", "--out", str(tmp_path / "g")])
+    mcpilco_replay.main()
+    runs = json.loads((tmp_path / "g" / "results.json").read_text())
+    assert [t["rollout_cost"] for t in runs[0]["trials"]] == [t["rollout_cost"] for t in ref.trials]
 
 
 def test_function_sample_particles_in_a_run(tmp_path):
