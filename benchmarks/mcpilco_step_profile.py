@@ -55,7 +55,9 @@ def main() -> None:
     n_train = int(model.fit_log["n_points"])
 
     _, policy = load_policy(args.run_dir, max(args.trial - 1, 0))
-    cfg = dataclasses.replace(trainer.config.policy_opt, max_steps=args.steps)
+    # --steps steps at the task's horizon: a scenario's horizon curriculum (the Qube's) would add its
+    # shorter stages' steps first (300 each)
+    cfg = dataclasses.replace(trainer.config.policy_opt, max_steps=args.steps, horizon_stages=())
     t0 = time.perf_counter()
     log = trainer.optimize_policy(model, policy, task, cfg, np.random.default_rng(0), torch.Generator().manual_seed(0))
     per_step = (time.perf_counter() - t0) / log["steps"]
