@@ -292,9 +292,7 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         cfg = dataclasses.replace(cfg, exploration=exploration)
     if drop_inputs is not None:
         names = tuple(drop_inputs)
-        unknown = [n for n in names if n not in plant.states.names]
-        if unknown:
-            raise unknown_name("state to drop from the GP inputs", unknown[0], list(plant.states.names))
+        plant.states.indices(names)  # an unknown name raises here, listing the states, before any run
         cfg = dataclasses.replace(cfg, drop_inputs=names)
     if compile is not None:
         first = cfg.first_policy_opt
