@@ -30,15 +30,15 @@ def map_jobs(fn, jobs: list, n_jobs: int) -> list:
     return [fn(j) for j in jobs]
 
 
-def run_seed(args: tuple[int, str, bool, bool, int, str, str, bool | None, tuple[str, ...] | None]) -> dict:
-    seed, scenario, fast, prior, trials, out, exploration, compile_, drop = args
+def run_seed(args: tuple[int, str, bool, bool, int, str, str, bool | None, tuple[str, ...] | None, str | None]) -> dict:
+    seed, scenario, fast, prior, trials, out, exploration, compile_, drop, symmetry = args
     import torch
 
     torch.set_num_threads(1)
     from controlkit.controllers.mcpilco.scenarios import build
 
     sim, task, trainer = build(scenario, fast_run=fast, prior=prior, n_trials=trials, exploration=exploration,
-                               compile=compile_, drop_inputs=drop)
+                               compile=compile_, drop_inputs=drop, symmetry=symmetry)
     t0 = time.perf_counter()
     res = trainer.fit(sim, task, seed=seed, run_dir=Path(out) / f"seed_{seed}", resume=True, progress=False)
     return {"seed": seed, "trials": res.trials, "wall_s": time.perf_counter() - t0}
@@ -124,18 +124,21 @@ def main() -> None:
                     help="fuse the particle step with torch.compile (default: on with --fast)")
     ap.add_argument("--drop-inputs", nargs="+", default=None, metavar="STATE",
                     help="states left out of the GP inputs, e.g. p (default: the scenario's, none)")
+    ap.add_argument("--symmetry", choices=["none", "odd"], default=None,
+                    help="odd: mirror-symmetric GPs, f(-x, -u) = -f(x, u) (default: the scenario's, none)")
     ap.add_argument("--out", default="mcpilco_bench")
     args = ap.parse_args()
     if args.step_timing:
         step_timing(compiled=bool(args.compile))
         return
     jobs = [(s, args.scenario, args.fast, args.prior, args.trials, args.out, args.exploration, args.compile,
-             tuple(args.drop_inputs) if args.drop_inputs else None) for s in args.seeds]
+             tuple(args.drop_inputs) if args.drop_inputs else None, args.symmetry) for s in args.seeds]
     runs = map_jobs(run_seed, jobs, args.jobs)
     n = args.trials
     print(f"\n{args.scenario} ({'fast' if args.fast else 'paper'} schedule{', physics prior' if args.prior else ''}"
           f"{'' if args.compile is None else ', compile ' + ('on' if args.compile else 'off')}"
-          f"{', GP without ' + ' '.join(args.drop_inputs) if args.drop_inputs else ''}), "
+          f"{', GP without ' + ' '.join(args.drop_inputs) if args.drop_inputs else ''}"
+          f"{', GP symmetry ' + args.symmetry if args.symmetry else ''}), "
           f"{args.exploration} exploration, seeds {args.seeds}")
     print("| trial (0-based) | interaction s | success at this trial | first success by this trial | "
           "median policy s | median steps | median fit s |\n|---|---|---|---|---|---|---|")

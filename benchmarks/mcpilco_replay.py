@@ -2,7 +2,7 @@
 
 Usage: python benchmarks/mcpilco_replay.py SOURCE [SOURCE ...] --from-trial K [--seeds 0 1] [--fast]
                                            [--scenario cartpole-se-p2] [--trials 5] [--jobs 2] [--smoke]
-                                           [--drop-inputs STATE ...]
+                                           [--drop-inputs STATE ...] [--symmetry none|odd]
                                            [--set KEY=VALUE ...] [--set-from-trial J] --out DIR
 
 For each seed, the first K trials of SOURCE/seed_N (its exploration, config, trial directories and
@@ -107,7 +107,7 @@ def _parse_sets(items: list[str]) -> dict:
 
 
 def run_seed(args: tuple) -> dict:
-    seed, scenario, fast, smoke, trials, out, set_from, sets, drop = args
+    seed, scenario, fast, smoke, trials, out, set_from, sets, drop, symmetry = args
     import dataclasses
 
     import torch
@@ -116,7 +116,8 @@ def run_seed(args: tuple) -> dict:
     from controlkit.controllers.mcpilco.config import MCPilcoConfig
     from controlkit.controllers.mcpilco.scenarios import build
 
-    sim, task, trainer = build(scenario, fast_run=fast, smoke_run=smoke, n_trials=trials, drop_inputs=drop)
+    sim, task, trainer = build(scenario, fast_run=fast, smoke_run=smoke, n_trials=trials, drop_inputs=drop,
+                               symmetry=symmetry)
     if sets:
         override = dataclasses.replace(trainer.config.policy_opt, **sets)
 
@@ -154,12 +155,15 @@ def main() -> None:
     ap.add_argument("--drop-inputs", nargs="+", default=None, metavar="STATE",
                     help="states left out of the GP inputs in every trial, as the source ran "
                          "(benchmarks/mcpilco_cartpole.py --drop-inputs)")
+    ap.add_argument("--symmetry", choices=["none", "odd"], default=None,
+                    help="the GPs' symmetry in every trial, as the source ran "
+                         "(benchmarks/mcpilco_cartpole.py --symmetry)")
     args = ap.parse_args()
     from controlkit.controllers.mcpilco.scenarios import build
 
     drop = None if args.drop_inputs is None else tuple(args.drop_inputs)
     current = build(args.scenario, fast_run=args.fast, smoke_run=args.smoke, n_trials=args.trials,
-                    drop_inputs=drop)[2].config.to_dict()
+                    drop_inputs=drop, symmetry=args.symmetry)[2].config.to_dict()
     sets = _parse_sets(args.set)
     import dataclasses
 
@@ -197,7 +201,8 @@ def main() -> None:
         {"sources": {s: str(found[s][0]) for s in seeds}, "from_trial": args.from_trial, "commit": commit,
          "scenario": args.scenario, "fast": args.fast, "config": current,
          "set_for_replayed_trials": sets, "set_from_trial": set_from}, indent=2))
-    jobs = [(s, args.scenario, args.fast, args.smoke, args.trials, args.out, set_from, sets, drop) for s in seeds]
+    jobs = [(s, args.scenario, args.fast, args.smoke, args.trials, args.out, set_from, sets, drop, args.symmetry)
+            for s in seeds]
     runs = map_jobs(run_seed, jobs, args.jobs)
     import numpy as np
 

@@ -239,7 +239,8 @@ def cmd_mcpilco(args: argparse.Namespace) -> int:
         raise UsageError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     sim, task, trainer = build(args.scenario, smoke_run=args.smoke, fast_run=args.fast, n_trials=args.trials,
                                prior=args.prior, exploration=args.exploration, compile=args.compile,
-                               drop_inputs=tuple(args.drop_inputs) if args.drop_inputs else None)
+                               drop_inputs=tuple(args.drop_inputs) if args.drop_inputs else None,
+                               symmetry=args.symmetry)
     res = trainer.fit(sim, task, seed=args.seed, run_dir=out, resume=args.resume, progress=not args.quiet)
     from .compare.plots import plot_mcpilco_run
 
@@ -296,6 +297,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "default: on with --fast, off otherwise")
     mc.add_argument("--drop-inputs", nargs="+", default=None, metavar="STATE",
                     help="states left out of the GP inputs, e.g. p for the cart-pole (default: none)")
+    mc.add_argument("--symmetry", choices=["none", "odd"], default=None,
+                    help="odd: the GPs learn functions with f(-x, -u) = -f(x, u), the mirror symmetry of "
+                         "every scenario's plant (default: none, as the guide)")
     mc.add_argument("--resume", action="store_true", help="continue after the last finished trial")
     mc.add_argument("--quiet", action="store_true", help="no progress bars")
     mc.set_defaults(func=cmd_mcpilco)

@@ -67,6 +67,14 @@ class AngleFeatures:
             parts += [lib.cos(x[..., i : i + 1]), lib.sin(x[..., i : i + 1])]
         return _cat(lib, parts)
 
+    def reflection(self) -> list[float]:
+        """Signs (d,) of the features under the mirror map x -> -x, u -> -u.
+
+        Non-angle states and inputs change sign, and so does sin θ; cos θ does not. For a plant whose
+        angles are measured from a vertical (cart-pole, Furuta pendulum) this is its left-right mirror.
+        """
+        return [-1.0] * len(self.plain_idx) + [1.0, -1.0] * len(self.angle_idx) + [-1.0] * self.nu
+
     @property
     def state_dim(self) -> int:
         """Dimension of `state_features`."""

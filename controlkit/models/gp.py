@@ -94,6 +94,15 @@ class GPConfig:
         fresh_restart: When warm-starting, also fit from the initial hyperparameters and keep, per
             output, whichever reaches the higher marginal likelihood (a warm start can stay in the
             basin of an optimum that more data has made poor).
+        symmetry: ``"none"``, or ``"odd"``: the learned outputs are odd under the mirror map,
+            f(-x, -u) = -f(x, u) (`AngleFeatures.reflection`: non-angle states, sin θ and inputs change
+            sign). True of a plant that is left-right symmetric with its angles measured from a vertical
+            (the cart-pole, the Furuta pendulum) and a velocity or Δx target. Each GP's kernel is then
+            the odd part of the chosen one, k_o(z, z') = ½[k(z, z') - k(z, Rz')] (a kernel because
+            k(Rz, Rz') = k(z, z') for the SE with ARD and for P(d)), and the targets are scaled but not
+            centred: the posterior mean is exactly odd, and zero, with zero latent variance, at every
+            mirror-invariant input (the pendulum upright or hanging at rest, the cart at 0 if p is an
+            input, zero input). The same number of training points; the cross-kernel costs twice.
     """
 
     kernel: KernelConfig = field(default_factory=KernelConfig)
@@ -113,6 +122,7 @@ class GPConfig:
     min_points: int = 3
     warm_start: bool = True
     fresh_restart: bool = True
+    symmetry: Literal["none", "odd"] = "none"
 
     def __post_init__(self) -> None:
         if self.optimizer not in ("lbfgs", "adam"):
@@ -127,6 +137,8 @@ class GPConfig:
         check_int("max_jitter_tries", self.max_jitter_tries, low=0)
         if self.variance not in ("cholesky", "inverse"):
             raise ConfigError(f"variance must be 'cholesky' or 'inverse', got {self.variance!r}")
+        if self.symmetry not in ("none", "odd"):
+            raise ConfigError(f"symmetry must be 'none' or 'odd', got {self.symmetry!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
@@ -186,10 +198,12 @@ class _FastCross:
 
     Numerically the same kernel as the gpytorch modules (tested equal), written for the particle
     hot path: training-side factors (scaled inputs, weighted inputs) are precomputed once, and the
-    SE distance uses one matmul without gpytorch's centring and ``where`` bookkeeping.
+    SE distance uses one matmul without gpytorch's centring and ``where`` bookkeeping. With ``flip``
+    (the mirror's feature signs) it is the odd part ½[k(z, Z) - k(Rz, Z)] (`GPConfig.symmetry`).
     """
 
-    def __init__(self, kernel: gpytorch.kernels.Kernel, Z: torch.Tensor, dtype: torch.dtype = torch.float64) -> None:
+    def __init__(self, kernel: gpytorch.kernels.Kernel, Z: torch.Tensor, dtype: torch.dtype = torch.float64,
+                 flip: torch.Tensor | None = None) -> None:
         parts = kernel.kernels if isinstance(kernel, gpytorch.kernels.AdditiveKernel) else [kernel]
         self.se = None
         self.poly = None
@@ -218,9 +232,15 @@ class _FastCross:
                 self.se = tuple(cast(t) for t in self.se)
             if self.poly is not None:
                 self.poly = [tuple(cast(t) for t in p) for p in self.poly]
+        self.flip = None if flip is None else flip.to(dtype)
 
     def cross(self, z: torch.Tensor) -> torch.Tensor:
         """K(z, Z) (m, P, n) for z (m, P, d)."""
+        if self.flip is None:
+            return self._cross(z)
+        return 0.5 * (self._cross(z) - self._cross(z * self.flip))
+
+    def _cross(self, z: torch.Tensor) -> torch.Tensor:
         out = None
         if self.se is not None:
             ell, ZsT, half_Zn, log_s2, _, center = self.se
@@ -240,6 +260,25 @@ class _FastCross:
 
     def diag(self, z: torch.Tensor) -> torch.Tensor:
         """k(z, z) (m, P)."""
+        if self.flip is None:
+            return self._diag(z)
+        return 0.5 * (self._diag(z) - self._pair(z, z * self.flip))
+
+    def _pair(self, z1: torch.Tensor, z2: torch.Tensor) -> torch.Tensor:
+        """k(z1_i, z2_i) (m, P) of paired rows."""
+        out = 0.0
+        if self.se is not None:
+            ell, _, _, log_s2, _, _ = self.se
+            out = torch.exp(log_s2.view(-1, 1) - 0.5 * (((z1 - z2) / ell) ** 2).sum(-1))
+        if self.poly is not None:
+            prod = None
+            for w0, _, wx in self.poly:
+                lin = w0.view(-1, 1) + (z1 * z2 * wx).sum(-1)
+                prod = lin if prod is None else prod * lin
+            out = out + prod
+        return out
+
+    def _diag(self, z: torch.Tensor) -> torch.Tensor:
         out = 0.0
         if self.se is not None:
             out = self.se[4].view(-1, 1).expand(z.shape[0], z.shape[1])
@@ -324,6 +363,8 @@ class GPDynamicsModel:
                              f"model has {self.nx}, {self.nu}")
         self.features = AngleFeatures(states, nu, drop=tuple(drop_inputs))
         self.dim = self.features.dim
+        self._flip = (torch.tensor(self.features.reflection(), dtype=torch.float64)
+                      if self.config.symmetry == "odd" else None)
         self.m = target.n_outputs
         vel = getattr(target, "vel_idx", list(range(self.nx)))
         self.output_names = tuple(states.names[i] for i in vel)
@@ -423,7 +464,10 @@ class GPDynamicsModel:
             with torch.no_grad():
                 Y = Y - self._prior_targets(Xt, Ut)
         if self.config.standardize:
-            mu, sd = Y.mean(0), Y.std(0)
+            if self._flip is None:
+                mu, sd = Y.mean(0), Y.std(0)
+            else:  # an odd function has no offset: scale only
+                mu, sd = torch.zeros(self.m, dtype=Y.dtype), Y.square().mean(0).sqrt()
             sd = torch.where(sd > 1e-12, sd, torch.ones_like(sd))
         else:
             mu, sd = torch.zeros(self.m, dtype=Y.dtype), torch.ones(self.m, dtype=Y.dtype)
@@ -467,8 +511,15 @@ class GPDynamicsModel:
             mask[j, : len(ij)] = True
         return Zb, Yb, mask
 
+    def _k(self, x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+        """Dense kernel matrix of the model's GPs (the odd part with ``symmetry="odd"``)."""
+        K = _dense(self.kernel, x1, x2)
+        if self._flip is not None:
+            K = 0.5 * (K - _dense(self.kernel, x1, x2 * self._flip))
+        return K
+
     def _kmat(self, Zb: torch.Tensor, mask: torch.Tensor, jitter: float = 0.0) -> torch.Tensor:
-        K = _dense(self.kernel, Zb, Zb)
+        K = self._k(Zb, Zb)
         mm = (mask.unsqueeze(-1) & mask.unsqueeze(-2)).to(K.dtype)
         noise = self.noise_var.unsqueeze(-1) * mask + (~mask).to(K.dtype)
         if jitter:
@@ -600,7 +651,7 @@ class GPDynamicsModel:
             Kinv = torch.cholesky_inverse(L) * (mask.unsqueeze(-1) & mask.unsqueeze(-2))
         self._cache = {"Z": Zb, "Y": Yb, "mask": mask, "L": L, "alpha": alpha, "Kinv": Kinv, "mu": mu, "sd": sd,
                        "noise": self.noise_var.detach().clone(), "full": bool(mask.all())}
-        self._fast = _FastCross(self.kernel, Zb)
+        self._fast = _FastCross(self.kernel, Zb, flip=self._flip)
         self._approx: dict[str, Any] | None = None
 
     # ------------------------------------------------------------------ approximate predictors
@@ -632,14 +683,15 @@ class GPDynamicsModel:
         if kind == "float32":
             f32 = {k: (v.to(torch.float32) if torch.is_tensor(v) and v.is_floating_point() else v)
                    for k, v in c.items()}
-            new._approx = {"kind": "float32", "cache": f32, "fast": _FastCross(self.kernel, c["Z"], torch.float32)}
+            new._approx = {"kind": "float32", "cache": f32,
+                           "fast": _FastCross(self.kernel, c["Z"], torch.float32, flip=self._flip)}
             return new
         if kind != "sparse":
             raise ConfigError(f"approximation kind must be 'exact', 'float32' or 'sparse', got {kind!r}")
         check_int("n_inducing", n_inducing, low=1)
         with torch.no_grad():
             Z, Y, mask = c["Z"], c["Y"], c["mask"]
-            K = _dense(self.kernel, Z, Z)
+            K = self._k(Z, Z)
             noise = c["noise"]
             M = min(n_inducing, int(mask.sum(-1).min()))
             Zm = torch.empty(self.m, M, self.dim, dtype=Z.dtype)
@@ -647,8 +699,8 @@ class GPDynamicsModel:
                 valid = torch.nonzero(mask[j]).squeeze(-1)
                 Kj = K[j][valid][:, valid].numpy()
                 Zm[j] = Z[j, valid[torch.as_tensor(_pivoted_cholesky_pivots(Kj, M))]]
-            Kmm = _dense(self.kernel, Zm, Zm)
-            Kmn = _dense(self.kernel, Zm, Z) * mask.unsqueeze(-2)
+            Kmm = self._k(Zm, Zm)
+            Kmn = self._k(Zm, Z) * mask.unsqueeze(-2)
             jit = 1e-8 * Kmm.diagonal(dim1=-2, dim2=-1).mean(-1).view(-1, 1, 1) * torch.eye(M, dtype=Z.dtype)
             Lm = torch.linalg.cholesky(Kmm + jit)
             A = Kmm + (Kmn @ Kmn.transpose(-2, -1)) / noise.view(-1, 1, 1)
@@ -664,7 +716,7 @@ class GPDynamicsModel:
             w = torch.cholesky_solve((Kmn @ Y.unsqueeze(-1)) / noise.view(-1, 1, 1), La).squeeze(-1)
             S = torch.cholesky_inverse(Lm) - torch.cholesky_inverse(La)
         new._approx = {"kind": "sparse", "w": w, "S": (S + S.transpose(-2, -1)) / 2,
-                       "fast": _FastCross(self.kernel, Zm), "n_inducing": M}
+                       "fast": _FastCross(self.kernel, Zm, flip=self._flip), "n_inducing": M}
         return new
 
     # ------------------------------------------------------------------ SOD
@@ -678,7 +730,7 @@ class GPDynamicsModel:
         else:
             order = np.arange(N)
         with torch.no_grad():
-            K = _dense(self.kernel, Z.expand(self.m, N, self.dim), Z.expand(self.m, N, self.dim)).numpy()
+            K = self._k(Z.expand(self.m, N, self.dim), Z.expand(self.m, N, self.dim)).numpy()
             noise = self.noise_var.numpy()
         kept_all = []
         for j in range(self.m):
@@ -915,7 +967,17 @@ class GPFunctionSamples:
         return feats
 
     def _prior(self, z: torch.Tensor, train: bool = False) -> torch.Tensor:
-        """Prior samples at z: (m, N, n) at the training inputs (``train``), else (m, n) at z (m, n, d)."""
+        """Prior samples at z: (m, N, n) at the training inputs (``train``), else (m, n) at z (m, n, d).
+
+        With ``symmetry="odd"`` the odd part ½[g(z) - g(Rz)] of a sample g of the base kernel's prior,
+        which is a sample of the odd kernel's prior.
+        """
+        flip = self.model._flip
+        if flip is None:
+            return self._prior_base(z, train)
+        return 0.5 * (self._prior_base(z, train) - self._prior_base(z * flip, train))
+
+    def _prior_base(self, z: torch.Tensor, train: bool = False) -> torch.Tensor:
         out = 0.0
         if self._rff is not None:
             center, ell, omega, phase, scale, w = self._rff

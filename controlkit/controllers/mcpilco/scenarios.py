@@ -240,7 +240,8 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
 
 def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trials: int | None = None,
           prior: bool = False, exploration: str | None = None,
-          compile: bool | None = None, drop_inputs: tuple[str, ...] | None = None) -> tuple[Simulator, Any, MCPilco]:
+          compile: bool | None = None, drop_inputs: tuple[str, ...] | None = None,
+          symmetry: str | None = None) -> tuple[Simulator, Any, MCPilco]:
     """(simulator, task, trainer) of scenario ``name``.
 
     Args:
@@ -257,6 +258,9 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         drop_inputs: States left out of the GP inputs (`MCPilcoConfig.drop_inputs`), e.g. ``("p",)``:
             the cart-pole's dynamics do not depend on the cart position. None keeps the scenario's (all
             states in, as the guide's).
+        symmetry: The GPs' symmetry (`GPConfig.symmetry`): ``"odd"`` for a mirror-symmetric plant
+            (every scenario's plant here: f(-x, -u) = -f(x, u), tested), ``"none"``; None keeps the
+            scenario's (none, as the guide's).
     """
     if name not in SCENARIOS:
         raise unknown_name("MC-PILCO scenario", name, list(SCENARIOS))
@@ -294,6 +298,8 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         names = tuple(drop_inputs)
         plant.states.indices(names)  # an unknown name raises here, listing the states, before any run
         cfg = dataclasses.replace(cfg, drop_inputs=names)
+    if symmetry is not None:
+        cfg = dataclasses.replace(cfg, gp=dataclasses.replace(cfg.gp, symmetry=symmetry))  # checked there
     if compile is not None:
         first = cfg.first_policy_opt
         cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, compile=bool(compile)),
