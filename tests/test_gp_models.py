@@ -483,3 +483,119 @@ def test_function_samples_gradients_noise_and_errors():
         model.approximate("float32").draw_paths(3)
     with pytest.raises(ValueError, match="n_features"):
         model.draw_paths(3, n_features=0)
+
+
+# ---------------------------------------------------------------------------- mirror symmetry (odd GPs)
+@pytest.mark.parametrize("plant", [plants.MCPilcoCartPole(), plants.Qube(), plants.QuanserCartPole(),
+                                   plants.BallBalancer()], ids=lambda p: type(p).__name__)
+def test_the_plants_are_mirror_symmetric(plant):
+    """The assumption of ``symmetry="odd"``: the discrete map is odd, F(-x, -u) = -F(x, u)."""
+    F = plant.discretize(0.02, substeps=4)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        x, u = rng.normal(size=plant.nx), rng.normal(size=plant.nu)
+        a, b = np.asarray(F(x, u)).ravel(), np.asarray(F(-x, -u)).ravel()
+        np.testing.assert_allclose(b, -a, rtol=0, atol=1e-12 * (1 + np.abs(a).max()))
+
+
+def _odd_np_kernel(model, j, A, B):
+    flip = np.asarray(model.features.reflection())
+    return 0.5 * (_np_kernel(model, j, A, B) - _np_kernel(model, j, A, B * flip))
+
+
+@pytest.mark.parametrize("kind", ["se", "poly", "se+poly"])
+def test_odd_gp_posterior_equals_direct_numpy_gp_and_is_odd(kind):
+    """The odd GP against the GP equations in numpy with the kernel ½[k(z, z') - k(z, Rz')] and
+    uncentred, RMS-scaled targets; its mean is odd, its variance even, both zero at the mirror-
+    invariant input (cart at 0, pole upright at rest, no force)."""
+    X, U, Xn, _ = _cartpole_data(0, 40)
+    p = plants.MCPilcoCartPole()
+    model = GPDynamicsModel(p.states, 1, VelocityTarget(p.states, 0.05),
+                            GPConfig(kernel=KernelConfig(kind=kind), max_iters=40, symmetry="odd")).fit(X, U, Xn)
+    assert model.features.reflection() == [-1.0, -1.0, -1.0, 1.0, -1.0, -1.0]  # p, ṗ, θ̇, cos θ, sin θ, u
+    rng = np.random.default_rng(3)
+    xq, uq = X[:9] + rng.normal(0, 0.1, (9, 4)), U[:9] * 0.5
+    mean, var = model.predict_outputs(torch.tensor(xq), torch.tensor(uq))
+    Z, Zq = model.features(X, U), model.features(xq, uq)
+    Y = model.target.targets(X, Xn)
+    for j in range(2):
+        sd = np.sqrt(np.mean(Y[:, j] ** 2))
+        assert float(model._cache["mu"][j]) == 0.0 and float(model._cache["sd"][j]) == pytest.approx(sd, rel=1e-12)
+        K = _odd_np_kernel(model, j, Z, Z) + float(model.noise_var[j]) * np.eye(len(Z))
+        Ks = _odd_np_kernel(model, j, Zq, Z)
+        kss = np.diag(_odd_np_kernel(model, j, Zq, Zq))
+        m_np = sd * Ks @ np.linalg.solve(K, Y[:, j] / sd)
+        v_np = sd**2 * (kss - np.einsum("ij,ji->i", Ks, np.linalg.solve(K, Ks.T)))
+        np.testing.assert_allclose(mean[:, j].numpy(), m_np, rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(var[:, j].numpy(), v_np, rtol=1e-7, atol=1e-10)
+    m2, v2 = model.predict_outputs(-torch.tensor(xq), -torch.tensor(uq))
+    torch.testing.assert_close(m2, -mean, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(v2, var, rtol=1e-12, atol=1e-12)
+    m0, v0 = model.predict_outputs(torch.tensor([[0.0, 0.0, np.pi, 0.0]]), torch.zeros(1, 1))
+    assert float(m0.abs().max()) < 1e-10 and float(v0.max()) < 1e-10
+    # the plain GP on the same data is not odd, and not zero upright at rest
+    plain = _cartpole_model(kind).fit(X, U, Xn)
+    assert float(plain.predict_outputs(torch.tensor([[0.0, 0.0, np.pi, 0.0]]), torch.zeros(1, 1))[0].abs().max()) > 1e-3
+
+
+def test_odd_gp_predicts_held_out_cartpole_data_better():
+    """3 s of random forces (60 points): the odd SE+P(2) GP's held-out one-step velocity errors are
+    lower than the plain one's in the median over four seeds (measured: 7 of the 8 seed-by-output
+    errors drop, one of them from 0.51 to 0.077 rad/s)."""
+    p = plants.MCPilcoCartPole()
+    sim = Simulator.reference(p)
+
+    def data(seed):
+        rng = np.random.default_rng(seed)
+        U = rng.uniform(-10, 10, (60, 1))
+        X = sim.simulate(rng.normal(0, 0.01, 4), U)
+        return X + rng.normal(0, 0.01, X.shape), U, X
+
+    errs = {"none": [], "odd": []}
+    for seed in (10, 30, 50, 70):
+        Y, U, _ = data(seed)
+        Yt, Ut, Xt = data(seed + 1)
+        for sym in errs:
+            m = GPDynamicsModel(p.states, 1, VelocityTarget(p.states, 0.05), GPConfig(symmetry=sym))
+            m.fit(Y[:-1], U, Y[1:])
+            mean, _ = m.predict(torch.tensor(Yt[:-1]), torch.tensor(Ut))
+            errs[sym].append(np.sqrt(np.mean((mean.numpy() - Xt[1:]) ** 2, axis=0))[[1, 3]])
+    assert np.all(np.median(errs["odd"], 0) < np.median(errs["none"], 0))
+
+
+def test_odd_gp_function_samples_save_load_and_approximations(tmp_path):
+    """Whole-function draws of the odd GP are odd functions with the predictive mean; the model
+    survives save/load; the sparse predictor on every point equals the exact one, and float32 is close."""
+    X, U, Xn, _ = _cartpole_data(2, 30)
+    p = plants.MCPilcoCartPole()
+    model = GPDynamicsModel(p.states, 1, VelocityTarget(p.states, 0.05),
+                            GPConfig(max_iters=30, symmetry="odd")).fit(X, U, Xn)
+    n = 4000
+    paths = model.draw_paths(n, torch.Generator().manual_seed(1), n_features=1024)
+    x, u = torch.tensor(X[4] + 0.05).expand(n, 4), torch.tensor(U[4] * 0.5).expand(n, 1)
+    f, f_mirror = paths.predict_outputs(x, u), paths.predict_outputs(-x, -u)
+    torch.testing.assert_close(f_mirror, -f, rtol=1e-10, atol=1e-12)  # each drawn function is odd
+    mean, var = model.predict_outputs(x[:1], u[:1])
+    assert torch.all((f.mean(0) - mean[0]).abs() < 5 * (var[0] / n).sqrt())
+    model.save(tmp_path / "gp")
+    back = GPDynamicsModel.load(tmp_path / "gp")
+    assert back.config.symmetry == "odd"
+    xq, uq = torch.tensor(X[:6] - 0.03), torch.tensor(U[:6])
+    for a, b in zip(model.predict(xq, uq), back.predict(xq, uq), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-14)
+    # the sparse predictor's check needs a well-conditioned kernel matrix (as in the plain GP's test)
+    di = DoubleIntegrator()
+    Xd, Ud, Xdn = _di_data(25)
+    model = GPDynamicsModel(di.states, 1, DeltaTarget(di.states), GPConfig(
+        kernel=KernelConfig(kind="se"), max_iters=20, noise_floor=0.01, symmetry="odd")).fit(Xd, Ud, Xdn)
+    xq, uq = torch.tensor(Xd[:7] + 0.05), torch.tensor(Ud[:7])
+    m0, v0 = model.predict_outputs(xq, uq)
+    m1, v1 = model.approximate("sparse", n_inducing=25).predict_outputs(xq, uq)
+    # equal up to the sparse predictor's 1e-8 relative jitter on K_mm, amplified by its condition
+    # number (the odd part of the kernel has smaller eigenvalues): 2.9e-8 measured here
+    torch.testing.assert_close(m1, m0, rtol=1e-5, atol=1e-7)
+    torch.testing.assert_close(v1, v0, rtol=1e-4, atol=1e-8)
+    m3, _ = model.approximate("float32").predict_outputs(xq, uq)
+    torch.testing.assert_close(m3, m0, rtol=1e-3, atol=1e-4)
+    with pytest.raises(ValueError, match="symmetry"):
+        GPConfig(symmetry="even")

@@ -382,6 +382,45 @@ def test_cli_drop_inputs_reaches_the_gp(tmp_path, capsys):
     assert "'cart'" in capsys.readouterr().err and not (tmp_path / "bad" / "summary.json").exists()
 
 
+def test_cli_symmetry_reaches_the_gp_and_the_compiled_step(tmp_path):
+    """--symmetry odd: the run's config and saved GP are odd (mirrored inputs give negated outputs),
+    and the compiled particle step through that GP equals the eager one up to rounding."""
+    from controlkit.controllers.mcpilco.trainer import compiled_particle_step
+
+    out = tmp_path / "odd"
+    assert main(["mcpilco", "cartpole-se-p2", "--seed", "1", "--smoke", "--quiet", "--trials", "1",
+                 "--out", str(out), "--symmetry", "odd"]) == 0
+    assert json.loads((out / "config.json").read_text())["config"]["gp"]["symmetry"] == "odd"
+    model = GPDynamicsModel.load(out / "trial_00" / "gp")
+    x = torch.tensor([[0.1, 0.3, 2.0, -1.0], [-0.4, 1.0, 0.5, 2.0]], dtype=torch.float64)
+    u = torch.tensor([[1.5], [-3.0]], dtype=torch.float64)
+    mean, var = model.predict_outputs(x, u)
+    mean_m, var_m = model.predict_outputs(-x, -u)
+    assert float(mean.abs().max()) > 1e-3
+    torch.testing.assert_close(mean_m, -mean, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(var_m, var, rtol=1e-12, atol=1e-12)
+    with pytest.raises(SystemExit):
+        main(["mcpilco", "cartpole-se-p2", "--smoke", "--out", str(tmp_path / "bad"), "--symmetry", "even"])
+    p = plants.MCPilcoCartPole()
+    task = plants.mcpilco_cartpole.swing_up_task(duration=0.25)
+    policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=5), generator=torch.Generator().manual_seed(0))
+    policy.train()
+    g = torch.Generator().manual_seed(4)
+    x0 = torch.tensor(np.random.default_rng(1).normal(0, 0.5, (6, 4)))
+    noise = torch.randn(task.n_steps, 6, 2, generator=g)
+    masks = (torch.rand(task.n_steps, 6, 5, generator=g) >= 0.25).double() / 0.75
+    step, note = compiled_particle_step(model, policy, task)
+    assert step is not None and note == ""
+    results = []
+    for s in (None, step):
+        policy.zero_grad()
+        xs, us, per = particle_rollout(model, policy, task, x0, noise=noise, dropout_masks=masks, step=s)
+        per.mean().backward()
+        results.append([xs.detach(), us.detach(), per.detach()] + [q.grad.clone() for q in policy.parameters()])
+    for a, b in zip(*results, strict=True):
+        torch.testing.assert_close(b, a, rtol=1e-9, atol=1e-12)
+
+
 def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_path):
     crit = SCENARIOS["cartpole-se-p2"].success
     t = np.arange(61) * 0.05
