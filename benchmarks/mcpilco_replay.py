@@ -21,6 +21,8 @@ whole-seed figure.
 have run with them (e.g. continue a replay whose trial 2 ran with ``--set sampling=paths``).
 The `fast` schedule compiles its particle step since the tenth session; a run saved before (eager)
 is replayed with ``--fast --set compile=false`` (its saved settings say ``compile: false`` or nothing).
+Since the twelfth session the `fast` schedule of ``cartpole-se-p2`` learns odd GPs; a run of it saved
+before is replayed with ``--fast --symmetry none``.
 """
 
 from __future__ import annotations

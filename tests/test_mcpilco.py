@@ -734,7 +734,8 @@ def test_true_model_script_runs_the_stages_on_the_plant_map():
 
 def test_fast_schedule_keeps_a_scenarios_cap_and_its_changes():
     """fast() keeps the Qube's 600-step cap and its horizon stages, and the Qube's fast_changes (lr 0.02)
-    reach every trial; the cart-pole's fast schedule is as before (1500 steps, lr 0.02 then 0.01)."""
+    reach every trial; the cart-pole's fast schedule is as before (1500 steps, lr 0.02 then 0.01), with
+    odd GPs."""
     cfg = build("qube-saturating", fast_run=True)[2].config
     for po in (cfg.first_policy_opt, cfg.policy_opt):
         assert (po.max_steps, po.lr, po.lr_min, po.horizon_stages) == (600, 0.02, 0.005, (1.0, 1.5, 2.0, 2.5))
@@ -742,6 +743,14 @@ def test_fast_schedule_keeps_a_scenarios_cap_and_its_changes():
     cp = build("cartpole-se-p2", fast_run=True)[2].config
     assert (cp.first_policy_opt.max_steps, cp.first_policy_opt.lr, cp.policy_opt.lr) == (1500, 0.02, 0.01)
     assert cp.policy_opt.horizon_stages == () and cp.policy.state_scales == ()
+    # Scenario 1's fast schedule learns odd GPs (its fast_gp_changes); the paper's settings, the other
+    # scenarios and an explicit symmetry="none" keep the plain ones
+    assert cp.gp.symmetry == "odd" and cfg.gp.symmetry == "none"
+    assert build("cartpole-se-p2")[2].config.gp.symmetry == "none"
+    assert build("cartpole-se", fast_run=True)[2].config.gp.symmetry == "none"
+    assert build("cartpole-se-p2", fast_run=True, symmetry="none")[2].config.gp.symmetry == "none"
+    with pytest.raises(ConfigError, match="symmetry"):
+        build("cartpole-se-p2", symmetry="even")
 
 
 def test_compiled_particle_step_equals_the_eager_rollout_after_refits_and_updates():

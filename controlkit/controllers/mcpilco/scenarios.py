@@ -100,6 +100,8 @@ class Scenario:
     prior_changes: dict[str, float] | None = None
     #: `PolicyOptConfig` fields that the `fast` schedule sets otherwise for this scenario (every trial).
     fast_changes: dict[str, Any] = field(default_factory=dict)
+    #: `GPConfig` fields that the `fast` schedule sets otherwise for this scenario.
+    fast_gp_changes: dict[str, Any] = field(default_factory=dict)
     description: str = ""
 
 
@@ -141,6 +143,10 @@ SCENARIOS: dict[str, Scenario] = {
     "cartpole-se-p2": Scenario(
         name="cartpole-se-p2", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up", config=_CARTPOLE,
         success=_CART_SUCCESS, prior_changes=_CART_PRIOR,
+        # the cart-pole is mirror-symmetric (tested): with odd GPs 10 seeds succeeded 9/10 at the second
+        # trial and 10/10 at the third, against 1/10 and 6/10 (BENCHMARKS.md, twelfth session); the
+        # paper's settings keep the guide's plain GPs
+        fast_gp_changes={"symmetry": "odd"},
         description="Guide Scenario 1: SE+P(2) kernel, 0.05 s, 3 s, 5 trials"),
     "cartpole-se": Scenario(
         name="cartpole-se", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up",
@@ -260,7 +266,7 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
             states in, as the guide's).
         symmetry: The GPs' symmetry (`GPConfig.symmetry`): ``"odd"`` for a mirror-symmetric plant
             (every scenario's plant here: f(-x, -u) = -f(x, u), tested), ``"none"``; None keeps the
-            scenario's (none, as the guide's).
+            scenario's (none, as the guide's; ``"odd"`` in the `fast` schedule of ``cartpole-se-p2``).
     """
     if name not in SCENARIOS:
         raise unknown_name("MC-PILCO scenario", name, list(SCENARIOS))
@@ -283,6 +289,8 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         if sc.fast_changes:
             cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, **sc.fast_changes),
                                       first_policy_opt=dataclasses.replace(cfg.first_policy_opt, **sc.fast_changes))
+        if sc.fast_gp_changes:
+            cfg = dataclasses.replace(cfg, gp=dataclasses.replace(cfg.gp, **sc.fast_gp_changes))
         if prior:
             # with a physics prior the first trial can already succeed (BENCHMARKS.md, seventh
             # session): read its success gate on the deployed, dropout-free policy too, as later trials do
