@@ -49,9 +49,9 @@ def step_timing(repeats: int = 5, variances: tuple[str, ...] = ("cholesky", "inv
     dropout 0.25, 60 steps, two SE+P(2) GPs) at N = 60, 180, 300 training points, for each GP
     variance mode (wall-clock and process CPU time, medians of ``repeats``).
 
-    ``compiled``: the default (Cholesky) variance only, eager and with the particle step through
-    ``torch.compile`` (`compiled_particle_step`), both with the dropout masks drawn outside the step
-    as `MCPilco.optimize_policy` does; the compiled row's first step (the compilation) is not timed."""
+    ``compiled``: each variance mode eager and with the particle step through ``torch.compile``
+    (`compiled_particle_step`), both with the dropout masks drawn outside the step as
+    `MCPilco.optimize_policy` does; the compiled row's first step (the compilation) is not timed."""
     import dataclasses
 
     import numpy as np
@@ -64,7 +64,7 @@ def step_timing(repeats: int = 5, variances: tuple[str, ...] = ("cholesky", "inv
     from controlkit.policies import RBFPolicy
 
     sim, task, trainer = build("cartpole-se-p2")
-    modes = [("cholesky", False), ("cholesky", True)] if compiled else [(v, False) for v in variances]
+    modes = [(v, c) for v in variances for c in ((False, True) if compiled else (False,))]
     print("| N | variance | step | wall s / step | CPU s / step | reference (issue 4) | ratio (wall) |")
     print("|---|---|---|---|---|---|---|")
     for (n, ref), (variance, comp) in ((r, m) for r in ((60, 0.63), (180, 0.93), (300, 1.34)) for m in modes):
@@ -85,7 +85,9 @@ def step_timing(repeats: int = 5, variances: tuple[str, ...] = ("cholesky", "inv
         opt = torch.optim.Adam(policy.parameters(), lr=0.01)
         g = torch.Generator().manual_seed(1)
 
-        fused = compiled_particle_step(model, policy, task)[0] if comp else None
+        fused, note = compiled_particle_step(model, policy, task) if comp else (None, "")
+        if comp and fused is None:
+            raise SystemExit(f"the particle step did not compile: {note}")
 
         def step():
             x0 = torch.as_tensor(task.initial_state.sample(rng, 400))

@@ -385,8 +385,6 @@ def test_cli_drop_inputs_reaches_the_gp(tmp_path, capsys):
 def test_cli_symmetry_reaches_the_gp_and_the_compiled_step(tmp_path):
     """--symmetry odd: the run's config and saved GP are odd (mirrored inputs give negated outputs),
     and the compiled particle step through that GP equals the eager one up to rounding."""
-    from controlkit.controllers.mcpilco.trainer import compiled_particle_step
-
     out = tmp_path / "odd"
     assert main(["mcpilco", "cartpole-se-p2", "--seed", "1", "--smoke", "--quiet", "--trials", "1",
                  "--out", str(out), "--symmetry", "odd"]) == 0
@@ -401,24 +399,8 @@ def test_cli_symmetry_reaches_the_gp_and_the_compiled_step(tmp_path):
     torch.testing.assert_close(var_m, var, rtol=1e-12, atol=1e-12)
     with pytest.raises(SystemExit):
         main(["mcpilco", "cartpole-se-p2", "--smoke", "--out", str(tmp_path / "bad"), "--symmetry", "even"])
-    p = plants.MCPilcoCartPole()
-    task = plants.mcpilco_cartpole.swing_up_task(duration=0.25)
-    policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=5), generator=torch.Generator().manual_seed(0))
-    policy.train()
-    g = torch.Generator().manual_seed(4)
-    x0 = torch.tensor(np.random.default_rng(1).normal(0, 0.5, (6, 4)))
-    noise = torch.randn(task.n_steps, 6, 2, generator=g)
-    masks = (torch.rand(task.n_steps, 6, 5, generator=g) >= 0.25).double() / 0.75
-    step, note = compiled_particle_step(model, policy, task)
-    assert step is not None and note == ""
-    results = []
-    for s in (None, step):
-        policy.zero_grad()
-        xs, us, per = particle_rollout(model, policy, task, x0, noise=noise, dropout_masks=masks, step=s)
-        per.mean().backward()
-        results.append([xs.detach(), us.detach(), per.detach()] + [q.grad.clone() for q in policy.parameters()])
-    for a, b in zip(*results, strict=True):
-        torch.testing.assert_close(b, a, rtol=1e-9, atol=1e-12)
+    case = _CompileCase(model)
+    case.check()
 
 
 def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_path):
@@ -753,43 +735,55 @@ def test_fast_schedule_keeps_a_scenarios_cap_and_its_changes():
         build("cartpole-se-p2", symmetry="even")
 
 
-def test_compiled_particle_step_equals_the_eager_rollout_after_refits_and_updates():
-    """torch.compile's fused step gives the eager rollout's states, costs and policy gradients up to
-    rounding, and still does after the model is refitted on more data (a new training-set size) and
-    the policy's parameters change in place (no stale compiled constants)."""
-    from controlkit.controllers.mcpilco.trainer import compiled_particle_step
+class _CompileCase:
+    """A short dropout rollout of a 5-basis policy through ``model``, eager and compiled."""
 
-    p, model = _tiny_model()
-    task = plants.mcpilco_cartpole.swing_up_task(duration=0.25)
-    policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=5), generator=torch.Generator().manual_seed(0))
-    policy.train()
-    g = torch.Generator().manual_seed(4)
-    x0 = torch.tensor(np.random.default_rng(1).normal(0, 0.5, (6, 4)))
-    noise = torch.randn(task.n_steps, 6, 2, generator=g)
-    masks = (torch.rand(task.n_steps, 6, 5, generator=g) >= 0.25).double() / 0.75
-    step, note = compiled_particle_step(model, policy, task)
-    assert step is not None and note == ""
+    def __init__(self, model):
+        from controlkit.controllers.mcpilco.trainer import compiled_particle_step
 
-    def run(step):
-        policy.zero_grad()
-        xs, us, per = particle_rollout(model, policy, task, x0, noise=noise, dropout_masks=masks, step=step)
+        self.model = model
+        self.task = task = plants.mcpilco_cartpole.swing_up_task(duration=0.25)
+        self.policy = RBFPolicy(model.states, 10.0, RBFPolicyConfig(n_basis=5),
+                                generator=torch.Generator().manual_seed(0))
+        self.policy.train()
+        g = torch.Generator().manual_seed(4)
+        self.x0 = torch.tensor(np.random.default_rng(1).normal(0, 0.5, (6, 4)))
+        self.noise = torch.randn(task.n_steps, 6, 2, generator=g)
+        self.masks = (torch.rand(task.n_steps, 6, 5, generator=g) >= 0.25).double() / 0.75
+        self.step, note = compiled_particle_step(model, self.policy, task)
+        assert self.step is not None and note == ""
+
+    def run(self, step):
+        """States, inputs, per-particle costs and the policy's gradients."""
+        self.policy.zero_grad()
+        xs, us, per = particle_rollout(self.model, self.policy, self.task, self.x0, noise=self.noise,
+                                       dropout_masks=self.masks, step=step)
         per.mean().backward()
-        return [xs.detach(), us.detach(), per.detach()] + [q.grad.clone() for q in policy.parameters()]
+        return [xs.detach(), us.detach(), per.detach()] + [q.grad.clone() for q in self.policy.parameters()]
 
-    def check():
-        eager, fused = run(None), run(step)
+    def check(self):
+        """The compiled step equals the eager one up to rounding; returns the eager results."""
+        eager, fused = self.run(None), self.run(self.step)
         for a, b in zip(eager, fused, strict=True):
             torch.testing.assert_close(b, a, rtol=1e-9, atol=1e-12)
         return eager
 
-    first = check()
+
+def test_compiled_particle_step_equals_the_eager_rollout_after_refits_and_updates():
+    """torch.compile's fused step gives the eager rollout's states, costs and policy gradients up to
+    rounding, and still does after the model is refitted on more data (a new training-set size) and
+    the policy's parameters change in place (no stale compiled constants)."""
+    p, model = _tiny_model()
+    case = _CompileCase(model)
+    policy, task, x0, noise, step = case.policy, case.task, case.x0, case.noise, case.step
+    first = case.check()
     sim = Simulator.reference(p)
     U = np.random.default_rng(5).uniform(-10, 10, (25, 1))
     X = sim.simulate(np.full(4, 0.1), U)
     model.fit(X[:-1], U, X[1:])  # 25 points instead of 15
     with torch.no_grad():
         policy.weights.mul_(1.5)
-    second = check()
+    second = case.check()
     assert not torch.allclose(first[2], second[2])  # the refit and the new weights did change the rollout
     with pytest.raises(ValueError, match="full-state"):
         particle_rollout(model, policy, task, x0, noise=noise, step=step, pms=object())

@@ -270,25 +270,21 @@ class _FastCross:
         if self.se is not None:
             ell, _, _, log_s2, _, _ = self.se
             out = torch.exp(log_s2.view(-1, 1) - 0.5 * (((z1 - z2) / ell) ** 2).sum(-1))
-        if self.poly is not None:
-            prod = None
-            for w0, _, wx in self.poly:
-                lin = w0.view(-1, 1) + (z1 * z2 * wx).sum(-1)
-                prod = lin if prod is None else prod * lin
-            out = out + prod
-        return out
+        return out + self._poly_pair(z1, z2) if self.poly is not None else out
 
     def _diag(self, z: torch.Tensor) -> torch.Tensor:
         out = 0.0
         if self.se is not None:
             out = self.se[4].view(-1, 1).expand(z.shape[0], z.shape[1])
-        if self.poly is not None:
-            prod = None
-            for w0, _, wx in self.poly:
-                lin = w0.view(-1, 1) + (z * z * wx).sum(-1)
-                prod = lin if prod is None else prod * lin
-            out = out + prod
-        return out
+        return out + self._poly_pair(z, z) if self.poly is not None else out
+
+    def _poly_pair(self, z1: torch.Tensor, z2: torch.Tensor) -> torch.Tensor:
+        """The polynomial part of k(z1_i, z2_i) (m, P)."""
+        prod = None
+        for w0, _, wx in self.poly:
+            lin = w0.view(-1, 1) + (z1 * z2 * wx).sum(-1)
+            prod = lin if prod is None else prod * lin
+        return prod
 
 
 class _QuadForm(torch.autograd.Function):
