@@ -40,7 +40,7 @@ def run_seed(args: tuple[int, str, bool, bool, int, str, str, bool | None, tuple
     sim, task, trainer = build(scenario, fast_run=fast, prior=prior, n_trials=trials, exploration=exploration,
                                compile=compile_, drop_inputs=drop, symmetry=symmetry)
     t0 = time.perf_counter()
-    res = trainer.fit(sim, task, seed=seed, run_dir=Path(out) / f"seed_{seed}", resume=True, progress=False)
+    _, res = trainer.fit(sim, task, seed=seed, run_dir=Path(out) / f"seed_{seed}", resume=True, progress=False)
     return {"seed": seed, "trials": res.trials, "wall_s": time.perf_counter() - t0}
 
 

@@ -133,7 +133,7 @@ def run_seed(args: tuple) -> dict:
         trainer.config = FromTrial(**{f.name: getattr(trainer.config, f.name)
                                       for f in dataclasses.fields(MCPilcoConfig)})
     t0 = time.perf_counter()
-    res = trainer.fit(sim, task, seed=seed, run_dir=Path(out) / f"seed_{seed}", resume=True, progress=False)
+    _, res = trainer.fit(sim, task, seed=seed, run_dir=Path(out) / f"seed_{seed}", resume=True, progress=False)
     return {"seed": seed, "trials": res.trials, "wall_s": time.perf_counter() - t0}
 
 

@@ -241,7 +241,7 @@ def cmd_mcpilco(args: argparse.Namespace) -> int:
                                prior=args.prior, exploration=args.exploration, compile=args.compile,
                                drop_inputs=tuple(args.drop_inputs) if args.drop_inputs else None,
                                symmetry=args.symmetry)
-    res = trainer.fit(sim, task, seed=args.seed, run_dir=out, resume=args.resume, progress=not args.quiet)
+    _, res = trainer.fit(sim, task, seed=args.seed, run_dir=out, resume=args.resume, progress=not args.quiet)
     from .compare.plots import plot_mcpilco_run
 
     plot_mcpilco_run(out, out / "plots")

@@ -2,38 +2,29 @@
 
 from __future__ import annotations
 
-from typing import Protocol
+import time
+from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from tqdm import tqdm
 
+from .core.contracts import Controller, SimulatorProtocol
 from .core.errors import ConfigError, NonFiniteError, ShapeError
 from .core.task import Task
 from .core.trajectory import Trajectory
 from .estimators.base import Estimator
-from .sim.simulator import Simulator
 
 __all__ = ["Controller", "Estimator", "rollout"]
 
 
-class Controller(Protocol):
-    """Anything with ``reset()`` and ``__call__(t, x_hat) -> u``."""
-
-    def reset(self) -> None:
-        """Clear internal state (warm starts, integrators) before an episode."""
-
-    def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Input (nu,) for the estimate x_hat (nx,) at time t [s]."""
-        ...
-
-
 def rollout(
-    sim: Simulator,
+    sim: SimulatorProtocol,
     controller: Controller,
     task: Task,
     *,
     rng: np.random.Generator | None = None,
+    seed: int | None = None,
     x0: ArrayLike | None = None,
     estimator: Estimator | None = None,
     clip_inputs: bool = True,
@@ -45,46 +36,54 @@ def rollout(
     estimator and all states are measured); u_k = controller(t_k, x_hat_k), clipped to the task's
     input box when ``clip_inputs``; x_{k+1} = sim.step(x_k, u_k).
 
+    The wall-clock seconds of every controller call are recorded (``Trajectory.compute_s``), and
+    so is the controller's ``step_info`` dict after each call, if it has one (``Trajectory.info``,
+    one array per key: solver status, iterations, ``failed`` ...).
+
     Args:
-        sim: The simulator (plant + discretisation + measurement model).
-        controller: The controller; ``reset()`` is called first.
+        sim: The simulator (`SimulatorProtocol`: the CasADi `Simulator`, the MuJoCo simulator).
+        controller: The controller; ``reset(seed=seed)`` is called first.
         task: Timing, initial-state distribution, cost and constraints. ``task.dt`` must equal
             ``sim.dt``.
         rng: Random generator for x0, noise; default ``np.random.default_rng(0)``.
+        seed: Passed to ``controller.reset(seed=...)`` (the controller's own randomness).
         x0: Initial state (nx,); drawn from ``task.initial_state`` when omitted.
         estimator: Optional state estimator; required when not every state is measured.
         clip_inputs: Clip u to ``task.constraints`` (u_low, u_high).
         progress: Show a progress bar.
 
     Returns:
-        A `Trajectory` with t (T+1,), x (T+1, nx), u (T, nu), y, x_hat and, if the task has a
-        cost, the stage costs (T,).
+        A `Trajectory` with t (T+1,), x (T+1, nx), u (T, nu), y, x_hat, compute_s (T,), the
+        controller's per-step info and, if the task has a cost, the stage costs (T,).
 
     Raises:
         ConfigError: ``task.dt`` differs from ``sim.dt``.
         ShapeError / NonFiniteError: the controller returned a wrong-shaped or non-finite input.
         DivergenceError: the state became non-finite.
     """
-    plant = sim.plant
     if not np.isclose(task.dt, sim.dt, rtol=1e-12, atol=0):
         raise ConfigError(f"task.dt={task.dt} s differs from sim.dt={sim.dt} s; build the simulator with dt=task.dt")
-    if task.nx != plant.nx:
-        raise ShapeError(f"task {task.name!r} has nx={task.nx}, plant {type(plant).__name__} has nx={plant.nx}")
+    if task.nx != sim.nx:
+        raise ShapeError(f"task {task.name!r} has nx={task.nx}, the simulator has nx={sim.nx} "
+                         f"(states {list(sim.state_names)})")
     if estimator is None and not sim.measurement.is_full_state:
         raise ConfigError(f"only {sim.measurement.measured} are measured; pass an estimator")
     rng = np.random.default_rng(0) if rng is None else rng
-    T = task.n_steps
-    x = plant.complete_state(task.initial_state.sample(rng) if x0 is None else x0)
-    X = np.empty((T + 1, plant.nx))
-    Xh = np.empty((T + 1, plant.nx))
+    T, nx, nu = task.n_steps, sim.nx, sim.nu
+    x = sim.reset(task.initial_state.sample(rng) if x0 is None else x0)
+    X = np.empty((T + 1, nx))
+    Xh = np.empty((T + 1, nx))
     Y = np.empty((T + 1, sim.measurement.ny))
-    U = np.empty((T, plant.nu))
+    U = np.empty((T, nu))
+    compute_s = np.empty(T)
+    infos: list[dict[str, Any]] = []
     cost = np.empty(T) if task.cost is not None else None
-    controller.reset()
+    controller.reset(seed=seed)
     if estimator is not None:
         estimator.reset(x.copy())
-    u_prev = np.zeros(plant.nu)
+    u_prev = np.zeros(nu)
     lo, hi = task.constraints.u_low, task.constraints.u_high
+    clock = time.perf_counter
     X[0] = x
     for k in tqdm(range(T + 1), disable=not progress, desc=f"rollout {task.name}", leave=False):
         y = sim.measure(x, rng)
@@ -93,9 +92,15 @@ def rollout(
         Xh[k] = x_hat
         if k == T:
             break
-        u = np.asarray(controller(k * task.dt, np.array(x_hat)), dtype=np.float64).reshape(-1)
-        if u.shape != (plant.nu,):
-            raise ShapeError(f"controller returned shape {u.shape} at step {k}, expected ({plant.nu},)")
+        t0 = clock()
+        u = controller(k * task.dt, np.array(x_hat))
+        compute_s[k] = clock() - t0
+        info = getattr(controller, "step_info", None)
+        if info is not None:
+            infos.append(dict(info))
+        u = np.asarray(u, dtype=np.float64).reshape(-1)
+        if u.shape != (nu,):
+            raise ShapeError(f"controller returned shape {u.shape} at step {k}, expected ({nu},)")
         if not np.all(np.isfinite(u)):
             raise NonFiniteError(f"controller returned non-finite input {u.tolist()} at step {k} (t={k * task.dt:g} s)")
         if clip_inputs and lo is not None:
@@ -106,8 +111,33 @@ def rollout(
         x = sim.step(x, u, rng)
         X[k + 1] = x
         u_prev = u
-    return Trajectory(t=np.arange(T + 1) * task.dt, x=X, u=U, y=Y, x_hat=Xh, cost=cost,
-                      state_names=plant.state_names, input_names=plant.input_names,
-                      meta={"task": task.name})
+    return Trajectory(t=np.arange(T + 1) * task.dt, x=X, u=U, y=Y, x_hat=Xh, cost=cost, compute_s=compute_s,
+                      info=_stack_info(infos, T), state_names=tuple(sim.state_names),
+                      input_names=tuple(sim.input_names), meta=_meta(sim, task))
+
+
+def _meta(sim: SimulatorProtocol, task: Task) -> dict[str, Any]:
+    """What metrics need to know of the states: which are angles, which are positions."""
+    st = sim.states
+    derivs = {v for _, v in st.velocity_pairs()}
+    return {"task": task.name, "angle_states": [st.names[i] for i in st.angles],
+            "position_states": [n for i, n in enumerate(st.names) if i not in derivs]}
+
+
+def _stack_info(infos: list[dict[str, Any]], T: int) -> dict[str, np.ndarray]:
+    """Per-step info dicts -> one array (T,) per key; steps without a key get NaN (or "")."""
+    if len(infos) != T or not infos:
+        return {}
+    keys = sorted({k for d in infos for k in d})
+    out: dict[str, np.ndarray] = {}
+    for key in keys:
+        vals = [d.get(key) for d in infos]
+        if all(isinstance(v, (bool, np.bool_)) for v in vals):
+            out[key] = np.array(vals, dtype=bool)
+        elif all(v is None or isinstance(v, (int, float, np.integer, np.floating, bool)) for v in vals):
+            out[key] = np.array([np.nan if v is None else float(v) for v in vals])
+        else:
+            out[key] = np.array(["" if v is None else str(v) for v in vals])
+    return out
 
 

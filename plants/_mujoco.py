@@ -135,6 +135,16 @@ class MujocoPlant(PlantSignals):
                                   f"u={u.tolist()}: MuJoCo reported bad accelerations or a non-finite state")
         return xn
 
+    def make_simulator(self, *, dt: float | None = None, measurement: Any = None) -> MujocoSimulator:
+        """A `MujocoSimulator` at control period ``dt`` (a whole number of physics steps; default ``self.dt``)."""
+        n = self.n_substeps
+        if dt is not None:
+            n = round(dt / self.timestep)
+            if n < 1 or abs(n * self.timestep - dt) > 1e-9 * dt:
+                raise ConfigError(f"dt {dt} s is not a whole number of {type(self).__name__} physics steps "
+                                  f"({self.timestep} s)")
+        return MujocoSimulator(self, measurement, n_substeps=n)
+
     def simulate(self, x0: ArrayLike, U: ArrayLike) -> NDArray[np.float64]:
         """States (T+1, nx) under controls U (T, nu) held for one control period each."""
         U = as_array("U", U, (None, self.nu), what=f"(T, nu) with actuators {self.input_names}")
@@ -301,22 +311,53 @@ class MujocoSimulator:
     Args:
         plant: The MuJoCo plant.
         measurement: Measurement model (default: every state, noise-free).
+        n_substeps: Physics steps per control step (default: the plant's).
     """
 
-    def __init__(self, plant: MujocoPlant, measurement: Any = None) -> None:
+    def __init__(self, plant: MujocoPlant, measurement: Any = None, *, n_substeps: int | None = None) -> None:
         from controlkit.core import MeasurementModel
 
         self.plant = plant
         self.measurement = measurement or MeasurementModel(plant.states)
+        self.n_substeps = plant.n_substeps if n_substeps is None else check_int("n_substeps", n_substeps, low=1)
 
     @property
     def dt(self) -> float:
-        """Control period [s]."""
-        return self.plant.dt
+        """Control period [s] = n_substeps · timestep."""
+        return self.n_substeps * self.plant.timestep
+
+    @property
+    def nx(self) -> int:
+        """State dimension."""
+        return self.plant.nx
+
+    @property
+    def nu(self) -> int:
+        """Number of actuators."""
+        return self.plant.nu
+
+    @property
+    def states(self) -> SignalSpec:
+        """The plant's state signals (names, units, angle flags, derivatives)."""
+        return self.plant.states
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """State names."""
+        return self.plant.state_names
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        """Actuator names."""
+        return self.plant.input_names
+
+    def reset(self, x0: ArrayLike) -> NDArray[np.float64]:
+        """The checked initial state (nx,)."""
+        return self.plant.complete_state(x0)
 
     def step(self, x: ArrayLike, u: ArrayLike, rng: np.random.Generator | None = None) -> NDArray[np.float64]:
         """One control step."""
-        return self.plant.step(x, u)
+        return self.plant.step(x, u, self.n_substeps)
 
     def measure(self, x: ArrayLike, rng: np.random.Generator | None = None) -> NDArray[np.float64]:
         """Measurement of x."""
@@ -324,4 +365,9 @@ class MujocoSimulator:
 
     def simulate(self, x0: ArrayLike, U: ArrayLike, rng: np.random.Generator | None = None) -> NDArray[np.float64]:
         """Open loop (T+1, nx)."""
-        return self.plant.simulate(x0, U)
+        U = as_array("U", U, (None, self.nu), what=f"(T, nu) with actuators {self.input_names}")
+        X = np.empty((U.shape[0] + 1, self.nx))
+        X[0] = self.plant.check_state(x0, "x0")
+        for k in range(U.shape[0]):
+            X[k + 1] = self.step(X[k], U[k])
+        return X

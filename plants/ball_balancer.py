@@ -150,7 +150,7 @@ class BallBalancer(SymbolicPlant):
             (``BallBalancerSimSimpleDyn-v0``) instead of the full model.
     """
 
-    name = "ball_balancer"
+    name = "ball-balancer"
     states = SignalSpec([
         Signal(name="theta_x", unit="rad", low=-np.pi / 4, high=np.pi / 4, is_angle=True),
         Signal(name="theta_y", unit="rad", low=-np.pi / 4, high=np.pi / 4, is_angle=True),
@@ -175,7 +175,7 @@ class BallBalancer(SymbolicPlant):
         super().__init__(params)
         self.simplified = bool(simplified)
         if self.simplified:
-            self.name = "ball_balancer_simple"
+            self.casadi_suffix = "_simplified"
 
     @classmethod
     def from_variant(cls, variant: str | None = None, **param_changes: float) -> BallBalancer:
@@ -307,7 +307,7 @@ def stabilize_task(*, dt: float = 0.004, duration: float = 4.0) -> Task:
     """``BallBalancerSim-v0``: 1000 steps of 0.004 s from the ring reset, reference reward."""
     reward = stabilize_reward(dt)
     return Task(
-        name="ball_balancer/stabilize", dt=dt, duration=duration, initial_state=BallOnRing(),
+        name="ball-balancer/stabilize", dt=dt, duration=duration, initial_state=BallOnRing(),
         reward=reward, cost=RewardAsCost(reward, offset=1.0), target=np.zeros(10),
         constraints=Constraints(u_low=-V_MAX * np.ones(2), u_high=V_MAX * np.ones(2),
                                 x_low=np.concatenate([-STATE_HIGH, [-np.inf, -np.inf]]),

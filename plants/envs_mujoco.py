@@ -89,7 +89,7 @@ class UR5TrackingEnv(_MujocoEnv):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(ur5.UR5(), ur5.tracking_task(), **kwargs)
-        self.ref = self.task.info["reference"]
+        self.ref = self.task.reference
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(24,), dtype=np.float32)
         self.k = 0
 

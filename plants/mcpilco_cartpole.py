@@ -59,7 +59,7 @@ class MCPilcoCartPoleParams(Params):
 class MCPilcoCartPole(SymbolicPlant):
     """Cart-pole of MC-PILCO: state [p, ṗ, θ, θ̇], θ = 0 down, force input [N]."""
 
-    name = "mcpilco_cartpole"
+    name = "mcpilco-cartpole"
     states = SignalSpec([
         Signal(name="p", unit="m", description="cart position"),
         Signal(name="p_dot", unit="m/s", derivative_of="p", description="cart velocity"),
@@ -108,7 +108,7 @@ def _swing_up_cost() -> SaturatingCost:
 def swing_up_task(*, dt: float = 0.05, duration: float = 3.0, u_max: float = 10.0) -> Task:
     """The guide's Scenario 1: 3 s at 0.05 s, x0 ~ N(0, 1e-4 I), MC-PILCO saturating cost."""
     return Task(
-        name="mcpilco_cartpole/swing_up", dt=dt, duration=duration,
+        name="mcpilco-cartpole/swing-up", dt=dt, duration=duration,
         initial_state=GaussianState(np.zeros(4), std=1e-2),
         cost=_swing_up_cost(), target=np.array([0.0, 0.0, np.pi, 0.0]),
         constraints=Constraints(u_low=np.array([-u_max]), u_high=np.array([u_max])),
@@ -116,11 +116,23 @@ def swing_up_task(*, dt: float = 0.05, duration: float = 3.0, u_max: float = 10.
     )
 
 
+def balance_task(*, dt: float = 0.05, duration: float = 3.0, u_max: float = 10.0,
+                 angle_std: float = 0.1) -> Task:
+    """Balance from near upright: θ ~ N(π, angle_std²), the other states N(0, 0.02²); the swing-up cost."""
+    up = np.array([0.0, 0.0, np.pi, 0.0])
+    return Task(
+        name="mcpilco-cartpole/balance", dt=dt, duration=duration,
+        initial_state=GaussianState(up, std=[0.02, 0.02, angle_std, 0.02]),
+        cost=_swing_up_cost(), target=up,
+        constraints=Constraints(u_low=np.array([-u_max]), u_high=np.array([u_max])),
+    )
+
+
 def bimodal_swing_up_task(*, dt: float = 0.05, duration: float = 3.0, u_max: float = 10.0) -> Task:
     """Swing-up with the cart starting near p = -1 or p = +1 (the guide's bimodal scenario)."""
     comps = [GaussianState(np.array([s, 0.0, 0.0, 0.0]), std=1e-2) for s in (-1.0, 1.0)]
     return Task(
-        name="mcpilco_cartpole/swing_up_bimodal", dt=dt, duration=duration,
+        name="mcpilco-cartpole/swing-up-bimodal", dt=dt, duration=duration,
         initial_state=MixtureState(comps), cost=_swing_up_cost(),
         target=np.array([0.0, 0.0, np.pi, 0.0]),
         constraints=Constraints(u_low=np.array([-u_max]), u_high=np.array([u_max])),

@@ -79,7 +79,7 @@ XML = """
 class MujocoCartPole(MujocoPlant):
     """MuJoCo cart-pole, state [x, θ, ẋ, θ̇] (θ = 0 up), 5 RK4 steps of 0.01 s per control step."""
 
-    name = "mujoco_cartpole"
+    name = "mujoco-cartpole"
     default_camera = "side"
 
     def __init__(self, n_substeps: int = 5) -> None:
@@ -135,7 +135,7 @@ class MujocoCartPoleParams(Params):
 class MujocoCartPoleODE(SymbolicPlant):
     """The MuJoCo cart-pole as CasADi physics: state [x, θ, ẋ, θ̇], θ = 0 up, input = ctrl."""
 
-    name = "mujoco_cartpole_ode"
+    name = "mujoco-cartpole-ode"
     states = SignalSpec([
         Signal(name="x", unit="m", low=-5.0, high=5.0),
         Signal(name="theta", unit="rad", is_angle=True, description="0 = pole up"),
@@ -183,7 +183,7 @@ class MujocoCartPoleODE(SymbolicPlant):
 def swing_up_task(*, dt: float = 0.05, duration: float = 3.0, u_max: float = 2.5) -> Task:
     """MC-PILCO's MuJoCo swing-up: from hanging (θ = π), cost target |θ| = 0, p = 0, lengthscales [3, 1]."""
     return Task(
-        name="mujoco_cartpole/swing_up", dt=dt, duration=duration,
+        name="mujoco-cartpole/swing-up", dt=dt, duration=duration,
         initial_state=GaussianState(np.array([0.0, math.pi, 0.0, 0.0]), std=1e-2),
         cost=SaturatingCost(4, 1, lengthscales=[1.0, 3.0, np.inf, np.inf], target=[0.0, 0.0, 0.0, 0.0],
                             abs_indices=[1]),

@@ -107,7 +107,7 @@ class QuanserCartPoleParams(Params):
 class QuanserCartPole(SymbolicPlant):
     """Quanser linear cart-pole: state [x, θ, ẋ, θ̇], θ = 0 down, voltage input."""
 
-    name = "quanser_cartpole"
+    name = "quanser-cartpole"
     states = SignalSpec([
         Signal(name="x", unit="m", low=-X_LIM, high=X_LIM, description="cart position"),
         Signal(name="theta", unit="rad", is_angle=True, description="pole angle, 0 = hanging down"),
@@ -123,7 +123,7 @@ class QuanserCartPole(SymbolicPlant):
         super().__init__(params)
         self.lagrange_consistent = bool(lagrange_consistent)
         if self.lagrange_consistent:
-            self.name = "quanser_cartpole_consistent"
+            self.casadi_suffix = "_consistent"
 
     @classmethod
     def from_variant(cls, variant: str | None = None, **param_changes: float) -> QuanserCartPole:
@@ -217,9 +217,9 @@ def swing_up_task(*, dt: float = 0.002, duration: float = 20.0, cost: str = "rew
         lengthscales: (ℓ_x [m], ℓ_θ [rad]) of the saturating cost; ℓ_x = 0.3 m is about the
             reference's safe half-range.
     """
-    return _task("quanser_cartpole/swing_up", False, dt, duration, cost, lengthscales)
+    return _task("quanser-cartpole/swing-up", False, dt, duration, cost, lengthscales)
 
 
 def stabilize_task(*, dt: float = 0.002, duration: float = 20.0) -> Task:
     """``CartpoleStab*-v0``: start within 0.1 rad of upright, ends if |θ - ±π| > 0.25 or |x| > 0.307."""
-    return _task("quanser_cartpole/stabilize", True, dt, duration)
+    return _task("quanser-cartpole/stabilize", True, dt, duration)

@@ -180,11 +180,24 @@ def swing_up_task(*, dt: float = 0.01, duration: float = 6.0, cost: str = "rewar
     c = swing_up_cost(cost, RewardAsCost(reward, offset=dt, scale=dt), position=0, angle=1,
                       lengthscales=lengthscales, what="Qube swing-up")
     return Task(
-        name="qube/swing_up", dt=dt, duration=duration,
+        name="qube/swing-up", dt=dt, duration=duration,
         initial_state=GaussianState(np.zeros(4), std=0.01),
         cost=c, reward=reward,
         target=np.array([0.0, np.pi, 0.0, 0.0]),
         constraints=Constraints(u_low=np.array([-V_MAX]), u_high=np.array([V_MAX]),
                                 x_low=Qube.states.low, x_high=Qube.states.high),
         info={"reference": "Qube-100-v0 (quanser_robots 0.1.1)", "max_episode_steps": 600, "cost": cost},
+    )
+
+
+def balance_task(*, dt: float = 0.01, duration: float = 3.0, angle_std: float = 0.1) -> Task:
+    """Balance from near upright: α ~ N(π, angle_std²), the other states N(0, 0.02²); Qube-100 reward and cost."""
+    reward = swing_up_reward(dt)
+    up = np.array([0.0, np.pi, 0.0, 0.0])
+    return Task(
+        name="qube/balance", dt=dt, duration=duration,
+        initial_state=GaussianState(up, std=[0.02, angle_std, 0.02, 0.02]),
+        cost=RewardAsCost(reward, offset=dt, scale=dt), reward=reward, target=up,
+        constraints=Constraints(u_low=np.array([-V_MAX]), u_high=np.array([V_MAX]),
+                                x_low=Qube.states.low, x_high=Qube.states.high),
     )

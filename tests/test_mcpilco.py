@@ -293,7 +293,7 @@ def test_particle_kalman_matches_the_plant_kalman_filter():
 
 def _run(tmp, name="cartpole-se-p2", trials=2, resume=False, seed=3):
     sim, task, trainer = build(name, smoke_run=True, n_trials=trials)
-    return trainer.fit(sim, task, seed=seed, run_dir=tmp, resume=resume, progress=False)
+    return trainer.fit(sim, task, seed=seed, run_dir=tmp, resume=resume, progress=False)[1]
 
 
 def _strip(trials):
@@ -425,7 +425,7 @@ def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_pa
     po = dataclasses.replace(trainer.config.policy_opt, stall_steps=2, min_steps=1, max_steps=6,
                              stall_min_success=0.0, common_random_numbers=True)
     trainer.config = dataclasses.replace(trainer.config, policy_opt=po, first_policy_opt=po)
-    res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / "run", progress=False)
+    _, res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / "run", progress=False)
     z = np.load(tmp_path / "run" / "trial_00" / "optimization.npz")
     assert len(z["model_success"]) == res.trials[0]["policy_steps"] and np.all((z["model_success"] >= 0)
                                                                                 & (z["model_success"] <= 1))
@@ -433,7 +433,7 @@ def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_pa
     # the dropout-free gate: evaluated on demand on the deployed (dropout-free) policy, and logged
     po_free = dataclasses.replace(po, stall_gate="dropout-free", stall_min_success=1.0, max_steps=8)
     trainer.config = dataclasses.replace(trainer.config, policy_opt=po_free, first_policy_opt=po_free)
-    res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / "run_free", progress=False)
+    _, res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / "run_free", progress=False)
     z = np.load(tmp_path / "run_free" / "trial_00" / "optimization.npz")
     checks = z["gate_checks"]
     assert len(z["model_success"]) == 0 and checks.shape[1] == 2 and len(checks) >= 1
@@ -466,7 +466,7 @@ def test_dropout_free_gate_with_online_estimators(tmp_path, name):
     po = dataclasses.replace(trainer.config.policy_opt, stall_steps=2, min_steps=1, max_steps=6, stall_min_success=0.0,
                              common_random_numbers=True, stall_gate="dropout-free")
     trainer.config = dataclasses.replace(trainer.config, policy_opt=po, first_policy_opt=po)
-    res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / name, progress=False)
+    _, res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / name, progress=False)
     checks = np.load(tmp_path / name / "trial_00" / "optimization.npz")["gate_checks"]
     assert len(checks) == 1 and res.trials[0]["schedule_events"][-1].get("stall")
     assert res.trials[0]["policy_steps"] == int(checks[0, 0]) < 6
@@ -546,7 +546,7 @@ def test_prior_scenario_uses_a_wrong_nominal_model(tmp_path):
     sim, task, trainer = build("cartpole-se-p2", smoke_run=True, prior=True)
     assert trainer.prior is not None
     assert trainer.prior.plant.params.pole_mass == 0.4 and sim.plant.params.pole_mass == 0.5
-    res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / "p", progress=False)
+    _, res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / "p", progress=False)
     assert len(res.trials) == 2 and np.isfinite(res.trials[-1]["rollout_cost"])
 
 
@@ -590,7 +590,7 @@ def test_replay_benchmark_equals_an_uninterrupted_run(tmp_path, monkeypatch):
     import mcpilco_replay
 
     sim, task, trainer = build("cartpole-se-p2", smoke_run=True, n_trials=2)
-    ref = trainer.fit(sim, task, seed=3, run_dir=tmp_path / "src" / "seed_3", progress=False)
+    _, ref = trainer.fit(sim, task, seed=3, run_dir=tmp_path / "src" / "seed_3", progress=False)
     monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "src"), "--from-trial", "1", "--smoke", "--trials", "2",
                                       "--out", str(tmp_path / "out")])
     mcpilco_replay.main()
@@ -640,7 +640,7 @@ def test_replay_benchmark_equals_an_uninterrupted_run(tmp_path, monkeypatch):
     assert not (tmp_path / "d").exists() and not (tmp_path / "e").exists()
     # a source run without p in the GP inputs is replayed with --drop-inputs p, and refused without it
     sim, task, trainer = build("cartpole-se-p2", smoke_run=True, n_trials=2, drop_inputs=("p",))
-    ref = trainer.fit(sim, task, seed=3, run_dir=tmp_path / "nop" / "seed_3", progress=False)
+    _, ref = trainer.fit(sim, task, seed=3, run_dir=tmp_path / "nop" / "seed_3", progress=False)
     monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "nop"), "--from-trial", "1", "--smoke", "--trials", "2",
                                       "--out", str(tmp_path / "f")])
     with pytest.raises(SystemExit, match="drop_inputs"):
@@ -659,7 +659,7 @@ def test_function_sample_particles_in_a_run(tmp_path):
         sim, task, trainer = build("cartpole-se-p2", smoke_run=True, fast_run=True, n_trials=2)
         opt = dataclasses.replace(trainer.config.policy_opt, sampling=sampling)
         trainer.config = dataclasses.replace(trainer.config, policy_opt=opt)
-        return trainer.fit(sim, task, seed=3, run_dir=tmp, progress=False), task, opt
+        return trainer.fit(sim, task, seed=3, run_dir=tmp, progress=False)[1], task, opt
 
     a, task, opt = run(tmp_path / "a", "paths")
     b, _, _ = run(tmp_path / "b", "paths")

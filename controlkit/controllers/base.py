@@ -16,8 +16,8 @@ class ZeroInput:
     def __init__(self, nu: int) -> None:
         self.nu = int(nu)
 
-    def reset(self) -> None:
-        """Nothing to reset."""
+    def reset(self, *, seed: int | None = None) -> None:
+        """Nothing to reset (``seed`` is unused: no randomness)."""
 
     def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
         """Zero input."""
@@ -31,7 +31,7 @@ class OpenLoop:
         self.U = as_array("U", U, (None, None))
         self.dt = float(dt)
 
-    def reset(self) -> None:
+    def reset(self, *, seed: int | None = None) -> None:
         """Nothing to reset (the sequence is indexed by time)."""
 
     def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -44,7 +44,7 @@ class ComputedTorque:
         self.u_low = None if u_low is None else np.asarray(u_low, float)
         self.u_high = None if u_high is None else np.asarray(u_high, float)
 
-    def reset(self) -> None:
+    def reset(self, *, seed: int | None = None) -> None:
         """Stateless."""
 
     def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -71,7 +71,7 @@ class JointPD:
         self.dt, self.kp, self.kd = float(dt), np.asarray(kp, float), np.asarray(kd, float)
         self.u_low, self.u_high = np.asarray(u_low, float), np.asarray(u_high, float)
 
-    def reset(self) -> None:
+    def reset(self, *, seed: int | None = None) -> None:
         """Stateless."""
 
     def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -56,7 +56,7 @@ class LQR:
         ctrl.closed_loop_poles = np.asarray(E)
         return ctrl
 
-    def reset(self) -> None:
+    def reset(self, *, seed: int | None = None) -> None:
         """Stateless."""
 
     def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -20,7 +20,7 @@ class PolicyController:
     def __init__(self, policy: torch.nn.Module, dt: float) -> None:
         self.policy, self.dt = policy, float(dt)
 
-    def reset(self) -> None:
+    def reset(self, *, seed: int | None = None) -> None:
         """Policies are stateless; set eval mode (dropout off)."""
         self.policy.eval()
 

@@ -130,6 +130,14 @@ class PlantSignals:
     #: How inputs are called in error messages ("inputs", "actuators", ...).
     input_kind: ClassVar[str] = "inputs"
 
+    #: Appended to ``name`` in CasADi function names, to tell variants apart (``"_consistent"``).
+    casadi_suffix: str = ""
+
+    @property
+    def _fname(self) -> str:
+        """``name`` + ``casadi_suffix`` as a valid CasADi function name (``-`` becomes ``_``)."""
+        return (self.name + self.casadi_suffix).replace("-", "_").replace("/", "_")
+
     @property
     def nx(self) -> int:
         """Number of states."""
@@ -236,7 +244,7 @@ class SymbolicPlant(PlantSignals, abc.ABC):
             f = self.xdot(x, u)
             if f.shape != (self.nx, 1):
                 raise ShapeError(f"{type(self).__name__}.xdot returned shape {f.shape}, expected ({self.nx}, 1)")
-            self._cache["ode"] = ca.Function(f"{self.name}_ode", [x, u], [f], ["x", "u"], ["xdot"])
+            self._cache["ode"] = ca.Function(f"{self._fname}_ode", [x, u], [f], ["x", "u"], ["xdot"])
         return self._cache["ode"]
 
     def jacobians(self) -> ca.Function:
@@ -245,7 +253,7 @@ class SymbolicPlant(PlantSignals, abc.ABC):
             x, u = self._sym()
             f = self.xdot(x, u)
             self._cache["jac"] = ca.Function(
-                f"{self.name}_jac", [x, u], [ca.jacobian(f, x), ca.jacobian(f, u)],
+                f"{self._fname}_jac", [x, u], [ca.jacobian(f, x), ca.jacobian(f, u)],
                 ["x", "u"], ["A", "B"],
             )
         return self._cache["jac"]
@@ -257,7 +265,7 @@ class SymbolicPlant(PlantSignals, abc.ABC):
             e = self.energy_expr(x)
             if e is None:
                 raise NotImplementedError(f"{type(self).__name__} defines no mechanical energy")
-            self._cache["energy"] = ca.Function(f"{self.name}_energy", [x], [e], ["x"], ["E"])
+            self._cache["energy"] = ca.Function(f"{self._fname}_energy", [x], [e], ["x"], ["E"])
         return self._cache["energy"]
 
     def discretize(
@@ -303,7 +311,7 @@ class SymbolicPlant(PlantSignals, abc.ABC):
         def applied(xk: ca.SX) -> ca.SX:
             return imap(xk, u) if imap is not None else u
 
-        name = f"{self.name}_{spec.scheme.replace('-', '_')}"
+        name = f"{self._fname}_{spec.scheme.replace('-', '_')}"
         if spec.scheme == "cvodes":
             f = self.xdot(x, applied(x))
             opts = {"abstol": spec.abstol, "reltol": spec.reltol, "max_num_steps": 100000}

@@ -12,6 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .costs import StageFunction
 from .errors import ConfigError, ShapeError, as_array, as_vector, check_positive
+from .success import SuccessRule
 from .timegrid import n_steps
 
 __all__ = [
@@ -178,13 +179,16 @@ class Task:
     """A control problem on a plant: timing, initial states, objective, target, constraints.
 
     Attributes:
-        name: Identifier, e.g. ``"qube/swing_up"``.
+        name: Identifier, e.g. ``"qube/swing-up"`` (the registry key).
         dt: Control period [s].
         duration: Episode length [s]; ``n_steps`` = duration / dt, checked.
         initial_state: Distribution of x0.
         cost: Stage cost to minimise (``StageFunction`` with kind ``"cost"``), optional.
         reward: Reference stage reward (what the original simulator returns), optional.
         target: Target state (nx,), optional.
+        reference: Time-varying reference states (T+1, nx) for tracking tasks, optional.
+        success: The rule that says whether a run reached its target (`SuccessCriterion`,
+            `TrackingSuccess`), optional; `controlkit.metrics` reads it.
         constraints: Input and state boxes.
         info: Free-form JSON-ready metadata (reference names, episode lengths).
     """
@@ -196,6 +200,8 @@ class Task:
     cost: StageFunction | None = None
     reward: StageFunction | None = None
     target: NDArray[np.float64] | None = None
+    reference: NDArray[np.float64] | None = None
+    success: SuccessRule | None = None
     constraints: Constraints = field(default_factory=Constraints)
     info: dict[str, Any] = field(default_factory=dict)
 
@@ -204,6 +210,11 @@ class Task:
         n_steps(self.duration, self.dt)
         if self.target is not None:
             object.__setattr__(self, "target", as_vector("target", self.target, self.initial_state.dim))
+        if self.reference is not None:
+            ref = as_array("reference", self.reference, (None, self.initial_state.dim))
+            if ref.shape[0] < self.n_steps + 1:
+                raise ShapeError(f"reference has {ref.shape[0]} rows, the task needs {self.n_steps + 1} (T+1)")
+            object.__setattr__(self, "reference", ref)
         if self.cost is not None and self.cost.nx != self.initial_state.dim:
             raise ShapeError(f"cost expects nx={self.cost.nx}, initial state has {self.initial_state.dim}")
         if self.cost is not None and self.cost.time_varying and self.cost.n_steps < self.n_steps:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +28,8 @@ class Trajectory:
         y: Measurements (T+1, ny), optional.
         x_hat: Estimates used by the controller (T+1, nx), optional.
         cost: Stage cost (T,), optional.
+        compute_s: Wall-clock seconds of the controller call of each step (T,), optional.
+        info: Per-step controller info, one array (T,) per key (solver status, iterations ...).
         state_names: Names of the state columns.
         input_names: Names of the input columns.
     """
@@ -37,12 +40,14 @@ class Trajectory:
     y: NDArray[np.float64] | None = None
     x_hat: NDArray[np.float64] | None = None
     cost: NDArray[np.float64] | None = None
+    compute_s: NDArray[np.float64] | None = None
+    info: dict[str, NDArray[Any]] = field(default_factory=dict)
     state_names: tuple[str, ...] = ()
     input_names: tuple[str, ...] = ()
     meta: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name in ("t", "x", "u", "y", "x_hat", "cost"):
+        for name in ("t", "x", "u", "y", "x_hat", "cost", "compute_s"):
             v = getattr(self, name)
             if v is not None:
                 object.__setattr__(self, name, np.asarray(v, dtype=np.float64))
@@ -59,6 +64,13 @@ class Trajectory:
             raise ShapeError(f"x_hat has shape {self.x_hat.shape}, expected {x.shape}")
         if self.cost is not None and self.cost.shape != (T,):
             raise ShapeError(f"cost has shape {self.cost.shape}, expected ({T},)")
+        if self.compute_s is not None and self.compute_s.shape != (T,):
+            raise ShapeError(f"compute_s has shape {self.compute_s.shape}, expected ({T},)")
+        info = {str(k): np.asarray(v) for k, v in self.info.items()}
+        for k, v in info.items():
+            if v.shape != (T,):
+                raise ShapeError(f"info[{k!r}] has shape {v.shape}, expected ({T},): one value per step")
+        object.__setattr__(self, "info", info)
         if self.state_names and len(self.state_names) != x.shape[1]:
             raise ShapeError(f"{len(self.state_names)} state names for {x.shape[1]} state columns")
         if self.input_names and len(self.input_names) != u.shape[1]:
@@ -86,9 +98,12 @@ class Trajectory:
         arrays: dict[str, Any] = {"t": self.t, "x": self.x, "u": self.u,
                                   "state_names": np.array(self.state_names, dtype=str),
                                   "input_names": np.array(self.input_names, dtype=str)}
-        for k in ("y", "x_hat", "cost"):
+        for k in ("y", "x_hat", "cost", "compute_s"):
             if getattr(self, k) is not None:
                 arrays[k] = getattr(self, k)
+        for k, v in self.info.items():
+            arrays[f"info.{k}"] = v
+        arrays["meta"] = np.array(json.dumps(self.meta, default=str))
         return save_npz(path, **arrays)
 
     @classmethod
@@ -98,5 +113,8 @@ class Trajectory:
             return cls(t=d["t"], x=d["x"], u=d["u"], y=d["y"] if "y" in d else None,
                        x_hat=d["x_hat"] if "x_hat" in d else None,
                        cost=d["cost"] if "cost" in d else None,
+                       compute_s=d["compute_s"] if "compute_s" in d else None,
+                       info={k.removeprefix("info."): d[k] for k in d.files if k.startswith("info.")},
+                       meta=json.loads(str(d["meta"])) if "meta" in d else {},
                        state_names=tuple(str(s) for s in d["state_names"]),
                        input_names=tuple(str(s) for s in d["input_names"]))

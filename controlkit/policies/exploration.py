@@ -18,9 +18,9 @@ class UniformRandom:
         self.seed = seed
         self.reset()
 
-    def reset(self) -> None:
-        """Restart the random stream (same seed, same sequence)."""
-        self.rng = np.random.default_rng(self.seed)
+    def reset(self, *, seed: int | None = None) -> None:
+        """Restart the random stream: from ``seed`` if given, else from the constructor's seed."""
+        self.rng = np.random.default_rng(self.seed if seed is None else seed)
 
     def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
         """One uniform draw (nu,)."""
@@ -38,7 +38,7 @@ class SumOfSinusoids:
         self.phase = rng.uniform(0, 2 * np.pi, (n_sines, self.u_max.size))
         self.a = self.u_max / n_sines * 2
 
-    def reset(self) -> None:
+    def reset(self, *, seed: int | None = None) -> None:
         """Stateless."""
 
     def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -64,7 +64,7 @@ class PDReference:
         self.dt, self.kp, self.kd = float(dt), np.asarray(kp, float), np.asarray(kd, float)
         self.u_max = np.asarray(u_max, float)
 
-    def reset(self) -> None:
+    def reset(self, *, seed: int | None = None) -> None:
         """Stateless."""
 
     def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:

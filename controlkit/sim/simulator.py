@@ -10,6 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..core.errors import DivergenceError, as_array, check_nonnegative
 from ..core.measurement import MeasurementModel
 from ..core.plant import DiscretizationSpec, SymbolicPlant
+from ..core.signals import SignalSpec
 
 __all__ = ["Simulator"]
 
@@ -51,6 +52,35 @@ class Simulator:
     def dt(self) -> float:
         """Control period [s]."""
         return self.spec.dt
+
+    @property
+    def nx(self) -> int:
+        """State dimension."""
+        return self.plant.nx
+
+    @property
+    def nu(self) -> int:
+        """Input dimension."""
+        return self.plant.nu
+
+    @property
+    def states(self) -> SignalSpec:
+        """The plant's state signals (names, units, angle flags, derivatives)."""
+        return self.plant.states
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """State names."""
+        return self.plant.state_names
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        """Input names."""
+        return self.plant.input_names
+
+    def reset(self, x0: ArrayLike) -> NDArray[np.float64]:
+        """The checked initial state (nx,), completed by the plant (hidden states, e.g. plate angles)."""
+        return self.plant.complete_state(x0)
 
     def step(self, x: ArrayLike, u: ArrayLike, rng: np.random.Generator | None = None) -> NDArray[np.float64]:
         """x_next (nx,) from x (nx,) and a held input u (nu,).

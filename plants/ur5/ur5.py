@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from controlkit.core import Constraints, GaussianState, SaturatingCost, Task
+from controlkit.core import Constraints, GaussianState, SaturatingTrackingCost, Task, TrackingSuccess
 from controlkit.core.errors import ConfigError
 
 from .._mujoco import MujocoPlant
@@ -202,27 +202,32 @@ def reference_trajectory(*, dt: float = 0.02, duration: float = 4.0,
 
 
 
-def tracking_task(*, dt: float = 0.02, duration: float = 4.0) -> Task:
+def tracking_task(*, dt: float = 0.02, duration: float = 4.0, success_tol: float = 0.05) -> Task:
     """MC-PILCO's UR5 tracking: follow `reference_trajectory` for 4 s at 0.02 s.
 
-    The task's cost is the guide's saturating tracking cost around the *initial* reference; the
-    time-varying reference itself is in ``task.info["reference"]`` (T+1, 12), and
-    `tracking_cost` evaluates the cost along it.
+    The task's cost is MC-PILCO's saturating distance from the reference at each step
+    (`SaturatingTrackingCost`, lengthscales 0.5 rad on the angles and 1 rad/s on the speeds; the
+    same as `tracking_cost`); ``task.reference`` holds the reference (T+1, 12). Success: every joint
+    within ``success_tol`` rad of the reference over the last second.
     """
     ref = reference_trajectory(dt=dt, duration=duration)
+    joints = tuple(f"{j.removesuffix('_joint')}" for _, j in _CHAIN)
     return Task(
         name="ur5/tracking", dt=dt, duration=duration,
         initial_state=GaussianState(ref[0], std=1e-3),
-        cost=SaturatingCost(12, 6, lengthscales=[0.5] * 6 + [1.0] * 6, target=ref[0]),
-        target=ref[-1],
+        cost=SaturatingTrackingCost(12, 6, lengthscales=_TRACKING_LENGTHSCALES, reference=ref),
+        target=ref[-1], reference=ref, success=TrackingSuccess(states=joints, tol=success_tol),
         constraints=Constraints(u_low=-np.ones(6), u_high=np.ones(6)),
-        info={"reference": ref, "measurement_noise_std": 1e-3, "u_max_mcpilco": 1.0},
+        info={"measurement_noise_std": 1e-3, "u_max_mcpilco": 1.0},
     )
+
+
+_TRACKING_LENGTHSCALES = [0.5] * 6 + [1.0] * 6
 
 
 def tracking_cost(X: NDArray[np.float64], ref: NDArray[np.float64]) -> NDArray[np.float64]:
     """Per-step saturating tracking cost (T+1,) of states X (T+1, 12) against ref (T+1, 12)."""
-    ell = np.array([0.5] * 6 + [1.0] * 6)
+    ell = np.array(_TRACKING_LENGTHSCALES)
     return 1 - np.exp(-(((X - ref) / ell) ** 2).sum(-1))
 
 

@@ -16,13 +16,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
-from ...core.errors import ConfigError, ShapeError, unknown_name
+from ...core.errors import ConfigError, unknown_name
 from ...core.measurement import MeasurementModel
 from ...core.plant import DiscretizationSpec
 from ...core.registry import make_plant, make_task
-from ...core.trajectory import Trajectory
+from ...core.success import SuccessCriterion
 from ...models.casadi_torch import c_compiler
 from ...models.gp import GPConfig, PhysicsPrior
 from ...models.kernels import KernelConfig
@@ -32,55 +30,6 @@ from .config import MCPilcoConfig, PMSConfig, PolicyOptConfig
 from .trainer import MCPilco
 
 __all__ = ["SCENARIOS", "Scenario", "SuccessCriterion", "build"]
-
-
-@dataclass(frozen=True, kw_only=True)
-class SuccessCriterion:
-    """Pole within ``angle_tol_deg`` of upright (and the cart near 0) over the last ``window`` s.
-
-    Attributes:
-        angle: Name of the pendulum angle.
-        upright: Upright angle (π for θ = 0 down).
-        use_abs: Compare |θ| with ``upright`` (unwrapped θ of the MC-PILCO cart-pole).
-        angle_tol_deg: Tolerance [deg].
-        position: Name of the cart position (None: no position condition).
-        position_tol: Tolerance [m].
-        window: Final window [s].
-    """
-
-    angle: str
-    upright: float = math.pi
-    use_abs: bool = False
-    angle_tol_deg: float = 10.0
-    position: str | None = None
-    position_tol: float = 0.1
-    window: float = 1.0
-
-    def __call__(self, traj: Trajectory) -> bool:
-        """Whether the rollout succeeded."""
-        X = np.stack([traj.state(n) for n in traj.state_names], -1)
-        return bool(self._ok(traj.t, X[:, None, :], traj.state_names)[0])
-
-    def fraction(self, t: np.ndarray, X: np.ndarray, state_names: tuple[str, ...]) -> float:
-        """Fraction of the particles X (T+1, P, nx) at times t (T+1,) that meet the rule."""
-        return float(self._ok(t, X, state_names).mean())
-
-    def _ok(self, t: np.ndarray, X: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
-        names = list(names)
-        t, X = np.asarray(t, dtype=np.float64), np.asarray(X, dtype=np.float64)
-        if X.ndim != 3 or t.shape != (X.shape[0],) or X.shape[2] != len(names):
-            raise ShapeError(f"X must be (T+1, P, {len(names)}) with t (T+1,), got X {X.shape}, t {t.shape}")
-        for n in (self.angle, self.position):
-            if n is not None and n not in names:
-                raise unknown_name("state", n, names)
-        last = t >= t[-1] - self.window - 1e-9
-        th = X[last, :, names.index(self.angle)]
-        err = np.abs(np.abs(th) - self.upright) if self.use_abs else np.abs(
-            np.arctan2(np.sin(th - self.upright), np.cos(th - self.upright)))
-        ok = np.all(err < np.deg2rad(self.angle_tol_deg), axis=0)
-        if self.position is not None:
-            ok &= np.all(np.abs(X[last, :, names.index(self.position)]) < self.position_tol, axis=0)
-        return ok
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -35,6 +35,7 @@ from scipy import signal
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 from tqdm import tqdm
 
+from ...core.contracts import LearnReport
 from ...core.errors import ConfigError
 from ...core.io import atomic_write as _atomic_write
 from ...core.io import save_npz as _save_npz
@@ -67,14 +68,13 @@ def _trial_seeds(seed: int, trial: int) -> tuple[np.random.Generator, torch.Gene
     return np.random.default_rng(ss), torch.Generator().manual_seed(int(state[0])), int(state[1])
 
 
-@dataclass
-class MCPilcoResult:
-    """What `MCPilco.fit` returns."""
+@dataclass(kw_only=True)
+class MCPilcoResult(LearnReport):
+    """The `LearnReport` of `MCPilco.fit`, with the learned policy, the GP and every plant rollout."""
 
     controller: PolicyController
     policy: RBFPolicy
     model: GPDynamicsModel
-    trials: list[dict[str, Any]]
     rollouts: list[Trajectory]
     run_dir: Path | None
 
@@ -515,21 +515,29 @@ class MCPilco:
         return self.success.fraction(t_grid, xs.numpy(), names)
 
     # ------------------------------------------------------------------ the loop
-    def fit(self, sim: Simulator, task: Task, *, seed: int = 0, run_dir: str | os.PathLike[str] | None = None,
-            resume: bool = False, progress: bool = True) -> MCPilcoResult:
-        """Run MC-PILCO on ``sim`` for ``task``.
+    def fit(self, sim: Simulator, task: Task, *, rng: np.random.Generator | None = None, seed: int | None = None,
+            run_dir: str | os.PathLike[str] | None = None, resume: bool = False,
+            progress: bool = True) -> tuple[PolicyController, MCPilcoResult]:
+        """Run MC-PILCO on ``sim`` for ``task`` (the `Learner` contract).
 
         Args:
             sim: The plant simulator (its measurement model says what is measured, with noise).
             task: Timing, initial-state distribution, cost and input bounds.
-            seed: Seed of every random choice (exploration, particles, policy initialisation).
+            rng: Where the run's seed comes from (one integer drawn), when ``seed`` is not given.
+            seed: Seed of every random choice (exploration, particles, policy initialisation);
+                trial k draws from ``SeedSequence([seed, k + 1])``, so a resumed run is the same.
+                Default: drawn from ``rng``, else 0.
             run_dir: Where artefacts go (None: nothing is written).
             resume: Continue a run in ``run_dir`` after its last finished trial.
             progress: Progress bars on trials and optimisation steps.
 
         Returns:
-            `MCPilcoResult` with the final policy controller, the model and per-trial summaries.
+            (the deployed policy controller, `MCPilcoResult`: the `LearnReport` with the policy, the
+            model, per-trial summaries and rollouts).
         """
+        wall0 = time.perf_counter()
+        if seed is None:
+            seed = int(rng.integers(2**31)) if rng is not None else 0
         self._check(sim, task)
         cfg = self.config
         u_max = np.asarray(task.constraints.u_high, dtype=np.float64)
@@ -622,8 +630,13 @@ class MCPilco:
                 _save_npz(d / "particles.npz", x=xs[:, :n_snap].numpy(), t=np.arange(xs.shape[0]) * task.dt)
                 _atomic_write(out / "summary.json", lambda p: Path(p).write_text(json.dumps(summary, indent=2)))
         policy.eval()
-        return MCPilcoResult(controller=PolicyController(policy, task.dt), policy=policy, model=model,
-                             trials=summary["trials"], rollouts=rollouts, run_dir=out)
+        controller = PolicyController(policy, task.dt)
+        trials = summary["trials"]
+        interaction_s = float(trials[-1]["interaction_s"]) if trials else float(cfg.exploration_duration)
+        report = MCPilcoResult(interaction_s=interaction_s, plant_steps=round(interaction_s / task.dt),
+                               wall_s=time.perf_counter() - wall0, trials=trials, controller=controller,
+                               policy=policy, model=model, rollouts=rollouts, run_dir=out)
+        return controller, report
 
 
 def load_policy(run_dir: str | os.PathLike[str], trial: int = -1) -> tuple[PolicyController, RBFPolicy]:
