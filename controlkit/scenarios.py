@@ -29,8 +29,9 @@ class BuiltScenario:
 
     Attributes:
         scenario: The settings it was built from.
-        plant: The simulated plant.
-        sim: Its simulator (`SimulatorProtocol`).
+        plant: The nominal plant: the model a controller may use (LQR design, inverse dynamics).
+        sim: The simulator (`SimulatorProtocol`) of the true plant: the nominal one with the
+            scenario's ``plant_changes``, so a mismatch experiment is one setting.
         task: The task, ``dt`` equal to ``sim.dt``.
         make_estimator: A fresh estimator for one episode, or None when every state is measured.
     """
@@ -106,9 +107,10 @@ def build(scenario: Scenario | str) -> BuiltScenario:
     if callable(sc.plant):
         if sc.variant is not None or sc.plant_changes:
             raise ConfigError(f"scenario {sc.name!r}: variant and plant_changes need a registered plant name")
-        plant = sc.plant()
+        plant = true_plant = sc.plant()
     else:
-        plant = make_plant(sc.plant, sc.variant, **dict(sc.plant_changes))
+        plant = make_plant(sc.plant, sc.variant)
+        true_plant = make_plant(sc.plant, sc.variant, **dict(sc.plant_changes)) if sc.plant_changes else plant
     kwargs = dict(sc.task_kwargs)
     if sc.dt is not None:
         kwargs.setdefault("dt", sc.dt)
@@ -127,7 +129,7 @@ def build(scenario: Scenario | str) -> BuiltScenario:
     if not meas.is_full_state and sc.estimator is None:
         raise ConfigError(f"scenario {sc.name!r} measures only {list(meas.measured)}; name an estimator "
                           f"(one of fd-lowpass, kalman)")
-    sim = make_simulator(plant, sc, task.dt, meas)
+    sim = make_simulator(true_plant, sc, task.dt, meas)
     if abs(sim.dt - task.dt) > 1e-12 * task.dt:
         raise ConfigError(f"scenario {sc.name!r}: the simulator's dt {sim.dt} s differs from the task's {task.dt} s")
     if task.nx != sim.nx:

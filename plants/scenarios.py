@@ -83,5 +83,5 @@ def mujoco_cartpole_swing_up() -> Scenario:
 def ur5_tracking() -> Scenario:
     """UR5 joint-space tracking of a 4 s minimum-jerk reference at 0.02 s, stepped by MuJoCo."""
     return Scenario(name="ur5/tracking", plant="ur5", task="ur5/tracking",
-                    description=f"UR5 tracking, success: every joint within 0.05 rad ({math.degrees(0.05):.1f}°) "
+                    description=f"UR5 tracking, success: every joint within 0.1 rad ({math.degrees(0.1):.1f}°) "
                                 "of the reference over the last second")

@@ -1,1 +1,14 @@
-"""controlkit.compare: controllers x plants x seeds -> tidy results and plots (plots import matplotlib lazily)."""
+"""controlkit.compare: controllers × scenarios × seeds -> a tidy table, plots and a report.
+
+>>> from controlkit.compare import compare
+>>> res = compare(["qube/balance", "mcpilco-cartpole/balance"], ["lqr", "zero"], seeds=5)   # doctest: +SKIP
+>>> res.table("success"); res.summary(); res.save("out")                                    # doctest: +SKIP
+
+Plots (`controlkit.compare.plots`) import matplotlib lazily.
+"""
+
+from .cells import CellResult, CellSpec, ControllerSpec, cell_rngs, run_cell
+from .results import Results
+from .run import compare, plan
+
+__all__ = ["CellResult", "CellSpec", "ControllerSpec", "Results", "cell_rngs", "compare", "plan", "run_cell"]

@@ -5,10 +5,195 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..core.trajectory import Trajectory
 
-__all__ = ["plot_mcpilco_run", "plot_success_over_trials", "plot_trajectories"]
+if TYPE_CHECKING:
+    from .results import Results
+
+__all__ = [
+    "plot_comparison",
+    "plot_compute_times",
+    "plot_learning",
+    "plot_mcpilco_run",
+    "plot_metric_boxes",
+    "plot_scenario_trajectories",
+    "plot_success_over_trials",
+    "plot_trajectories",
+]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _colors(names: list[str]) -> dict[str, str]:
+    cyc = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray",
+           "tab:olive", "tab:cyan"]
+    return {n: cyc[i % len(cyc)] for i, n in enumerate(names)}
+
+
+def _slug(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "+" for c in name)
+
+
+def plot_scenario_trajectories(results: Results, scenario: str, path: str | os.PathLike[str], *,
+                               max_states: int = 4) -> Path:
+    """One scenario: up to ``max_states`` position states and the first input against time, every
+    controller in its colour, every seed a line (the first seed bold).
+    """
+    plt = _plt()
+    keys = [k for k in results.trajectories if k[0] == scenario]
+    colors = _colors(list(dict.fromkeys(results.cells["controller"])))
+    tr0 = results.trajectories[keys[0]] if keys else None
+    names = (tr0.meta.get("position_states") or list(tr0.state_names)) if tr0 else []
+    names = names[:max_states]
+    n = len(names) + 1
+    fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.2), squeeze=False)
+    seed0 = min((k[2] for k in keys), default=0)
+    for key in keys:
+        tr = results.trajectories[key]
+        c = colors[key[1]]
+        bold = key[2] == seed0
+        for j, s in enumerate(names):
+            axes[0, j].plot(tr.t, tr.state(s), color=c, lw=1.8 if bold else 0.7, alpha=1.0 if bold else 0.35,
+                            label=key[1] if bold else None)
+        axes[0, -1].step(tr.t[:-1], tr.u[:, 0], where="post", color=c, lw=1.4 if bold else 0.6,
+                         alpha=1.0 if bold else 0.3)
+    for j, s in enumerate(names):
+        axes[0, j].set_title(s)
+        axes[0, j].set_xlabel("t [s]")
+        axes[0, j].grid(alpha=0.3)
+    if tr0 is not None:
+        axes[0, -1].set_title(tr0.input_names[0] if tr0.input_names else "u0")
+    axes[0, -1].set_xlabel("t [s]")
+    axes[0, -1].grid(alpha=0.3)
+    if keys:
+        axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"{scenario}: every seed (bold: seed {seed0})", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def plot_metric_boxes(results: Results, metric: str, path: str | os.PathLike[str]) -> Path:
+    """Box plot of one metric per controller, one panel per scenario (points: seeds)."""
+    plt = _plt()
+    import numpy as np
+
+    f = results.frame[results.frame["metric"] == metric]
+    scns = list(dict.fromkeys(results.cells["scenario"]))
+    colors = _colors(list(dict.fromkeys(results.cells["controller"])))
+    fig, axes = plt.subplots(1, len(scns), figsize=(max(3.2 * len(scns), 4), 3.4), squeeze=False)
+    for j, s in enumerate(scns):
+        ax = axes[0, j]
+        g = f[f["scenario"] == s]
+        ctls = [c for c in dict.fromkeys(g["controller"]) if g[g["controller"] == c]["value"].notna().any()]
+        data = [g[g["controller"] == c]["value"].dropna().to_numpy() for c in ctls]
+        if data:
+            bp = ax.boxplot(data, patch_artist=True, widths=0.6)
+            for patch, c in zip(bp["boxes"], ctls):
+                patch.set_facecolor(colors[c])
+                patch.set_alpha(0.5)
+            rng = np.random.default_rng(0)
+            for i, d in enumerate(data):
+                ax.plot(i + 1 + rng.uniform(-0.12, 0.12, d.size), d, "k.", ms=3)
+            ax.set_xticks(range(1, len(ctls) + 1), ctls, rotation=30, ha="right", fontsize=8)
+        ax.set_title(s, fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+    unit = results.metric_info.get(metric, {}).get("unit", "")
+    axes[0, 0].set_ylabel(metric + (f" [{unit}]" if unit else ""))
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def plot_compute_times(results: Results, path: str | os.PathLike[str]) -> Path:
+    """Histogram (log-spaced bins) of the seconds per controller call, per controller, all scenarios pooled."""
+    plt = _plt()
+    import numpy as np
+
+    per: dict[str, list] = {}
+    for (_, c, _), tr in results.trajectories.items():
+        if tr.compute_s is not None and tr.compute_s.size:
+            per.setdefault(c, []).append(tr.compute_s)
+    colors = _colors(list(dict.fromkeys(results.cells["controller"])))
+    fig, ax = plt.subplots(figsize=(6, 3.4))
+    allv = np.concatenate([np.concatenate(v) for v in per.values()]) if per else np.array([1e-6, 1e-3])
+    allv = allv[allv > 0]
+    bins = np.logspace(np.log10(max(allv.min(), 1e-7)), np.log10(allv.max() * 1.01 + 1e-12), 40)
+    for c, v in per.items():
+        v = np.concatenate(v)
+        ax.hist(v[v > 0], bins=bins, histtype="step", lw=1.5, color=colors[c],
+                label=f"{c} (median {np.median(v):.2g} s)")
+    ax.set_xscale("log")
+    ax.set_xlabel("seconds per controller call")
+    ax.set_ylabel("steps")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def plot_learning(results: Results, path: str | os.PathLike[str]) -> Path | None:
+    """Learners: the success of each trial against the interaction time used so far (None without learners)."""
+    if not results.learn:
+        return None
+    plt = _plt()
+    colors = _colors(list(dict.fromkeys(results.cells["controller"])))
+    fig, ax = plt.subplots(figsize=(6, 3.4))
+    for (s, c, n), rep in results.learn.items():
+        tr = [t for t in rep.get("trials", []) if "interaction_s" in t]
+        if not tr:
+            continue
+        x = [t["interaction_s"] for t in tr]
+        y = [float(bool(t.get("success"))) for t in tr]
+        ax.plot(x, [v + 0.02 * (n % 5) for v in y], "o-", color=colors[c], alpha=0.6, ms=3,
+                label=f"{c} on {s}" if n == min(k[2] for k in results.learn if k[:2] == (s, c)) else None)
+    ax.set_xlabel("interaction time used [s]")
+    ax.set_ylabel("trial succeeded (seeds offset)")
+    ax.set_yticks([0, 1], ["no", "yes"])
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def plot_comparison(results: Results, out_dir: str | os.PathLike[str],
+                    metrics: tuple[str, ...] = ("total_cost", "success", "tracking_rmse")) -> list[Path]:
+    """Every comparison figure into ``out_dir``: trajectories per scenario, metric boxes, compute times, learning."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for s in dict.fromkeys(results.cells["scenario"]):
+        if any(k[0] == s for k in results.trajectories):
+            written.append(plot_scenario_trajectories(results, s, out / f"trajectories_{_slug(s)}.png"))
+    have = set(results.frame.loc[results.frame["value"].notna(), "metric"])
+    for m in metrics:
+        if m in have:
+            written.append(plot_metric_boxes(results, m, out / f"box_{m}.png"))
+    if results.trajectories:
+        written.append(plot_compute_times(results, out / "compute_times.png"))
+    p = plot_learning(results, out / "learning.png")
+    if p is not None:
+        written.append(p)
+    return written
 
 
 def plot_trajectories(trajs: Mapping[str, Trajectory], path: str | os.PathLike[str]) -> Path:

@@ -40,7 +40,8 @@ class Scenario:
             defined in user code, not registered anywhere).
         task: Registered task name, or a factory ``(**task_kwargs) -> Task``.
         variant: Plant variant.
-        plant_changes: Parameter changes of the simulated plant (a mismatch experiment).
+        plant_changes: Parameter changes of the simulated (true) plant; controllers are built on the
+            nominal plant, so this is a model-mismatch experiment.
         task_kwargs: Keyword arguments of the task factory (``dt``, ``duration`` ...).
         scheme: ``"reference"`` (the plant's reference simulator) or an integration scheme; ignored
             by MuJoCo plants (MuJoCo's own integrator).

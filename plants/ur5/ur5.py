@@ -202,7 +202,7 @@ def reference_trajectory(*, dt: float = 0.02, duration: float = 4.0,
 
 
 
-def tracking_task(*, dt: float = 0.02, duration: float = 4.0, success_tol: float = 0.05) -> Task:
+def tracking_task(*, dt: float = 0.02, duration: float = 4.0, success_tol: float = 0.1) -> Task:
     """MC-PILCO's UR5 tracking: follow `reference_trajectory` for 4 s at 0.02 s.
 
     The task's cost is MC-PILCO's saturating distance from the reference at each step

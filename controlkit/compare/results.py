@@ -1,0 +1,188 @@
+"""Results of a comparison: a tidy table, the trajectories, summaries with intervals, save and load.
+
+The table is long-form (one row per scenario, controller, seed and metric), the form pandas,
+seaborn and rliable take. `Results.summary` gives mean, std, median and a 95 % bootstrap interval
+of the mean (`scipy.stats.bootstrap`, percentile method, fixed seed) per scenario × controller ×
+metric; `Results.table` one metric as scenario × controller.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ..core.io import atomic_write_text
+from ..core.trajectory import Trajectory
+from .cells import CellResult, cell_slug
+
+__all__ = ["Results"]
+
+COLUMNS = ["scenario", "controller", "seed", "metric", "value"]
+CELL_COLUMNS = ["scenario", "controller", "seed", "status", "error", "wall_s"]
+
+
+def _bootstrap_ci(x: np.ndarray, seed: int = 0) -> tuple[float, float]:
+    """95 % percentile-bootstrap interval of the mean; the value itself when it cannot vary."""
+    if x.size == 0:
+        return math.nan, math.nan
+    if x.size == 1 or np.all(x == x[0]):
+        return float(x[0]), float(x[0])
+    from scipy.stats import bootstrap
+
+    res = bootstrap((x,), np.mean, confidence_level=0.95, n_resamples=2000, method="percentile",
+                    random_state=np.random.default_rng(seed), vectorized=True)
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+@dataclass
+class Results:
+    """What `compare` returns.
+
+    Attributes:
+        frame: Tidy table, columns scenario, controller, seed, metric, value.
+        cells: One row per cell: scenario, controller, seed, status (``ok``/``failed``), error, wall_s.
+        trajectories: ``{(scenario, controller, seed): Trajectory}`` of the evaluation episodes.
+        learn: ``{(scenario, controller, seed): LearnReport dict}`` of the learners.
+        config: The settings that produced it (scenarios, controllers, seeds, metrics).
+        metric_info: ``{metric: {"unit", "better", "description"}}``.
+    """
+
+    frame: pd.DataFrame
+    cells: pd.DataFrame
+    trajectories: dict[tuple[str, str, int], Trajectory] = field(default_factory=dict)
+    learn: dict[tuple[str, str, int], dict[str, Any]] = field(default_factory=dict)
+    config: dict[str, Any] = field(default_factory=dict)
+    metric_info: dict[str, dict[str, str]] = field(default_factory=dict)
+
+    # ------------------------------------------------------------------ building
+    @classmethod
+    def from_cells(cls, cells: list[CellResult], config: Mapping[str, Any],
+                   metric_info: Mapping[str, Mapping[str, str]]) -> Results:
+        """Assemble from cell results (sorted by scenario, controller, seed as given in the config)."""
+        order = {(s, c, n): i for i, (s, c, n) in enumerate(
+            (s, c, n) for s in config.get("scenario_names", []) for c in config.get("controller_names", [])
+            for n in config.get("seeds", []))}
+        cells = sorted(cells, key=lambda r: order.get(r.key, len(order)))
+        rows, crow = [], []
+        for r in cells:
+            s, c, n = r.key
+            crow.append((s, c, n, r.status, r.error, r.wall_s))
+            for m, v in r.values.items():
+                rows.append((s, c, n, m, float(v)))
+        frame = pd.DataFrame(rows, columns=COLUMNS).astype({"seed": int, "value": float})
+        cells_df = pd.DataFrame(crow, columns=CELL_COLUMNS).astype({"seed": int, "wall_s": float})
+        trajs = {r.key: r.trajectory for r in cells if r.trajectory is not None}
+        learn = {r.key: r.learn for r in cells if r.learn is not None}
+        return cls(frame, cells_df, trajs, learn, dict(config), {k: dict(v) for k, v in metric_info.items()})
+
+    # ------------------------------------------------------------------ views
+    @property
+    def failed(self) -> pd.DataFrame:
+        """The failed cells with their errors."""
+        return self.cells[self.cells["status"] != "ok"].reset_index(drop=True)
+
+    def summary(self) -> pd.DataFrame:
+        """Per scenario × controller × metric: n (non-NaN values), mean, std, median, ci_low, ci_high."""
+        out = []
+        for (s, c, m), g in self.frame.groupby(["scenario", "controller", "metric"], sort=False):
+            x = g["value"].to_numpy(dtype=np.float64)
+            x = x[~np.isnan(x)]
+            lo, hi = _bootstrap_ci(x)
+            out.append((s, c, m, x.size, float(np.mean(x)) if x.size else math.nan,
+                        float(np.std(x, ddof=1)) if x.size > 1 else math.nan,
+                        float(np.median(x)) if x.size else math.nan, lo, hi))
+        return pd.DataFrame(out, columns=["scenario", "controller", "metric", "n", "mean", "std", "median",
+                                          "ci_low", "ci_high"])
+
+    def table(self, metric: str, stat: str = "mean") -> pd.DataFrame:
+        """One metric's ``stat`` (mean, median, std, ci_low, ci_high, n) as scenario rows × controller columns."""
+        s = self.summary()
+        if metric not in set(s["metric"]):
+            from ..core.errors import unknown_name
+
+            raise unknown_name("metric", metric, sorted(set(s["metric"])))
+        s = s[s["metric"] == metric]
+        t = s.pivot(index="scenario", columns="controller", values=stat)
+        sc = list(dict.fromkeys(self.cells["scenario"]))
+        ct = list(dict.fromkeys(self.cells["controller"]))
+        return t.reindex(index=[x for x in sc if x in t.index], columns=[x for x in ct if x in t.columns])
+
+    def wide(self) -> pd.DataFrame:
+        """One row per cell, one column per metric."""
+        return self.frame.pivot_table(index=["scenario", "controller", "seed"], columns="metric", values="value",
+                                      sort=False).reset_index()
+
+    def __repr__(self) -> str:
+        n_ok = int((self.cells["status"] == "ok").sum())
+        return (f"Results({self.cells['scenario'].nunique()} scenarios × {self.cells['controller'].nunique()} "
+                f"controllers × {self.cells['seed'].nunique()} seeds: {n_ok}/{len(self.cells)} cells ok)")
+
+    # ------------------------------------------------------------------ files
+    def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
+        """Write the results into the directory ``path``.
+
+        Files: ``results.csv`` (tidy), ``cells.csv``, ``summary.csv``, ``config.json``, ``learn.json``
+        and ``trajectories/*.npz``.
+
+        Raises:
+            FileExistsError: ``path`` already holds results and ``overwrite`` is False.
+        """
+        out = Path(path)
+        if out.exists() and not out.is_dir():
+            raise FileExistsError(f"{out} is a file, not a directory")
+        if (out / "results.csv").exists() and not overwrite:
+            raise FileExistsError(f"{out} already holds results; choose another directory or pass overwrite=True")
+        out.mkdir(parents=True, exist_ok=True)
+        tdir = out / "trajectories"
+        if tdir.exists() and overwrite:
+            shutil.rmtree(tdir)
+        tdir.mkdir(exist_ok=True)
+        for key, tr in self.trajectories.items():
+            tr.save(tdir / f"{cell_slug(*key)}.npz")
+        atomic_write_text(out / "config.json", json.dumps({**self.config, "metric_info": self.metric_info},
+                                                          indent=2, default=str))
+        learn = [{"scenario": k[0], "controller": k[1], "seed": k[2], **v} for k, v in self.learn.items()]
+        atomic_write_text(out / "learn.json", json.dumps(learn, indent=2, default=str))
+        atomic_write_text(out / "summary.csv", self.summary().to_csv(index=False))
+        atomic_write_text(out / "cells.csv", self.cells.to_csv(index=False))
+        atomic_write_text(out / "results.csv", self.frame.to_csv(index=False))  # last: marks a complete save
+        return out
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Results:
+        """Read a directory written by `save`.
+
+        Raises:
+            FileNotFoundError: ``path`` holds no saved results (names the missing file).
+        """
+        d = Path(path)
+        for f in ("results.csv", "cells.csv", "config.json"):
+            if not (d / f).is_file():
+                raise FileNotFoundError(f"{d} holds no saved comparison: {f} is missing")
+        frame = pd.read_csv(d / "results.csv", float_precision="round_trip", keep_default_na=True)
+        frame = frame.astype({"seed": int, "value": float, "scenario": str, "controller": str, "metric": str})
+        cells = pd.read_csv(d / "cells.csv", float_precision="round_trip", keep_default_na=False,
+                            dtype={"scenario": str, "controller": str, "status": str, "error": str})
+        cells = cells.astype({"seed": int, "wall_s": float})
+        config = json.loads((d / "config.json").read_text())
+        metric_info = config.pop("metric_info", {})
+        trajs = {}
+        for s, c, n in cells[cells["status"] == "ok"][["scenario", "controller", "seed"]].itertuples(index=False):
+            f = d / "trajectories" / f"{cell_slug(s, c, int(n))}.npz"
+            if f.is_file():
+                trajs[(s, c, int(n))] = Trajectory.load(f)
+        learn = {}
+        if (d / "learn.json").is_file():
+            for row in json.loads((d / "learn.json").read_text()):
+                key = (row.pop("scenario"), row.pop("controller"), int(row.pop("seed")))
+                learn[key] = row
+        return cls(frame, cells, trajs, learn, config, metric_info)

@@ -1,0 +1,256 @@
+"""compare(): every controller on every scenario over seeds, serially, in a pool or on Dask.
+
+>>> from controlkit.compare import compare
+>>> res = compare(["qube/balance", "mcpilco-cartpole/balance"], ["lqr", "zero"], seeds=5)   # doctest: +SKIP
+>>> res.table("success")                                                                    # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import Executor
+from concurrent.futures import as_completed as futures_as_completed
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from ..core.errors import ConfigError, UnknownNameError
+from ..core.io import atomic_write_text
+from ..core.scenario import Scenario, load_scenario
+from ..core.trajectory import Trajectory
+from ..metrics import LEARNER_METRICS, METRICS
+from .cells import CellResult, CellSpec, ControllerSpec, check_cell, run_cell, seeds_from
+from .results import Results
+
+__all__ = ["compare", "plan"]
+
+
+def _as_scenario(s: Scenario | str) -> Scenario:
+    if isinstance(s, Scenario):
+        return s
+    if isinstance(s, str):
+        return load_scenario(s)
+    raise ConfigError(f"a scenario is a Scenario or a registered name, got {type(s).__name__}")
+
+
+def _as_controllers(controllers: Any) -> list[ControllerSpec]:
+    if isinstance(controllers, Mapping):
+        items: Iterable[Any] = [ControllerSpec(name=k, factory=v) if callable(v) and not isinstance(v, ControllerSpec)
+                                else v for k, v in controllers.items()]
+    else:
+        items = controllers
+    out = []
+    for c in items:
+        if isinstance(c, str):
+            c = ControllerSpec(name=c)
+        if not isinstance(c, ControllerSpec):
+            raise ConfigError(f"a controller is a registered kind name, a ControllerSpec or (in a mapping) a factory, "
+                              f"got {type(c).__name__}")
+        out.append(c)
+    return out
+
+
+def _unique(names: Sequence[str], what: str) -> None:
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ConfigError(f"{what} names must be unique; repeated: {dup}")
+
+
+def plan(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | Sequence[int], *,
+         metrics: Sequence[str] | None = None, store: str | os.PathLike[str] | None = None) -> list[CellSpec]:
+    """Check everything and list the cells, before anything runs.
+
+    Raises:
+        ConfigError / UnknownNameError: an unknown scenario, controller kind, setting or metric, a
+            repeated name, or a controller that does not fit a scenario (every refusal is listed
+            with its reason).
+    """
+    scns = [_as_scenario(s) for s in scenarios]
+    ctls = _as_controllers(controllers)
+    if not scns or not ctls:
+        raise ConfigError("a comparison needs at least one scenario and one controller")
+    _unique([s.name for s in scns], "scenario")
+    _unique([c.name for c in ctls], "controller")
+    seed_list = seeds_from(seeds)
+    mlist = tuple(METRICS) if metrics is None else tuple(metrics)
+    for m in mlist:
+        if m in LEARNER_METRICS:
+            raise ConfigError(f"{m!r} is recorded for every learner; leave it out of metrics")
+        if m not in METRICS:
+            raise UnknownNameError(f"unknown metric {m!r}; expected one of {sorted(METRICS)}")
+    names = {s.name for s in scns}
+    for c in ctls:
+        c.check_settings()
+        if c.scenarios is not None:
+            bad = sorted(set(c.scenarios) - names)
+            if bad:
+                raise ConfigError(f"controller {c.name!r} is limited to scenarios {bad} that are not in the comparison "
+                                  f"{sorted(names)}")
+    from ..scenarios import build
+
+    refusals, pairs = [], []
+    for s in scns:
+        try:
+            built = build(s)
+        except (ConfigError, UnknownNameError, TypeError, ValueError) as exc:
+            raise ConfigError(f"scenario {s.name!r} cannot be built: {exc}") from None
+        for c in ctls:
+            if c.scenarios is not None and s.name not in c.scenarios:
+                continue
+            reason = check_cell(s, c, built)
+            if reason:
+                refusals.append(f"{c.name} on {s.name}: {reason}")
+            pairs.append((s, c))
+    if refusals:
+        raise ConfigError("controllers that do not fit their scenarios (limit them with ControllerSpec(scenarios=...) "
+                          "or the config's 'scenarios' key): " + "; ".join(refusals))
+    root = None if store is None else Path(store)
+    cells = []
+    for s, c in pairs:
+        for n in seed_list:
+            spec = CellSpec(s, c, n, mlist)
+            if root is not None:
+                spec = CellSpec(s, c, n, mlist, learner_dir=str(root / "learners" / spec.slug))
+            cells.append(spec)
+    return cells
+
+
+class _Store:
+    """A directory of finished cells: ``cells/<slug>.json`` (+ ``.npz``), the JSON written last."""
+
+    def __init__(self, root: Path, config: Mapping[str, Any]) -> None:
+        self.root = root
+        if root.exists() and not root.is_dir():
+            raise ConfigError(f"store {root} is a file, not a directory")
+        (root / "cells").mkdir(parents=True, exist_ok=True)
+        atomic_write_text(root / "config.json", json.dumps(config, indent=2, default=str))
+
+    def load(self, spec: CellSpec) -> CellResult | None:
+        f = self.root / "cells" / f"{spec.slug}.json"
+        if not f.is_file():
+            return None
+        try:
+            d = json.loads(f.read_text())
+        except (json.JSONDecodeError, OSError):
+            return None  # a damaged record: the cell runs again
+        if d.get("fingerprint") != spec.fingerprint():
+            raise ConfigError(f"store {self.root} holds cell {spec.slug} computed with other settings "
+                              f"(scenario, controller, seed or metrics changed); use another store directory")
+        npz = self.root / "cells" / f"{spec.slug}.npz"
+        traj = Trajectory.load(npz) if npz.is_file() else None
+        return CellResult(tuple(d["key"]), d["status"], {k: float(v) for k, v in d["values"].items()},
+                          wall_s=float(d["wall_s"]), trajectory=traj, learn=d.get("learn"),
+                          fingerprint=d["fingerprint"])
+
+    def save(self, r: CellResult, spec: CellSpec) -> None:
+        if r.status != "ok":
+            return  # failed cells are retried on the next run
+        if r.trajectory is not None:
+            r.trajectory.save(self.root / "cells" / f"{spec.slug}.npz")
+        atomic_write_text(self.root / "cells" / f"{spec.slug}.json", json.dumps(
+            {"key": list(r.key), "status": r.status, "values": r.values, "wall_s": r.wall_s, "learn": r.learn,
+             "fingerprint": r.fingerprint}, default=str))
+
+
+def _is_dask(executor: Any) -> bool:
+    return type(executor).__module__.split(".")[0] == "distributed"
+
+
+def _failed(spec: CellSpec, exc: BaseException) -> CellResult:
+    return CellResult(spec.key, "failed", {}, error=f"{type(exc).__name__}: {exc}".splitlines()[0][:500],
+                      fingerprint=spec.fingerprint())
+
+
+def _execute(pending: list[CellSpec], executor: Any, on_done: Callable[[CellSpec, CellResult], None]) -> None:
+    if executor is None:
+        for spec in pending:
+            on_done(spec, run_cell(spec))
+        return
+    if _is_dask(executor):
+        from distributed import as_completed as dask_as_completed
+
+        futs = {executor.submit(run_cell, spec, pure=False): spec for spec in pending}
+        for fut in dask_as_completed(list(futs)):
+            spec = futs[fut]
+            try:
+                on_done(spec, fut.result())
+            except Exception as exc:  # the worker died (KilledWorker) or the result could not be sent
+                on_done(spec, _failed(spec, exc))
+        return
+    if not isinstance(executor, Executor) and not callable(getattr(executor, "submit", None)):
+        raise ConfigError(f"executor must be a concurrent.futures.Executor or a distributed.Client, "
+                          f"got {type(executor).__name__}")
+    futs = {executor.submit(run_cell, spec): spec for spec in pending}
+    for fut in futures_as_completed(futs):
+        spec = futs[fut]
+        try:
+            on_done(spec, fut.result())
+        except Exception as exc:  # BrokenProcessPool: the worker died; only its cells fail
+            on_done(spec, _failed(spec, exc))
+
+
+def compare(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | Sequence[int], *,
+            metrics: Sequence[str] | None = None, executor: Any = None,
+            store: str | os.PathLike[str] | None = None, progress: bool = True) -> Results:
+    """Run every controller on every scenario for every seed and collect the metrics.
+
+    Args:
+        scenarios: `Scenario` objects or registered scenario names.
+        controllers: Registered kind names, `ControllerSpec` objects, or a mapping
+            ``{label: factory}`` with factories ``(plant, sim, task, rng) -> Controller | Learner``.
+        seeds: A count n (seeds 0..n-1) or a list of seeds.
+        metrics: Metric names (default: every registered metric); learners always add
+            ``interaction_s`` and ``train_wall_s``.
+        executor: None (serial, in this process), a ``concurrent.futures.Executor`` (e.g. a
+            ``ProcessPoolExecutor``), or a Dask ``distributed.Client``.
+        store: A directory where every finished cell is kept; a rerun with the same store skips the
+            finished cells (a resumed run gives the same table as an uninterrupted one).
+        progress: A progress bar over the cells.
+
+    Returns:
+        `Results`: the tidy table, per-cell status (a cell that raised is ``failed`` with its error;
+        the others still run), trajectories and learner reports.
+
+    Raises:
+        ConfigError / UnknownNameError: before any cell runs (see `plan`).
+    """
+    cells = plan(scenarios, controllers, seeds, metrics=metrics, store=store)
+    scn_names = list(dict.fromkeys(c.scenario.name for c in cells))
+    ctl_names = list(dict.fromkeys(c.controller.name for c in cells))
+    config = {"scenarios": [s.to_dict() for s in dict((c.scenario.name, c.scenario) for c in cells).values()],
+              "controllers": [c.to_dict() for c in dict((c.controller.name, c.controller) for c in cells).values()],
+              "scenario_names": scn_names, "controller_names": ctl_names,
+              "seeds": list(dict.fromkeys(c.seed for c in cells)), "metrics": list(cells[0].metrics)}
+    st = None if store is None else _Store(Path(store), config)
+    done: dict[tuple[str, str, int], CellResult] = {}
+    pending = []
+    for spec in cells:
+        r = st.load(spec) if st is not None else None
+        if r is not None:
+            done[spec.key] = r
+        else:
+            pending.append(spec)
+    bar = tqdm(total=len(cells), initial=len(done), desc="compare", unit="cell", disable=not progress)
+    n_failed = 0
+
+    def on_done(spec: CellSpec, r: CellResult) -> None:
+        nonlocal n_failed
+        done[spec.key] = r
+        if st is not None:
+            st.save(r, spec)
+        n_failed += r.status != "ok"
+        bar.set_postfix_str(f"{spec.scenario.name} · {spec.controller.name}" + (f" · {n_failed} failed"
+                                                                                 if n_failed else ""))
+        bar.update(1)
+
+    try:
+        _execute(pending, executor, on_done)
+    finally:
+        bar.close()
+    info = {m: {"unit": METRICS[m].unit, "better": METRICS[m].better, "description": METRICS[m].description}
+            for m in config["metrics"]}
+    info.update({m: {"unit": u, "better": b, "description": d} for m, (u, b, d) in LEARNER_METRICS.items()})
+    return Results.from_cells(list(done.values()), config, info)

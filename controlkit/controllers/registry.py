@@ -1,0 +1,240 @@
+"""Controller kinds by name: how `controlkit.compare` builds a controller (or learner) for a scenario.
+
+Each kind is a `ControllerKind`: its settings with their defaults, a ``check`` that says why it
+does not fit a scenario (or None), and ``build(settings)``, which returns the factory
+``(plant, sim, task, rng) -> Controller | Learner`` of the `ControllerFactory` contract. Plain
+controllers are derived from the task, so nobody re-derives an equilibrium or weights by hand:
+
+* ``lqr``: discrete LQR at the plant's equilibrium nearest the task's target, Q and R the Hessian
+  of the task's stage cost there (R = ``r`` I where the cost has no input term);
+* ``computed-torque`` and ``pd``: joint-space tracking of ``task.reference`` (rigid-body plants);
+* ``zero``: u = 0, the do-nothing baseline;
+* ``mcpilco``: the MC-PILCO learner with the settings of one of its presets.
+
+More kinds come from the ``controlkit.controllers`` entry point group or `register_controller`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from typing import Any
+
+import numpy as np
+
+from ..core.errors import ConfigError, unknown_name
+
+__all__ = ["CONTROLLERS", "ControllerKind", "available_controllers", "load_controller", "register_controller"]
+
+CONTROLLER_GROUP = "controlkit.controllers"
+
+Factory = Callable[[Any, Any, Any, np.random.Generator], Any]
+
+
+@dataclass(frozen=True)
+class ControllerKind:
+    """A named way to build a controller from a scenario.
+
+    Attributes:
+        name: Registry key.
+        make: ``make(plant, sim, task, rng, **settings) -> Controller | Learner``.
+        defaults: Accepted settings and their defaults (an unknown key is an error).
+        check: ``check(plant, sim, task, settings) -> reason | None``: why it cannot run there.
+        learner: Whether it is a `Learner` (fit on the simulator first).
+        description: One line.
+    """
+
+    name: str
+    make: Callable[..., Any]
+    defaults: Mapping[str, Any] = field(default_factory=dict)
+    check: Callable[[Any, Any, Any, Mapping[str, Any]], str | None] = lambda plant, sim, task, s: None
+    learner: bool = False
+    description: str = ""
+
+    def settings(self, given: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """The defaults updated with ``given``; unknown keys raise `ConfigError` listing the valid ones."""
+        given = dict(given or {})
+        bad = sorted(set(given) - set(self.defaults))
+        if bad:
+            raise ConfigError(f"controller kind {self.name!r}: unknown setting(s) {bad}; "
+                              f"expected some of {sorted(self.defaults) or '(none)'}")
+        return {**self.defaults, **given}
+
+    def build(self, settings: Mapping[str, Any] | None = None) -> Factory:
+        """The factory ``(plant, sim, task, rng) -> Controller | Learner`` with these settings."""
+        s = self.settings(settings)
+
+        def factory(plant: Any, sim: Any, task: Any, rng: np.random.Generator) -> Any:
+            return self.make(plant, sim, task, rng, **s)
+
+        factory.check = lambda plant, sim, task: self.check(plant, sim, task, s)  # type: ignore[attr-defined]
+        factory.learner = self.learner  # type: ignore[attr-defined]
+        return factory
+
+
+# ---------------------------------------------------------------------------------------- zero
+def _zero(plant, sim, task, rng):
+    from .base import ZeroInput
+
+    return ZeroInput(sim.nu)
+
+
+# ---------------------------------------------------------------------------------------- LQR
+def _equilibrium(plant: Any, task: Any) -> tuple[str, np.ndarray, np.ndarray] | None:
+    eqs = getattr(plant, "equilibria", lambda: {})() or {}
+    if task.target is None or not eqs:
+        return None
+    angles = set(plant.states.angles)
+
+    def dist(x: np.ndarray) -> float:
+        e = np.asarray(x, float) - task.target
+        for i in angles:
+            e[i] = np.arctan2(np.sin(e[i]), np.cos(e[i]))
+        return float(np.linalg.norm(e))
+
+    name, (x, u) = min(eqs.items(), key=lambda kv: dist(kv[1][0]))
+    if dist(x) > 1e-6:
+        return None
+    return name, np.asarray(x, float), np.asarray(u, float)
+
+
+def _lqr_check(plant, sim, task, s) -> str | None:
+    from ..core.plant import SymbolicPlant
+
+    if not isinstance(plant, SymbolicPlant):
+        return f"lqr needs a CasADi plant to linearise; {type(plant).__name__} is not one"
+    if _equilibrium(plant, task) is None:
+        return (f"lqr needs an equilibrium of {plant.name} at the task's target {task.target}; "
+                f"the plant has {sorted(getattr(plant, 'equilibria', dict)() or {})}")
+    if task.cost is None and (s["q"] is None or s["r"] is None):
+        return "lqr takes its weights from the task's cost; the task has none (give q and r)"
+    return None
+
+
+def cost_weights(task: Any, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hessians (Q (nx, nx), R (nu, nu)) of the task's stage cost at (x, u), projected onto PSD matrices."""
+    import casadi as ca
+
+    cost = task.cost.at(0)
+    xs, us = ca.SX.sym("x", x.size), ca.SX.sym("u", u.size)
+    lsym = cost.casadi(xs, us)
+    H = ca.Function("h", [xs, us], [ca.hessian(lsym, xs)[0], ca.hessian(lsym, us)[0]])
+    Q, R = (np.asarray(m, dtype=np.float64) for m in H(x, u))
+
+    def psd(M: np.ndarray) -> np.ndarray:
+        w, V = np.linalg.eigh((M + M.T) / 2)
+        return (V * np.clip(w, 0.0, None)) @ V.T
+
+    return psd(Q), psd(R)
+
+
+def _lqr(plant, sim, task, rng, *, q, r, design_scheme, design_substeps):
+    from ..core.plant import DiscretizationSpec
+    from .lqr import LQR
+
+    _, x_eq, u_eq = _equilibrium(plant, task)
+    Q, R = cost_weights(task, x_eq, u_eq) if task.cost is not None else (None, None)
+    if q is not None:
+        Q = np.diag(np.broadcast_to(np.asarray(q, float), (plant.nx,)))
+    if r is not None:
+        R = np.diag(np.broadcast_to(np.asarray(r, float), (plant.nu,)))
+    elif np.linalg.eigvalsh(R).min() <= 1e-12 * max(1.0, np.abs(Q).max()):
+        R = 0.1 * np.eye(plant.nu) * max(np.abs(np.diag(Q)).max(), 1e-12)  # the cost has no input term
+    spec = DiscretizationSpec(dt=task.dt, scheme=design_scheme, substeps=design_substeps)
+    return LQR.from_plant(plant, x_eq, u_eq, Q, R, spec)
+
+
+# ---------------------------------------------------------------------------------------- tracking
+_RIGID = ("mass_matrix", "bias", "passive", "actuator_moment")
+
+
+def _tracking_check(needs_model: bool):
+    def check(plant, sim, task, s) -> str | None:
+        if task.reference is None:
+            return "needs a tracking task (Task.reference)"
+        if task.reference.shape[1] % 2 or task.reference.shape[1] // 2 != sim.nu:
+            return f"needs one actuator per joint: reference has {task.reference.shape[1]} states, {sim.nu} inputs"
+        if needs_model and not all(hasattr(plant, a) for a in _RIGID):
+            return f"needs a rigid-body model ({', '.join(_RIGID)}); {type(plant).__name__} has none"
+        return None
+    return check
+
+
+def _computed_torque(plant, sim, task, rng, *, kp, kd):
+    from .computed_torque import ComputedTorque
+
+    lo, hi = task.constraints.u_low, task.constraints.u_high
+    return ComputedTorque(plant, task.reference, task.dt, kp, kd,
+                          u_low=lo if lo is not None else plant.inputs.low,
+                          u_high=hi if hi is not None else plant.inputs.high)
+
+
+def _pd(plant, sim, task, rng, *, kp, kd):
+    from .computed_torque import JointPD
+
+    lo = task.constraints.u_low if task.constraints.u_low is not None else plant.inputs.low
+    hi = task.constraints.u_high if task.constraints.u_high is not None else plant.inputs.high
+    return JointPD(task.reference, task.dt, kp, kd, u_low=lo, u_high=hi)
+
+
+# ---------------------------------------------------------------------------------------- MC-PILCO
+def _mcpilco_check(plant, sim, task, s) -> str | None:
+    if task.cost is None or task.constraints.u_high is None:
+        return "mcpilco needs a task cost and input bounds"
+    if getattr(task.cost, "time_varying", False):
+        return "mcpilco's presets here are for regulation tasks (time-varying costs need the tracking policy)"
+    return None
+
+
+def _mcpilco(plant, sim, task, rng, *, preset, schedule, trials):
+    from .mcpilco.scenarios import SCENARIOS, build
+
+    if preset not in SCENARIOS:
+        raise unknown_name("MC-PILCO preset", preset, list(SCENARIOS))
+    if schedule not in ("paper", "fast", "smoke"):
+        raise ConfigError(f"mcpilco schedule must be paper, fast or smoke, got {schedule!r}")
+    _, _, trainer = build(preset, smoke_run=schedule == "smoke", fast_run=schedule == "fast", n_trials=trials)
+    if task.success is not None:
+        trainer.success = task.success
+    return trainer
+
+
+CONTROLLERS: dict[str, ControllerKind] = {
+    "zero": ControllerKind("zero", _zero, description="u = 0: the do-nothing baseline"),
+    "lqr": ControllerKind("lqr", _lqr, {"q": None, "r": None, "design_scheme": "rk4", "design_substeps": 4},
+                          _lqr_check,
+                          description="discrete LQR at the target equilibrium, weights from the task cost's Hessian"),
+    "computed-torque": ControllerKind("computed-torque", _computed_torque, {"kp": 900.0, "kd": 60.0},
+                                      _tracking_check(True),
+                                      description="inverse dynamics of the plant's own model + PD on the reference"),
+    "pd": ControllerKind("pd", _pd, {"kp": 1.0, "kd": 0.01}, _tracking_check(False),
+                         description="joint PD on the reference (MC-PILCO's poorly tuned exploration PD)"),
+    "mcpilco": ControllerKind("mcpilco", _mcpilco, {"preset": "cartpole-se-p2", "schedule": "fast", "trials": None},
+                              _mcpilco_check, learner=True,
+                              description="MC-PILCO (GP particles, RBF policy) with one preset's settings"),
+}
+
+
+def register_controller(kind: ControllerKind) -> None:
+    """Add a controller kind for this process."""
+    CONTROLLERS[kind.name] = kind
+
+
+def available_controllers() -> list[str]:
+    """Sorted names of every controller kind (built in, entry points, registered)."""
+    return sorted(set(CONTROLLERS) | {ep.name for ep in entry_points(group=CONTROLLER_GROUP)})
+
+
+def load_controller(name: str) -> ControllerKind:
+    """The controller kind called ``name``."""
+    if name in CONTROLLERS:
+        return CONTROLLERS[name]
+    eps = {ep.name: ep for ep in entry_points(group=CONTROLLER_GROUP)}
+    if name not in eps:
+        raise unknown_name("controller kind", name, available_controllers())
+    kind = eps[name].load()
+    if not isinstance(kind, ControllerKind):
+        raise ConfigError(f"entry point {name!r} is a {type(kind).__name__}, not a ControllerKind")
+    return kind
+
