@@ -298,8 +298,14 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if (out / "results.csv").exists() and not args.resume:
         raise UsageError(f"{out} already holds a comparison; pass --resume to finish or extend it, or choose "
                          "another --out")
-    cfg = load_config(args.config)
-    seeds = parse_seeds(args.seeds) if args.seeds is not None else cfg.seeds
+    try:  # every problem of the config is bad input: exit 2, before a cell runs
+        cfg = load_config(args.config)
+        seeds = parse_seeds(args.seeds) if args.seeds is not None else cfg.seeds
+        from .compare import plan
+
+        plan(cfg.scenarios, cfg.controllers, seeds, metrics=cfg.metrics)
+    except (ConfigError, UnknownNameError) as exc:
+        raise UsageError(str(exc)) from None
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write_test"
@@ -314,6 +320,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     try:
         res = compare(cfg.scenarios, cfg.controllers, seeds, metrics=cfg.metrics, executor=executor, store=store,
                       progress=not args.quiet)
+    except ConfigError as exc:  # the store holds cells of other settings
+        raise UsageError(str(exc)) from None
     except KeyboardInterrupt:
         n = len(list((store / "cells").glob("*.json"))) if store.exists() else 0
         print(f"controlkit: interrupted; {n} finished cells are kept in {store}; rerun the same command with "

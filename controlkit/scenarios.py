@@ -48,8 +48,12 @@ class BuiltScenario:
 
 
 def _spec(plant: SymbolicPlant, sc: Scenario, dt: float) -> DiscretizationSpec:
-    ref = plant.reference()
     if sc.scheme == "reference":
+        try:
+            ref = plant.reference()
+        except NotImplementedError:
+            raise ConfigError(f"scenario {sc.name!r}: {type(plant).__name__} has no reference simulator; "
+                              "give the scenario a scheme (rk4, cvodes, ...)") from None
         return DiscretizationSpec(dt=dt, scheme=ref.scheme, substeps=sc.substeps or ref.substeps,
                                   input_map=ref.input_map, input_map_name=ref.input_map_name,
                                   abstol=ref.abstol, reltol=ref.reltol)

@@ -35,7 +35,7 @@ class _Bad:
     def __init__(self, out):
         self.out = out
 
-    def reset(self):
+    def reset(self, *, seed=None):
         pass
 
     def __call__(self, t, x):

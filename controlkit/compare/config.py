@@ -85,7 +85,9 @@ def _scenario(entry: Any, where: str) -> Scenario:
 
 def _controller(entry: Any, where: str) -> ControllerSpec:
     if isinstance(entry, str):
-        return ControllerSpec(name=entry)
+        spec = ControllerSpec(name=entry)
+        spec.check_settings()
+        return spec
     if not isinstance(entry, Mapping):
         raise ConfigError(f"{where}: a controller is a kind name or a table, got {type(entry).__name__}")
     bad = sorted(set(entry) - _CONTROLLER_KEYS)

@@ -45,8 +45,9 @@ def _slug(name: str) -> str:
 
 def plot_scenario_trajectories(results: Results, scenario: str, path: str | os.PathLike[str], *,
                                max_states: int = 4) -> Path:
-    """One scenario: up to ``max_states`` position states and the first input against time, every
-    controller in its colour, every seed a line (the first seed bold).
+    """One scenario's position states (up to ``max_states``) and first input against time.
+
+    Every controller in its colour, every seed a line (the first seed bold).
     """
     plt = _plt()
     keys = [k for k in results.trajectories if k[0] == scenario]

@@ -26,6 +26,8 @@ from .cells import CellResult, cell_slug
 
 __all__ = ["Results"]
 
+#: pandas < 3 needs the round-trip float parser for exact floats; pandas 3 parses them exactly by default.
+_EXACT = {"float_precision": "round_trip"} if int(pd.__version__.split(".")[0]) < 3 else {}
 COLUMNS = ["scenario", "controller", "seed", "metric", "value"]
 CELL_COLUMNS = ["scenario", "controller", "seed", "status", "error", "wall_s"]
 
@@ -168,9 +170,9 @@ class Results:
         for f in ("results.csv", "cells.csv", "config.json"):
             if not (d / f).is_file():
                 raise FileNotFoundError(f"{d} holds no saved comparison: {f} is missing")
-        frame = pd.read_csv(d / "results.csv", float_precision="round_trip", keep_default_na=True)
+        frame = pd.read_csv(d / "results.csv", keep_default_na=True, **_EXACT)
         frame = frame.astype({"seed": int, "value": float, "scenario": str, "controller": str, "metric": str})
-        cells = pd.read_csv(d / "cells.csv", float_precision="round_trip", keep_default_na=False,
+        cells = pd.read_csv(d / "cells.csv", keep_default_na=False, **_EXACT,
                             dtype={"scenario": str, "controller": str, "status": str, "error": str})
         cells = cells.astype({"seed": int, "wall_s": float})
         config = json.loads((d / "config.json").read_text())
