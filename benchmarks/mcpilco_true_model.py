@@ -45,13 +45,9 @@ def main(argv: list[str] | None = None) -> dict:
     from controlkit.models.casadi_torch import CasadiTorch
     from controlkit.policies import LinearPolicy, RBFPolicy
 
-    sc = SCENARIOS[args.scenario]
-    if args.duration is not None:
-        SCENARIOS[args.scenario] = dataclasses.replace(sc, task_kwargs={**sc.task_kwargs, "duration": args.duration})
-    try:
-        sim, task, trainer = build(args.scenario, fast_run=True)
-    finally:
-        SCENARIOS[args.scenario] = sc
+    if args.scenario not in SCENARIOS:
+        raise SystemExit(f"unknown scenario {args.scenario!r}; expected one of {list(SCENARIOS)}")
+    sim, task, trainer = build(args.scenario, fast_run=True, duration=args.duration)
     names = tuple(sim.plant.states.names)
     if args.upright:
         up = np.array(task.target, dtype=np.float64)

@@ -7,6 +7,7 @@ a cart |cart| < 0.1 m, at every sample of the last second.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from controlkit.core import Scenario, SuccessCriterion
@@ -16,10 +17,15 @@ __all__ = [
     "mcpilco_cartpole_balance",
     "mcpilco_cartpole_balance_kalman",
     "mcpilco_cartpole_swing_up",
+    "mcpilco_cartpole_swing_up_bimodal",
+    "mcpilco_cartpole_swing_up_pms",
     "mujoco_cartpole_swing_up",
     "quanser_cartpole_balance",
+    "quanser_cartpole_swing_up",
+    "quanser_cartpole_swing_up_saturating",
     "qube_balance",
     "qube_swing_up",
+    "qube_swing_up_saturating",
     "ur5_tracking",
 ]
 
@@ -46,6 +52,22 @@ def mcpilco_cartpole_swing_up() -> Scenario:
                     noise_std=0.01, success=_CART, description="MC-PILCO cart-pole swing-up (Scenario 1)")
 
 
+def mcpilco_cartpole_swing_up_bimodal() -> Scenario:
+    """Swing-up with the cart starting near p = -1 or +1; success with |p| < 1.1 m."""
+    return Scenario(name="mcpilco-cartpole/swing-up-bimodal", plant="mcpilco-cartpole",
+                    task="mcpilco-cartpole/swing-up-bimodal", noise_std=0.01,
+                    success=dataclasses.replace(_CART, position_tol=1.1),
+                    description="MC-PILCO cart-pole swing-up from p = ±1")
+
+
+def mcpilco_cartpole_swing_up_pms() -> Scenario:
+    """MC-PILCO4PMS setting: positions only (noise 3e-3) at 1/30 s, CVODES; speeds by FD + Butterworth."""
+    return Scenario(name="mcpilco-cartpole/swing-up-pms", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up",
+                    task_kwargs={"dt": 1 / 30}, scheme="cvodes", measured=("p", "theta"), noise_std=3e-3,
+                    estimator="fd-lowpass", estimator_settings={"cutoff_hz": 7.5}, success=_CART,
+                    description="swing-up, positions measured at 1/30 s with 3e-3 noise")
+
+
 def qube_balance() -> Scenario:
     """Qube from α ~ N(π, 0.1²) rad, 3 s at 0.01 s, the Qube-100 simulator (sub-steps, limiter)."""
     return Scenario(name="qube/balance", plant="qube", task="qube/balance", success=SuccessCriterion(angle="alpha"),
@@ -57,6 +79,28 @@ def qube_swing_up() -> Scenario:
     return Scenario(name="qube/swing-up", plant="qube", task="qube/swing-up", dt=0.02, substeps=4,
                     task_kwargs={"duration": 3.0}, noise_std=1e-3, success=SuccessCriterion(angle="alpha"),
                     description="Qube-Servo 2 swing-up, 0.02 s control, 3 s")
+
+
+def qube_swing_up_saturating() -> Scenario:
+    """The Qube swing-up with MC-PILCO's saturating cost instead of the Qube-100 reward's."""
+    return qube_swing_up().replace(name="qube/swing-up-saturating",
+                                   task_kwargs={"duration": 3.0, "cost": "saturating"},
+                                   description="Qube-Servo 2 swing-up, saturating cost, 0.02 s control, 3 s")
+
+
+def quanser_cartpole_swing_up() -> Scenario:
+    """Quanser cart-pole swing-up at 0.02 s (10 semi-implicit Euler sub-steps) for 4 s, noise 1e-3."""
+    return Scenario(name="quanser-cartpole/swing-up", plant="quanser-cartpole", task="quanser-cartpole/swing-up",
+                    dt=0.02, scheme="semi-implicit-euler", substeps=10, task_kwargs={"duration": 4.0},
+                    noise_std=1e-3, success=SuccessCriterion(angle="theta", position="x"),
+                    description="Quanser cart-pole (short pole) swing-up, 0.02 s control, 4 s")
+
+
+def quanser_cartpole_swing_up_saturating() -> Scenario:
+    """The Quanser swing-up with MC-PILCO's saturating cost (keeps the cart on the track), 3 s."""
+    return quanser_cartpole_swing_up().replace(
+        name="quanser-cartpole/swing-up-saturating", task_kwargs={"duration": 3.0, "cost": "saturating"},
+        description="Quanser cart-pole swing-up, saturating cost (l_x = 0.3 m), 0.02 s control, 3 s")
 
 
 def quanser_cartpole_balance() -> Scenario:

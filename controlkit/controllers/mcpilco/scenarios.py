@@ -1,30 +1,33 @@
-"""The MC-PILCO guide's scenarios as data: plant, task, sensors, settings and the success rule.
+"""MC-PILCO's experiment presets: MC-PILCO settings applied to registered scenarios.
 
-Plants and tasks are found through the registries (``controlkit.plants`` / ``controlkit.tasks``
-entry points), so this module does not import ``plants``.
+Each preset names a `controlkit.core.Scenario` (plant, simulator settings, sensors, task and
+success rule, registered through the ``controlkit.scenarios`` entry points) and adds only what is
+MC-PILCO's: its configuration, the deliberately wrong nominal model of ``--prior`` and the
+changes of the cheaper ``fast`` schedule. This module does not import ``plants``.
 
-Success rule (fixed before any measurement): over the last second of the plant rollout, the pole
-stays within 10° of upright at every sample and, where the scenario has a cart, |cart position|
-< 0.1 m at every sample.
+Success rule (fixed before any measurement, carried by the scenarios): over the last second of
+the plant rollout, the pole stays within 10° of upright at every sample and, where the scenario
+has a cart, |cart position| < 0.1 m at every sample.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 from ...core.errors import ConfigError, unknown_name
-from ...core.measurement import MeasurementModel
 from ...core.plant import DiscretizationSpec
-from ...core.registry import make_plant, make_task
+from ...core.registry import make_plant
+from ...core.scenario import Scenario as GenericScenario
+from ...core.scenario import load_scenario
 from ...core.success import SuccessCriterion
 from ...models.casadi_torch import c_compiler
 from ...models.gp import GPConfig, PhysicsPrior
 from ...models.kernels import KernelConfig
 from ...policies.rbf import RBFPolicyConfig
+from ...scenarios import build as build_scenario
 from ...sim.simulator import Simulator
 from .config import MCPilcoConfig, PMSConfig, PolicyOptConfig
 from .trainer import MCPilco
@@ -34,24 +37,35 @@ __all__ = ["SCENARIOS", "Scenario", "SuccessCriterion", "build"]
 
 @dataclass(frozen=True, kw_only=True)
 class Scenario:
-    """One runnable MC-PILCO scenario."""
+    """One runnable MC-PILCO preset: a registered scenario and MC-PILCO's settings for it.
+
+    Attributes:
+        name: Preset name (``controlkit mcpilco NAME``).
+        scenario: The registered scenario it runs on (plant, simulation, sensors, task, success rule).
+        config: MC-PILCO's configuration.
+        prior_changes: Parameter changes of the deliberately wrong nominal plant of ``--prior``.
+        fast_changes: `PolicyOptConfig` fields that the `fast` schedule sets otherwise (every trial).
+        fast_gp_changes: `GPConfig` fields that the `fast` schedule sets otherwise.
+        description: One line.
+    """
 
     name: str
-    plant: str
-    task: str
+    scenario: str
     config: MCPilcoConfig
-    success: SuccessCriterion
-    variant: str | None = None
-    task_kwargs: dict[str, Any] = field(default_factory=dict)
-    measured: tuple[str, ...] | None = None
-    noise_std: float = 0.01
-    spec: Callable[[Any], DiscretizationSpec] | None = None
     prior_changes: dict[str, float] | None = None
-    #: `PolicyOptConfig` fields that the `fast` schedule sets otherwise for this scenario (every trial).
     fast_changes: dict[str, Any] = field(default_factory=dict)
-    #: `GPConfig` fields that the `fast` schedule sets otherwise for this scenario.
     fast_gp_changes: dict[str, Any] = field(default_factory=dict)
     description: str = ""
+
+    @property
+    def settings(self) -> GenericScenario:
+        """The registered scenario (`controlkit.core.Scenario`)."""
+        return load_scenario(self.scenario)
+
+    @property
+    def success(self) -> SuccessCriterion:
+        """The scenario's success rule."""
+        return self.settings.success
 
 
 def _po(steps: int) -> PolicyOptConfig:
@@ -64,7 +78,6 @@ _CARTPOLE = MCPilcoConfig(
     gp=GPConfig(kernel=KernelConfig(kind="se+poly", degree=2)),
     policy_opt=_po(4000), first_policy_opt=_po(2000),
 )
-_CART_SUCCESS = SuccessCriterion(angle="theta", use_abs=True, position="p")
 #: ``--prior``: a deliberately wrong nominal model (pole 20 % lighter, friction doubled).
 _CART_PRIOR = {"pole_mass": 0.4, "friction": 0.2}
 
@@ -78,78 +91,55 @@ _QUBE_STAGES = (1.0, 1.5, 2.0, 2.5)
 _QUBE_OPT = PolicyOptConfig(max_steps=600, horizon_stages=_QUBE_STAGES, horizon_stage_steps=300)
 
 
-def _qube_spec(plant: Any) -> DiscretizationSpec:
-    ref = plant.reference()
-    return DiscretizationSpec(dt=0.02, scheme=ref.scheme, substeps=4, input_map=ref.input_map,
-                              input_map_name=ref.input_map_name)
-
-
-def _qcp_spec(plant: Any) -> DiscretizationSpec:
-    return DiscretizationSpec(dt=0.02, scheme="semi-implicit-euler", substeps=10)
-
-
 SCENARIOS: dict[str, Scenario] = {
     "cartpole-se-p2": Scenario(
-        name="cartpole-se-p2", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up", config=_CARTPOLE,
-        success=_CART_SUCCESS, prior_changes=_CART_PRIOR,
+        name="cartpole-se-p2", scenario="mcpilco-cartpole/swing-up", config=_CARTPOLE, prior_changes=_CART_PRIOR,
         # the cart-pole is mirror-symmetric (tested): with odd GPs 10 seeds succeeded 9/10 at the second
-        # trial and 10/10 at the third, against 1/10 and 6/10 (BENCHMARKS.md, twelfth session); the
-        # paper's settings keep the guide's plain GPs
+        # trial and 10/10 at the third, against 1/10 and 6/10 with plain GPs (BENCHMARKS.md); the
+        # paper's settings keep the plain GPs of Amadio et al.
         fast_gp_changes={"symmetry": "odd"},
-        description="Guide Scenario 1: SE+P(2) kernel, 0.05 s, 3 s, 5 trials"),
+        description="MC-PILCO Scenario 1: SE+P(2) kernel, 0.05 s, 3 s, 5 trials"),
     "cartpole-se": Scenario(
-        name="cartpole-se", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up",
+        name="cartpole-se", scenario="mcpilco-cartpole/swing-up",
         config=dataclasses.replace(_CARTPOLE, gp=GPConfig(kernel=KernelConfig(kind="se"))),
-        success=_CART_SUCCESS, prior_changes=_CART_PRIOR, description="Scenario 1 with the SE kernel"),
+        prior_changes=_CART_PRIOR, description="Scenario 1 with the SE kernel"),
     "cartpole-bimodal": Scenario(
-        name="cartpole-bimodal", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up-bimodal",
-        config=_CARTPOLE, success=dataclasses.replace(_CART_SUCCESS, position_tol=1.1), prior_changes=_CART_PRIOR,
-        description="bimodal initial cart position (p = ±1); success: |p| < 1.1 m"),
+        name="cartpole-bimodal", scenario="mcpilco-cartpole/swing-up-bimodal", config=_CARTPOLE,
+        prior_changes=_CART_PRIOR, description="bimodal initial cart position (p = ±1); success: |p| < 1.1 m"),
     "cartpole-pms": Scenario(
-        name="cartpole-pms", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up",
-        task_kwargs={"dt": 1 / 30}, config=dataclasses.replace(_CARTPOLE, pms=PMSConfig()),
-        success=_CART_SUCCESS, measured=("p", "theta"), noise_std=3e-3, prior_changes=_CART_PRIOR,
-        spec=lambda plant: DiscretizationSpec(dt=1 / 30, scheme="cvodes"),
+        name="cartpole-pms", scenario="mcpilco-cartpole/swing-up-pms",
+        config=dataclasses.replace(_CARTPOLE, pms=PMSConfig()), prior_changes=_CART_PRIOR,
         description="MC-PILCO4PMS: positions only at 1/30 s, noise 3e-3, FD + butter(1, 0.5)"),
     "cartpole-pms-kalman": Scenario(
-        name="cartpole-pms-kalman", plant="mcpilco-cartpole", task="mcpilco-cartpole/swing-up",
-        task_kwargs={"dt": 1 / 30},
+        name="cartpole-pms-kalman", scenario="mcpilco-cartpole/swing-up-pms",
         config=dataclasses.replace(_CARTPOLE, pms=PMSConfig(online="kalman", kalman_accel_std=(10.0, 30.0))),
-        success=_CART_SUCCESS, measured=("p", "theta"), noise_std=3e-3, prior_changes=_CART_PRIOR,
-        spec=lambda plant: DiscretizationSpec(dt=1 / 30, scheme="cvodes"),
+        prior_changes=_CART_PRIOR,
         description="MC-PILCO4PMS with a white-acceleration Kalman filter (q = 10 m/s², 30 rad/s²) instead of "
                     "FD + butter"),
     "qube": Scenario(
-        name="qube", plant="qube", task="qube/swing-up", task_kwargs={"dt": 0.02, "duration": 3.0},
+        name="qube", scenario="qube/swing-up",
         config=dataclasses.replace(_CARTPOLE, gp=GPConfig(kernel=KernelConfig(kind="se+poly", degree=2))),
-        success=SuccessCriterion(angle="alpha"), noise_std=1e-3, spec=_qube_spec,
         prior_changes={"Mp": 0.02, "Dr": 1e-4},
         description="Qube swing-up, Qube-100 reward as cost 1 - r/dt, 0.02 s control, 3 s"),
     "qube-saturating": Scenario(
-        name="qube-saturating", plant="qube", task="qube/swing-up",
-        task_kwargs={"dt": 0.02, "duration": 3.0, "cost": "saturating"},
+        name="qube-saturating", scenario="qube/swing-up-saturating",
         config=dataclasses.replace(
             _CARTPOLE, gp=GPConfig(kernel=KernelConfig(kind="se+poly", degree=2)),
             policy=RBFPolicyConfig(n_basis=200, state_scales=_QUBE_SPEED_SCALES),
             policy_opt=_QUBE_OPT, first_policy_opt=_QUBE_OPT),
-        success=SuccessCriterion(angle="alpha"), noise_std=1e-3, spec=_qube_spec,
         prior_changes={"Mp": 0.02, "Dr": 1e-4},
         # lr 0.02 in every trial: with 0.01 (fast's later trials) or 0.005 the stages did not reach a
-        # swing-up on the true dynamics; 0.02 did for both seeds tried (BENCHMARKS.md, ninth session)
+        # swing-up on the true dynamics; 0.02 did for both seeds tried (BENCHMARKS.md)
         fast_changes={"lr": 0.02, "lr_min": 0.005},
         description="Qube swing-up with MC-PILCO's saturating cost (l_theta = sqrt(10), the reward's arm weight; "
                     "l_alpha = 3 rad) instead of the Qube-100 reward, whose cost is flat (1 - 5e-5) at the hanging "
                     "start; policy speeds scaled by 1/3, horizon curriculum 1-1.5-2-2.5-3 s"),
     "quanser-cartpole": Scenario(
-        name="quanser-cartpole", plant="quanser-cartpole", task="quanser-cartpole/swing-up",
-        task_kwargs={"dt": 0.02, "duration": 4.0}, config=_CARTPOLE,
-        success=SuccessCriterion(angle="theta", position="x"), noise_std=1e-3, spec=_qcp_spec,
+        name="quanser-cartpole", scenario="quanser-cartpole/swing-up", config=_CARTPOLE,
         prior_changes={"mp": 0.1, "Beq": 4.0},
         description="Quanser linear cart-pole swing-up (short pole), 0.02 s control, 4 s"),
     "quanser-cartpole-saturating": Scenario(
-        name="quanser-cartpole-saturating", plant="quanser-cartpole", task="quanser-cartpole/swing-up",
-        task_kwargs={"dt": 0.02, "duration": 3.0, "cost": "saturating"}, config=_CARTPOLE,
-        success=SuccessCriterion(angle="theta", position="x"), noise_std=1e-3, spec=_qcp_spec,
+        name="quanser-cartpole-saturating", scenario="quanser-cartpole/swing-up-saturating", config=_CARTPOLE,
         prior_changes={"mp": 0.1, "Beq": 4.0},
         description="Quanser linear cart-pole swing-up with MC-PILCO's saturating cost (l_x = 0.3 m, l_theta = 3 "
                     "rad; the reference reward has no cart term and the cart left the 0.814 m track), 0.02 s, 3 s"),
@@ -196,12 +186,12 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
 def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trials: int | None = None,
           prior: bool = False, exploration: str | None = None,
           compile: bool | None = None, drop_inputs: tuple[str, ...] | None = None,
-          symmetry: str | None = None) -> tuple[Simulator, Any, MCPilco]:
+          symmetry: str | None = None, duration: float | None = None) -> tuple[Simulator, Any, MCPilco]:
     """(simulator, task, trainer) of scenario ``name``.
 
     Args:
         name: One of `SCENARIOS`.
-        smoke_run: Shrink every count (tests, CI).
+        smoke_run: Shrink every count (tests, CI); the episode lasts 1 s.
         fast_run: The `fast` schedule.
         n_trials: Override the number of trials.
         prior: GP with the scenario's deliberately wrong nominal plant as physics prior mean (with
@@ -216,23 +206,22 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         symmetry: The GPs' symmetry (`GPConfig.symmetry`): ``"odd"`` for a mirror-symmetric plant
             (every scenario's plant here: f(-x, -u) = -f(x, u), tested), ``"none"``; None keeps the
             scenario's (none, as the guide's; ``"odd"`` in the `fast` schedule of ``cartpole-se-p2``).
+        duration: Episode length [s] instead of the scenario's.
     """
     if name not in SCENARIOS:
         raise unknown_name("MC-PILCO scenario", name, list(SCENARIOS))
     sc = SCENARIOS[name]
-    plant = make_plant(sc.plant, sc.variant)
-    kwargs = dict(sc.task_kwargs)
-    if smoke_run:
-        kwargs["duration"] = 1.0
-    task = make_task(sc.task, **kwargs)
-    spec = sc.spec(plant) if sc.spec is not None else plant.reference()
-    meas = MeasurementModel(plant.states, sc.measured, noise_std=sc.noise_std)
-    sim = Simulator(plant, spec, measurement=meas)
+    gsc = sc.settings
+    if smoke_run or duration is not None:
+        gsc = gsc.replace(task_kwargs={**gsc.task_kwargs, "duration": 1.0 if smoke_run else duration})
+    built = build_scenario(gsc)
+    plant, sim, task = built.plant, built.sim, built.task
+    spec = sim.spec
     cfg = sc.config
-    if cfg.gp.noise_floor is None and sc.measured is None:
+    if cfg.gp.noise_floor is None and gsc.measured is None:
         # Δv targets difference two noisy velocity samples: noise std √2·σ. Half of that is the floor
         # below which a GP is interpolating measurement noise.
-        cfg = dataclasses.replace(cfg, gp=dataclasses.replace(cfg.gp, noise_floor=0.5 * math.sqrt(2) * sc.noise_std))
+        cfg = dataclasses.replace(cfg, gp=dataclasses.replace(cfg.gp, noise_floor=0.5 * math.sqrt(2) * gsc.noise_std))
     if fast_run:
         cfg = fast(cfg)
         if sc.fast_changes:
@@ -266,7 +255,7 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         if sc.prior_changes is None:
             raise ConfigError(f"scenario {name!r} defines no nominal (wrong) model for --prior")
         changes = sc.prior_changes
-        nominal = make_plant(sc.plant, sc.variant, **changes)
+        nominal = make_plant(gsc.plant, gsc.variant, **changes)
         # RK4 for the prior: it is evaluated (and differentiated) for every particle at every step,
         # where adaptive CVODES with sensitivities would cost more than the GP itself. One RK4 step
         # per sample: 60 forward + backward calls on 100 particles take 27 ms against 48 ms with four
@@ -276,7 +265,8 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         pr = PhysicsPrior(nominal, DiscretizationSpec(dt=spec.dt, scheme="rk4", substeps=1,
                                                       input_map=spec.input_map, input_map_name=spec.input_map_name),
                           compile=c_compiler() is not None)
-    success = sc.success
+    success = task.success
     if smoke_run:
         success = dataclasses.replace(success, window=0.5)
+        task = dataclasses.replace(task, success=success)
     return sim, task, MCPilco(cfg, prior=pr, success=success, name=name)
