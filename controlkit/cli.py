@@ -148,21 +148,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise UsageError(f"--substeps must be >= 1, got {args.substeps}")
     x0 = _parse_x0(args.x0, plant)
     U = _read_inputs(args.inputs, plant)
-    if hasattr(plant, "n_substeps") and not isinstance(plant, SymbolicPlant):  # a MuJoCo plant
+    own_sim = getattr(plant, "make_simulator", None)
+    if callable(own_sim):  # a plant stepped by its own integrator (MuJoCo)
         if args.scheme != "reference":
-            raise UsageError(f"{args.plant} is stepped by MuJoCo with its own integrator; use --scheme reference")
-        n = plant.n_substeps
-        if args.dt is not None:
-            n = round(args.dt / plant.timestep)
-            if n < 1 or abs(n * plant.timestep - args.dt) > 1e-9 * args.dt:
-                raise UsageError(f"--dt {args.dt} is not a whole number of MuJoCo timesteps ({plant.timestep} s)")
+            raise UsageError(f"{args.plant} is stepped by its own integrator; use --scheme reference")
         if args.substeps is not None:
-            raise UsageError("--substeps does not apply to MuJoCo plants; --dt sets the physics steps per control step")
-        plant = type(plant)(n_substeps=n)
-        X = plant.simulate(x0, U)
-        dt = plant.dt
+            raise UsageError(f"--substeps does not apply to {args.plant}; --dt sets the physics steps per control step")
+        try:
+            sim = own_sim(dt=args.dt)
+        except ConfigError as exc:
+            raise UsageError(f"--dt: {exc}") from None
+        X = sim.simulate(x0, U)
+        dt = sim.dt
         if args.render:
-            plant.save_video(X, args.render)
+            plant.save_video(X, args.render, fps=1.0 / dt)
             plant.frame_strip(X, Path(args.render).with_suffix(".png"))
     else:
         if args.render:
