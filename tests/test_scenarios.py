@@ -68,10 +68,10 @@ def test_scenario_from_a_table_and_back():
     tr = scenario_from_dict({"name": "t", "plant": "ur5", "task": "ur5/tracking",
                              "success": {"kind": "tracking", "states": ["elbow"], "tol": 0.2}})
     assert tr.success == TrackingSuccess(states=("elbow",), tol=0.2)
-    for bad, match in (({"name": "x", "plant": "qube"}, "needs"), ({"name": "x", "plant": "qube", "task": "qube/balance",
-                       "noise": 1}, "unknown key"), ({"name": "x", "plant": 3, "task": "qube/balance"}, "string"),
-                       ({"name": "x", "plant": "qube", "task": "qube/balance", "success": {"kind": "angle", "tol": 1}},
-                        "unknown success key")):
+    q = {"name": "x", "plant": "qube", "task": "qube/balance"}
+    bad_tables = [({"name": "x", "plant": "qube"}, "needs"), ({**q, "noise": 1}, "unknown key"),
+                  ({**q, "plant": 3}, "string"), ({**q, "success": {"kind": "angle", "tol": 1}}, "unknown success key")]
+    for bad, match in bad_tables:
         with pytest.raises(ConfigError, match=match):
             scenario_from_dict(bad)
 
