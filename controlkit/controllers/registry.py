@@ -5,8 +5,10 @@ does not fit a scenario (or None), and ``build(settings)``, which returns the fa
 ``(plant, sim, task, rng) -> Controller | Learner`` of the `ControllerFactory` contract. Plain
 controllers are derived from the task, so nobody re-derives an equilibrium or weights by hand:
 
-* ``lqr``: discrete LQR at the plant's equilibrium nearest the task's target, Q and R the Hessian
-  of the task's stage cost there (R = ``r`` I where the cost has no input term);
+* ``lqr``: discrete LQR at the plant's equilibrium at the task's target, Q and R the Hessians of
+  the task's stage cost there; ``q`` / ``r`` (diagonals) replace them, and where the cost has no
+  input term and no ``r`` is given, R = 0.1 · max(diag Q) · I. Designed on an RK4 discretisation
+  of the nominal plant (``design_scheme``, ``design_substeps``);
 * ``computed-torque`` and ``pd``: joint-space tracking of ``task.reference`` (rigid-body plants);
 * ``zero``: u = 0, the do-nothing baseline;
 * ``mcpilco``: the MC-PILCO learner with the settings of one of its presets.
