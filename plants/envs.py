@@ -22,7 +22,7 @@ from gymnasium import spaces
 from controlkit.core import DiscretizationSpec, SymbolicPlant, Task
 from controlkit.core.errors import ConfigError, NonFiniteError, check_nonnegative
 
-from . import ball_balancer, mcpilco_cartpole, quanser_cartpole, qube
+from . import ball_balancer, mcpilco_cartpole, quanser_cartpole, qube, render2d
 
 __all__ = ["BallBalancerEnv", "MCPilcoCartPoleEnv", "PlantEnv", "QuanserCartPoleEnv", "QubeEnv"]
 
@@ -38,17 +38,22 @@ class PlantEnv(gym.Env):
         substeps: Sub-steps for fixed-step schemes other than the reference (default: the
             reference's count).
         measurement_noise_std: Std of Gaussian noise on the observed states (scalar or per state).
-        render_mode: Only ``None`` is supported for the CasADi plants.
+        render_mode: ``None`` or ``"rgb_array"`` (`render` returns an (H, W, 3) uint8 frame drawn by
+            `plants.render2d`: the cart and pole, the Qube's arm and pendulum, the ball on the plate).
+        render_size: (width, height) of the frames in pixels.
     """
 
-    metadata: dict[str, Any] = {"render_modes": [], "render_fps": 50}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 50}
 
     def __init__(self, plant: SymbolicPlant, task: Task, *, scheme: str = "reference",
                  substeps: int | None = None, measurement_noise_std: float | np.ndarray = 0.0,
-                 render_mode: str | None = None) -> None:
-        if render_mode is not None:
-            raise ConfigError(f"render_mode={render_mode!r} is not supported by {type(self).__name__}; use None")
+                 render_mode: str | None = None, render_size: tuple[int, int] = (400, 300)) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ConfigError(f"render_mode={render_mode!r} is not supported by {type(self).__name__}; "
+                              "use None or 'rgb_array'")
         self.render_mode = render_mode
+        self.render_size = (int(render_size[0]), int(render_size[1]))
+        self.metadata = {**self.metadata, "render_fps": round(1 / task.dt)}
         self.plant, self.task = plant, task
         ref = plant.reference()
         if scheme == "reference":
@@ -66,6 +71,16 @@ class PlantEnv(gym.Env):
         lo, hi = plant.inputs.low, plant.inputs.high
         self.action_space = spaces.Box(lo.astype(np.float32), hi.astype(np.float32), dtype=np.float32)
         self.state = np.zeros(plant.nx)
+
+    def render(self) -> np.ndarray | None:
+        """The current state as an (H, W, 3) uint8 frame with ``render_mode="rgb_array"``, else None."""
+        if self.render_mode != "rgb_array":
+            return None
+        prims, frame = self._scene(self.state)
+        return render2d.rasterize(prims, frame, *self.render_size)
+
+    def _scene(self, x: np.ndarray) -> tuple[list, Any]:  # pragma: no cover - every env overrides it
+        raise NotImplementedError
 
     # helpers --------------------------------------------------------------------------------
     def _step_plant(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -109,6 +124,9 @@ class QubeEnv(PlantEnv):
             input_map_name=ref.input_map_name))
         # The reference limiter clips inside the map; other schemes clip here.
         self._clip = self.scheme != "reference"
+
+    def _scene(self, x: np.ndarray):
+        return render2d.qube_scene(x[0], x[1], self.plant.params.Lr, self.plant.params.Lp)
 
     def _obs(self, x: np.ndarray) -> np.ndarray:
         th, al, thd, ald = self._noisy(x)
@@ -154,6 +172,9 @@ class BallBalancerEnv(PlantEnv):
         self._reward = self.task.reward
         self._filter = ball_balancer.VelocityFilter(self.task.dt, 4)
         self._state_high = high.astype(np.float64)
+
+    def _scene(self, x: np.ndarray):
+        return render2d.ball_balancer_scene(x[2], x[3])
 
     def _effective(self, a: np.ndarray) -> np.ndarray:
         P = self.plant.params
@@ -223,6 +244,9 @@ class QuanserCartPoleEnv(PlantEnv):
         """θ wrapped to [-π, π), as in the reference env state."""
         return (theta + np.pi) % (2 * np.pi) - np.pi
 
+    def _scene(self, x: np.ndarray):
+        return render2d.cartpole_scene(x[0], x[1], 2 * self.plant.params.pl, quanser_cartpole.X_LIM)
+
     def _obs(self, x: np.ndarray, prev_pos: np.ndarray) -> np.ndarray:
         xm = self._noisy(x)
         vel = (xm[:2] - prev_pos) / self.task.dt  # reference NoFilter: finite differences
@@ -278,6 +302,9 @@ class MCPilcoCartPoleEnv(PlantEnv):
         super().__init__(mcpilco_cartpole.MCPilcoCartPole(), mcpilco_cartpole.swing_up_task(), **kwargs)
         high = np.full(5, np.inf, dtype=np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
+
+    def _scene(self, x: np.ndarray):
+        return render2d.cartpole_scene(x[0], x[2], self.plant.params.pole_length, 1.0)
 
     def _obs(self, x: np.ndarray) -> np.ndarray:
         p, pd, th, thd = self._noisy(x)

@@ -136,3 +136,58 @@ def test_other_schemes_are_available():
     e.reset(seed=0)
     obs, *_ = e.step(np.array([1.0]))
     assert np.all(np.isfinite(obs))
+
+
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_rgb_array_frames_follow_the_state(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    env.reset(seed=0)
+    a = env.render()
+    assert a.dtype == np.uint8 and a.ndim == 3 and a.shape[2] == 3 and a.std() > 0
+    for _ in range(10):
+        env.step(env.action_space.high)  # push hard one way: the picture must change
+    assert np.any(env.render() != a)
+    assert env.metadata["render_fps"] == round(1 / env.unwrapped.task.dt)
+    plain = gym.make(env_id)
+    plain.reset(seed=0)
+    assert plain.render() is None
+    with pytest.raises(ValueError, match="render_mode"):
+        gym.make(env_id, render_mode="ansi")
+
+
+def test_render2d_draws_where_the_geometry_is():
+    from plants.render2d import Capsule, Disk, Frame, rasterize
+
+    img = rasterize([Disk((0.5, 0.5), 0.1, (255, 0, 0)), Capsule((-1, -0.5), (1, -0.5), 0.05, (0, 0, 255))],
+                    Frame(-1, 1, -1, 1), width=200, height=200)
+    assert tuple(img[50, 150]) == (255, 0, 0)  # (x, y) = (0.5, 0.5) is column 150, row 50
+    assert tuple(img[150, 10]) == (0, 0, 255) and tuple(img[100, 100]) == (250, 250, 250)
+    red = np.all(img == (255, 0, 0), axis=-1).sum()
+    assert red == pytest.approx(np.pi * 10**2, rel=0.1)  # a disk of radius 10 px
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_sb3_vectorised_envs_and_a_short_ppo_run(env_id):
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    venv = make_vec_env(env_id, n_envs=2, seed=0)
+    obs = venv.reset()
+    assert obs.shape[0] == 2
+    model = PPO("MlpPolicy", venv, n_steps=16, batch_size=16, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=32)
+    act, _ = model.predict(obs, deterministic=True)
+    assert act.shape == (2, venv.action_space.shape[0])
+    venv.close()
+
+
+def test_sb3_contrib_trpo_runs_on_the_qube():
+    pytest.importorskip("sb3_contrib")
+    from sb3_contrib import TRPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    venv = make_vec_env("controlkit/Qube-v0", n_envs=2, seed=0)
+    TRPO("MlpPolicy", venv, n_steps=32, batch_size=32, seed=0, device="cpu").learn(total_timesteps=64)
+    venv.close()
