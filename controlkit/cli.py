@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from .core.errors import ConfigError, DivergenceError, NonFiniteError, ShapeError, UnknownNameError
+from .core.errors import ConfigError, DivergenceError, NonFiniteError, ShapeError, SolverError, UnknownNameError
 from .core.io import atomic_write
-from .core.plant import SCHEMES, DiscretizationSpec, SymbolicPlant
+from .core.plant import MAX_SUBSTEPS, SCHEMES, DiscretizationSpec, SymbolicPlant
 from .core.registry import available_plants, make_plant
 
 __all__ = ["main"]
@@ -90,9 +90,11 @@ def _parse_x0(text: str, plant: SymbolicPlant) -> np.ndarray:
 
 def _read_inputs(path: str, plant: SymbolicPlant) -> np.ndarray:
     try:
-        text = Path(path).read_text()
+        text = Path(path).read_text(encoding="utf-8-sig")  # a spreadsheet's byte-order mark is not a name
     except OSError as exc:
         raise UsageError(f"cannot read --inputs {path}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise UsageError(f"--inputs {path} is not UTF-8 text") from None
     rows = [r for r in csv.reader(io.StringIO(text)) if r and any(c.strip() for c in r)]
     if not rows:
         raise UsageError(f"{path} is empty; expected a header row {','.join(plant.input_names)}")
@@ -144,9 +146,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     plant = _plant(args.plant, args.variant)
     if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
         raise UsageError(f"--dt must be a finite number > 0, got {args.dt}")
-    if args.substeps is not None and args.substeps < 1:
-        raise UsageError(f"--substeps must be >= 1, got {args.substeps}")
+    if args.substeps is not None and not 1 <= args.substeps <= MAX_SUBSTEPS:
+        raise UsageError(f"--substeps must be in 1..{MAX_SUBSTEPS}, got {args.substeps}")
+    if not (math.isfinite(args.action_noise) and args.action_noise >= 0):
+        raise UsageError(f"--action-noise must be a finite number >= 0, got {args.action_noise}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    out = Path(args.out)
+    if out.is_dir():
+        raise UsageError(f"--out {out} is a directory; give a file name")
+    if out.exists() and not args.force:
+        raise UsageError(f"--out {out} exists; pass --force to replace it")
     x0 = _parse_x0(args.x0, plant)
+    _warn_outside_bounds(x0, plant)
     U = _read_inputs(args.inputs, plant)
     own_sim = getattr(plant, "make_simulator", None)
     if callable(own_sim):  # a plant stepped by its own integrator (MuJoCo)
@@ -179,8 +191,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     w.writerow(["t", *plant.state_names])
     for k in range(X.shape[0]):
         w.writerow([repr(float(t[k]))] + [repr(float(v)) for v in X[k]])
-    _write_atomic(Path(args.out), buf.getvalue())
+    try:
+        _write_atomic(out, buf.getvalue())
+    except OSError as exc:
+        raise UsageError(f"cannot write --out {out}: {exc.strerror or exc}") from None
     return 0
+
+
+def _warn_outside_bounds(x0: np.ndarray, plant: Any) -> None:
+    """One warning line on stderr per state of x0 outside the range the plant declares."""
+    for s, v in zip(plant.states, x0):
+        if not s.low <= v <= s.high:
+            print(f"controlkit: warning: x0 {s.name} = {v:g} is outside its declared range [{_fmt(s.low)}, "
+                  f"{_fmt(s.high)}]", file=sys.stderr)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -231,16 +254,47 @@ def cmd_mcpilco(args: argparse.Namespace) -> int:
 
     if args.scenario not in SCENARIOS:
         raise UsageError(f"unknown scenario {args.scenario!r}; expected one of {list(SCENARIOS)}")
+    from .controllers.mcpilco.rundir import RunDirError, check_new_run_dir, check_resume
+
     if args.trials is not None and args.trials < 1:
         raise UsageError(f"--trials must be >= 1, got {args.trials}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
     out = Path(args.out)
     if (out / "summary.json").exists() and not args.resume:
         raise UsageError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
-    sim, task, trainer = build(args.scenario, smoke_run=args.smoke, fast_run=args.fast, n_trials=args.trials,
-                               prior=args.prior, exploration=args.exploration, compile=args.compile,
-                               drop_inputs=tuple(args.drop_inputs) if args.drop_inputs else None,
-                               symmetry=args.symmetry)
-    _, res = trainer.fit(sim, task, seed=args.seed, run_dir=out, resume=args.resume, progress=not args.quiet)
+    try:
+        check_new_run_dir(out)
+    except RunDirError as exc:
+        raise UsageError(str(exc)) from None
+    _check_writable(out)
+    try:
+        sim, task, trainer = build(args.scenario, smoke_run=args.smoke, fast_run=args.fast, n_trials=args.trials,
+                                   prior=args.prior, exploration=args.exploration, compile=args.compile,
+                                   drop_inputs=tuple(args.drop_inputs) if args.drop_inputs else None,
+                                   symmetry=args.symmetry)
+    except ConfigError as exc:  # a setting that does not fit the preset
+        raise UsageError(str(exc)) from None
+    if args.resume:
+        try:
+            check_resume(out, {"scenario": trainer.name, "seed": args.seed, "config": trainer.config.to_dict(),
+                               "task": task.name})
+        except RunDirError as exc:
+            raise UsageError(str(exc)) from None
+    try:
+        _, res = trainer.fit(sim, task, seed=args.seed, run_dir=out, resume=args.resume, progress=not args.quiet)
+    except RunDirError as exc:  # damaged files found while resuming
+        raise UsageError(str(exc)) from None
+    except KeyboardInterrupt:
+        done = 0
+        if (out / "summary.json").is_file():
+            try:
+                done = len(json.loads((out / "summary.json").read_text())["trials"])
+            except (ValueError, KeyError):
+                pass
+        print(f"controlkit: interrupted; {done} finished trial(s) are in {out}; rerun the same command with "
+              "--resume to continue after them", file=sys.stderr)
+        return 130
     from .compare.plots import plot_mcpilco_run
 
     plot_mcpilco_run(out, out / "plots")
@@ -250,6 +304,17 @@ def cmd_mcpilco(args: argparse.Namespace) -> int:
               f"policy {r['policy_s']:.1f} s")
     print(f"wrote {out / 'summary.json'}")
     return 0
+
+
+def _check_writable(out: Path) -> None:
+    """Create ``out`` (a directory) and check that files can be written in it."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".controlkit_write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise UsageError(f"cannot write to --out {out}: {exc.strerror or exc}") from None
 
 
 def _executor(args: argparse.Namespace) -> tuple[Any, Any]:
@@ -305,13 +370,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         plan(cfg.scenarios, cfg.controllers, seeds, metrics=cfg.metrics)
     except (ConfigError, UnknownNameError) as exc:
         raise UsageError(str(exc)) from None
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write_test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise UsageError(f"cannot write to --out {out}: {exc.strerror}") from None
+    _check_writable(out)
     store = out / "store"
     if store.exists() and not args.resume and any((store / "cells").glob("*.json")):
         raise UsageError(f"{out} holds cells of an interrupted comparison; pass --resume to continue it")
@@ -363,9 +422,35 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``controlkit: error: ...`` and exit status 2, no usage dump."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        """Print one line and exit 2."""
+        print(f"controlkit: error: {message} (see {self.prog} --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
+#: Options whose value may start with "-" (a negative number such as -1e-3 or a vector -0.5,0,0,0),
+#: which argparse would otherwise read as an option.
+_SIGNED_OPTIONS = ("--x0", "--dt", "--action-noise", "--seed", "--seeds", "--trials", "--substeps", "--workers")
+
+
+def _join_signed_values(argv: Sequence[str]) -> list[str]:
+    out, it = [], iter(range(len(argv)))
+    for i in it:
+        a = argv[i]
+        if a in _SIGNED_OPTIONS and i + 1 < len(argv) and argv[i + 1].startswith("-") and argv[i + 1][1:2] != "-":
+            out.append(f"{a}={argv[i + 1]}")
+            next(it, None)
+        else:
+            out.append(a)
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for documentation and tests)."""
-    p = argparse.ArgumentParser(prog="controlkit", description=__doc__.splitlines()[0])
+    p = _Parser(prog="controlkit", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
     d = sub.add_parser("describe", help="print a plant's states, inputs and parameters")
@@ -378,7 +463,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("plant")
     s.add_argument("--x0", required=True, help="comma-separated initial state in the plant's order")
     s.add_argument("--inputs", required=True, help="CSV: header naming the inputs, one row per step")
-    s.add_argument("--out", required=True, help="output CSV: t,<states>, T+1 rows")
+    s.add_argument("--out", required=True,
+                   help="output CSV: t,<states>, T+1 rows (an existing file needs --force)")
+    s.add_argument("--force", action="store_true", help="replace an existing --out file")
     s.add_argument("--dt", type=float, default=None, help="control period [s] (default: the reference's)")
     s.add_argument("--scheme", default="reference", help="reference, " + ", ".join(SCHEMES))
     s.add_argument("--substeps", type=int, default=None)
@@ -443,17 +530,28 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``controlkit`` console script."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = _join_signed_values(sys.argv[1:] if argv is None else list(argv))
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # a usage error (one line, printed) or --help
+        return int(exc.code or 0)
     if getattr(args, "scheme", "reference") not in ("reference", *SCHEMES):
         print(f"controlkit: error: unknown scheme {args.scheme!r}; expected one of "
               f"{['reference', *SCHEMES]}", file=sys.stderr)
         return 2
     try:
         return int(args.func(args))
+    except BrokenPipeError:  # `controlkit describe ... | head`: the reader left; not an error of ours
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
+    except KeyboardInterrupt:
+        print("controlkit: interrupted", file=sys.stderr)
+        return 130
     except (UsageError, UnknownNameError) as exc:  # a name the user typed (e.g. --drop-inputs) is not known
         print(f"controlkit: error: {exc}", file=sys.stderr)
         return 2
-    except (DivergenceError, NonFiniteError, ConfigError, ShapeError) as exc:
+    except (DivergenceError, NonFiniteError, ConfigError, ShapeError, SolverError) as exc:
         print(f"controlkit: error: {exc}", file=sys.stderr)
         return 1
 

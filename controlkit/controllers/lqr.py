@@ -42,13 +42,16 @@ class LQR:
         """Design by ``control.dlqr`` on (Ad, Bd) of the discrete map ``spec`` at (x_eq, u_eq).
 
         Raises:
+            ShapeError: Q is not (nx, nx) or R not (nu, nu).
             SolverError: the Riccati equation has no stabilising solution (names the reason).
         """
         import control  # lazily: python-control imports matplotlib at import time
 
+        Q = as_array("Q", Q, (plant.nx, plant.nx), what=f"(nx, nx) for the states {list(plant.state_names)}")
+        R = as_array("R", R, (plant.nu, plant.nu), what=f"(nu, nu) for the inputs {list(plant.input_names)}")
         Ad, Bd = plant.linearize_discrete(x_eq, u_eq, spec)
         try:
-            K, _, E = control.dlqr(Ad, Bd, np.asarray(Q, float), np.asarray(R, float))
+            K, _, E = control.dlqr(Ad, Bd, Q, R)
         except Exception as exc:  # slycot / scipy raise various types
             raise SolverError(f"dlqr failed for {type(plant).__name__} at x_eq={list(x_eq)}: {exc}") from exc
         ctrl = cls(K, x_eq, u_eq, angle_indices=plant.states.angles,

@@ -32,6 +32,10 @@ __all__ = ["SCHEMES", "DiscretizationSpec", "Params", "PlantSignals", "SymbolicP
 
 Scheme = Literal["rk4", "cvodes", "semi-implicit-euler", "euler"]
 SCHEMES: tuple[str, ...] = ("rk4", "cvodes", "semi-implicit-euler", "euler")
+#: Most sub-steps per control step (each one costs an evaluation at every step).
+MAX_SUBSTEPS = 100_000
+#: Up to this many sub-steps are unrolled into one expression; more are one sub-step folded n times.
+UNROLL_LIMIT = 64
 
 #: An input map ``(x, u) -> u_applied`` written in CasADi (limiters, clipping, dead zones).
 InputMap = Callable[[ca.SX, ca.SX], ca.SX]
@@ -112,6 +116,9 @@ class DiscretizationSpec:
         if self.scheme not in SCHEMES:
             raise unknown_name("integration scheme", self.scheme, SCHEMES)
         check_int("substeps", self.substeps, low=1)
+        if self.substeps > MAX_SUBSTEPS:
+            raise ConfigError(f"substeps must be <= {MAX_SUBSTEPS}, got {self.substeps}; use a smaller dt or the "
+                              "adaptive cvodes scheme")
         check_positive("abstol", self.abstol)
         check_positive("reltol", self.reltol)
 
@@ -333,7 +340,10 @@ class SymbolicPlant(PlantSignals, abc.ABC):
                 f"semi-implicit-euler needs velocity states declared with derivative_of; "
                 f"{type(self).__name__} declares none"
             )
-        for _ in range(spec.substeps):
+        n_unrolled = spec.substeps
+        if spec.substeps > UNROLL_LIMIT:  # one sub-step folded n times: constant graph size, same arithmetic
+            n_unrolled = 1
+        for _ in range(n_unrolled):
             uk = applied(xk)
             if spec.scheme == "rk4":
                 k1 = ode(xk, uk)
@@ -353,6 +363,11 @@ class SymbolicPlant(PlantSignals, abc.ABC):
                 for i in others:
                     new[i] = xk[i] + h * fk[i]
                 xk = ca.vertcat(*new)
+        if n_unrolled != spec.substeps:
+            one = ca.Function(f"{name}_substep", [x, u], [xk])
+            xs, us = ca.MX.sym("x", self.nx), ca.MX.sym("u", self.nu)
+            xn = one.fold(spec.substeps)(xs, ca.repmat(us, 1, spec.substeps))
+            return ca.Function(name, [xs, us], [xn], ["x", "u"], ["x_next"])
         return ca.Function(name, [x, u], [xk], ["x", "u"], ["x_next"])
 
     def discrete_jacobians(self, spec: DiscretizationSpec) -> ca.Function:

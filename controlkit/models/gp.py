@@ -125,9 +125,21 @@ class GPConfig:
     symmetry: Literal["none", "odd"] = "none"
 
     def __post_init__(self) -> None:
+        if not isinstance(self.kernel, KernelConfig):
+            raise ConfigError(f"kernel must be a KernelConfig, got {type(self.kernel).__name__} {self.kernel!r}")
+        if self.sod is not None and not isinstance(self.sod, SODConfig):
+            raise ConfigError(f"sod must be a SODConfig or None, got {type(self.sod).__name__} {self.sod!r}")
+        for name in ("train_noise", "standardize", "include_noise", "warm_start", "fresh_restart"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        for name in ("lr", "noise_init", "noise_min", "jitter"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ConfigError(f"{name} must be a number, got {type(v).__name__} {v!r}")
         if self.optimizer not in ("lbfgs", "adam"):
             raise ConfigError(f"optimizer must be 'lbfgs' or 'adam', got {self.optimizer!r}")
         check_int("max_iters", self.max_iters, low=0)
+        check_positive("jitter", self.jitter)
         check_positive("lr", self.lr)
         check_positive("noise_init", self.noise_init)
         check_positive("noise_min", self.noise_min)
@@ -756,9 +768,22 @@ class GPDynamicsModel:
             raise RuntimeError("the model is not fitted; call fit(X, U, X_next) first")
         return self._cache
 
+    def _inputs(self, x: Any, u: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """x, u as float64 tensors (numpy arrays and float32 tensors are converted, gradients kept)."""
+        try:
+            x = x.to(torch.float64) if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x, np.float64))
+            u = u.to(torch.float64) if isinstance(u, torch.Tensor) else torch.as_tensor(np.asarray(u, np.float64))
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"x and u must be arrays of numbers (P, {self.nx}) and (P, {self.nu}): {exc}") from None
+        return x, u
+
     def predict_outputs(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Mean and variance of the learned outputs (P, m) in target units (prior included)."""
+        """Mean and variance of the learned outputs (P, m) in target units (prior included).
+
+        ``x`` (P, nx) and ``u`` (P, nu): tensors or array-likes, converted to float64.
+        """
         c = self._check_fitted()
+        x, u = self._inputs(x, u)
         if x.ndim != 2 or x.shape[1] != self.nx or u.shape != (x.shape[0], self.nu):
             raise ShapeError(f"x {tuple(x.shape)}, u {tuple(u.shape)}: expected (P, {self.nx}) and (P, {self.nu})")
         z = self.features(x, u)
@@ -815,11 +840,13 @@ class GPDynamicsModel:
 
     def predict(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Next-state mean and (diagonal) variance, each (P, nx); differentiable in x and u."""
+        x, u = self._inputs(x, u)
         mean, var = self.predict_outputs(x, u)
         return self.target.assemble(x, mean), self.target.assemble_var(var)
 
     def sample(self, x: torch.Tensor, u: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
         """Reparameterised next state (P, nx): outputs mean + std·eps, eps (P, m) standard normal."""
+        x, u = self._inputs(x, u)
         mean, var = self.predict_outputs(x, u)
         if eps.shape != mean.shape:
             raise ShapeError(f"eps has shape {tuple(eps.shape)}, expected {tuple(mean.shape)}")

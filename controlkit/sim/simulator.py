@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..core.errors import DivergenceError, as_array, check_nonnegative
+from ..core.errors import DivergenceError, SolverError, as_array, check_nonnegative
 from ..core.measurement import MeasurementModel
 from ..core.plant import DiscretizationSpec, SymbolicPlant
 from ..core.signals import SignalSpec
@@ -37,6 +39,30 @@ class Simulator:
         self.measurement = measurement or MeasurementModel(plant.states)
         self.action_noise_std = check_nonnegative("action_noise_std", action_noise_std)
         self._F = plant.discretize(spec)
+        #: CVODES can fail (step-size underflow, too many steps) and return the old state or raise
+        #: with a long dump: every adaptive step is checked and a failure raises `SolverError`.
+        self._adaptive = spec.scheme == "cvodes"
+        self._ode = plant.ode() if self._adaptive else None
+
+    def _adaptive_step(self, x: np.ndarray, u: np.ndarray, k: int | None = None) -> np.ndarray:
+        msg = io.StringIO()
+        with contextlib.redirect_stderr(msg):
+            try:
+                xn = np.asarray(self._F(x, u)).ravel()
+            except RuntimeError as exc:
+                raise self._failure(x, u, k, _first_solver_line(str(exc))) from None
+        text = msg.getvalue()
+        stuck = np.array_equal(xn, x) and np.any(np.asarray(self._ode(x, u)).ravel() != 0)
+        if "Illegal value" in text or stuck:
+            raise self._failure(x, u, k, text.strip().splitlines()[-1] if text.strip() else
+                                "the integrator returned the initial state without taking a step")
+        return xn
+
+    def _failure(self, x: np.ndarray, u: np.ndarray, k: int | None, why: str) -> SolverError:
+        at = "" if k is None else f" at step {k} (t = {k * self.dt:.6g} s)"
+        return SolverError(f"{type(self.plant).__name__}: CVODES failed{at} from x={x.tolist()} with u={u.tolist()}: "
+                           f"{why}; check the inputs' magnitude (bounds {self.plant.inputs.low.tolist()}, "
+                           f"{self.plant.inputs.high.tolist()})")
 
     @classmethod
     def reference(cls, plant: SymbolicPlant, *, dt: float | None = None, **kwargs: Any) -> Simulator:
@@ -94,7 +120,7 @@ class Simulator:
             if rng is None:
                 raise ValueError("action_noise_std > 0 needs an rng (np.random.Generator)")
             u = u + self.action_noise_std * rng.standard_normal(self.plant.nu)
-        xn = np.asarray(self._F(x, u)).ravel()
+        xn = np.asarray(self._F(x, u)).ravel() if not self._adaptive else self._adaptive_step(x, u)
         if not np.all(np.isfinite(xn)):
             raise DivergenceError(
                 f"{type(self.plant).__name__} diverged: step from x={x.tolist()} with u={u.tolist()} "
@@ -111,6 +137,14 @@ class Simulator:
         """Open-loop states (T+1, nx) from x0 under inputs U (T, nu), zero-order hold."""
         x0 = self.plant.check_state(x0, "x0")
         U = as_array("U", U, (None, self.plant.nu), what=f"(T, nu) with inputs {self.plant.input_names}")
+        if self.action_noise_std == 0 and U.shape[0] > 0 and self._adaptive:
+            X = np.empty((U.shape[0] + 1, self.plant.nx))
+            X[0] = x0
+            for k in range(U.shape[0]):
+                X[k + 1] = self._adaptive_step(X[k], U[k], k)
+                if not np.all(np.isfinite(X[k + 1])):
+                    raise DivergenceError(f"{type(self.plant).__name__} diverged at step {k} (t = {k * self.dt:.6g} s)")
+            return X
         if self.action_noise_std == 0 and U.shape[0] > 0:
             X = np.asarray(self._F.mapaccum(U.shape[0])(x0, U.T)).T
             X = np.vstack([x0, X])
@@ -124,3 +158,17 @@ class Simulator:
         for k in range(U.shape[0]):
             X[k + 1] = self.step(X[k], U[k], rng)
         return X
+
+
+def _first_solver_line(text: str) -> str:
+    """The informative part of a CasADi integrator error (the rest is call sites and a dump of inputs)."""
+    import re
+
+    m = re.search(r'returned "([A-Z_]+)"', text)
+    if m:
+        return f"CVode returned {m.group(1)}"
+    for line in text.splitlines():
+        line = line.strip()
+        if line and not line.startswith(("Error in Function", "Input ", "Function ", ".../")):
+            return line
+    return "integration failed"

@@ -53,6 +53,7 @@ from ...rollout import rollout
 from ...sim.simulator import Simulator
 from ..policy import PolicyController
 from .config import MCPilcoConfig, PolicyOptConfig
+from .rundir import RunDirError, check_resume, intact_trials, read_summary
 from .schedule import PlateauSchedule
 
 __all__ = ["MCPilco", "MCPilcoResult", "load_policy", "particle_rollout"]
@@ -558,15 +559,27 @@ class MCPilco:
         policy = RBFPolicy(sim.plant.states, u_max, cfg.policy, generator=gen0)
         model = self._new_model(sim)
         start = 0
+        identity = {"scenario": self.name, "seed": seed, "config": cfg.to_dict(), "task": task.name}
+        if out is not None and resume:
+            check_resume(out, identity)
         if resume and out is not None and (out / "summary.json").exists():
-            summary = json.loads((out / "summary.json").read_text())
-            start = len(summary["trials"])
+            summary = read_summary(out)
+            start = intact_trials(out, summary)
+            if start < len(summary["trials"]):
+                log.warning("%s: trials %d..%d have no directory; they are run again", out, start,
+                            len(summary["trials"]) - 1)
+                summary["trials"] = summary["trials"][:start]
             if start:
                 last = out / f"trial_{start - 1:02d}"
-                data = TransitionDataset.load(last / "data.npz")
-                model = GPDynamicsModel.load(last / "gp", prior=self.prior)
-                policy.load_state_dict(torch.load(last / "policy.pt", weights_only=True))
-                rollouts = [Trajectory.load(out / f"trial_{k:02d}" / "rollout.npz") for k in range(start)]
+                try:
+                    data = TransitionDataset.load(last / "data.npz")
+                    model = GPDynamicsModel.load(last / "gp", prior=self.prior)
+                    policy.load_state_dict(torch.load(last / "policy.pt", weights_only=True))
+                    rollouts = [Trajectory.load(out / f"trial_{k:02d}" / "rollout.npz") for k in range(start)]
+                except Exception as exc:  # truncated or corrupt files: say which and how to recover
+                    raise RunDirError(f"{last} is damaged ({type(exc).__name__}: {str(exc).splitlines()[0][:120]}); "
+                                      f"move {last} aside and rerun with --resume to continue after trial "
+                                      f"{start - 2}") from None
                 interaction = summary["trials"][-1]["interaction_s"]
                 log.info("resuming %s after trial %d", out, start - 1)
         if start == 0:
@@ -580,7 +593,7 @@ class MCPilco:
             if out is not None:
                 expl_traj.save(out / "exploration.npz")
                 _atomic_write(out / "config.json", lambda p: Path(p).write_text(json.dumps(
-                    {"scenario": self.name, "seed": seed, "config": cfg.to_dict(), "task": task.name,
+                    {**identity,
                      "states": _signals_to_json(sim.plant.states), "u_max": u_max.tolist(),
                      "prior": self.prior.describe() if self.prior else None}, indent=2)))
                 _atomic_write(out / "summary.json", lambda p: Path(p).write_text(json.dumps(summary, indent=2)))

@@ -1,0 +1,105 @@
+"""MC-PILCO run directories: what a run is, whether a resume matches it, and which trials are intact.
+
+A run directory holds ``config.json`` (what the run is: preset, seed, MC-PILCO configuration,
+task), ``exploration.npz``, one ``trial_XX/`` per finished trial and ``summary.json`` (one row per
+finished trial, rewritten atomically after each). A resume must ask for the same run, and starts
+after the last trial whose directory is complete: a trial directory moved aside (because a file
+in it is damaged) is run again, bit for bit as before.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from ...core.errors import ConfigError
+
+__all__ = ["TRIAL_FILES", "RunDirError", "check_new_run_dir", "check_resume", "intact_trials", "read_summary"]
+
+#: Settings a resume may change: more (or fewer) trials extend (or stop) the same run.
+RESUMABLE_CHANGES = ("config.n_trials ",)
+
+#: What every finished trial directory holds.
+TRIAL_FILES = ("data.npz", "rollout.npz", "policy.pt", "gp")
+
+
+class RunDirError(ConfigError):
+    """A run directory that cannot be used as asked (another run, damaged files); says how to recover."""
+
+
+def check_new_run_dir(out: Path) -> None:
+    """Refuse a file, or a non-empty directory that is not a run (the user's files would be mixed in)."""
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"{out} is a file; give a directory for the run")
+    if out.is_dir() and any(out.iterdir()) and not (out / "config.json").is_file():
+        raise RunDirError(f"{out} is not empty and holds no MC-PILCO run; choose an empty or new directory")
+
+
+def _diff(a: Any, b: Any, path: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            out += _diff(a.get(k), b.get(k), f"{path}.{k}" if path else str(k))
+        return out
+    if a == b:
+        return []
+    return [f"{path} (stored {json.dumps(a, default=str)[:60]}, asked {json.dumps(b, default=str)[:60]})"]
+
+
+def check_resume(out: Path, identity: dict[str, Any]) -> None:
+    """Raise `RunDirError` if the run in ``out`` is not the one described by ``identity``.
+
+    ``identity`` holds the keys of ``config.json`` that define a run: ``scenario``, ``seed``,
+    ``config`` (the MC-PILCO configuration as a dict) and ``task``.
+    """
+    f = out / "config.json"
+    if not f.is_file():
+        return
+    try:
+        stored = json.loads(f.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise RunDirError(f"{f} is damaged ({exc}); the run cannot be resumed, start it in a new directory") from None
+    stored_id = {k: stored.get(k) for k in identity}
+    asked = json.loads(json.dumps(identity, default=str))
+    diffs = [d for d in _diff(stored_id, asked) if not d.startswith(RESUMABLE_CHANGES)]
+    if diffs:
+        raise RunDirError(f"{out} holds another run; differing: {'; '.join(diffs[:6])}"
+                          + (f" and {len(diffs) - 6} more" if len(diffs) > 6 else "")
+                          + "; resume with the run's own settings or choose another --out")
+
+
+def read_summary(out: Path) -> dict[str, Any]:
+    """``summary.json``, or `RunDirError` naming the damage."""
+    f = out / "summary.json"
+    try:
+        summary = json.loads(f.read_text())
+        if not isinstance(summary, dict) or not isinstance(summary.get("trials"), list):
+            raise ValueError("no list of trials")
+    except (json.JSONDecodeError, UnicodeDecodeError, ValueError) as exc:
+        raise RunDirError(f"{f} is damaged ({exc}); the per-trial files are intact: move summary.json aside and "
+                          "start again in a new directory, or restore it") from None
+    return summary
+
+
+def intact_trials(out: Path, summary: dict[str, Any]) -> int:
+    """How many leading trials of ``summary`` have a complete directory (a resume starts after them).
+
+    Raises:
+        RunDirError: a trial directory is missing in the middle (a later one exists), or one is
+            incomplete (a file is missing).
+    """
+    rows = summary["trials"]
+    present = [(out / f"trial_{k:02d}").is_dir() for k in range(len(rows))]
+    n = next((k for k, p in enumerate(present) if not p), len(rows))
+    if any(present[n:]):
+        later = [k for k in range(n, len(rows)) if present[k]]
+        raise RunDirError(f"{out / f'trial_{n:02d}'} is missing but trial(s) {later} exist; move them aside too to "
+                          f"resume after trial {n - 1}")
+    for k in range(n):
+        d = out / f"trial_{k:02d}"
+        missing = [f for f in TRIAL_FILES if not (d / f).exists()]
+        if missing:
+            raise RunDirError(f"{d} is incomplete (missing {missing}); move {d} and every later trial directory "
+                              f"aside and rerun with --resume to continue after trial {k - 1}")
+    return n
