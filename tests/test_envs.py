@@ -166,9 +166,19 @@ def test_render2d_draws_where_the_geometry_is():
     assert red == pytest.approx(np.pi * 10**2, rel=0.1)  # a disk of radius 10 px
 
 
+@pytest.fixture
+def float32_torch():
+    """sb3 builds its networks in torch's default dtype; other test modules set float64 for the GPs."""
+    torch = pytest.importorskip("torch")
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float32)
+    yield
+    torch.set_default_dtype(old)
+
+
 @pytest.mark.filterwarnings("ignore::UserWarning")
 @pytest.mark.parametrize("env_id", sorted(ENV_IDS))
-def test_sb3_vectorised_envs_and_a_short_ppo_run(env_id):
+def test_sb3_vectorised_envs_and_a_short_ppo_run(env_id, float32_torch):
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
@@ -183,7 +193,7 @@ def test_sb3_vectorised_envs_and_a_short_ppo_run(env_id):
     venv.close()
 
 
-def test_sb3_contrib_trpo_runs_on_the_qube():
+def test_sb3_contrib_trpo_runs_on_the_qube(float32_torch):
     pytest.importorskip("sb3_contrib")
     from sb3_contrib import TRPO
     from stable_baselines3.common.env_util import make_vec_env

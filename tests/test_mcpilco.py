@@ -361,9 +361,9 @@ def test_cli_exploration_override_reaches_the_run(tmp_path):
     u = np.load(out / "exploration.npz")["u"][:, 0]
     # smooth: uniform draws on [-10, 10] have E|du| = 20/3
     assert np.all(np.abs(u) <= 10.0) and np.mean(np.abs(np.diff(u))) < 3.0
-    with pytest.raises(SystemExit) as exc:  # argparse's choices: usage line, exit status 2
-        main([*args, "--out", str(tmp_path / "bad"), "--exploration", "chirp"])
-    assert exc.value.code == 2 and not (tmp_path / "bad").exists()
+    # argparse's choices: one line, exit status 2
+    assert main([*args, "--out", str(tmp_path / "bad"), "--exploration", "chirp"]) == 2
+    assert not (tmp_path / "bad").exists()
 
 
 def test_cli_drop_inputs_reaches_the_gp(tmp_path, capsys):
@@ -397,8 +397,7 @@ def test_cli_symmetry_reaches_the_gp_and_the_compiled_step(tmp_path):
     assert float(mean.abs().max()) > 1e-3
     torch.testing.assert_close(mean_m, -mean, rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(var_m, var, rtol=1e-12, atol=1e-12)
-    with pytest.raises(SystemExit):
-        main(["mcpilco", "cartpole-se-p2", "--smoke", "--out", str(tmp_path / "bad"), "--symmetry", "even"])
+    assert main(["mcpilco", "cartpole-se-p2", "--smoke", "--out", str(tmp_path / "bad"), "--symmetry", "even"]) == 2
     case = _CompileCase(model)
     case.check()
 
