@@ -23,7 +23,7 @@ def test_lqr_kind_is_lqr_from_plant_with_the_cost_weights():
     b = build("mcpilco-cartpole/balance")
     ctrl = load_controller("lqr").build()(b.plant, b.sim, b.task, np.random.default_rng(0))
     x_eq, u_eq = b.plant.equilibria()["up"]
-    Q = np.diag([2.0, 0.0, 2.0 / 9.0, 0.0])
+    Q = np.diag([2.0, 0.0, 2.0 / 9.0, 0.0]) + 1e-6 * 2.0 * np.eye(4)  # the Hessian and the q_floor
     ref = LQR.from_plant(b.plant, x_eq, u_eq, Q, 0.1 * 2.0 * np.eye(1), DiscretizationSpec(dt=0.05, substeps=4))
     np.testing.assert_allclose(ctrl.K, ref.K, rtol=1e-10)
     assert np.all(np.abs(ctrl.closed_loop_poles) < 1)

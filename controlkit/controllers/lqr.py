@@ -53,7 +53,9 @@ class LQR:
         try:
             K, _, E = control.dlqr(Ad, Bd, Q, R)
         except Exception as exc:  # slycot / scipy raise various types
-            raise SolverError(f"dlqr failed for {type(plant).__name__} at x_eq={list(x_eq)}: {exc}") from exc
+            raise SolverError(f"dlqr failed for {type(plant).__name__} at x_eq={np.asarray(x_eq, float).tolist()}: "
+                              f"{exc or type(exc).__name__} (is every unstable or marginal mode weighted in Q?)"
+                              ) from exc
         ctrl = cls(K, x_eq, u_eq, angle_indices=plant.states.angles,
                    u_low=plant.inputs.low if clip else None, u_high=plant.inputs.high if clip else None)
         ctrl.closed_loop_poles = np.asarray(E)

@@ -7,9 +7,11 @@ controllers are derived from the task, so nobody re-derives an equilibrium or we
 
 * ``lqr``: discrete LQR at the plant's equilibrium at the task's target, Q and R the Hessians of
   the task's stage cost there; ``q`` / ``r`` (diagonals) replace them, and where the cost has no
-  input term and no ``r`` is given, R = 0.1 · max(diag Q) · I. Designed on an RK4 discretisation
-  of the nominal plant (``design_scheme``, ``design_substeps``);
+  input term and no ``r`` is given, R = 0.1 · max(diag Q) · I; ``q_floor`` · max(diag Q) · I is
+  added to Q (a semi-definite cost Hessian can leave a mode undetectable). Designed on an RK4
+  discretisation of the nominal plant (``design_scheme``, ``design_substeps``);
 * ``computed-torque`` and ``pd``: joint-space tracking of ``task.reference`` (rigid-body plants);
+* ``nmpc``: nonlinear MPC with the task's cost on the nominal plant (`controlkit.controllers.mpc`);
 * ``zero``: u = 0, the do-nothing baseline;
 * ``mcpilco``: the MC-PILCO learner with the settings of one of its presets.
 
@@ -131,7 +133,7 @@ def cost_weights(task: Any, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, n
     return psd(Q), psd(R)
 
 
-def _lqr(plant, sim, task, rng, *, q, r, design_scheme, design_substeps):
+def _lqr(plant, sim, task, rng, *, q, r, q_floor, design_scheme, design_substeps):
     from ..core.plant import DiscretizationSpec
     from .lqr import LQR
 
@@ -143,6 +145,9 @@ def _lqr(plant, sim, task, rng, *, q, r, design_scheme, design_substeps):
         R = np.diag(np.broadcast_to(np.asarray(r, float), (plant.nu,)))
     elif np.linalg.eigvalsh(R).min() <= 1e-12 * max(1.0, np.abs(Q).max()):
         R = 0.1 * np.eye(plant.nu) * max(np.abs(np.diag(Q)).max(), 1e-12)  # the cost has no input term
+    # a cost Hessian is only semi-definite (the Quanser reward has no cart term): a floor on Q keeps
+    # every marginal mode (the cart position) detectable, so the Riccati equation has a solution
+    Q = Q + q_floor * max(float(np.abs(np.diag(Q)).max()), 1e-12) * np.eye(plant.nx)
     spec = DiscretizationSpec(dt=task.dt, scheme=design_scheme, substeps=design_substeps)
     return LQR.from_plant(plant, x_eq, u_eq, Q, R, spec)
 
@@ -180,6 +185,27 @@ def _pd(plant, sim, task, rng, *, kp, kd):
     return JointPD(task.reference, task.dt, kp, kd, u_low=lo, u_high=hi)
 
 
+# ---------------------------------------------------------------------------------------- NMPC
+def _nmpc_check(plant, sim, task, s) -> str | None:
+    from ..core.plant import SymbolicPlant
+
+    if not isinstance(plant, SymbolicPlant):
+        return f"nmpc needs a CasADi plant as its prediction model; {type(plant).__name__} is not one"
+    if task.cost is None:
+        return "nmpc minimises the task's cost; the task has none"
+    if getattr(task.cost, "time_varying", False):
+        return "nmpc here takes regulation tasks (a time-invariant cost)"
+    return None
+
+
+def _nmpc(plant, sim, task, rng, *, solver, horizon, substeps, terminal_weight, max_iter):
+    from .mpc import NMPC, NMPCConfig, OCPConfig
+
+    return NMPC(plant, task, NMPCConfig(solver=solver, max_iter=max_iter,
+                                        ocp=OCPConfig(horizon=horizon, substeps=substeps,
+                                                      terminal_weight=terminal_weight)))
+
+
 # ---------------------------------------------------------------------------------------- MC-PILCO
 def _mcpilco_check(plant, sim, task, s) -> str | None:
     if task.cost is None or task.constraints.u_high is None:
@@ -204,7 +230,8 @@ def _mcpilco(plant, sim, task, rng, *, preset, schedule, trials):
 
 CONTROLLERS: dict[str, ControllerKind] = {
     "zero": ControllerKind("zero", _zero, description="u = 0: the do-nothing baseline"),
-    "lqr": ControllerKind("lqr", _lqr, {"q": None, "r": None, "design_scheme": "rk4", "design_substeps": 4},
+    "lqr": ControllerKind("lqr", _lqr, {"q": None, "r": None, "q_floor": 1e-6, "design_scheme": "rk4",
+                                        "design_substeps": 4},
                           _lqr_check,
                           description="discrete LQR at the target equilibrium, weights from the task cost's Hessian"),
     "computed-torque": ControllerKind("computed-torque", _computed_torque, {"kp": 900.0, "kd": 60.0},
@@ -212,6 +239,9 @@ CONTROLLERS: dict[str, ControllerKind] = {
                                       description="inverse dynamics of the plant's own model + PD on the reference"),
     "pd": ControllerKind("pd", _pd, {"kp": 1.0, "kd": 0.01}, _tracking_check(False),
                          description="joint PD on the reference (MC-PILCO's poorly tuned exploration PD)"),
+    "nmpc": ControllerKind("nmpc", _nmpc, {"solver": "rti", "horizon": 50, "substeps": 1, "terminal_weight": 1.0,
+                                           "max_iter": 100}, _nmpc_check,
+                           description="nonlinear MPC on the nominal plant (multiple shooting; ipopt, sqp or rti)"),
     "mcpilco": ControllerKind("mcpilco", _mcpilco, {"preset": "cartpole-se-p2", "schedule": "fast", "trials": None},
                               _mcpilco_check, learner=True,
                               description="MC-PILCO (GP particles, RBF policy) with one preset's settings"),

@@ -1,0 +1,138 @@
+"""Nonlinear MPC on a CasADi plant: the OCP built once, solved every step from a shifted warm start.
+
+Solvers (all from the casadi wheel, called as built functions, never through ``Opti.solve``):
+
+* ``"ipopt"``: interior point, the robust reference (primal and dual warm start);
+* ``"sqp"``: CasADi's SQP (``sqpmethod``) on the ``qrqp`` active-set QP solver, exact Hessian
+  convexified by eigenvalue clipping, line search, up to ``max_iter`` iterations;
+* ``"rti"``: the real-time iteration: the same SQP stopped after one QP per control step.
+
+Every call records ``step_info`` (``status``, ``iterations``, ``solve_s``, ``failed``), which
+`controlkit.rollout` stores per step. A failed solve never raises inside a closed loop (unless
+``raise_on_fail``): the next input of the previous plan is applied and the step is marked failed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from ...core.errors import ConfigError, SolverError, check_int
+from ...core.plant import SymbolicPlant
+from ...core.task import Task
+from .ocp import OCP, OCPConfig
+
+__all__ = ["NMPC", "SOLVERS", "NMPCConfig"]
+
+SOLVERS = ("ipopt", "sqp", "rti")
+
+
+@dataclass(frozen=True, kw_only=True)
+class NMPCConfig:
+    """NMPC settings.
+
+    Attributes:
+        ocp: The problem (horizon, prediction model, terminal weight, slack penalties).
+        solver: One of `SOLVERS`.
+        max_iter: Iteration cap per control step (``rti``: 1).
+        tol: Convergence tolerance (IPOPT; the SQP's primal and dual infeasibility).
+        raise_on_fail: Raise `SolverError` on a failed solve instead of falling back.
+        solver_options: Extra options handed to ``casadi.nlpsol``.
+    """
+
+    ocp: OCPConfig = field(default_factory=OCPConfig)
+    solver: str = "ipopt"
+    max_iter: int = 100
+    tol: float = 1e-6
+    raise_on_fail: bool = False
+    solver_options: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise ConfigError(f"solver must be one of {list(SOLVERS)}, got {self.solver!r}")
+        check_int("max_iter", self.max_iter, low=1)
+
+
+def _solver_options(cfg: NMPCConfig) -> tuple[str, dict[str, Any]]:
+    quiet = {"print_time": False, "error_on_fail": False, "expand": True, "show_eval_warnings": False}
+    if cfg.solver == "ipopt":
+        return "ipopt", {**quiet, "ipopt": {"print_level": 0, "max_iter": cfg.max_iter, "tol": cfg.tol,
+                                            "warm_start_init_point": "yes", "sb": "yes",
+                                            "mu_init": 1e-3, "warm_start_bound_push": 1e-6,
+                                            "warm_start_mult_bound_push": 1e-6}}
+    return "sqpmethod", {**quiet, "qpsol": "qrqp", "print_header": False, "print_iteration": False,
+                         "print_status": False, "convexify_strategy": "eigen-clip",
+                         "max_iter": 1 if cfg.solver == "rti" else cfg.max_iter,
+                         "tol_pr": cfg.tol, "tol_du": cfg.tol,
+                         "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
+                                           "error_on_fail": False}}
+
+
+class NMPC:
+    """Receding-horizon control of ``task`` on ``plant``: solve the OCP from x̂, apply u_0.
+
+    Args:
+        plant: The prediction model (a CasADi plant; nominal parameters).
+        task: The task (cost, input bounds, state box as soft constraints, dt).
+        config: `NMPCConfig`.
+    """
+
+    def __init__(self, plant: SymbolicPlant, task: Task, config: NMPCConfig | None = None) -> None:
+        self.config = cfg = config or NMPCConfig()
+        self.ocp = ocp = OCP(plant, task, cfg.ocp)
+        plugin, opts = _solver_options(cfg)
+        opts = {**opts, **cfg.solver_options}
+        nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.J, "g": ocp.g}
+        self.solver = ca.nlpsol("nmpc", plugin, nlp, opts)
+        self.step_info: dict[str, Any] = {}
+        self.reset()
+
+    def reset(self, *, seed: int | None = None) -> None:
+        """Forget the warm start (the next call starts from a constant guess)."""
+        self._w: NDArray[np.float64] | None = None
+        self._lam_x: NDArray[np.float64] | None = None
+        self._lam_g: NDArray[np.float64] | None = None
+        self._k_plan = 0
+
+    @property
+    def plan(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """The last plan (X (N+1, nx), U (N, nu)), or None before the first call."""
+        if self._w is None:
+            return None
+        return self._w[self.ocp.ix], self._w[self.ocp.iu]
+
+    def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
+        """u_0 of the OCP solved from x_hat (nx,)."""
+        ocp = self.ocp
+        x_hat = np.asarray(x_hat, dtype=np.float64)
+        if self._w is None:
+            w0, lam_x, lam_g = ocp.initial_guess(x_hat), np.zeros(ocp.nw), np.zeros(ocp.ng)
+        else:
+            w0, lam_x, lam_g = ocp.shift(self._w), self._lam_x, self._lam_g
+            w0[ocp.ix[0]] = x_hat
+        t0 = time.perf_counter()
+        sol = self.solver(x0=w0, p=x_hat, lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg,
+                          lam_x0=lam_x, lam_g0=lam_g)
+        solve_s = time.perf_counter() - t0
+        st = self.solver.stats()
+        w = np.asarray(sol["x"]).ravel()
+        ok = bool(st.get("success", False)) or (self.config.solver == "rti" and np.all(np.isfinite(w)))
+        ok = ok and bool(np.all(np.isfinite(w)))
+        self.step_info = {"status": str(st.get("return_status", "")), "iterations": int(st.get("iter_count", -1)),
+                          "solve_s": solve_s, "failed": not ok}
+        if ok:
+            self._w = w
+            self._lam_x = np.asarray(sol["lam_x"]).ravel()
+            self._lam_g = np.asarray(sol["lam_g"]).ravel()
+            return w[ocp.iu[0]].copy()
+        if self.config.raise_on_fail:
+            raise SolverError(f"NMPC ({self.config.solver}) failed at t={t:g} s: {self.step_info['status']}")
+        if self._w is None:  # nothing to fall back on: the input box's centre
+            return np.clip(np.zeros(ocp.nu), ocp.u_low, ocp.u_high)
+        self._w = ocp.shift(self._w)  # the previous plan's next input
+        return self._w[ocp.iu[0]].copy()

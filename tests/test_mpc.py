@@ -1,0 +1,92 @@
+"""NMPC: equals LQR where it must, warm starts, failures and fallbacks, a closed-loop swing-up."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import plants
+from controlkit.controllers import LQR
+from controlkit.controllers.mpc import NMPC, OCP, NMPCConfig, OCPConfig
+from controlkit.core import Constraints, DiscretizationSpec, FixedState, QuadraticCost, SolverError, Task
+from controlkit.metrics import evaluate
+from controlkit.rollout import rollout
+from controlkit.scenarios import build
+from controlkit.sim import Simulator
+from controlkit.testing import DoubleIntegrator
+
+
+def _di_task(dt=0.1, u_max=100.0, x_box=None):
+    c = Constraints(u_low=-np.full(1, u_max), u_high=np.full(1, u_max),
+                    **({} if x_box is None else {"x_low": -np.asarray(x_box), "x_high": np.asarray(x_box)}))
+    return Task(name="di", dt=dt, duration=2.0, initial_state=FixedState([1.0, 0.0]),
+                cost=QuadraticCost(np.diag([1.0, 0.1]), np.eye(1) * 0.01), constraints=c)
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "sqp", "rti"])
+def test_long_horizon_nmpc_with_inactive_constraints_is_lqr(solver):
+    plant, task = DoubleIntegrator(), _di_task()
+    c = NMPC(plant, task, NMPCConfig(solver=solver, tol=1e-10, ocp=OCPConfig(horizon=150)))
+    lqr = LQR.from_plant(plant, np.zeros(2), np.zeros(1), np.diag([1.0, 0.1]), np.eye(1) * 0.01,
+                         DiscretizationSpec(dt=0.1), clip=False)
+    for x in (np.array([0.3, -0.2]), np.array([-0.05, 0.4])):
+        c.reset()
+        # RK4 is exact on the double integrator, so the two problems are the same: u0 = -K x
+        np.testing.assert_allclose(c(0.0, x), lqr(0.0, x), rtol=1e-5, atol=1e-7)
+        assert not c.step_info["failed"] and c.step_info["solve_s"] > 0
+
+
+def test_reset_clears_the_warm_start_and_the_plan_is_shifted():
+    plant, task = DoubleIntegrator(), _di_task()
+    c = NMPC(plant, task, NMPCConfig(solver="ipopt", ocp=OCPConfig(horizon=20)))
+    assert c.plan is None
+    c(0.0, np.array([1.0, 0.0]))
+    X, U = c.plan
+    assert X.shape == (21, 2) and U.shape == (20, 1)
+    shifted = c.ocp.shift(c._w)
+    np.testing.assert_array_equal(shifted[c.ocp.ix[0]], X[1])
+    np.testing.assert_array_equal(shifted[c.ocp.iu[:-1].ravel()], U[1:].ravel())
+    c.reset(seed=3)
+    assert c.plan is None
+
+
+def test_a_failed_solve_is_reported_and_falls_back_to_the_previous_plan():
+    plant = plants.MCPilcoCartPole()
+    task = plants.mcpilco_cartpole.swing_up_task()
+    good = NMPC(plant, task, NMPCConfig(solver="ipopt", ocp=OCPConfig(horizon=30)))
+    bad = NMPC(plant, task, NMPCConfig(solver="ipopt", max_iter=1, ocp=OCPConfig(horizon=30)))
+    x = np.array([0.0, 0.0, 0.3, 0.0])  # (hanging exactly at rest with a zero guess is a stationary point)
+    assert np.all(bad(0.0, x) == 0.0) and bad.step_info["failed"]  # no plan yet: the box centre
+    assert "Maximum_Iterations" in bad.step_info["status"]
+    good(0.0, x)
+    X, U = good.plan
+    bad._w, bad._lam_x, bad._lam_g = good._w, good._lam_x, good._lam_g
+    u = bad(0.05, X[1])
+    assert bad.step_info["failed"] and u == pytest.approx(U[1])
+    strict = NMPC(plant, task, NMPCConfig(solver="ipopt", max_iter=1, raise_on_fail=True, ocp=OCPConfig(horizon=30)))
+    with pytest.raises(SolverError, match="failed"):
+        strict(0.0, x)
+
+
+def test_soft_state_bounds_have_slacks_and_hold_when_feasible():
+    plant, task = DoubleIntegrator(), _di_task(x_box=[1.2, 0.3])
+    ocp = OCP(plant, task, OCPConfig(horizon=30))
+    assert ocp.ns == 2 and ocp.is_.shape == (31, 2)
+    c = NMPC(plant, task, NMPCConfig(solver="ipopt", ocp=OCPConfig(horizon=30)))
+    tr = rollout(Simulator(plant, 0.1), c, task)
+    assert np.abs(tr.x[:, 1]).max() <= 0.3 + 1e-3  # the speed limit holds (soft, 1e-3 tolerance)
+    free = rollout(Simulator(plant, 0.1), NMPC(plant, _di_task(), NMPCConfig(ocp=OCPConfig(horizon=30))), _di_task())
+    assert np.abs(free.x[:, 1]).max() > 0.35  # ...and is active
+
+
+@pytest.mark.parametrize(("solver", "seeds"), [("rti", (1, 2)), ("ipopt", (0, 2))])
+def test_nmpc_swings_up_the_mcpilco_cartpole(solver, seeds):
+    # a regression check on seeds that swing up; the rates over more seeds are measured in
+    # benchmarks/mpc_cartpole.py (not every seed swings up within 5 s with N = 50)
+    b = build("mcpilco-cartpole/swing-up")
+    task = dataclasses.replace(b.task, duration=5.0)
+    c = NMPC(b.plant, task, NMPCConfig(solver=solver, ocp=OCPConfig(horizon=50)))
+    for seed in seeds:
+        tr = rollout(b.sim, c, task, rng=np.random.default_rng(seed), seed=seed)
+        assert evaluate(tr, task, ["success"])["success"] == 1.0, (solver, seed)
+        assert tr.info["iterations"].shape == (task.n_steps,) and tr.info["failed"].dtype == bool
