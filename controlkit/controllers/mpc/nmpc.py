@@ -116,11 +116,20 @@ class NMPC:
             w0, lam_x, lam_g = ocp.shift(self._w), self._lam_x, self._lam_g
             w0[ocp.ix[0]] = x_hat
         t0 = time.perf_counter()
-        sol = self.solver(x0=w0, p=x_hat, lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg,
-                          lam_x0=lam_x, lam_g0=lam_g)
+        try:
+            sol = self.solver(x0=w0, p=x_hat, lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg,
+                              lam_x0=lam_x, lam_g0=lam_g)
+            w = np.asarray(sol["x"]).ravel()
+        except RuntimeError as exc:  # an exception inside the solver (a QP solver's assertion): a failed step
+            sol, w = None, np.full(ocp.nw, np.nan)
+            st: dict[str, Any] = {"success": False, "return_status": f"exception: {str(exc).splitlines()[-1][:80]}",
+                                  "iter_count": 0}
         solve_s = time.perf_counter() - t0
-        st = self.solver.stats()
-        w = np.asarray(sol["x"]).ravel()
+        if sol is not None:
+            try:
+                st = self.solver.stats()
+            except RuntimeError:  # the solver stopped before it recorded anything
+                st = {"success": False, "return_status": "no_stats", "iter_count": 0}
         ok = bool(st.get("success", False)) or (self.config.solver == "rti" and np.all(np.isfinite(w)))
         ok = ok and bool(np.all(np.isfinite(w)))
         self.step_info = {"status": str(st.get("return_status", "")), "iterations": int(st.get("iter_count", -1)),
