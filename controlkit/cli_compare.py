@@ -1,0 +1,142 @@
+"""``controlkit compare`` and ``controlkit report``: comparisons from the command line."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from .cli_common import UsageError, check_writable
+from .core.errors import ConfigError, UnknownNameError
+
+__all__ = ["add_parsers", "cmd_compare", "cmd_report"]
+
+
+def _executor(args: argparse.Namespace) -> tuple[Any, Any]:
+    """(executor, closer) for --executor serial|process|dask."""
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    if args.scheduler and args.executor != "dask":
+        raise UsageError("--scheduler needs --executor dask")
+    workers = args.workers or os.cpu_count() or 1
+    if args.executor == "serial":
+        return None, None
+    if args.executor == "process":
+        from concurrent.futures import ProcessPoolExecutor
+
+        ex = ProcessPoolExecutor(max_workers=workers)
+        return ex, ex.shutdown
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise UsageError("--executor dask needs dask.distributed: pip install 'controlkit[dist]'") from None
+    if args.scheduler:
+        try:
+            client = Client(args.scheduler, timeout="10s")
+        except OSError as exc:
+            raise UsageError(f"cannot reach the Dask scheduler at {args.scheduler}: {exc}") from None
+        return client, client.close
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    client = Client(cluster)
+
+    def close() -> None:
+        client.close()
+        cluster.close()
+    return client, close
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    """Run a comparison (a TOML config, or the embedded default); write the results and the report."""
+    from .compare import compare
+    from .compare.config import load_config, parse_seeds
+    from .compare.report import format_table, write_report
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file; give a directory")
+    if (out / "results.csv").exists() and not args.resume:
+        raise UsageError(f"{out} already holds a comparison; pass --resume to finish or extend it, or choose "
+                         "another --out")
+    try:  # every problem of the config is bad input: exit 2, before a cell runs
+        cfg = load_config(args.config)
+        seeds = parse_seeds(args.seeds) if args.seeds is not None else cfg.seeds
+        from .compare import plan
+
+        plan(cfg.scenarios, cfg.controllers, seeds, metrics=cfg.metrics)
+    except (ConfigError, UnknownNameError) as exc:
+        raise UsageError(str(exc)) from None
+    check_writable(out)
+    store = out / "store"
+    if store.exists() and not args.resume and any((store / "cells").glob("*.json")):
+        raise UsageError(f"{out} holds cells of an interrupted comparison; pass --resume to continue it")
+    executor, close = _executor(args)
+    try:
+        res = compare(cfg.scenarios, cfg.controllers, seeds, metrics=cfg.metrics, executor=executor, store=store,
+                      progress=not args.quiet)
+    except ConfigError as exc:  # the store holds cells of other settings
+        raise UsageError(str(exc)) from None
+    except KeyboardInterrupt:
+        n = len(list((store / "cells").glob("*.json"))) if store.exists() else 0
+        print(f"controlkit: interrupted; {n} finished cells are kept in {store}; rerun the same command with "
+              "--resume to continue", file=sys.stderr)
+        return 130
+    finally:
+        if close is not None:
+            close()
+    res.config["title"] = cfg.title
+    res.save(out, overwrite=True)
+    md, page = write_report(res, out, title=cfg.title, figures=not args.no_figures)
+    import pandas as pd
+
+    with pd.option_context("display.width", 200, "display.max_columns", 20, "display.max_colwidth", 40):
+        for m in ("success", "total_cost", "tracking_rmse", "compute_median_s"):
+            if m in set(res.frame.loc[res.frame["value"].notna(), "metric"]):
+                print(f"\n{m} (mean over {len(seeds)} seeds [95 % bootstrap interval]):")
+                t = format_table(res, m)
+                t = t.loc[(t != "").any(axis=1), (t != "").any(axis=0)]
+                print(t.replace("", "–").to_string())
+    if len(res.failed):
+        print(f"\n{len(res.failed)} cells failed:")
+        for r in res.failed.itertuples(index=False):
+            print(f"  {r.scenario} · {r.controller} · seed {r.seed}: {r.error}")
+    print(f"\nwrote {out / 'results.csv'}, {md} and {page}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """Write the Markdown + HTML report of a saved comparison."""
+    from .compare import Results
+    from .compare.report import write_report
+
+    try:
+        res = Results.load(args.dir)
+    except FileNotFoundError as exc:
+        raise UsageError(str(exc)) from None
+    md, page = write_report(res, args.dir, figures=not args.no_figures)
+    print(f"wrote {md} and {page}")
+    return 0
+
+
+def add_parsers(sub: Any) -> None:
+    """Add the ``compare`` and ``report`` subcommands to ``sub`` (argparse sub-parsers)."""
+    c = sub.add_parser("compare", help="compare controllers on scenarios over seeds (default: the embedded comparison)",
+                       description="Run every controller on every scenario for every seed; write results.csv (tidy), "
+                                   "summary.csv, cells.csv, trajectories/, report.md and report.html into --out.")
+    c.add_argument("config", nargs="?", default=None, help="TOML config (default: the embedded default comparison)")
+    c.add_argument("--out", default="compare_out", help="output directory (default: compare_out)")
+    c.add_argument("--seeds", default=None,
+                   help="override the config's seeds: a count (5), 'A..B' (inclusive) or one seed")
+    c.add_argument("--executor", choices=["serial", "process", "dask"], default="serial")
+    c.add_argument("--workers", type=int, default=None, help="process or local Dask workers (default: the CPU count)")
+    c.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (with --executor dask)")
+    c.add_argument("--resume", action="store_true", help="skip the cells already finished in --out")
+    c.add_argument("--no-figures", action="store_true", help="tables only")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
+    c.set_defaults(func=cmd_compare)
+
+    r = sub.add_parser("report", help="write report.md and report.html of a saved comparison")
+    r.add_argument("dir", help="directory written by controlkit compare (or Results.save)")
+    r.add_argument("--no-figures", action="store_true")
+    r.set_defaults(func=cmd_report)
