@@ -65,7 +65,7 @@ def step_timing(repeats: int = 5, variances: tuple[str, ...] = ("cholesky", "inv
 
     sim, task, trainer = build("cartpole-se-p2")
     modes = [(v, c) for v in variances for c in ((False, True) if compiled else (False,))]
-    print("| N | variance | step | wall s / step | CPU s / step | reference (issue 4) | ratio (wall) |")
+    print("| N | variance | step | wall s / step | CPU s / step | reference | ratio (wall) |")
     print("|---|---|---|---|---|---|---|")
     for (n, ref), (variance, comp) in ((r, m) for r in ((60, 0.63), (180, 0.93), (300, 1.34)) for m in modes):
         rng = np.random.default_rng(n)  # the same data for every variance mode

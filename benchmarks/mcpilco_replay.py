@@ -19,10 +19,10 @@ whole-seed figure.
 ``--set KEY=VALUE`` overrides policy-optimisation settings of the replayed trials; with
 ``--set-from-trial J`` (J <= K) the overrides hold from trial J on, and the reused trials J..K-1 must
 have run with them (e.g. continue a replay whose trial 2 ran with ``--set sampling=paths``).
-The `fast` schedule compiles its particle step since the tenth session; a run saved before (eager)
-is replayed with ``--fast --set compile=false`` (its saved settings say ``compile: false`` or nothing).
-Since the twelfth session the `fast` schedule of ``cartpole-se-p2`` learns odd GPs; a run of it saved
-before is replayed with ``--fast --symmetry none``.
+The `fast` schedule compiles its particle step; a run saved with an eager step is replayed with
+``--fast --set compile=false`` (its saved settings say ``compile: false`` or nothing). The `fast`
+schedule of ``cartpole-se-p2`` learns odd GPs; a run saved with plain GPs is replayed with
+``--fast --symmetry none``.
 """
 
 from __future__ import annotations

@@ -2,9 +2,9 @@
 
 Usage: python benchmarks/pms_velocity_estimators.py [--seeds 0 1 2 3]
 
-For each seed, one 3 s plant rollout under the guide's uniform random exploration forces; every
+For each seed, one 3 s plant rollout under MC-PILCO's uniform random exploration forces; every
 estimator sees the same noisy position measurements. Printed: RMSE of the velocity estimates
-against the true velocities (ṗ, θ̇), averaged over the seeds, for the guide's finite difference +
+against the true velocities (ṗ, θ̇), averaged over the seeds, for MC-PILCO's finite difference +
 butter(1, 0.5) and for `KinematicKalmanFilter` at several white-acceleration stds q.
 """
 

@@ -1,4 +1,4 @@
-"""UR5 tracking baselines: computed torque (MuJoCo inverse dynamics + PD) vs the guide's PD.
+"""UR5 tracking baselines: computed torque (MuJoCo inverse dynamics + PD) vs MC-PILCO's PD.
 
 Usage: python benchmarks/ur5_tracking.py
 """

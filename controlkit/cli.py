@@ -378,7 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="states left out of the GP inputs, e.g. p for the cart-pole (default: none)")
     mc.add_argument("--symmetry", choices=["none", "odd"], default=None,
                     help="odd: the GPs learn functions with f(-x, -u) = -f(x, u), the mirror symmetry of "
-                         "every scenario's plant (default: none, as the guide)")
+                         "every scenario's plant (default: none, as MC-PILCO)")
     mc.add_argument("--resume", action="store_true", help="continue after the last finished trial")
     mc.add_argument("--quiet", action="store_true", help="no progress bars")
     mc.set_defaults(func=cmd_mcpilco)

@@ -294,7 +294,7 @@ class QuanserCartPoleEnv(PlantEnv):
 class MCPilcoCartPoleEnv(PlantEnv):
     """MC-PILCO cart-pole swing-up: obs [p, ṗ, cos θ, sin θ, θ̇], reward = -saturating cost.
 
-    MC-PILCO ships no gym environment; this one uses the guide's Scenario 1 task (0.05 s, 3 s,
+    MC-PILCO ships no gym environment; this one uses MC-PILCO's Scenario 1 task (0.05 s, 3 s,
     x0 ~ N(0, 1e-4 I), |u| ≤ 10 N) and the reference CVODES integration.
     """
 

@@ -106,7 +106,7 @@ def _swing_up_cost() -> SaturatingCost:
 
 
 def swing_up_task(*, dt: float = 0.05, duration: float = 3.0, u_max: float = 10.0) -> Task:
-    """The guide's Scenario 1: 3 s at 0.05 s, x0 ~ N(0, 1e-4 I), MC-PILCO saturating cost."""
+    """MC-PILCO's Scenario 1: 3 s at 0.05 s, x0 ~ N(0, 1e-4 I), MC-PILCO saturating cost."""
     return Task(
         name="mcpilco-cartpole/swing-up", dt=dt, duration=duration,
         initial_state=GaussianState(np.zeros(4), std=1e-2),
@@ -129,7 +129,7 @@ def balance_task(*, dt: float = 0.05, duration: float = 3.0, u_max: float = 10.0
 
 
 def bimodal_swing_up_task(*, dt: float = 0.05, duration: float = 3.0, u_max: float = 10.0) -> Task:
-    """Swing-up with the cart starting near p = -1 or p = +1 (the guide's bimodal scenario)."""
+    """Swing-up with the cart starting near p = -1 or p = +1 (MC-PILCO's bimodal scenario)."""
     comps = [GaussianState(np.array([s, 0.0, 0.0, 0.0]), std=1e-2) for s in (-1.0, 1.0)]
     return Task(
         name="mcpilco-cartpole/swing-up-bimodal", dt=dt, duration=duration,

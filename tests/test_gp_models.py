@@ -314,7 +314,7 @@ def _accuracy(kind, prior, train_seed=10, test_seed=11):
 
 
 def test_physics_prior_beats_se_and_structured_kernel_fits_better_on_cartpole():
-    """3 s of random forces at 0.05 s, noise 0.01 (issue 3). Full table: benchmarks/gp_models.py.
+    """3 s of random forces at 0.05 s, noise 0.01. Full table: benchmarks/gp_models.py.
 
     The prior (a cart-pole with a 20 % lighter pole and doubled friction) must beat the plain SE
     model on held-out one-step velocity error and the 20-step rollout, in the median over seeds.

@@ -62,7 +62,7 @@ class ComputedTorque:
 
 
 class JointPD:
-    """u = Kp (q_r - q) + Kd (q̇_r - q̇) in control units, clipped (the guide's exploration PD)."""
+    """u = Kp (q_r - q) + Kd (q̇_r - q̇) in control units, clipped (MC-PILCO's exploration PD)."""
 
     def __init__(self, reference: ArrayLike, dt: float, kp: ArrayLike, kd: ArrayLike, *,
                  u_low: ArrayLike, u_high: ArrayLike) -> None:

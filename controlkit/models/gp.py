@@ -260,7 +260,7 @@ class _FastCross:
             row = log_s2 - 0.5 * (zs * zs).sum(-1, keepdim=True)  # (m, P, 1)
             # floored at -700 (exp = 1e-304, zero against any other term): below about -745 exp
             # underflows to zero on a scalar slow path, 25-40x slower per element than the vector
-            # path (a collapsed lengthscale puts whole cross-kernels there; BENCHMARKS.md, seventh session)
+            # path (a collapsed lengthscale puts whole cross-kernels there; BENCHMARKS.md)
             out = torch.exp((torch.baddbmm(half_Zn, zs, ZsT) + row).clamp_min_(_EXP_FLOOR))
         if self.poly is not None:
             prod = None

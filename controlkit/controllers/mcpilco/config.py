@@ -42,7 +42,7 @@ class PolicyOptConfig:
             random numbers (guards against an optimisation that wanders off to a worse plateau).
         monitor_units: ``"sem"``: the monitoring signal smooths cost changes divided by the Monte
             Carlo standard error of the mean cost (σ/√M); ``"cost"``: raw cost changes. The plateau
-            threshold ``sigma_s`` is in these units. (The guide does not define the reference's
+            threshold ``sigma_s`` is in these units. (The MC-PILCO software guide does not define the reference's
             normalisation; with ``"sem"`` the paper schedule ran 2000 trial-0 steps where the
             reference stopped after 1549.)
         stall_steps: Stop early (None: never) once, after ``min_steps``, the lowest cost seen has
@@ -86,8 +86,7 @@ class PolicyOptConfig:
             from the first step). Pathwise gradients through a long rollout of a fast unstable
             plant are dominated by the chaotic part of the trajectory after a fall; on the Qube
             (upright growth 15.7 1/s, 3 s horizon) a policy optimised on the true dynamics did not
-            even learn to balance when started upright, and did with a 1 s horizon (BENCHMARKS.md,
-            ninth session).
+            even learn to balance when started upright, and did with a 1 s horizon (BENCHMARKS.md).
         horizon_stage_steps: Steps of each horizon stage.
         compile: Run the optimisation steps' particle step (policy, stage cost, GP draw) through
             ``torch.compile`` (inductor, needs a C++ compiler), which fuses the many small
@@ -187,10 +186,10 @@ class PMSConfig:
 
     Attributes:
         online: The online velocity estimator run on the plant and inside every particle:
-            ``"lowpass"`` (finite difference, then a Butterworth: the guide's) or ``"kalman"``
+            ``"lowpass"`` (finite difference, then a Butterworth: MC-PILCO's) or ``"kalman"``
             (`KinematicKalmanFilter`, a white-acceleration Kalman filter per measured position).
         online_cutoff: Cut-off of the causal first-order Butterworth after the finite difference,
-            as a fraction of the Nyquist frequency (the guide: ``butter(1, 0.5)``).
+            as a fraction of the Nyquist frequency (MC-PILCO's: ``butter(1, 0.5)``).
         online_order: Butterworth order (1 or 2).
         kalman_accel_std: ``"kalman"``: white-acceleration std q [units/s²], one value or one per
             measured position with an unmeasured velocity (in state order).
@@ -227,7 +226,7 @@ class MCPilcoConfig:
     Attributes:
         n_trials: Policy trials after the exploration.
         exploration_duration: Seconds of exploration data before trial 0.
-        exploration: ``"uniform"`` (u ~ U(-u_max, u_max) each step, the guide's) or ``"sinusoids"``.
+        exploration: ``"uniform"`` (u ~ U(-u_max, u_max) each step, MC-PILCO's) or ``"sinusoids"``.
         policy: RBF policy settings.
         gp: GP model settings.
         drop_inputs: States left out of the GP inputs.

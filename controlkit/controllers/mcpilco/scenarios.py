@@ -84,10 +84,10 @@ _CART_PRIOR = {"pole_mass": 0.4, "friction": 0.2}
 
 #: Qube speeds reach ±25 rad/s: the policy sees them divided by 3, so its ±π centres span ±9.4 rad/s.
 _QUBE_SPEED_SCALES = (("theta_dot", 3.0), ("alpha_dot", 3.0))
-#: Horizon curriculum of the Qube swing-up (1, 1.5, 2, 2.5 s, then 3 s; BENCHMARKS.md, ninth session).
+#: Horizon curriculum of the Qube swing-up (1, 1.5, 2, 2.5 s, then 3 s; BENCHMARKS.md).
 _QUBE_STAGES = (1.0, 1.5, 2.0, 2.5)
 #: ...300 steps each, then at most 600 at the full horizon, where on the true dynamics the stages had
-#: already done the work (`benchmarks/mcpilco_true_model.py`, BENCHMARKS.md, ninth session).
+#: already done the work (`benchmarks/mcpilco_true_model.py`, BENCHMARKS.md).
 _QUBE_OPT = PolicyOptConfig(max_steps=600, horizon_stages=_QUBE_STAGES, horizon_stage_steps=300)
 
 
@@ -164,9 +164,9 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
     A trial also ends once it has converged (``stall_steps=200``: the best cost improved < 0.5 % in
     200 steps and their median is within 2 % of it) *and* at least 90 % of the particles meet the
     scenario's success rule in the model (``stall_min_success``): without that gate a run stopped
-    in slow-swing-up local optima (BENCHMARKS.md, third session). From trial 1 on, that fraction is
+    in slow-swing-up local optima (BENCHMARKS.md). From trial 1 on, that fraction is
     measured on the policy without dropout, the one deployed (``stall_gate="dropout-free"``; the
-    step's dropout-perturbed particles under-read it, BENCHMARKS.md, fifth session).
+    step's dropout-perturbed particles under-read it, BENCHMARKS.md).
     The optimisation's particle step runs through ``torch.compile`` (`PolicyOptConfig.compile`).
     """
     first = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=min(1500, config.policy_opt.max_steps),
@@ -178,7 +178,7 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
     # dropout), not on the step's dropout-perturbed particles, which under-read it
     later = dataclasses.replace(first, lr=0.01, lr_min=0.0025, stall_gate="dropout-free")
     # the particle step fused by torch.compile: the same steps up to rounding, 1.3-1.7x faster per
-    # step, 1.46x per seed (BENCHMARKS.md, tenth session); eager where it does not apply or cannot compile
+    # step, 1.46x per seed (BENCHMARKS.md); eager where it does not apply or cannot compile
     first, later = (dataclasses.replace(c, compile=True) for c in (first, later))
     return dataclasses.replace(config, policy_opt=later, first_policy_opt=first)
 
@@ -202,10 +202,10 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
             schedule compiles, the paper's and the smoke settings do not).
         drop_inputs: States left out of the GP inputs (`MCPilcoConfig.drop_inputs`), e.g. ``("p",)``:
             the cart-pole's dynamics do not depend on the cart position. None keeps the scenario's (all
-            states in, as the guide's).
+            states in, as MC-PILCO's).
         symmetry: The GPs' symmetry (`GPConfig.symmetry`): ``"odd"`` for a mirror-symmetric plant
             (every scenario's plant here: f(-x, -u) = -f(x, u), tested), ``"none"``; None keeps the
-            scenario's (none, as the guide's; ``"odd"`` in the `fast` schedule of ``cartpole-se-p2``).
+            scenario's (none, as MC-PILCO's; ``"odd"`` in the `fast` schedule of ``cartpole-se-p2``).
         duration: Episode length [s] instead of the scenario's.
     """
     if name not in SCENARIOS:
@@ -230,8 +230,8 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         if sc.fast_gp_changes:
             cfg = dataclasses.replace(cfg, gp=dataclasses.replace(cfg.gp, **sc.fast_gp_changes))
         if prior:
-            # with a physics prior the first trial can already succeed (BENCHMARKS.md, seventh
-            # session): read its success gate on the deployed, dropout-free policy too, as later trials do
+            # with a physics prior the first trial can already succeed (BENCHMARKS.md): read its
+            # success gate on the deployed, dropout-free policy too, as later trials do
             cfg = dataclasses.replace(cfg, first_policy_opt=dataclasses.replace(cfg.first_policy_opt,
                                                                                 stall_gate="dropout-free"))
     if smoke_run:

@@ -211,7 +211,7 @@ def compiled_particle_step(model: GPDynamicsModel | GPFunctionSamples, policy: t
 
     Eager PyTorch runs the step as ~65 small operations whose elementwise passes over the
     (outputs, particles, training points) cross-kernel tensors are memory-bound; inductor fuses them
-    into a few C++ loops, forward and backward (BENCHMARKS.md, tenth session). The function refers
+    into a few C++ loops, forward and backward (BENCHMARKS.md). The function refers
     to ``model``, ``policy`` and the task's cost, so a refit model or new policy parameters are seen
     at the next call (guarded recompilation: a new training-set size triggers one recompile with a
     dynamic size, then none).
