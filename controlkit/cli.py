@@ -362,7 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     mc = sub.add_parser("mcpilco", help="run an MC-PILCO scenario")
     mc.add_argument("scenario",
                     help="cartpole-se-p2, cartpole-se, cartpole-bimodal, cartpole-pms, cartpole-pms-kalman, qube, "
-                         "qube-saturating, quanser-cartpole, quanser-cartpole-saturating")
+                         "qube-saturating, quanser-cartpole, quanser-cartpole-saturating, mujoco-cartpole")
     mc.add_argument("--seed", type=int, default=0)
     mc.add_argument("--out", required=True)
     mc.add_argument("--trials", type=int, default=None)

@@ -120,7 +120,7 @@ def ball_balancer_stabilize() -> Scenario:
 def mujoco_cartpole_swing_up() -> Scenario:
     """The MuJoCo cart-pole swing-up (upright at θ = 0), stepped by MuJoCo."""
     return Scenario(name="mujoco-cartpole/swing-up", plant="mujoco-cartpole", task="mujoco-cartpole/swing-up",
-                    success=SuccessCriterion(angle="theta", upright=0.0, position="x"),
+                    noise_std=0.01, success=SuccessCriterion(angle="theta", upright=0.0, position="x"),
                     description="MuJoCo cart-pole swing-up")
 
 

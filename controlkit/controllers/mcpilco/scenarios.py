@@ -134,6 +134,10 @@ SCENARIOS: dict[str, Scenario] = {
         description="Qube swing-up with MC-PILCO's saturating cost (l_theta = sqrt(10), the reward's arm weight; "
                     "l_alpha = 3 rad) instead of the Qube-100 reward, whose cost is flat (1 - 5e-5) at the hanging "
                     "start; policy speeds scaled by 1/3, horizon curriculum 1-1.5-2-2.5-3 s"),
+    "mujoco-cartpole": Scenario(
+        name="mujoco-cartpole", scenario="mujoco-cartpole/swing-up", config=_CARTPOLE,
+        description="MC-PILCO Scenario 5: the MuJoCo cart-pole stepped by MuJoCo (upright at theta = 0, |u| <= 2.5, "
+                    "gear 100), SE+P(2) kernel, 0.05 s, 3 s, 5 trials"),
     "quanser-cartpole": Scenario(
         name="quanser-cartpole", scenario="quanser-cartpole/swing-up", config=_CARTPOLE,
         prior_changes={"mp": 0.1, "Beq": 4.0},
@@ -216,7 +220,6 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         gsc = gsc.replace(task_kwargs={**gsc.task_kwargs, "duration": 1.0 if smoke_run else duration})
     built = build_scenario(gsc)
     plant, sim, task = built.plant, built.sim, built.task
-    spec = sim.spec
     cfg = sc.config
     if cfg.gp.noise_floor is None and gsc.measured is None:
         # Δv targets difference two noisy velocity samples: noise std √2·σ. Half of that is the floor
@@ -262,6 +265,7 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         # substeps, and the two differ by at most 0.013 on state increments of up to 3 (random states,
         # |u| up to 15 N): far below the prior's deliberate error (pole 20 % light), which the GP learns.
         # Compiled C when a compiler is there (the same function; recorded in the saved config).
+        spec = sim.spec
         pr = PhysicsPrior(nominal, DiscretizationSpec(dt=spec.dt, scheme="rk4", substeps=1,
                                                       input_map=spec.input_map, input_map_name=spec.input_map_name),
                           compile=c_compiler() is not None)
