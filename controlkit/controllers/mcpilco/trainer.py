@@ -24,6 +24,7 @@ import logging
 import math
 import os
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -234,6 +235,9 @@ def compiled_particle_step(model: GPDynamicsModel | GPFunctionSamples, policy: t
         u = policy(x, 0, dropout_mask=mask)
         return model.sample(x, u, eps), u, cost.torch(x, u)
 
+    # torch's own inductor lowering calls a helper that torch itself deprecates (torch 2.13): not ours
+    # to fix, and printed once per compiled step it buries the run's output
+    warnings.filterwarnings("ignore", message=r"`torch\._prims_common\.check` is deprecated", category=FutureWarning)
     return torch.compile(step), ""
 
 
