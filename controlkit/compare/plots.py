@@ -93,9 +93,13 @@ def plot_metric_boxes(results: Results, metric: str, path: str | os.PathLike[str
     f = results.frame[results.frame["metric"] == metric]
     scns = list(dict.fromkeys(results.cells["scenario"]))
     colors = _colors(list(dict.fromkeys(results.cells["controller"])))
-    fig, axes = plt.subplots(1, len(scns), figsize=(max(3.2 * len(scns), 4), 3.4), squeeze=False)
+    ncol = min(4, len(scns))
+    nrow = -(-len(scns) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(max(3.4 * ncol, 4), 3.4 * nrow), squeeze=False)
+    for ax in axes.ravel()[len(scns):]:
+        ax.set_visible(False)
     for j, s in enumerate(scns):
-        ax = axes[0, j]
+        ax = axes[j // ncol, j % ncol]
         g = f[f["scenario"] == s]
         ctls = [c for c in dict.fromkeys(g["controller"]) if g[g["controller"] == c]["value"].notna().any()]
         data = [g[g["controller"] == c]["value"].dropna().to_numpy() for c in ctls]
@@ -111,7 +115,8 @@ def plot_metric_boxes(results: Results, metric: str, path: str | os.PathLike[str
         ax.set_title(s, fontsize=9)
         ax.grid(alpha=0.3, axis="y")
     unit = results.metric_info.get(metric, {}).get("unit", "")
-    axes[0, 0].set_ylabel(metric + (f" [{unit}]" if unit else ""))
+    for r in range(nrow):
+        axes[r, 0].set_ylabel(metric + (f" [{unit}]" if unit else ""))
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=90)
