@@ -91,12 +91,17 @@ def cmd_compare(args: argparse.Namespace) -> int:
     import pandas as pd
 
     with pd.option_context("display.width", 200, "display.max_columns", 20, "display.max_colwidth", 40):
-        for m in ("success", "total_cost", "tracking_rmse", "compute_median_s"):
-            if m in set(res.frame.loc[res.frame["value"].notna(), "metric"]):
+        have = set(res.frame.loc[res.frame["value"].notna(), "metric"])
+        for m in ("success", "total_cost", "tracking_rmse"):
+            if m in have:
                 print(f"\n{m} (mean over {len(seeds)} seeds [95 % bootstrap interval]):")
                 t = format_table(res, m)
                 t = t.loc[(t != "").any(axis=1), (t != "").any(axis=0)]
                 print(t.replace("", "–").to_string())
+        if "compute_median_s" in have:
+            print("\nmedian milliseconds per controller call (mean over seeds):")
+            ms = (1e3 * res.table("compute_median_s")).dropna(how="all").dropna(axis=1, how="all")
+            print(ms.map(lambda v: "–" if v != v else f"{v:.3g}").to_string())
     if len(res.failed):
         print(f"\n{len(res.failed)} cells failed:")
         for r in res.failed.itertuples(index=False):
