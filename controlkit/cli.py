@@ -404,7 +404,9 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{['reference', *SCHEMES]}", file=sys.stderr)
         return 2
     try:
-        return int(args.func(args))
+        rc = int(args.func(args))
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return rc
     except BrokenPipeError:  # `controlkit describe ... | head`: the reader left; not an error of ours
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())

@@ -62,11 +62,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     try:  # every problem of the config is bad input: exit 2, before a cell runs
         cfg = load_config(args.config)
         seeds = parse_seeds(args.seeds) if args.seeds is not None else cfg.seeds
-        from .compare import plan
-
-        plan(cfg.scenarios, cfg.controllers, seeds, metrics=cfg.metrics)
     except (ConfigError, UnknownNameError) as exc:
         raise UsageError(str(exc)) from None
+    created = not out.exists()
     check_writable(out)
     store = out / "store"
     if store.exists() and not args.resume and any((store / "cells").glob("*.json")):
@@ -75,7 +73,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     try:
         res = compare(cfg.scenarios, cfg.controllers, seeds, metrics=cfg.metrics, executor=executor, store=store,
                       progress=not args.quiet)
-    except ConfigError as exc:  # the store holds cells of other settings
+    except (ConfigError, UnknownNameError) as exc:  # checked before any cell runs (or the store is another's)
+        if created and not any(out.iterdir()):
+            out.rmdir()  # nothing ran: leave no trace
         raise UsageError(str(exc)) from None
     except KeyboardInterrupt:
         n = len(list((store / "cells").glob("*.json"))) if store.exists() else 0

@@ -79,10 +79,6 @@ def _metric(name: str, *, unit: str = "", better: str = "lower", description: st
     return deco
 
 
-def _reference(task: Task):
-    return task.reference
-
-
 @_metric("total_cost", description="sum of the task's stage costs")
 def total_cost(traj: Trajectory, task: Task) -> float:
     """Σ_k l(x_k, u_k) over the run (the recorded costs, else the task's cost evaluated)."""
@@ -106,7 +102,7 @@ def success(traj: Trajectory, task: Task) -> float:
     """1.0 / 0.0 by ``task.success``; NaN when the task has no rule."""
     if task.success is None:
         return math.nan
-    return float(task.success(traj, _reference(task)))
+    return float(task.success(traj, task.reference))
 
 
 @_metric("time_to_success", unit="s", description="first time from which the success condition holds to the end")
@@ -114,7 +110,7 @@ def time_to_success(traj: Trajectory, task: Task) -> float:
     """Seconds until the success condition holds for good; NaN without a rule or without success."""
     if task.success is None:
         return math.nan
-    return float(task.success.time_to_success(traj, _reference(task)))
+    return float(task.success.time_to_success(traj, task.reference))
 
 
 def _state_error(traj: Trajectory, target: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from .core.errors import ConfigError, UnknownNameError
+from .core.errors import ConfigError
 from .core.measurement import MeasurementModel
 from .core.plant import DiscretizationSpec, SymbolicPlant
 from .core.registry import make_plant, make_task
@@ -126,10 +126,7 @@ def build(scenario: Scenario | str) -> BuiltScenario:
         raise ConfigError(f"scenario {sc.name!r}: the task factory returned {type(task).__name__}, not a Task")
     if sc.success is not None:
         task = dataclasses.replace(task, success=sc.success)
-    try:
-        meas = MeasurementModel(plant.states, sc.measured, noise_std=sc.noise_std)
-    except UnknownNameError:
-        raise
+    meas = MeasurementModel(plant.states, sc.measured, noise_std=sc.noise_std)
     if not meas.is_full_state and sc.estimator is None:
         raise ConfigError(f"scenario {sc.name!r} measures only {list(meas.measured)}; name an estimator "
                           f"(one of fd-lowpass, kalman)")

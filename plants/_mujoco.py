@@ -9,6 +9,7 @@ MUJOCO_GL must be set before mujoco is imported for offscreen rendering; this mo
 
 from __future__ import annotations
 
+import math
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -20,6 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from controlkit.core import Signal, SignalSpec
+from controlkit.core.contracts import PlantSimulator
 from controlkit.core.errors import (
     ConfigError,
     DivergenceError,
@@ -139,19 +141,21 @@ class MujocoPlant(PlantSignals):
         """A `MujocoSimulator` at control period ``dt`` (a whole number of physics steps; default ``self.dt``)."""
         n = self.n_substeps
         if dt is not None:
+            if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+                raise ConfigError(f"dt must be a finite number > 0, got {dt!r}")
             n = round(dt / self.timestep)
             if n < 1 or abs(n * self.timestep - dt) > 1e-9 * dt:
                 raise ConfigError(f"dt {dt} s is not a whole number of {type(self).__name__} physics steps "
                                   f"({self.timestep} s)")
         return MujocoSimulator(self, measurement, n_substeps=n)
 
-    def simulate(self, x0: ArrayLike, U: ArrayLike) -> NDArray[np.float64]:
-        """States (T+1, nx) under controls U (T, nu) held for one control period each."""
+    def simulate(self, x0: ArrayLike, U: ArrayLike, n_substeps: int | None = None) -> NDArray[np.float64]:
+        """States (T+1, nx) under controls U (T, nu), each held for ``n_substeps`` physics steps."""
         U = as_array("U", U, (None, self.nu), what=f"(T, nu) with actuators {self.input_names}")
         X = np.empty((U.shape[0] + 1, self.nx))
         X[0] = self.check_state(x0, "x0")
         for k in range(U.shape[0]):
-            X[k + 1] = self.step(X[k], U[k])
+            X[k + 1] = self.step(X[k], U[k], n_substeps)
         return X
 
     # ------------------------------------------------------------------ dynamics from MuJoCo
@@ -305,7 +309,7 @@ class MujocoPlant(PlantSignals):
                 "reference": {"dt": self.dt, "scheme": "mujoco", "substeps": self.n_substeps, "input_map": None}}
 
 
-class MujocoSimulator:
+class MujocoSimulator(PlantSimulator):
     """The `Simulator` interface (``step``, ``measure``, ``dt``, ``plant``) over a `MujocoPlant`, for ``rollout``.
 
     Args:
@@ -326,35 +330,6 @@ class MujocoSimulator:
         """Control period [s] = n_substeps · timestep."""
         return self.n_substeps * self.plant.timestep
 
-    @property
-    def nx(self) -> int:
-        """State dimension."""
-        return self.plant.nx
-
-    @property
-    def nu(self) -> int:
-        """Number of actuators."""
-        return self.plant.nu
-
-    @property
-    def states(self) -> SignalSpec:
-        """The plant's state signals (names, units, angle flags, derivatives)."""
-        return self.plant.states
-
-    @property
-    def state_names(self) -> tuple[str, ...]:
-        """State names."""
-        return self.plant.state_names
-
-    @property
-    def input_names(self) -> tuple[str, ...]:
-        """Actuator names."""
-        return self.plant.input_names
-
-    def reset(self, x0: ArrayLike) -> NDArray[np.float64]:
-        """The checked initial state (nx,)."""
-        return self.plant.complete_state(x0)
-
     def step(self, x: ArrayLike, u: ArrayLike, rng: np.random.Generator | None = None) -> NDArray[np.float64]:
         """One control step."""
         return self.plant.step(x, u, self.n_substeps)
@@ -365,9 +340,4 @@ class MujocoSimulator:
 
     def simulate(self, x0: ArrayLike, U: ArrayLike, rng: np.random.Generator | None = None) -> NDArray[np.float64]:
         """Open loop (T+1, nx)."""
-        U = as_array("U", U, (None, self.nu), what=f"(T, nu) with actuators {self.input_names}")
-        X = np.empty((U.shape[0] + 1, self.nx))
-        X[0] = self.plant.check_state(x0, "x0")
-        for k in range(U.shape[0]):
-            X[k + 1] = self.step(X[k], U[k])
-        return X
+        return self.plant.simulate(x0, U, n_substeps=self.n_substeps)

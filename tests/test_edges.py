@@ -165,9 +165,12 @@ def test_simulate_flags_files_and_bom(tmp_path, capfd):
 
 
 def test_describe_into_a_closed_pipe_is_quiet():
-    code = "import sys; from controlkit.cli import main; sys.exit(main(['describe', 'ur5']))"
-    p = subprocess.run(f"{sys.executable} -c \"{code}\" | head -1", shell=True, capture_output=True, text=True)
-    assert p.stdout.startswith("ur5") and "Traceback" not in p.stderr and "BrokenPipe" not in p.stderr
+    # stdout is a pipe whose reader has already gone: every write fails with EPIPE
+    code = ("import os, sys; r, w = os.pipe(); os.close(r); os.dup2(w, 1); "
+            "from controlkit.cli import main; sys.exit(main(['describe', 'ur5']))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert p.returncode == 141, p.stderr
+    assert "Traceback" not in p.stderr and "BrokenPipe" not in p.stderr and "Exception ignored" not in p.stderr
 
 
 def test_atomic_writes_honour_the_umask_and_keep_a_files_mode(tmp_path):

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import time
 import traceback
@@ -248,11 +247,6 @@ def check_cell(scenario: Scenario, controller: ControllerSpec, built: Any) -> st
         return None
     except Exception as exc:
         return f"{type(exc).__name__}: {exc}".splitlines()[0]
-
-
-def finite_or_nan(v: Any) -> float:
-    """A float, NaN for None."""
-    return math.nan if v is None else float(v)
 
 
 def seeds_from(seeds: int | Sequence[int]) -> list[int]:

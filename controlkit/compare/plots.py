@@ -33,6 +33,17 @@ def _plt():
     return plt
 
 
+def _save(fig, path: str | os.PathLike[str], dpi: int = 90) -> Path:
+    """Lay out, write and close a figure."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def _colors(names: list[str]) -> dict[str, str]:
     cyc = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray",
            "tab:olive", "tab:cyan"]
@@ -78,11 +89,7 @@ def plot_scenario_trajectories(results: Results, scenario: str, path: str | os.P
     if keys:
         axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"{scenario}: every seed (bold: seed {seed0})", fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_metric_boxes(results: Results, metric: str, path: str | os.PathLike[str]) -> Path:
@@ -117,11 +124,7 @@ def plot_metric_boxes(results: Results, metric: str, path: str | os.PathLike[str
     unit = results.metric_info.get(metric, {}).get("unit", "")
     for r in range(nrow):
         axes[r, 0].set_ylabel(metric + (f" [{unit}]" if unit else ""))
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_compute_times(results: Results, path: str | os.PathLike[str]) -> Path:
@@ -147,11 +150,7 @@ def plot_compute_times(results: Results, path: str | os.PathLike[str]) -> Path:
     ax.set_ylabel("steps")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_learning(results: Results, path: str | os.PathLike[str]) -> Path | None:
@@ -174,11 +173,7 @@ def plot_learning(results: Results, path: str | os.PathLike[str]) -> Path | None
     ax.set_yticks([0, 1], ["no", "yes"])
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_comparison(results: Results, out_dir: str | os.PathLike[str],

@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from .measurement import MeasurementModel
 from .signals import SignalSpec
 
-__all__ = ["Controller", "ControllerFactory", "LearnReport", "Learner", "SimulatorProtocol"]
+__all__ = ["Controller", "ControllerFactory", "LearnReport", "Learner", "PlantSimulator", "SimulatorProtocol"]
 
 
 @runtime_checkable
@@ -77,6 +77,45 @@ class SimulatorProtocol(Protocol):
     def measure(self, x: ArrayLike, rng: np.random.Generator | None = None) -> NDArray[np.float64]:
         """Measurement (ny,) of x."""
         ...
+
+
+class PlantSimulator:
+    """The sizes, names and initial-state check of `SimulatorProtocol`, read off ``self.plant``.
+
+    A simulator that wraps a plant (the CasADi `Simulator`, the MuJoCo simulator) inherits these and
+    adds ``dt``, ``measurement``, ``step`` and ``measure``.
+    """
+
+    plant: Any
+
+    @property
+    def nx(self) -> int:
+        """State dimension."""
+        return self.plant.nx
+
+    @property
+    def nu(self) -> int:
+        """Input dimension."""
+        return self.plant.nu
+
+    @property
+    def states(self) -> SignalSpec:
+        """The plant's state signals (names, units, angle flags, derivatives)."""
+        return self.plant.states
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """State names."""
+        return self.plant.state_names
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        """Input names."""
+        return self.plant.input_names
+
+    def reset(self, x0: ArrayLike) -> NDArray[np.float64]:
+        """The checked initial state (nx,), completed by the plant (hidden states, e.g. plate angles)."""
+        return self.plant.complete_state(x0)
 
 
 @dataclass

@@ -9,15 +9,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..core.contracts import PlantSimulator
 from ..core.errors import DivergenceError, SolverError, as_array, check_nonnegative
 from ..core.measurement import MeasurementModel
 from ..core.plant import DiscretizationSpec, SymbolicPlant
-from ..core.signals import SignalSpec
 
 __all__ = ["Simulator"]
 
 
-class Simulator:
+class Simulator(PlantSimulator):
     """Steps a `SymbolicPlant` with a fixed discretisation (built once, reused).
 
     Args:
@@ -79,35 +79,6 @@ class Simulator:
         """Control period [s]."""
         return self.spec.dt
 
-    @property
-    def nx(self) -> int:
-        """State dimension."""
-        return self.plant.nx
-
-    @property
-    def nu(self) -> int:
-        """Input dimension."""
-        return self.plant.nu
-
-    @property
-    def states(self) -> SignalSpec:
-        """The plant's state signals (names, units, angle flags, derivatives)."""
-        return self.plant.states
-
-    @property
-    def state_names(self) -> tuple[str, ...]:
-        """State names."""
-        return self.plant.state_names
-
-    @property
-    def input_names(self) -> tuple[str, ...]:
-        """Input names."""
-        return self.plant.input_names
-
-    def reset(self, x0: ArrayLike) -> NDArray[np.float64]:
-        """The checked initial state (nx,), completed by the plant (hidden states, e.g. plate angles)."""
-        return self.plant.complete_state(x0)
-
     def step(self, x: ArrayLike, u: ArrayLike, rng: np.random.Generator | None = None) -> NDArray[np.float64]:
         """x_next (nx,) from x (nx,) and a held input u (nu,).
 
@@ -138,13 +109,27 @@ class Simulator:
         x0 = self.plant.check_state(x0, "x0")
         U = as_array("U", U, (None, self.plant.nu), what=f"(T, nu) with inputs {self.plant.input_names}")
         if self.action_noise_std == 0 and U.shape[0] > 0 and self._adaptive:
+            # all steps in one call; a failure anywhere is replayed step by step to name its step
+            msg = io.StringIO()
+            with contextlib.redirect_stderr(msg):
+                try:
+                    X = np.vstack([x0, np.asarray(self._F.mapaccum(U.shape[0])(x0, U.T)).T])
+                except RuntimeError:
+                    X = None
+            stuck = [] if X is None else [k for k in np.flatnonzero(np.all(X[1:] == X[:-1], axis=1))
+                                          if np.any(np.asarray(self._ode(X[k], U[k])).ravel() != 0)]
+            if X is not None and not stuck and "Illegal value" not in msg.getvalue():
+                if not np.all(np.isfinite(X)):
+                    k = int(np.argmax(~np.all(np.isfinite(X), axis=1)))
+                    raise DivergenceError(f"{type(self.plant).__name__} diverged at step {k} "
+                                          f"(t = {k * self.dt:.6g} s); try a smaller dt")
+                return X
             X = np.empty((U.shape[0] + 1, self.plant.nx))
             X[0] = x0
             for k in range(U.shape[0]):
                 X[k + 1] = self._adaptive_step(X[k], U[k], k)
-                if not np.all(np.isfinite(X[k + 1])):
-                    raise DivergenceError(f"{type(self.plant).__name__} diverged at step {k} (t = {k * self.dt:.6g} s)")
-            return X
+            raise SolverError(f"{type(self.plant).__name__}: CVODES failed in a run of {U.shape[0]} steps, "
+                              "but not when stepped one by one")  # pragma: no cover - not seen
         if self.action_noise_std == 0 and U.shape[0] > 0:
             X = np.asarray(self._F.mapaccum(U.shape[0])(x0, U.T)).T
             X = np.vstack([x0, X])

@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from ...core.errors import ConfigError, SolverError, check_int
+from ...core.errors import ConfigError, SolverError, as_vector, check_int
 from ...core.plant import SymbolicPlant
 from ...core.task import Task
 from .ocp import OCP, OCPConfig
@@ -111,7 +111,7 @@ class NMPC:
     def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
         """u_0 of the OCP solved from x_hat (nx,)."""
         ocp = self.ocp
-        x_hat = np.asarray(x_hat, dtype=np.float64)
+        x_hat = as_vector("x_hat", x_hat, ocp.nx, what=f"the states {list(ocp.plant.state_names)}")
         if self._w is None:
             w0, lam_x, lam_g = ocp.initial_guess(x_hat), np.zeros(ocp.nw), np.zeros(ocp.ng)
         else:
