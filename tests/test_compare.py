@@ -112,6 +112,9 @@ def test_same_seeds_same_table_and_adding_a_controller_changes_no_other_cell():
     ep0, ctl0, r0 = cell_rngs("qube/balance", "lqr", 0)
     ep1, ctl1, r1 = cell_rngs("qube/balance", "zero", 0)
     assert ep0.random() == ep1.random() and ctl0.random() != ctl1.random() and r0 != r1
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ConfigError, match="seed must be an integer"):
+            cell_rngs("qube/balance", "lqr", bad)
 
 
 def test_process_pool_and_dask_give_the_serial_table(tmp_path):

@@ -42,6 +42,8 @@ def name_key(name: str) -> int:
 
 def cell_rngs(scenario: str, controller: str, seed: int) -> tuple[np.random.Generator, np.random.Generator, int]:
     """(episode rng, controller rng, controller reset seed) of one cell."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigError(f"seed must be an integer >= 0, got {seed!r}")
     ep = np.random.SeedSequence(seed, spawn_key=(name_key(scenario),))
     ctl = np.random.SeedSequence(seed, spawn_key=(name_key(scenario), name_key(controller)))
     reset_seed = int(ctl.spawn(1)[0].generate_state(1)[0])
