@@ -12,6 +12,8 @@ controllers are derived from the task, so nobody re-derives an equilibrium or we
   discretisation of the nominal plant (``design_scheme``, ``design_substeps``);
 * ``computed-torque`` and ``pd``: joint-space tracking of ``task.reference`` (rigid-body plants);
 * ``nmpc``: nonlinear MPC with the task's cost on the nominal plant (`controlkit.controllers.mpc`);
+* ``sampling-mpc``: a derivative-free sequence optimiser (``optimizer``: random, cem, mppi, abc,
+  cannon; ``budget`` sequences per step) on the nominal plant (`controlkit.controllers.sampling`);
 * ``zero``: u = 0, the do-nothing baseline;
 * ``mcpilco``: the MC-PILCO learner with the settings of one of its presets.
 
@@ -206,6 +208,41 @@ def _nmpc(plant, sim, task, rng, *, solver, horizon, substeps, terminal_weight, 
                                                       terminal_weight=terminal_weight)))
 
 
+# ---------------------------------------------------------------------------------------- sampling MPC
+def _box(plant, task):
+    lo = task.constraints.u_low if task.constraints.u_low is not None else getattr(plant.inputs, "low", None)
+    hi = task.constraints.u_high if task.constraints.u_high is not None else getattr(plant.inputs, "high", None)
+    return lo, hi
+
+
+def _sampling_check(plant, sim, task, s) -> str | None:
+    from ..core.plant import SymbolicPlant
+    from .sampling import OPTIMIZERS
+
+    if not isinstance(plant, SymbolicPlant):
+        return f"sampling-mpc predicts with a CasADi plant; {type(plant).__name__} is not one"
+    if task.cost is None:
+        return "sampling-mpc minimises the task's cost; the task has none"
+    lo, hi = _box(plant, task)
+    if lo is None or hi is None or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        return "sampling-mpc samples inside the input box; the task and the plant give no finite bounds"
+    if s["optimizer"] not in OPTIMIZERS:
+        return f"unknown optimizer {s['optimizer']!r}; expected one of {sorted(OPTIMIZERS)}"
+    return None
+
+
+def _sampling(plant, sim, task, rng, *, optimizer, horizon, knots, budget, options, predict_scheme,
+              predict_substeps, terminal_weight):
+    from ..core.plant import DiscretizationSpec
+    from .sampling import PlantPredictor, SamplingMPC, make_optimizer
+
+    lo, hi = _box(plant, task)
+    pred = PlantPredictor(plant, DiscretizationSpec(dt=task.dt, scheme=predict_scheme, substeps=predict_substeps))
+    opt = make_optimizer(optimizer, knots or horizon, lo, hi, budget=budget, **dict(options or {}))
+    return SamplingMPC(pred, task, opt, horizon=horizon, terminal_weight=terminal_weight,
+                       seed=int(rng.integers(2**31)))
+
+
 # ---------------------------------------------------------------------------------------- MC-PILCO
 def _mcpilco_check(plant, sim, task, s) -> str | None:
     if task.cost is None or task.constraints.u_high is None:
@@ -242,6 +279,11 @@ CONTROLLERS: dict[str, ControllerKind] = {
     "nmpc": ControllerKind("nmpc", _nmpc, {"solver": "rti", "horizon": 50, "substeps": 1, "terminal_weight": 1.0,
                                            "max_iter": 100}, _nmpc_check,
                            description="nonlinear MPC on the nominal plant (multiple shooting; ipopt, sqp or rti)"),
+    "sampling-mpc": ControllerKind(
+        "sampling-mpc", _sampling,
+        {"optimizer": "mppi", "horizon": 15, "knots": None, "budget": 1000, "options": {}, "predict_scheme": "rk4",
+         "predict_substeps": 1, "terminal_weight": 1.0}, _sampling_check,
+        description="sampling MPC (random, cem, mppi, abc, cannon) on the nominal CasADi plant"),
     "mcpilco": ControllerKind("mcpilco", _mcpilco, {"preset": "cartpole-se-p2", "schedule": "fast", "trials": None},
                               _mcpilco_check, learner=True,
                               description="MC-PILCO (GP particles, RBF policy) with one preset's settings"),

@@ -129,8 +129,12 @@ class EnsembleDynamicsModel:
         sizes = [self.features.dim, *self.config.hidden, self.n_outputs]
         self.net = _BatchedMLP(self.config.n_members, sizes, self.config.activation, g)
 
-    def fit(self, X: ArrayLike, U: ArrayLike, X_next: ArrayLike) -> EnsembleDynamicsModel:
-        """Train all members on X (N, nx), U (N, nu) -> X_next (N, nx)."""
+    def fit(self, X: ArrayLike, U: ArrayLike, X_next: ArrayLike, *, warm_start: bool = False) -> EnsembleDynamicsModel:
+        """Train all members on X (N, nx), U (N, nu) -> X_next (N, nx).
+
+        ``warm_start`` continues from the current weights (a fitted model; the normalisation is
+        recomputed on the new data), as the course report's loop does when data is added.
+        """
         t0 = time.perf_counter()
         X = as_array("X", X, (None, self.nx), finite=False)
         U = as_array("U", U, (X.shape[0], self.nu), finite=False)
@@ -147,7 +151,10 @@ class EnsembleDynamicsModel:
                       "y_mu": Y.mean(0), "y_sd": Y.std(0).clamp_min(1e-8)}
         Zs = (Z - self.stats["z_mu"]) / self.stats["z_sd"]
         Ys = (Y - self.stats["y_mu"]) / self.stats["y_sd"]
-        self._build()
+        if not (warm_start and self.net is not None):
+            self._build()
+        for p in self.net.parameters():
+            p.requires_grad_(True)
         cfg = self.config
         g = torch.Generator().manual_seed(self.seed + 1)
         N, E = Z.shape[0], cfg.n_members
@@ -178,6 +185,24 @@ class EnsembleDynamicsModel:
         z = (self.features(x, u) - self.stats["z_mu"]) / self.stats["z_sd"]
         out = self.net(z.unsqueeze(0).expand(self.config.n_members, *z.shape))
         return out * self.stats["y_sd"] + self.stats["y_mu"]  # (E, P, m)
+
+    def predict_members(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Each member's next-state mean for its own particles: x (E, B, nx), u (E, B, nu) -> (E, B, nx).
+
+        Trajectory sampling over members (PETS' TS-∞ with the members' means): member e propagates
+        the states in ``x[e]`` only, so E trajectories of one action sequence stay apart.
+        """
+        if self.net is None:
+            raise RuntimeError("the model is not fitted; call fit(X, U, X_next) first")
+        E = self.config.n_members
+        if x.ndim != 3 or x.shape[0] != E or x.shape[2] != self.nx or u.shape != (*x.shape[:2], self.nu):
+            raise ShapeError(f"x {tuple(x.shape)}, u {tuple(u.shape)}: expected ({E}, B, {self.nx}) and "
+                             f"({E}, B, {self.nu})")
+        B = x.shape[1]
+        xf, uf = x.reshape(E * B, self.nx), u.reshape(E * B, self.nu)
+        z = (self.features(xf, uf) - self.stats["z_mu"]) / self.stats["z_sd"]
+        out = self.net(z.reshape(E, B, -1)) * self.stats["y_sd"] + self.stats["y_mu"]
+        return self.target.assemble(xf, out.reshape(E * B, -1)).reshape(E, B, self.nx)
 
     def predict_outputs(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Members' mean and variance of the outputs (P, m)."""
