@@ -15,6 +15,8 @@ controllers are derived from the task, so nobody re-derives an equilibrium or we
 * ``sampling-mpc``: a derivative-free sequence optimiser (``optimizer``: random, cem, mppi, abc,
   cannon; ``budget`` sequences per step) on the nominal plant (`controlkit.controllers.sampling`);
 * ``zero``: u = 0, the do-nothing baseline;
+* ``learned-mpc``: the learner that runs sampling MPC on an NN ensemble fitted to random data and
+  to its own episodes (`controlkit.controllers.sampling.learned`);
 * ``mcpilco``: the MC-PILCO learner with the settings of one of its presets.
 
 More kinds come from the ``controlkit.controllers`` entry point group or `register_controller`.
@@ -243,6 +245,35 @@ def _sampling(plant, sim, task, rng, *, optimizer, horizon, knots, budget, optio
                        seed=int(rng.integers(2**31)))
 
 
+def _learned_check(plant, sim, task, s) -> str | None:
+    from .sampling import OPTIMIZERS
+
+    if task.cost is None:
+        return "learned-mpc minimises the task's cost; the task has none"
+    lo, hi = task.constraints.u_low, task.constraints.u_high
+    if lo is None or hi is None or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        return "learned-mpc samples inside the task's input box; the task gives no finite bounds"
+    if sim.measurement.ny != sim.nx:
+        return f"learned-mpc learns on measured states; the scenario measures {sim.measurement.ny} of {sim.nx}"
+    if s["optimizer"] not in OPTIMIZERS:
+        return f"unknown optimizer {s['optimizer']!r}; expected one of {sorted(OPTIMIZERS)}"
+    return None
+
+
+def _learned(plant, sim, task, rng, **s):
+    from ..models.ensemble import EnsembleConfig
+    from .sampling.learned import LearnedMPC, LearnedMPCConfig
+
+    ens = dict(s.pop("ensemble") or {})
+    if "hidden" in ens:
+        ens["hidden"] = tuple(ens["hidden"])
+    cfg = LearnedMPCConfig(**s, **({"ensemble": EnsembleConfig(**{**_ENSEMBLE, **ens})}))
+    return LearnedMPC(cfg)
+
+
+_ENSEMBLE = {"hidden": (64, 64), "epochs": 60, "batch_size": 256}
+
+
 # ---------------------------------------------------------------------------------------- MC-PILCO
 def _mcpilco_check(plant, sim, task, s) -> str | None:
     if task.cost is None or task.constraints.u_high is None:
@@ -284,6 +315,12 @@ CONTROLLERS: dict[str, ControllerKind] = {
         {"optimizer": "mppi", "horizon": 15, "knots": None, "budget": 1000, "options": {}, "predict_scheme": "rk4",
          "predict_substeps": 1, "terminal_weight": 1.0}, _sampling_check,
         description="sampling MPC (random, cem, mppi, abc, cannon) on the nominal CasADi plant"),
+    "learned-mpc": ControllerKind(
+        "learned-mpc", _learned,
+        {"optimizer": "mppi", "horizon": 15, "knots": None, "budget": 300, "optimizer_options": {},
+         "random_steps": 500, "iterations": 10, "episode_steps": None, "ensemble": {}, "warm_start": True},
+        _learned_check, learner=True,
+        description="sampling MPC on an NN ensemble learned in a loop (random data, MPC episodes, refits)"),
     "mcpilco": ControllerKind("mcpilco", _mcpilco, {"preset": "cartpole-se-p2", "schedule": "fast", "trials": None},
                               _mcpilco_check, learner=True,
                               description="MC-PILCO (GP particles, RBF policy) with one preset's settings"),

@@ -1,0 +1,236 @@
+"""Sampling MPC on a learned model, learned in a loop: the Quanser course report's experiment.
+
+The loop (Nagabandi et al., "Neural network dynamics for model-based deep reinforcement learning
+with model-free fine-tuning", ICRA 2018, as the course report runs it):
+
+1. ``random_steps`` plant steps of uniformly random inputs (episodes of the task's length);
+2. fit the model (an `EnsembleDynamicsModel` on standardised state changes, or a GP) on all data;
+3. run one MPC episode on the plant with the sampling optimiser on the model; add its data;
+4. refit (the ensemble warm-started from its previous weights) and repeat from 3 ``iterations`` times.
+
+Every iteration's randomness comes from (seed, iteration), so a run resumed from its run directory
+(`controlkit.controllers.sampling.rundir`) continues bit for bit as the uninterrupted one.
+The returned controller is the MPC on the last model; the report holds the plant steps used and
+the return of every episode against them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from ...core.contracts import LearnReport
+from ...core.errors import ConfigError, check_int
+from ...models.ensemble import EnsembleConfig, EnsembleDynamicsModel
+from ...rollout import rollout
+from .mpc import SamplingMPC
+from .optimizers import OPTIMIZERS, make_optimizer
+from .predict import EnsemblePredictor, MeanPredictor
+from .rundir import load_state, save_state, start_run
+
+__all__ = ["LearnedMPC", "LearnedMPCConfig"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class LearnedMPCConfig:
+    """Settings of the learned-model MPC loop.
+
+    Attributes:
+        model: ``"ensemble"`` (default) or ``"gp"`` (`GPDynamicsModel` on state changes).
+        ensemble: The ensemble's settings.
+        random_steps: Plant steps of random inputs before the first model.
+        iterations: MPC episodes (each followed by a refit).
+        episode_steps: Steps of each MPC episode (default: the task's episode).
+        optimizer: Sampling optimiser (see `OPTIMIZERS`).
+        budget: Sequences evaluated per control step.
+        horizon: Prediction horizon [steps].
+        knots: Knots of the input sequence (None: one per step).
+        optimizer_options: Options of the optimiser.
+        warm_start: Refit the ensemble from its previous weights.
+    """
+
+    model: Literal["ensemble", "gp"] = "ensemble"
+    ensemble: EnsembleConfig = field(default_factory=lambda: EnsembleConfig(hidden=(64, 64), epochs=60,
+                                                                           batch_size=256))
+    random_steps: int = 500
+    iterations: int = 10
+    episode_steps: int | None = None
+    optimizer: str = "mppi"
+    budget: int = 300
+    horizon: int = 15
+    knots: int | None = None
+    optimizer_options: dict[str, Any] = field(default_factory=dict)
+    warm_start: bool = True
+
+    def __post_init__(self) -> None:
+        if self.model not in ("ensemble", "gp"):
+            raise ConfigError(f"model must be 'ensemble' or 'gp', got {self.model!r}")
+        check_int("random_steps", self.random_steps, low=2)
+        check_int("iterations", self.iterations, low=0)
+        check_int("budget", self.budget, low=2)
+        check_int("horizon", self.horizon, low=1)
+        if self.episode_steps is not None:
+            check_int("episode_steps", self.episode_steps, low=1)
+        if self.optimizer not in OPTIMIZERS:
+            raise ConfigError(f"unknown sampling optimiser {self.optimizer!r}; expected one of {sorted(OPTIMIZERS)}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready settings."""
+        return json_ready(dataclasses.asdict(self))
+
+
+def json_ready(v: Any) -> Any:
+    """Tuples as lists, recursively (so a stored config compares equal to a fresh one)."""
+    if isinstance(v, dict):
+        return {k: json_ready(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [json_ready(x) for x in v]
+    return v
+
+
+class _UniformBox:
+    """u ~ U(low, high) every step (the random-data controller)."""
+
+    def __init__(self, low: np.ndarray, high: np.ndarray, seed: int) -> None:
+        self.low, self.high, self._rng = low, high, np.random.default_rng(seed)
+
+    def reset(self, *, seed: int | None = None) -> None:
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+
+    def __call__(self, t: float, x_hat: np.ndarray) -> np.ndarray:
+        return self._rng.uniform(self.low, self.high)
+
+
+def _transitions(traj) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    X = traj.x_hat if traj.x_hat is not None else traj.x
+    return X[:-1], traj.u, X[1:]
+
+
+def _episode_record(traj, task, *, iteration: int, steps: int, extra: dict[str, Any]) -> dict[str, Any]:
+    from ...metrics import evaluate
+
+    names = ["total_cost", "success"] + (["task_reward"] if task.reward is not None else [])
+    m = evaluate(traj, task, names)
+    return {"iteration": iteration, "plant_steps": steps, "return": m.get("task_reward"),
+            "total_cost": m["total_cost"], "success": m["success"], **extra}
+
+
+class LearnedMPC:
+    """The learned-model MPC loop as a `Learner`.
+
+    Args:
+        config: `LearnedMPCConfig`.
+        seed: Seed used when ``fit`` gets neither ``rng`` nor ``seed``.
+    """
+
+    def __init__(self, config: LearnedMPCConfig | None = None, *, seed: int = 0) -> None:
+        self.config = config or LearnedMPCConfig()
+        self.seed = int(seed)
+
+    def _box(self, sim, task) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = task.constraints.u_low, task.constraints.u_high
+        if lo is None or hi is None or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ConfigError("the learned-model MPC samples inside the input box; the task gives no finite bounds")
+        return np.asarray(lo, float), np.asarray(hi, float)
+
+    def _new_model(self, sim, seed: int):
+        if self.config.model == "ensemble":
+            return EnsembleDynamicsModel(sim.states, sim.nu, self.config.ensemble, seed=seed)
+        from ...data.features import DeltaTarget
+        from ...models.gp import GPDynamicsModel
+
+        return GPDynamicsModel(sim.states, sim.nu, DeltaTarget(sim.states))
+
+    def _fit_model(self, model, data: dict[str, np.ndarray], warm: bool) -> float:
+        t0 = time.perf_counter()
+        if isinstance(model, EnsembleDynamicsModel):
+            model.fit(data["X"], data["U"], data["X_next"], warm_start=warm and self.config.warm_start)
+        else:
+            model.fit(data["X"], data["U"], data["X_next"])
+        return time.perf_counter() - t0
+
+    def controller(self, model, task, seed: int) -> SamplingMPC:
+        """The MPC on ``model`` with this configuration."""
+        cfg = self.config
+        lo, hi = self._box(None, task)
+        pred = EnsemblePredictor(model) if isinstance(model, EnsembleDynamicsModel) else MeanPredictor(model)
+        opt = make_optimizer(cfg.optimizer, cfg.knots or cfg.horizon, lo, hi, budget=cfg.budget,
+                             **dict(cfg.optimizer_options))
+        return SamplingMPC(pred, task, opt, horizon=cfg.horizon, seed=seed)
+
+    def fit(self, sim, task, *, rng: np.random.Generator | None = None, seed: int | None = None,
+            run_dir: str | Path | None = None, progress: bool = False) -> tuple[SamplingMPC, LearnReport]:
+        """Run the loop on ``sim`` for ``task``; return the MPC on the final model and the report."""
+        cfg = self.config
+        t_start = time.perf_counter()
+        base = int(rng.integers(2**62)) if rng is not None else (self.seed if seed is None else int(seed))
+        lo, hi = self._box(sim, task)
+        if sim.measurement.ny != sim.nx:
+            raise ConfigError("the learned-model MPC learns on measured states; this simulator measures "
+                              f"{sim.measurement.ny} of {sim.nx} ({', '.join(sim.measurement.measured)})")
+        ep_task = task if cfg.episode_steps is None else dataclasses.replace(task, duration=cfg.episode_steps * task.dt)
+        identity = {"task": task.name, "seed": base, "config": cfg.to_dict()}
+        run = Path(run_dir) if run_dir is not None else None
+        state = None
+        if run is not None:
+            start_run(run, identity)
+            state = load_state(run)
+        if state is not None:
+            data, model, log = state
+        else:
+            data = {"X": np.zeros((0, sim.nx)), "U": np.zeros((0, sim.nu)), "X_next": np.zeros((0, sim.nx))}
+            model, log = self._new_model(sim, base), []
+            steps, k = 0, 0
+            while steps < cfg.random_steps:  # random-input episodes of the task's length, the last one cut
+                g = np.random.default_rng([base, 0, k])
+                n = min(ep_task.n_steps, cfg.random_steps - steps)
+                tr = rollout(sim, _UniformBox(lo, hi, int(g.integers(2**31))),
+                             dataclasses.replace(ep_task, duration=n * task.dt), rng=g)
+                for key, v in zip(("X", "U", "X_next"), _transitions(tr)):
+                    data[key] = np.concatenate([data[key], v])
+                steps, k = steps + n, k + 1
+            fit_s = self._fit_model(model, data, warm=False)
+            log.append({"iteration": 0, "plant_steps": steps, "return": None, "total_cost": None,
+                        "success": None, "fit_s": fit_s, "episode_s": 0.0, "random_episodes": k})
+            if run is not None:
+                save_state(run, data, model, log)
+        bar = _progress(progress, cfg.iterations, len(log) - 1)
+        for it in range(len(log), cfg.iterations + 1):
+            g = np.random.default_rng([base, it])
+            mpc = self.controller(model, task, seed=int(g.integers(2**31)))
+            t0 = time.perf_counter()
+            tr = rollout(sim, mpc, ep_task, rng=g)
+            ep_s = time.perf_counter() - t0
+            for key, v in zip(("X", "U", "X_next"), _transitions(tr)):
+                data[key] = np.concatenate([data[key], v])
+            fit_s = self._fit_model(model, data, warm=True)
+            log.append(_episode_record(tr, task, iteration=it, steps=int(data["X"].shape[0]),
+                                       extra={"fit_s": fit_s, "episode_s": ep_s,
+                                              "compute_median_s": float(np.median(tr.compute_s))}))
+            if run is not None:
+                save_state(run, data, model, log)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(cost=f"{log[-1]['total_cost']:.3g}", success=log[-1]["success"])
+        if bar is not None:
+            bar.close()
+        steps = int(data["X"].shape[0])
+        report = LearnReport(interaction_s=steps * task.dt, plant_steps=steps, wall_s=time.perf_counter() - t_start,
+                             trials=log, extra={"model": model, "run_dir": str(run) if run else None})
+        return self.controller(model, task, seed=int(np.random.default_rng([base, 2**31])
+                                                     .integers(2**31))), report
+
+
+def _progress(on: bool, total: int, done: int):
+    if not on:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=done, desc="learned MPC", unit="episode")
