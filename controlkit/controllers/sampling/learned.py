@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import torch
 
 from ...core.contracts import LearnReport
 from ...core.errors import ConfigError, check_int
