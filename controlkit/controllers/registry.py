@@ -17,6 +17,8 @@ controllers are derived from the task, so nobody re-derives an equilibrium or we
 * ``zero``: u = 0, the do-nothing baseline;
 * ``learned-mpc``: the learner that runs sampling MPC on an NN ensemble fitted to random data and
   to its own episodes (`controlkit.controllers.sampling.learned`);
+* ``ppo`` / ``trpo``: model-free learners (stable-baselines3 / sb3-contrib, the ``rl`` extra)
+  on the scenario as a gymnasium environment (`controlkit.controllers.rl`);
 * ``mcpilco``: the MC-PILCO learner with the settings of one of its presets.
 
 More kinds come from the ``controlkit.controllers`` entry point group or `register_controller`.
@@ -274,6 +276,32 @@ def _learned(plant, sim, task, rng, **s):
 _ENSEMBLE = {"hidden": (64, 64), "epochs": 60, "batch_size": 256}
 
 
+# ---------------------------------------------------------------------------------------- PPO / TRPO
+def _rl_check(plant, sim, task, s) -> str | None:
+    from .rl import rl_available
+
+    why = rl_available()
+    if why is not None:
+        return why
+    lo, hi = task.constraints.u_low, task.constraints.u_high
+    if lo is None or hi is None or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        return "a model-free learner acts inside the task's input box; the task gives no finite bounds"
+    if (task.cost if s["reward"] == "cost" else task.reward) is None:
+        return f"reward={s['reward']!r}: the task has no {'cost' if s['reward'] == 'cost' else 'reward'}"
+    return None
+
+
+def _rl(algorithm: str):
+    def make(plant, sim, task, rng, **s):
+        from .rl import SB3Learner
+
+        return SB3Learner(algorithm, **s)
+    return make
+
+
+_RL_DEFAULTS = {"total_steps": 200_000, "n_envs": 4, "reward": "cost", "policy_kwargs": {}, "algo_kwargs": {}}
+
+
 # ---------------------------------------------------------------------------------------- MC-PILCO
 def _mcpilco_check(plant, sim, task, s) -> str | None:
     if task.cost is None or task.constraints.u_high is None:
@@ -321,6 +349,10 @@ CONTROLLERS: dict[str, ControllerKind] = {
          "random_steps": 500, "iterations": 10, "episode_steps": None, "ensemble": {}, "warm_start": True},
         _learned_check, learner=True,
         description="sampling MPC on an NN ensemble learned in a loop (random data, MPC episodes, refits)"),
+    "ppo": ControllerKind("ppo", _rl("ppo"), _RL_DEFAULTS, _rl_check, learner=True,
+                          description="PPO (stable-baselines3, the rl extra) on the scenario, reward = -cost"),
+    "trpo": ControllerKind("trpo", _rl("trpo"), _RL_DEFAULTS, _rl_check, learner=True,
+                           description="TRPO (sb3-contrib, the rl extra) on the scenario, reward = -cost"),
     "mcpilco": ControllerKind("mcpilco", _mcpilco, {"preset": "cartpole-se-p2", "schedule": "fast", "trials": None},
                               _mcpilco_check, learner=True,
                               description="MC-PILCO (GP particles, RBF policy) with one preset's settings"),

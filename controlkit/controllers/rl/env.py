@@ -1,0 +1,91 @@
+"""A gymnasium environment from any simulator and task: what model-free learners train on.
+
+Observation: the measured states (with the simulator's noise), every angle as (sin, cos), so the
+policy sees no jump at ±π. Action: [-1, 1]^nu, scaled to the task's input box (the usual
+convention of stable-baselines3). Reward: minus the task's stage cost at the true state and the
+applied input (the quantity every controller is compared on), or the task's reference reward
+with ``reward="task"``. Episodes last the task's ``n_steps`` (truncation, not termination) and start
+from ``task.initial_state`` drawn with the environment's seeded RNG.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from ...core.errors import ConfigError, NonFiniteError, SolverError
+
+__all__ = ["ScenarioEnv", "observation"]
+
+
+def observation(y: NDArray[np.float64], angle_columns: list[int]) -> NDArray[np.float32]:
+    """Measured states with the angle columns replaced by (sin, cos) pairs, as float32."""
+    keep = [y[..., i] for i in range(y.shape[-1]) if i not in angle_columns]
+    trig = [f(y[..., i]) for i in angle_columns for f in (np.sin, np.cos)]
+    return np.stack(keep + trig, axis=-1).astype(np.float32)
+
+
+class ScenarioEnv(gym.Env):
+    """``SimulatorProtocol`` + `Task` as a gymnasium environment.
+
+    Args:
+        sim: The simulator (stateless: one may serve several environments).
+        task: Timing, initial states, cost or reward, input box.
+        reward: ``"cost"`` (minus the stage cost) or ``"task"`` (the task's reference reward).
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(self, sim: Any, task: Any, *, reward: Literal["cost", "task"] = "cost") -> None:
+        lo, hi = task.constraints.u_low, task.constraints.u_high
+        if lo is None or hi is None or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ConfigError("a model-free learner acts inside the task's input box; the task gives no finite bounds")
+        fn = {"cost": task.cost, "task": task.reward}[reward] if reward in ("cost", "task") else None
+        if fn is None:
+            raise ConfigError(f"reward={reward!r} needs the task's {'cost' if reward == 'cost' else 'reward'}; "
+                              "the task has none" if reward in ("cost", "task") else
+                              f"reward must be 'cost' or 'task', got {reward!r}")
+        self.sim, self.task, self.reward_kind = sim, task, reward
+        self._fn = fn
+        self._mid, self._half = (np.asarray(hi) + np.asarray(lo)) / 2, (np.asarray(hi) - np.asarray(lo)) / 2
+        measured = list(sim.measurement.measured)
+        angles = {sim.state_names[i] for i in sim.states.angles}
+        self.angle_columns = [j for j, n in enumerate(measured) if n in angles]
+        n_obs = len(measured) + len(self.angle_columns)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (n_obs,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (sim.nu,), dtype=np.float32)
+        self.x = np.zeros(sim.nx)
+        self.k = 0
+
+    def input(self, action: Any) -> NDArray[np.float64]:
+        """The plant input of an action in [-1, 1]^nu (clipped to the box)."""
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(self.sim.nu), -1.0, 1.0)
+        return self._mid + self._half * a
+
+    def _obs(self) -> NDArray[np.float32]:
+        return observation(self.sim.measure(self.x, self.np_random), self.angle_columns)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """A new episode from the task's initial-state distribution."""
+        super().reset(seed=seed)
+        self.x = self.sim.reset(self.task.initial_state.sample(self.np_random))
+        self.k = 0
+        return self._obs(), {}
+
+    def step(self, action: Any):
+        """One control period."""
+        u = self.input(action)
+        c = float(self._fn.at(self.k).numpy(self.x, u))
+        r = -c if self.reward_kind == "cost" else c
+        try:
+            self.x = self.sim.step(self.x, u, self.np_random)
+        except (SolverError, NonFiniteError):  # the integrator gave up: the state left any sensible range
+            self.x = np.full(self.sim.nx, np.nan)
+        self.k += 1
+        if not np.all(np.isfinite(self.x)):  # a diverged state ends the episode with the worst reward seen
+            return np.zeros(self.observation_space.shape, np.float32), r, True, False, {"diverged": True}
+        return self._obs(), r, False, self.k >= self.task.n_steps, {}

@@ -1,0 +1,158 @@
+"""Model-free baselines: PPO (stable-baselines3) and TRPO (sb3-contrib) behind the Learner contract.
+
+``fit`` trains on `ScenarioEnv` copies of the scenario's simulator (vectorised, seeded from the
+cell's generator), logs every finished episode's return against the environment steps so far, and
+returns a `SB3Policy` controller (the deterministic policy). With a run directory the policy is
+saved as ``policy.zip`` (stable-baselines3's own format) and the log as ``log.json``; a directory
+holding a finished policy for the same settings is loaded instead of retrained.
+
+Both libraries are the optional ``rl`` extra (``pip install -e ".[rl]"``); without it the kinds
+report that they need it.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ...core.contracts import LearnReport
+from ...core.errors import ConfigError, check_int
+from ...core.io import atomic_write_text
+from .env import ScenarioEnv, observation
+
+__all__ = ["ALGORITHMS", "SB3Learner", "SB3Policy", "rl_available"]
+
+ALGORITHMS = ("ppo", "trpo")
+
+
+def rl_available() -> str | None:
+    """None when the ``rl`` extra is installed, else why not (a one-line reason)."""
+    try:
+        import sb3_contrib  # noqa: F401
+        import stable_baselines3  # noqa: F401
+    except ImportError as e:
+        return f"needs the rl extra (pip install -e \".[rl]\"): {e.name} is not installed"
+    return None
+
+
+def _algorithm(name: str):
+    if name == "ppo":
+        from stable_baselines3 import PPO
+
+        return PPO
+    if name == "trpo":
+        from sb3_contrib import TRPO
+
+        return TRPO
+    raise ConfigError(f"algorithm must be one of {list(ALGORITHMS)}, got {name!r}")
+
+
+class SB3Policy:
+    """A trained stable-baselines3 policy as a `Controller` (deterministic actions).
+
+    Args:
+        model: The trained algorithm (PPO, TRPO).
+        env: The `ScenarioEnv` it was trained on (observation and action scaling).
+    """
+
+    def __init__(self, model: Any, env: ScenarioEnv) -> None:
+        self.model, self._env = model, env
+        self._measured = list(env.sim.states.indices(env.sim.measurement.measured))
+        self.step_info: dict[str, Any] = {}
+
+    def reset(self, *, seed: int | None = None) -> None:
+        """Nothing to forget (the policy is memoryless and deterministic)."""
+
+    def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The policy's action at the estimate (its measured components, as in training)."""
+        obs = observation(np.asarray(x_hat, dtype=np.float64)[self._measured], self._env.angle_columns)
+        action, _ = self.model.predict(obs, deterministic=True)
+        return self._env.input(action)
+
+
+class SB3Learner:
+    """PPO or TRPO on the scenario as a `Learner`.
+
+    Args:
+        algorithm: ``"ppo"`` or ``"trpo"``.
+        total_steps: Environment steps of training.
+        n_envs: Parallel environments (one process, ``DummyVecEnv``).
+        reward: ``"cost"`` (minus the task's stage cost) or ``"task"`` (its reference reward).
+        policy_kwargs: Passed to the policy (e.g. ``{"net_arch": [64, 64]}``).
+        algo_kwargs: Passed to the algorithm (``learning_rate``, ``n_steps``, ``gamma`` ...).
+    """
+
+    def __init__(self, algorithm: str = "ppo", *, total_steps: int = 100_000, n_envs: int = 4,
+                 reward: str = "cost", policy_kwargs: dict[str, Any] | None = None,
+                 algo_kwargs: dict[str, Any] | None = None) -> None:
+        if algorithm not in ALGORITHMS:
+            raise ConfigError(f"algorithm must be one of {list(ALGORITHMS)}, got {algorithm!r}")
+        self.algorithm = algorithm
+        self.total_steps = check_int("total_steps", total_steps, low=1)
+        self.n_envs = check_int("n_envs", n_envs, low=1)
+        self.reward = reward
+        self.policy_kwargs = dict(policy_kwargs or {})
+        self.algo_kwargs = dict(algo_kwargs or {})
+
+    def settings(self) -> dict[str, Any]:
+        """What defines a trained policy (stored beside it)."""
+        return {"algorithm": self.algorithm, "total_steps": self.total_steps, "n_envs": self.n_envs,
+                "reward": self.reward, "policy_kwargs": self.policy_kwargs, "algo_kwargs": self.algo_kwargs}
+
+    def fit(self, sim: Any, task: Any, *, rng: np.random.Generator | None = None, seed: int | None = None,
+            run_dir: str | Path | None = None, progress: bool = False) -> tuple[SB3Policy, LearnReport]:
+        """Train (or load a finished run's policy) and return the controller and the report."""
+        why = rl_available()
+        if why is not None:
+            raise ConfigError(f"{self.algorithm}: {why}")
+        import torch
+        from stable_baselines3.common.callbacks import BaseCallback
+        from stable_baselines3.common.monitor import Monitor
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        t0 = time.perf_counter()
+        seed = int(rng.integers(2**31)) if rng is not None else int(seed or 0)
+        algo = _algorithm(self.algorithm)
+        env = ScenarioEnv(sim, task, reward=self.reward)
+        ident = {"format": "controlkit.SB3Learner/1", "task": task.name, "seed": seed, **self.settings()}
+        run = Path(run_dir) if run_dir is not None else None
+        if run is not None and (run / "policy.zip").is_file():
+            stored = json.loads((run / "log.json").read_text())
+            if stored.get("identity") != json.loads(json.dumps(ident)):
+                raise ConfigError(f"{run} holds a policy trained with other settings; choose another directory")
+            model = algo.load(run / "policy.zip", device="cpu")
+            log = stored["episodes"]
+            return SB3Policy(model, env), LearnReport(interaction_s=self.total_steps * task.dt,
+                                                      plant_steps=self.total_steps, wall_s=time.perf_counter() - t0,
+                                                      trials=log, extra={"model": model, "loaded": True})
+        vec = DummyVecEnv([lambda: Monitor(ScenarioEnv(sim, task, reward=self.reward))
+                           for _ in range(self.n_envs)])
+        vec.seed(seed)
+        torch.manual_seed(seed)
+        model = algo("MlpPolicy", vec, seed=seed, device="cpu", verbose=0, policy_kwargs=self.policy_kwargs or None,
+                     **self.algo_kwargs)
+        log: list[dict[str, Any]] = []
+
+        class _Log(BaseCallback):
+            def _on_step(self) -> bool:
+                for info in self.locals.get("infos", ()):
+                    ep = info.get("episode")
+                    if ep is not None:
+                        log.append({"plant_steps": int(self.num_timesteps), "return": float(ep["r"]),
+                                    "length": int(ep["l"])})
+                return True
+
+        model.learn(total_timesteps=self.total_steps, callback=_Log(), progress_bar=progress)
+        if run is not None:
+            run.mkdir(parents=True, exist_ok=True)
+            model.save(run / "policy.zip")
+            atomic_write_text(run / "log.json", json.dumps({"identity": ident, "episodes": log}))
+        steps = int(model.num_timesteps)
+        return SB3Policy(model, env), LearnReport(interaction_s=steps * task.dt, plant_steps=steps,
+                                                  wall_s=time.perf_counter() - t0, trials=log,
+                                                  extra={"model": model})

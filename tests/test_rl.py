@@ -1,0 +1,70 @@
+"""Model-free baselines: the scenario environment, and PPO/TRPO through the Learner contract."""
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from controlkit.controllers.registry import load_controller
+from controlkit.controllers.rl import ScenarioEnv, observation, rl_available
+from controlkit.core.errors import ConfigError
+from controlkit.scenarios import build
+
+
+@pytest.fixture(scope="module")
+def balance():
+    return build("mcpilco-cartpole/balance")
+
+
+def test_scenario_env_passes_gymnasium_checks_and_scores_the_task_cost(balance):
+    env = ScenarioEnv(balance.sim, balance.task)
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=3)
+    x0 = env.x.copy()
+    assert obs.shape == (5,) and obs.dtype == np.float32  # p, p_dot, theta_dot, sin θ, cos θ
+    _, r, term, trunc, _ = env.step(np.array([0.5], np.float32))
+    assert r == pytest.approx(-float(balance.task.cost.numpy(x0, np.array([5.0]))))  # a = 0.5 -> u = 5 N
+    assert not term and not trunc
+    env.reset(seed=3)
+    np.testing.assert_array_equal(env.x, x0)  # seeded resets repeat
+    n = 1
+    while not env.step(np.zeros(1, np.float32))[3]:
+        n += 1
+    assert n == balance.task.n_steps
+
+
+def test_observation_encodes_angles_continuously():
+    a = observation(np.array([1.0, np.pi - 1e-9, 2.0]), [1])
+    b = observation(np.array([1.0, -np.pi + 1e-9, 2.0]), [1])
+    np.testing.assert_allclose(a, b, atol=1e-6)
+    np.testing.assert_allclose(a, [1.0, 2.0, 0.0, -1.0], atol=1e-6)
+
+
+def test_scenario_env_needs_an_input_box(balance):
+    import dataclasses
+
+    from controlkit.core import Constraints
+
+    task = dataclasses.replace(balance.task, constraints=Constraints())
+    with pytest.raises(ConfigError, match="input box"):
+        ScenarioEnv(balance.sim, task)
+
+
+@pytest.mark.parametrize("algorithm", ["ppo", "trpo"])
+def test_short_training_through_the_learner_contract_saves_and_reloads(balance, tmp_path, algorithm):
+    if rl_available() is not None:
+        kind = load_controller(algorithm)
+        reason = kind.build({}).check(balance.plant, balance.sim, balance.task)
+        assert "rl extra" in reason  # the kind says what is missing instead of failing in a cell
+        pytest.skip(rl_available())
+    kind = load_controller(algorithm)
+    factory = kind.build({"total_steps": 256, "n_envs": 2, "algo_kwargs": {"n_steps": 64} if algorithm == "ppo"
+                          else {"n_steps": 64, "batch_size": 64}})
+    assert factory.check(balance.plant, balance.sim, balance.task) is None
+    learner = factory(balance.plant, balance.sim, balance.task, np.random.default_rng(0))
+    c, rep = learner.fit(balance.sim, balance.task, rng=np.random.default_rng(1), run_dir=tmp_path)
+    assert rep.plant_steps >= 256 and (tmp_path / "policy.zip").is_file()
+    x = balance.task.initial_state.mean
+    u = c(0.0, x)
+    assert u.shape == (1,) and abs(u[0]) <= 10.0
+    c2, rep2 = learner.fit(balance.sim, balance.task, rng=np.random.default_rng(1), run_dir=tmp_path)
+    assert rep2.extra.get("loaded") and np.array_equal(c2(0.0, x), u)
