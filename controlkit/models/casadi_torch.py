@@ -14,6 +14,7 @@ tested equal to the virtual machine.
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import os
 import shutil
 import subprocess
@@ -24,7 +25,7 @@ import casadi as ca
 import numpy as np
 import torch
 
-__all__ = ["CasadiTorch", "c_compiler"]
+__all__ = ["CasadiTorch", "c_compiler", "compiled"]
 
 
 def c_compiler() -> str | None:
@@ -134,6 +135,27 @@ class _Compiled:
         return outs
 
 
+_CACHE: dict[str, _Compiled] = {}
+
+
+def compiled(fns: list[ca.Function], stem: str) -> _Compiled:
+    """The compiled C of ``fns``, generated once per process for equal functions.
+
+    Equal means equal serialised forms (hashed): building the same controller or model again reuses
+    the loaded library. A C compiler is required either way, so behaviour does not depend on what
+    this process compiled before.
+    """
+    if c_compiler() is None:
+        raise RuntimeError("compile=True needs a C compiler: none found (set $CC, install cc/gcc, "
+                           "or pass compile=False to use CasADi's virtual machine)")
+    key = hashlib.sha1("\0".join([stem, *(f.serialize() for f in fns)]).encode()).hexdigest()
+    if key not in _CACHE:
+        c = _Compiled(fns, stem)
+        weakref.finalize(c, shutil.rmtree, c.folder, True)  # at exit: the cache holds it until then
+        _CACHE[key] = c
+    return _CACHE[key]
+
+
 class _Apply(torch.autograd.Function):
     @staticmethod
     def forward(ctx, bridge: CasadiTorch, *inputs: torch.Tensor) -> torch.Tensor:
@@ -189,9 +211,7 @@ class CasadiTorch:
         self.compiled = bool(compile)
         self._c: _Compiled | None = None
         if self.compiled:
-            self._c = _Compiled([fn, self._rev], f"ck_{fn.name()}")
-            # the library stays loaded while this bridge lives; its folder goes with it
-            weakref.finalize(self, shutil.rmtree, self._c.folder, True)
+            self._c = compiled([fn, self._rev], f"ck_{fn.name()}")
         self._maps: dict[int, ca.Function] = {}
         self._rmaps: dict[int, ca.Function] = {}
 

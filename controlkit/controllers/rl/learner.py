@@ -3,8 +3,8 @@
 ``fit`` trains on `ScenarioEnv` copies of the scenario's simulator (vectorised, seeded from the
 cell's generator), logs every finished episode's return against the environment steps so far, and
 returns a `SB3Policy` controller (the deterministic policy). With a run directory the policy is
-saved as ``policy.zip`` (stable-baselines3's own format) and the log as ``log.json``; a directory
-holding a finished policy for the same settings is loaded instead of retrained.
+saved as ``policy.zip`` (stable-baselines3's own format), then the log as ``log.json``; a directory
+whose log says it holds a finished policy for the same settings is loaded instead of retrained.
 
 Both libraries are the optional ``rl`` extra (``pip install -e ".[rl]"``); without it the kinds
 report that they need it.
@@ -104,9 +104,12 @@ class SB3Learner:
         return {"algorithm": self.algorithm, "total_steps": self.total_steps, "n_envs": self.n_envs,
                 "reward": self.reward, "policy_kwargs": self.policy_kwargs, "algo_kwargs": self.algo_kwargs}
 
-    def fit(self, sim: Any, task: Any, *, rng: np.random.Generator | None = None, seed: int | None = None,
-            run_dir: str | Path | None = None, progress: bool = False) -> tuple[SB3Policy, LearnReport]:
-        """Train (or load a finished run's policy) and return the controller and the report."""
+    def learn_env(self, make_env: Any, *, seed: int, progress: bool = False) -> tuple[Any, list[dict[str, Any]]]:
+        """Train on ``n_envs`` environments from ``make_env()`` (any gymnasium env, e.g. a reference one).
+
+        Returns the trained algorithm and the log of finished episodes (environment steps so
+        far, return, length).
+        """
         why = rl_available()
         if why is not None:
             raise ConfigError(f"{self.algorithm}: {why}")
@@ -115,27 +118,11 @@ class SB3Learner:
         from stable_baselines3.common.monitor import Monitor
         from stable_baselines3.common.vec_env import DummyVecEnv
 
-        t0 = time.perf_counter()
-        seed = int(rng.integers(2**31)) if rng is not None else int(seed or 0)
-        algo = _algorithm(self.algorithm)
-        env = ScenarioEnv(sim, task, reward=self.reward)
-        ident = {"format": "controlkit.SB3Learner/1", "task": task.name, "seed": seed, **self.settings()}
-        run = Path(run_dir) if run_dir is not None else None
-        if run is not None and (run / "policy.zip").is_file():
-            stored = json.loads((run / "log.json").read_text())
-            if stored.get("identity") != json.loads(json.dumps(ident)):
-                raise ConfigError(f"{run} holds a policy trained with other settings; choose another directory")
-            model = algo.load(run / "policy.zip", device="cpu")
-            log = stored["episodes"]
-            return SB3Policy(model, env), LearnReport(interaction_s=self.total_steps * task.dt,
-                                                      plant_steps=self.total_steps, wall_s=time.perf_counter() - t0,
-                                                      trials=log, extra={"model": model, "loaded": True})
-        vec = DummyVecEnv([lambda: Monitor(ScenarioEnv(sim, task, reward=self.reward))
-                           for _ in range(self.n_envs)])
+        vec = DummyVecEnv([lambda: Monitor(make_env()) for _ in range(self.n_envs)])
         vec.seed(seed)
         torch.manual_seed(seed)
-        model = algo("MlpPolicy", vec, seed=seed, device="cpu", verbose=0, policy_kwargs=self.policy_kwargs or None,
-                     **self.algo_kwargs)
+        model = _algorithm(self.algorithm)("MlpPolicy", vec, seed=seed, device="cpu", verbose=0,
+                                           policy_kwargs=self.policy_kwargs or None, **self.algo_kwargs)
         log: list[dict[str, Any]] = []
 
         class _Log(BaseCallback):
@@ -148,11 +135,39 @@ class SB3Learner:
                 return True
 
         model.learn(total_timesteps=self.total_steps, callback=_Log(), progress_bar=progress)
+        return model, log
+
+    def fit(self, sim: Any, task: Any, *, rng: np.random.Generator | None = None, seed: int | None = None,
+            run_dir: str | Path | None = None, progress: bool = False) -> tuple[SB3Policy, LearnReport]:
+        """Train (or load a finished run's policy) and return the controller and the report."""
+        why = rl_available()
+        if why is not None:
+            raise ConfigError(f"{self.algorithm}: {why}")
+        t0 = time.perf_counter()
+        seed = int(rng.integers(2**31)) if rng is not None else int(seed or 0)
+        algo = _algorithm(self.algorithm)
+        env = ScenarioEnv(sim, task, reward=self.reward)
+        ident = {"format": "controlkit.SB3Learner/1", "task": task.name, "seed": seed, **self.settings()}
+        run = Path(run_dir) if run_dir is not None else None
+        if run is not None and (run / "log.json").is_file():  # written last: the policy beside it is complete
+            try:
+                stored = json.loads((run / "log.json").read_text())
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                raise ConfigError(f"{run / 'log.json'} is damaged ({exc}); train into a new directory") from None
+            if stored.get("identity") != json.loads(json.dumps(ident)):
+                raise ConfigError(f"{run} holds a policy trained with other settings; choose another directory")
+            model = algo.load(run / "policy.zip", device="cpu")
+            steps = int(stored["plant_steps"])
+            return SB3Policy(model, env), LearnReport(interaction_s=steps * task.dt, plant_steps=steps,
+                                                      wall_s=time.perf_counter() - t0, trials=stored["episodes"],
+                                                      extra={"model": model, "loaded": True})
+        model, log = self.learn_env(lambda: ScenarioEnv(sim, task, reward=self.reward), seed=seed,
+                                    progress=progress)
+        steps = int(model.num_timesteps)
         if run is not None:
             run.mkdir(parents=True, exist_ok=True)
             model.save(run / "policy.zip")
-            atomic_write_text(run / "log.json", json.dumps({"identity": ident, "episodes": log}))
-        steps = int(model.num_timesteps)
+            atomic_write_text(run / "log.json", json.dumps({"identity": ident, "plant_steps": steps, "episodes": log}))
         return SB3Policy(model, env), LearnReport(interaction_s=steps * task.dt, plant_steps=steps,
                                                   wall_s=time.perf_counter() - t0, trials=log,
                                                   extra={"model": model})

@@ -13,8 +13,6 @@ task's stage cost (its torch form) over the horizon, averaged over the copies.
 
 from __future__ import annotations
 
-import shutil
-import weakref
 from typing import Any, Protocol
 
 import casadi as ca
@@ -24,7 +22,7 @@ import torch
 from ...core.costs import StageFunction
 from ...core.plant import DiscretizationSpec, SymbolicPlant
 from ...models.base import DynamicsModel
-from ...models.casadi_torch import CasadiTorch, _Compiled, c_compiler
+from ...models.casadi_torch import CasadiTorch, c_compiler, compiled
 from ...models.ensemble import EnsembleDynamicsModel
 
 __all__ = ["EnsemblePredictor", "FusedSequenceCost", "MeanPredictor", "PlantPredictor", "Predictor", "make_predictor",
@@ -61,19 +59,22 @@ class PlantPredictor:
         self.plant, self.spec = plant, spec
         self.nx, self.nu = plant.nx, plant.nu
         self.compiled = c_compiler() is not None if compile is None else bool(compile)
-        self._f = CasadiTorch(plant.discretize(spec), compile=self.compiled)
+        self._F = plant.discretize(spec)
+        self._f: CasadiTorch | None = None  # built on the first step (a fused cost never needs it)
         self._fused: dict[tuple, FusedSequenceCost] = {}
 
     def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """x⁺ (M, B, nx) of x (M, B, nx), u (M, B, nu)."""
         M, B = x.shape[:2]
+        if self._f is None:
+            self._f = CasadiTorch(self._F, compile=self.compiled)
         return self._f(x.reshape(M * B, self.nx), u.reshape(M * B, self.nu)).reshape(M, B, self.nx)
 
     def fused_cost(self, stage: StageFunction, horizon: int, terminal_weight: float) -> FusedSequenceCost:
         """The whole horizon's cost as one function of (x0, U) (built once per setting, cached)."""
         key = (id(stage), int(horizon), float(terminal_weight))
         if key not in self._fused:
-            self._fused[key] = FusedSequenceCost(self._f.fn, stage, horizon, terminal_weight, compile=self.compiled)
+            self._fused[key] = FusedSequenceCost(self._F, stage, horizon, terminal_weight, compile=self.compiled)
         return self._fused[key]
 
 
@@ -105,9 +106,7 @@ class FusedSequenceCost:
         if terminal_weight:
             J = J + terminal_weight * stage.casadi(x, ca.SX.zeros(nu))
         self.fn = ca.Function(f"ck_seqcost_{F.name()}_{self.H}", [x0, Uf], [J], ["x0", "U"], ["J"])
-        self._c = _Compiled([self.fn], self.fn.name()) if compile else None
-        if self._c is not None:
-            weakref.finalize(self, shutil.rmtree, self._c.folder, True)
+        self._c = compiled([self.fn], self.fn.name()) if compile else None
         self._maps: dict[int, ca.Function] = {}
 
     def __call__(self, x0: torch.Tensor, U: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,87 @@
+"""Learned-model sampling MPC (the Quanser course report's experiment): returns against plant steps.
+
+For each problem, one learning run (``--seed``): ``random_steps`` of random inputs, then
+``--iterations`` MPC episodes on an NN ensemble refitted after each; every episode's return (the
+scenario's reference reward summed, when it has one), total cost and success are logged against
+the plant steps used. The final controller (MPC on the last model) is then evaluated on
+``--eval-seeds`` fresh initial states of the scenario.
+
+Usage: python benchmarks/learned_mpc.py [--only cartpole|qube|quanser] [--iterations 15] [--json OUT.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+import torch
+
+from controlkit.controllers.sampling.learned import LearnedMPC, LearnedMPCConfig
+from controlkit.metrics import evaluate
+from controlkit.rollout import rollout
+from controlkit.scenarios import build
+
+torch.set_num_threads(1)
+
+# scenario, MPC horizon [steps]
+PROBLEMS = {
+    "cartpole": ("mcpilco-cartpole/swing-up", 15),
+    "qube": ("qube/swing-up", 15),
+    "quanser": ("quanser-cartpole/swing-up-saturating", 25),
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--only", choices=sorted(PROBLEMS), default=None)
+    ap.add_argument("--iterations", type=int, default=15)
+    ap.add_argument("--random-steps", type=int, default=500)
+    ap.add_argument("--budget", type=int, default=300)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--eval-seeds", type=int, default=10)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    out = {}
+    for key, (name, horizon) in PROBLEMS.items():
+        if args.only and key != args.only:
+            continue
+        b = build(name)
+        cfg = LearnedMPCConfig(iterations=args.iterations, random_steps=args.random_steps, budget=args.budget,
+                               horizon=horizon)
+        t0 = time.perf_counter()
+        ctl, rep = LearnedMPC(cfg).fit(b.sim, b.task, seed=args.seed, progress=True)
+        wall = time.perf_counter() - t0
+        max_ret = float(b.task.n_steps * b.task.reward.numpy(b.task.target, np.zeros(b.sim.nu))) \
+            if b.task.reward is not None and b.task.target is not None else None
+        print(f"\n{name}: learning {wall:.0f} s, {rep.plant_steps} plant steps "
+              f"({rep.interaction_s:.1f} s of interaction)")
+        print("| iteration | plant steps | return | total cost | success |")
+        print("|---|---|---|---|---|")
+        for r in rep.trials[1:]:
+            ret = "–" if r["return"] is None else f"{r['return']:.3f}"
+            print(f"| {r['iteration']} | {r['plant_steps']} | {ret} | {r['total_cost']:.2f} | {r['success']:.0f} |")
+        evals = []
+        for s in range(args.eval_seeds):
+            tr = rollout(b.sim, ctl, b.task, rng=np.random.default_rng(1000 + s), seed=s, estimator=b.estimator())
+            evals.append(evaluate(tr, b.task, ["success", "total_cost"]
+                                  + (["task_reward"] if b.task.reward is not None else [])))
+        succ = sum(e["success"] for e in evals)
+        ret = [e.get("task_reward", np.nan) for e in evals]
+        print(f"final controller on {args.eval_seeds} new initial states: success {succ:.0f}/{args.eval_seeds}, "
+              f"return {np.mean(ret):.3f}" + (f" of at most {max_ret:.3f}" if max_ret else ""))
+        first = next((r["plant_steps"] for r in rep.trials[1:] if r["success"] == 1.0), None)
+        out[name] = {"plant_steps": rep.plant_steps, "learning_s": wall, "first_success_steps": first,
+                     "log": rep.trials, "eval_success": succ, "eval_return_mean": float(np.mean(ret)),
+                     "max_return": max_ret}
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

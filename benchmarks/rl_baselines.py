@@ -1,0 +1,101 @@
+"""Model-free baselines on the reference environments: PPO / TRPO returns against environment steps.
+
+Trains on the reference gymnasium environments (the course report's observation, reward and
+episode length: ``controlkit/Qube-v0``, ``controlkit/BallBalancer-v0``,
+``controlkit/CartpoleSwingShort-v0``), actions rescaled to [-1, 1], ``--envs`` environments in one
+process; then runs the deterministic policy for ``--eval-episodes`` episodes and reports the mean
+return and, for the cart-pole, whether it balances or spins (the fraction of the last second
+within 10 degrees of upright and the number of full pole turns, read off the trajectory).
+
+Needs the ``rl`` extra. Usage:
+  python benchmarks/rl_baselines.py --env qube --algo ppo --steps 1000000 [--json OUT.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium.wrappers import RescaleAction
+
+import plants
+from controlkit.controllers.rl import SB3Learner
+
+torch.set_num_threads(1)
+
+ENVS = {"qube": "controlkit/Qube-v0", "ball-balancer": "controlkit/BallBalancer-v0",
+        "cartpole": "controlkit/CartpoleSwingShort-v0"}
+
+
+def make(env_id: str):
+    return RescaleAction(gym.make(env_id), -1.0, 1.0)
+
+
+def evaluate(model, env_id: str, episodes: int, seed: int) -> dict:
+    env = make(env_id)
+    rets, upright, turns = [], [], []
+    for e in range(episodes):
+        obs, info = env.reset(seed=seed + e)
+        done, ret, states = False, 0.0, [info.get("state")]
+        while not done:
+            a, _ = model.predict(obs, deterministic=True)
+            obs, r, term, trunc, info = env.step(a)
+            ret += float(r)
+            states.append(info.get("state"))
+            done = term or trunc
+        rets.append(ret)
+        if env_id.startswith("controlkit/Cartpole") and states[0] is not None:
+            X = np.array(states)
+            th = X[:, 1]  # θ = ±π upright, 0 hanging (reward 1 - cos θ)
+            n_last = max(1, round(1.0 / env.unwrapped.task.dt))
+            err = np.abs(np.arctan2(np.sin(th[-n_last:] - np.pi), np.cos(th[-n_last:] - np.pi)))
+            upright.append(float(np.mean(err < np.deg2rad(10))))
+            turns.append(float(np.abs(np.unwrap(th)[-1] - np.unwrap(th)[0]) / (2 * np.pi)))
+    out = {"return_mean": float(np.mean(rets)), "return_std": float(np.std(rets))}
+    if upright:
+        out |= {"upright_last_second": float(np.mean(upright)), "pole_turns": float(np.mean(turns))}
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--env", choices=sorted(ENVS), default="qube")
+    ap.add_argument("--algo", choices=["ppo", "trpo"], default="ppo")
+    ap.add_argument("--steps", type=int, default=1_000_000)
+    ap.add_argument("--envs", type=int, default=8)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--eval-episodes", type=int, default=10)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    plants.register_envs()
+    env_id = ENVS[args.env]
+    learner = SB3Learner(args.algo, total_steps=args.steps, n_envs=args.envs)
+    t0 = time.perf_counter()
+    model, log = learner.learn_env(lambda: make(env_id), seed=args.seed, progress=False)
+    wall = time.perf_counter() - t0
+    ev = evaluate(model, env_id, args.eval_episodes, seed=10_000)
+    last10 = float(np.mean([r["return"] for r in log[-10:]])) if log else float("nan")
+    print(f"{args.algo} on {env_id}: {args.steps} steps in {wall:.0f} s; mean of the last 10 training episodes "
+          f"{last10:.3f}; deterministic policy over {args.eval_episodes} episodes: {ev}")
+    marks = np.linspace(0, args.steps, 11)[1:]
+    print("| env steps | mean return of the episodes ending there |")
+    print("|---|---|")
+    for lo, hi in zip(np.r_[0, marks[:-1]], marks):
+        rs = [r["return"] for r in log if lo < r["plant_steps"] <= hi]
+        if rs:
+            print(f"| {int(hi)} | {np.mean(rs):.3f} |")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"env": env_id, "algo": args.algo, "steps": args.steps, "wall_s": wall,
+                       "last10_train_return": last10, "eval": ev, "log": log}, f)
+
+
+if __name__ == "__main__":
+    main()

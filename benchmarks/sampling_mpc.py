@@ -1,0 +1,79 @@
+"""Sampling MPC on the true model: every optimiser at the same budget, swing-ups on three pendulums.
+
+Problems (initial states and noise from the scenarios, through controlkit.compare so every
+optimiser sees the same ones):
+
+* the MC-PILCO cart-pole swing-up, dt 0.05 s, 5 s episodes (success over the last second),
+  horizon 15 steps (0.75 s);
+* the Qube swing-up (dt 0.02 s, 3 s, the Qube-100 reward as cost), horizon 15;
+* the Quanser cart-pole swing-up with the saturating cost (dt 0.02 s), horizon 25.
+
+Each optimiser evaluates ``--budget`` sequences per control step on the nominal plant's RK4 map
+(one compiled horizon-cost call per batch), one thread.
+
+Usage: python benchmarks/sampling_mpc.py [--seeds 20] [--budget 1000] [--only cartpole] [--json OUT.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+import torch
+
+from controlkit.compare import ControllerSpec, compare
+from controlkit.core import load_scenario
+
+torch.set_num_threads(1)
+
+PROBLEMS = {
+    "cartpole": (load_scenario("mcpilco-cartpole/swing-up").replace(name="mcpilco-cartpole/swing-up-5s",
+                                                                    task_kwargs={"duration": 5.0}), 15),
+    "qube": (load_scenario("qube/swing-up"), 15),
+    "quanser": (load_scenario("quanser-cartpole/swing-up-saturating"), 25),
+}
+OPTIMIZERS = ("random", "cem", "mppi", "abc", "cannon")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--budget", type=int, default=1000)
+    ap.add_argument("--only", choices=sorted(PROBLEMS), default=None)
+    ap.add_argument("--optimizers", default=",".join(OPTIMIZERS))
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    rows = []
+    for key, (sc, horizon) in PROBLEMS.items():
+        if args.only and key != args.only:
+            continue
+        ctls = [ControllerSpec(name=o, kind="sampling-mpc",
+                               settings={"optimizer": o, "horizon": horizon, "budget": args.budget})
+                for o in args.optimizers.split(",")]
+        res = compare([sc], ctls, seeds=args.seeds, metrics=["success", "total_cost", "compute_median_s"],
+                      progress=True)
+        w = res.wide()
+        for c in ctls:
+            steps = np.concatenate([tr.compute_s for (s, n, _), tr in res.trajectories.items() if n == c.name])
+            wc = w[w["controller"] == c.name]
+            rows.append({"problem": sc.name, "optimizer": c.name, "horizon": horizon,
+                         "success": f"{int(wc['success'].sum())}/{len(wc)}",
+                         "median_ms": 1e3 * float(np.median(steps)), "p95_ms": 1e3 * float(np.quantile(steps, 0.95)),
+                         "mean_cost": float(wc["total_cost"].mean())})
+    print(f"| problem | optimiser ({args.budget} sequences/step) | swing-up and hold | median ms/step | p95 ms/step "
+          "| mean cost |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['problem']} (H = {r['horizon']}) | {r['optimizer']} | {r['success']} | {r['median_ms']:.2f} | "
+              f"{r['p95_ms']:.2f} | {r['mean_cost']:.2f} |")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"seeds": args.seeds, "budget": args.budget, "rows": rows}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
