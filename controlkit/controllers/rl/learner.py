@@ -12,6 +12,7 @@ report that they need it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -38,6 +39,21 @@ def rl_available() -> str | None:
     except ImportError as e:
         return f"needs the rl extra (pip install -e \".[rl]\"): {e.name} is not installed"
     return None
+
+
+@contextlib.contextmanager
+def _float32():
+    """stable-baselines3 builds float32 networks for float32 observations; a process that made float64
+    torch's default (for GP work) would give it float64 layers. Float32 while sb3 builds and runs.
+    """
+    import torch
+
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float32)
+    try:
+        yield
+    finally:
+        torch.set_default_dtype(old)
 
 
 def _algorithm(name: str):
@@ -71,7 +87,8 @@ class SB3Policy:
     def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
         """The policy's action at the estimate (its measured components, as in training)."""
         obs = observation(np.asarray(x_hat, dtype=np.float64)[self._measured], self._env.angle_columns)
-        action, _ = self.model.predict(obs, deterministic=True)
+        with _float32():
+            action, _ = self.model.predict(obs, deterministic=True)
         return self._env.input(action)
 
 
@@ -121,8 +138,9 @@ class SB3Learner:
         vec = DummyVecEnv([lambda: Monitor(make_env()) for _ in range(self.n_envs)])
         vec.seed(seed)
         torch.manual_seed(seed)
-        model = _algorithm(self.algorithm)("MlpPolicy", vec, seed=seed, device="cpu", verbose=0,
-                                           policy_kwargs=self.policy_kwargs or None, **self.algo_kwargs)
+        with _float32():
+            model = _algorithm(self.algorithm)("MlpPolicy", vec, seed=seed, device="cpu", verbose=0,
+                                               policy_kwargs=self.policy_kwargs or None, **self.algo_kwargs)
         log: list[dict[str, Any]] = []
 
         class _Log(BaseCallback):
@@ -134,7 +152,8 @@ class SB3Learner:
                                     "length": int(ep["l"])})
                 return True
 
-        model.learn(total_timesteps=self.total_steps, callback=_Log(), progress_bar=progress)
+        with _float32():
+            model.learn(total_timesteps=self.total_steps, callback=_Log(), progress_bar=progress)
         return model, log
 
     def fit(self, sim: Any, task: Any, *, rng: np.random.Generator | None = None, seed: int | None = None,
@@ -156,7 +175,8 @@ class SB3Learner:
                 raise ConfigError(f"{run / 'log.json'} is damaged ({exc}); train into a new directory") from None
             if stored.get("identity") != json.loads(json.dumps(ident)):
                 raise ConfigError(f"{run} holds a policy trained with other settings; choose another directory")
-            model = algo.load(run / "policy.zip", device="cpu")
+            with _float32():
+                model = algo.load(run / "policy.zip", device="cpu")
             steps = int(stored["plant_steps"])
             return SB3Policy(model, env), LearnReport(interaction_s=steps * task.dt, plant_steps=steps,
                                                       wall_s=time.perf_counter() - t0, trials=stored["episodes"],
