@@ -43,8 +43,10 @@ def rl_available() -> str | None:
 
 @contextlib.contextmanager
 def _float32():
-    """stable-baselines3 builds float32 networks for float32 observations; a process that made float64
-    torch's default (for GP work) would give it float64 layers. Float32 while sb3 builds and runs.
+    """Float32 as torch's default dtype while stable-baselines3 builds, trains and runs a policy.
+
+    sb3's networks are float32 for float32 observations; a process that made float64 the default
+    (for GP work) would otherwise give it float64 layers.
     """
     import torch
 
