@@ -154,25 +154,39 @@ def plot_compute_times(results: Results, path: str | os.PathLike[str]) -> Path:
 
 
 def plot_learning(results: Results, path: str | os.PathLike[str]) -> Path | None:
-    """Learners: the success of each trial against the interaction time used so far (None without learners)."""
+    """Learners against the interaction time used so far (None without learners).
+
+    Each trial's (or episode's) success and, where the learner logs it, its return.
+    """
     if not results.learn:
         return None
     plt = _plt()
     colors = _colors(list(dict.fromkeys(results.cells["controller"])))
-    fig, ax = plt.subplots(figsize=(6, 3.4))
-    for (s, c, n), rep in results.learn.items():
-        tr = [t for t in rep.get("trials", []) if "interaction_s" in t]
-        if not tr:
-            continue
-        x = [t["interaction_s"] for t in tr]
-        y = [float(bool(t.get("success"))) for t in tr]
-        ax.plot(x, [v + 0.02 * (n % 5) for v in y], "o-", color=colors[c], alpha=0.6, ms=3,
-                label=f"{c} on {s}" if n == min(k[2] for k in results.learn if k[:2] == (s, c)) else None)
-    ax.set_xlabel("interaction time used [s]")
-    ax.set_ylabel("trial succeeded (seeds offset)")
-    ax.set_yticks([0, 1], ["no", "yes"])
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
+    reps = {k: [t for t in rep.get("trials", []) if t.get("interaction_s") is not None]
+            for k, rep in results.learn.items()}
+    has_ret = any(t.get("return") is not None for tr in reps.values() for t in tr)
+    fig, axes = plt.subplots(1, 2 if has_ret else 1, figsize=(10 if has_ret else 6, 3.4), squeeze=False)
+    first = {}
+    for (s, c, n), tr in reps.items():
+        label = f"{c} on {s}" if first.setdefault((s, c), n) == n else None
+        ok = [t for t in tr if t.get("success") is not None]
+        if ok:
+            axes[0, 0].plot([t["interaction_s"] for t in ok], [float(bool(t["success"])) + 0.02 * (n % 5) for t in ok],
+                            "o-", color=colors[c], alpha=0.6, ms=3, label=label)
+        rt = [t for t in tr if t.get("return") is not None]
+        if has_ret and rt:
+            axes[0, 1].plot([t["interaction_s"] for t in rt], [t["return"] for t in rt], "-", color=colors[c],
+                            alpha=0.6, lw=1, label=label)
+    axes[0, 0].set_xlabel("interaction time used [s]")
+    axes[0, 0].set_ylabel("trial succeeded (seeds offset)")
+    axes[0, 0].set_yticks([0, 1], ["no", "yes"])
+    if has_ret:
+        axes[0, 1].set_xlabel("interaction time used [s]")
+        axes[0, 1].set_ylabel("episode return (task reward)")
+    for ax in axes.ravel():
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     return _save(fig, path)
 
 

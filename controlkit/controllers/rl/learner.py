@@ -123,11 +123,12 @@ class SB3Learner:
         return {"algorithm": self.algorithm, "total_steps": self.total_steps, "n_envs": self.n_envs,
                 "reward": self.reward, "policy_kwargs": self.policy_kwargs, "algo_kwargs": self.algo_kwargs}
 
-    def learn_env(self, make_env: Any, *, seed: int, progress: bool = False) -> tuple[Any, list[dict[str, Any]]]:
+    def learn_env(self, make_env: Any, *, seed: int, progress: bool = False,
+                  dt: float | None = None) -> tuple[Any, list[dict[str, Any]]]:
         """Train on ``n_envs`` environments from ``make_env()`` (any gymnasium env, e.g. a reference one).
 
         Returns the trained algorithm and the log of finished episodes (environment steps so
-        far, return, length).
+        far, return, length; with ``dt`` also the interaction time so far).
         """
         why = rl_available()
         if why is not None:
@@ -150,8 +151,9 @@ class SB3Learner:
                 for info in self.locals.get("infos", ()):
                     ep = info.get("episode")
                     if ep is not None:
-                        log.append({"plant_steps": int(self.num_timesteps), "return": float(ep["r"]),
-                                    "length": int(ep["l"])})
+                        n = int(self.num_timesteps)
+                        log.append({"plant_steps": n, "interaction_s": None if dt is None else n * dt,
+                                    "return": float(ep["r"]), "length": int(ep["l"])})
                 return True
 
         with _float32():
@@ -184,7 +186,7 @@ class SB3Learner:
                                                       wall_s=time.perf_counter() - t0, trials=stored["episodes"],
                                                       extra={"model": model, "loaded": True})
         model, log = self.learn_env(lambda: ScenarioEnv(sim, task, reward=self.reward), seed=seed,
-                                    progress=progress)
+                                    progress=progress, dt=task.dt)
         steps = int(model.num_timesteps)
         if run is not None:
             run.mkdir(parents=True, exist_ok=True)

@@ -117,7 +117,8 @@ def _episode_record(traj, task, *, iteration: int, steps: int, extra: dict[str, 
 
     names = ["total_cost", "success"] + (["task_reward"] if task.reward is not None else [])
     m = evaluate(traj, task, names)
-    return {"iteration": iteration, "plant_steps": steps, "return": m.get("task_reward"),
+    return {"iteration": iteration, "plant_steps": steps, "interaction_s": steps * task.dt,
+            "return": m.get("task_reward"),
             "total_cost": m["total_cost"], "success": m["success"], **extra}
 
 
@@ -196,7 +197,8 @@ class LearnedMPC:
                     data[key] = np.concatenate([data[key], v])
                 steps, k = steps + n, k + 1
             fit_s = self._fit_model(model, data, warm=False)
-            log.append({"iteration": 0, "plant_steps": steps, "return": None, "total_cost": None,
+            log.append({"iteration": 0, "plant_steps": steps, "interaction_s": steps * task.dt,
+                        "return": None, "total_cost": None,
                         "success": None, "fit_s": fit_s, "episode_s": 0.0, "random_episodes": k})
             if run is not None:
                 save_state(run, data, model, log)
