@@ -102,3 +102,21 @@ def test_learned_mpc_kind_refuses_partly_measured_scenarios():
     ok = build("mcpilco-cartpole/balance")
     assert factory.check(ok.plant, ok.sim, ok.task) is None
     assert isinstance(factory(ok.plant, ok.sim, ok.task, np.random.default_rng(0)), LearnedMPC)
+
+
+def test_learned_mpc_runs_as_a_compare_learner_with_its_learning_curve(tmp_path):
+    from controlkit.compare import ControllerSpec, Results, compare
+    from controlkit.compare.plots import plot_learning
+
+    small = {"random_steps": 40, "episode_steps": 10, "budget": 40, "horizon": 4, "iterations": 2,
+             "ensemble": {"n_members": 2, "hidden": [16], "epochs": 3, "batch_size": 32}}
+    res = compare(["mcpilco-cartpole/balance"], [ControllerSpec(name="learned", kind="learned-mpc", settings=small)],
+                  seeds=1, metrics=["success", "total_cost"], progress=False)
+    w = res.wide()
+    assert w["interaction_s"].iloc[0] == pytest.approx(60 * 0.05)
+    rep = next(iter(res.learn.values()))
+    assert [t["plant_steps"] for t in rep["trials"]] == [40, 50, 60]
+    res.save(tmp_path / "r")
+    back = Results.load(tmp_path / "r")
+    assert next(iter(back.learn.values()))["trials"] == rep["trials"]
+    assert plot_learning(back, tmp_path / "learning.png").is_file()
