@@ -120,3 +120,10 @@ def test_learned_mpc_runs_as_a_compare_learner_with_its_learning_curve(tmp_path)
     back = Results.load(tmp_path / "r")
     assert next(iter(back.learn.values()))["trials"] == rep["trials"]
     assert plot_learning(back, tmp_path / "learning.png").is_file()
+
+
+@pytest.mark.slow
+def test_the_loop_also_runs_on_a_gp(balance):
+    _, rep = LearnedMPC(LearnedMPCConfig(model="gp", iterations=2, random_steps=100, budget=100, horizon=10)).fit(
+        balance.sim, balance.task, seed=0)
+    assert rep.plant_steps == 100 + 2 * 60 and rep.trials[-1]["success"] in (0.0, 1.0)

@@ -21,6 +21,9 @@ controllers are derived from the task, so nobody re-derives an equilibrium or we
   (`controlkit.controllers.energy`);
 * ``ppo`` / ``trpo``: model-free learners (stable-baselines3 / sb3-contrib, the ``rl`` extra)
   on the scenario as a gymnasium environment (`controlkit.controllers.rl`);
+* ``gp-mpc``: the same loop with a GP (speed integration) as the model and NMPC on its posterior
+  mean written in CasADi (`controlkit.models.gp_mean_function`); by default one random episode,
+  then two GP-MPC episodes;
 * ``mcpilco``: the MC-PILCO learner with the settings of one of its presets.
 
 More kinds come from the ``controlkit.controllers`` entry point group or `register_controller`.
@@ -268,11 +271,25 @@ def _learned(plant, sim, task, rng, **s):
     from ..models.ensemble import EnsembleConfig
     from .sampling.learned import LearnedMPC, LearnedMPCConfig
 
-    ens = dict(s.pop("ensemble") or {})
+    ens = dict(s.pop("ensemble", None) or {})
     if "hidden" in ens:
         ens["hidden"] = tuple(ens["hidden"])
+    if "gp_drop_inputs" in s:
+        s["gp_drop_inputs"] = tuple(s["gp_drop_inputs"])
     cfg = LearnedMPCConfig(**s, **({"ensemble": EnsembleConfig(**{**_ENSEMBLE, **ens})}))
     return LearnedMPC(cfg)
+
+
+def _gp_mpc(plant, sim, task, rng, **s):
+    return _learned(plant, sim, task, rng, model="gp", controller="nmpc", **s)
+
+
+def _gp_mpc_check(plant, sim, task, s) -> str | None:
+    from ..core.plant import SymbolicPlant
+
+    if not hasattr(sim, "plant") or not isinstance(sim.plant, SymbolicPlant):
+        return "gp-mpc takes its sizes and input bounds from a CasADi plant; the simulator has none"
+    return _learned_check(plant, sim, task, {"optimizer": "mppi"})
 
 
 _ENSEMBLE = {"hidden": (64, 64), "epochs": 60, "batch_size": 256}
@@ -416,6 +433,12 @@ CONTROLLERS: dict[str, ControllerKind] = {
                           description="PPO (stable-baselines3, the rl extra) on the scenario, reward = -cost"),
     "trpo": ControllerKind("trpo", _rl("trpo"), _RL_DEFAULTS, _rl_check, learner=True,
                            description="TRPO (sb3-contrib, the rl extra) on the scenario, reward = -cost"),
+    "gp-mpc": ControllerKind(
+        "gp-mpc", _gp_mpc,
+        {"horizon": 30, "random_steps": None, "iterations": 2, "episode_steps": None, "nmpc": {"solver": "ipopt"},
+         "gp_target": "velocity", "gp_drop_inputs": []}, _gp_mpc_check, learner=True,
+        description="GP-MPC: NMPC (IPOPT) on a GP's posterior mean in CasADi, learned in a loop from one "
+                    "random episode"),
     "mcpilco": ControllerKind("mcpilco", _mcpilco, {"preset": "cartpole-se-p2", "schedule": "fast", "trials": None},
                               _mcpilco_check, learner=True,
                               description="MC-PILCO (GP particles, RBF policy) with one preset's settings"),

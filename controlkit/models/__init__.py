@@ -4,6 +4,7 @@ from .base import DynamicsModel, rollout_mean, rollout_samples
 from .casadi_torch import CasadiTorch
 from .ensemble import EnsembleConfig, EnsembleDynamicsModel
 from .gp import GPConfig, GPDynamicsModel, GPFunctionSamples, PhysicsPrior, SODConfig
+from .gp_casadi import gp_mean_function
 from .kernels import KernelConfig, PolynomialKernel, make_kernel
 
 __all__ = [
@@ -18,6 +19,7 @@ __all__ = [
     "PhysicsPrior",
     "PolynomialKernel",
     "SODConfig",
+    "gp_mean_function",
     "make_kernel",
     "rollout_mean",
     "rollout_samples",

@@ -82,11 +82,13 @@ class NMPC:
         plant: The prediction model (a CasADi plant; nominal parameters).
         task: The task (cost, input bounds, state box as soft constraints, dt).
         config: `NMPCConfig`.
+        model: Predict with this discrete map instead of the plant's (GP-MPC: a GP's mean).
     """
 
-    def __init__(self, plant: SymbolicPlant, task: Task, config: NMPCConfig | None = None) -> None:
+    def __init__(self, plant: SymbolicPlant, task: Task, config: NMPCConfig | None = None, *,
+                 model: ca.Function | None = None) -> None:
         self.config = cfg = config or NMPCConfig()
-        self.ocp = ocp = OCP(plant, task, cfg.ocp)
+        self.ocp = ocp = OCP(plant, task, cfg.ocp, model=model)
         plugin, opts = _solver_options(cfg)
         opts = {**opts, **cfg.solver_options}
         nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.J, "g": ocp.g}

@@ -58,6 +58,9 @@ class OCPConfig:
 class OCP:
     """The NMPC problem of ``task`` on ``plant`` (CasADi functions, built once).
 
+    ``model``: a discrete map ``F(x, u) -> x_next`` to predict with instead of the plant's own
+    (the posterior mean of a learned GP, `controlkit.models.gp_mean_function`).
+
     Attributes:
         N, nx, nu, ns: Horizon, state, input and slack (per stage) sizes.
         nw: Number of decision variables.
@@ -67,7 +70,8 @@ class OCP:
         ix, iu, is_: Index arrays (N+1, nx), (N, nu), (N+1, ns) of x_k, u_k, s_k in w.
     """
 
-    def __init__(self, plant: SymbolicPlant, task: Task, config: OCPConfig | None = None) -> None:
+    def __init__(self, plant: SymbolicPlant, task: Task, config: OCPConfig | None = None, *,
+                 model: ca.Function | None = None) -> None:
         cfg = config or OCPConfig()
         if task.cost is None:
             raise ConfigError(f"task {task.name!r} has no cost; the NMPC minimises task.cost")
@@ -76,7 +80,14 @@ class OCP:
         self.config, self.plant, self.task = cfg, plant, task
         self.N, self.nx, self.nu = cfg.horizon, plant.nx, plant.nu
         self.spec = DiscretizationSpec(dt=task.dt, scheme=cfg.scheme, substeps=cfg.substeps)
-        self.F = plant.discretize(self.spec)
+        if model is not None:  # a learned one-step model (e.g. a GP's mean): the plant gives sizes and bounds
+            if model.n_in() != 2 or model.n_out() != 1 or (model.size1_in(0), model.size1_in(1),
+                                                             model.size1_out(0)) != (plant.nx, plant.nu, plant.nx):
+                raise ConfigError(f"model {model.name()} must map (x ({plant.nx}), u ({plant.nu})) to x_next "
+                                  f"({plant.nx})")
+            self.F = model
+        else:
+            self.F = plant.discretize(self.spec)
         c = task.constraints
         lo = c.u_low if c.u_low is not None else plant.inputs.low
         hi = c.u_high if c.u_high is not None else plant.inputs.high

@@ -43,7 +43,7 @@ class LearnedMPCConfig:
     Attributes:
         model: ``"ensemble"`` (default) or ``"gp"`` (`GPDynamicsModel` on state changes).
         ensemble: The ensemble's settings.
-        random_steps: Plant steps of random inputs before the first model.
+        random_steps: Plant steps of random inputs before the first model (None: one episode).
         iterations: MPC episodes (each followed by a refit).
         episode_steps: Steps of each MPC episode (default: the task's episode).
         optimizer: Sampling optimiser (see `OPTIMIZERS`).
@@ -52,12 +52,19 @@ class LearnedMPCConfig:
         knots: Knots of the input sequence (None: one per step).
         optimizer_options: Options of the optimiser.
         warm_start: Refit the ensemble from its previous weights.
+        controller: ``"sampling"`` (the optimiser above on the model) or ``"nmpc"`` (gradient-based
+            NMPC on the GP's posterior mean written in CasADi: GP-MPC; needs ``model="gp"``).
+        nmpc: `NMPCConfig` settings of GP-MPC (``solver``, ``max_iter``, ``tol``); its horizon is
+            ``horizon``.
+        gp_target: What the GP learns: ``"velocity"`` (MC-PILCO's speed integration) or ``"delta"``.
+        gp_drop_inputs: States left out of the GP's inputs (e.g. a cart position the dynamics do not
+            depend on).
     """
 
     model: Literal["ensemble", "gp"] = "ensemble"
     ensemble: EnsembleConfig = field(default_factory=lambda: EnsembleConfig(hidden=(64, 64), epochs=60,
                                                                            batch_size=256))
-    random_steps: int = 500
+    random_steps: int | None = 500
     iterations: int = 10
     episode_steps: int | None = None
     optimizer: str = "mppi"
@@ -66,11 +73,22 @@ class LearnedMPCConfig:
     knots: int | None = None
     optimizer_options: dict[str, Any] = field(default_factory=dict)
     warm_start: bool = True
+    controller: Literal["sampling", "nmpc"] = "sampling"
+    nmpc: dict[str, Any] = field(default_factory=dict)
+    gp_target: Literal["velocity", "delta"] = "delta"
+    gp_drop_inputs: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        if self.controller not in ("sampling", "nmpc"):
+            raise ConfigError(f"controller must be 'sampling' or 'nmpc', got {self.controller!r}")
+        if self.controller == "nmpc" and self.model != "gp":
+            raise ConfigError("controller='nmpc' (GP-MPC) needs model='gp': the ensemble has no CasADi form")
+        if self.gp_target not in ("velocity", "delta"):
+            raise ConfigError(f"gp_target must be 'velocity' or 'delta', got {self.gp_target!r}")
         if self.model not in ("ensemble", "gp"):
             raise ConfigError(f"model must be 'ensemble' or 'gp', got {self.model!r}")
-        check_int("random_steps", self.random_steps, low=2)
+        if self.random_steps is not None:
+            check_int("random_steps", self.random_steps, low=2)
         check_int("iterations", self.iterations, low=0)
         check_int("budget", self.budget, low=2)
         check_int("horizon", self.horizon, low=1)
@@ -143,10 +161,11 @@ class LearnedMPC:
     def _new_model(self, sim, seed: int):
         if self.config.model == "ensemble":
             return EnsembleDynamicsModel(sim.states, sim.nu, self.config.ensemble, seed=seed)
-        from ...data.features import DeltaTarget
+        from ...data.features import DeltaTarget, VelocityTarget
         from ...models.gp import GPDynamicsModel
 
-        return GPDynamicsModel(sim.states, sim.nu, DeltaTarget(sim.states))
+        target = VelocityTarget(sim.states, sim.dt) if self.config.gp_target == "velocity" else DeltaTarget(sim.states)
+        return GPDynamicsModel(sim.states, sim.nu, target, drop_inputs=tuple(self.config.gp_drop_inputs))
 
     def _fit_model(self, model, data: dict[str, np.ndarray], warm: bool) -> float:
         t0 = time.perf_counter()
@@ -156,10 +175,16 @@ class LearnedMPC:
             model.fit(data["X"], data["U"], data["X_next"])
         return time.perf_counter() - t0
 
-    def controller(self, model, task, seed: int) -> SamplingMPC:
-        """The MPC on ``model`` with this configuration."""
+    def controller(self, model, task, seed: int, plant: Any = None):
+        """The MPC on ``model`` with this configuration (GP-MPC needs the ``plant`` for its sizes and bounds)."""
         cfg = self.config
         lo, hi = self._box(None, task)
+        if cfg.controller == "nmpc":
+            from ...models.gp_casadi import gp_mean_function
+            from ..mpc import NMPC, NMPCConfig, OCPConfig
+
+            return NMPC(plant, task, NMPCConfig(ocp=OCPConfig(horizon=cfg.horizon), **dict(cfg.nmpc)),
+                        model=gp_mean_function(model))
         pred = EnsemblePredictor(model) if isinstance(model, EnsembleDynamicsModel) else MeanPredictor(model)
         opt = make_optimizer(cfg.optimizer, cfg.knots or cfg.horizon, lo, hi, budget=cfg.budget,
                              **dict(cfg.optimizer_options))
@@ -188,9 +213,10 @@ class LearnedMPC:
             data = {"X": np.zeros((0, sim.nx)), "U": np.zeros((0, sim.nu)), "X_next": np.zeros((0, sim.nx))}
             model, log = self._new_model(sim, base), []
             steps, k = 0, 0
-            while steps < cfg.random_steps:  # random-input episodes of the task's length, the last one cut
+            n_random = cfg.random_steps if cfg.random_steps is not None else ep_task.n_steps
+            while steps < n_random:  # random-input episodes of the task's length, the last one cut
                 g = np.random.default_rng([base, 0, k])
-                n = min(ep_task.n_steps, cfg.random_steps - steps)
+                n = min(ep_task.n_steps, n_random - steps)
                 tr = rollout(sim, _UniformBox(lo, hi, int(g.integers(2**31))),
                              dataclasses.replace(ep_task, duration=n * task.dt), rng=g)
                 for key, v in zip(("X", "U", "X_next"), _transitions(tr)):
@@ -205,7 +231,7 @@ class LearnedMPC:
         bar = _progress(progress, cfg.iterations, len(log) - 1)
         for it in range(len(log), cfg.iterations + 1):
             g = np.random.default_rng([base, it])
-            mpc = self.controller(model, task, seed=int(g.integers(2**31)))
+            mpc = self.controller(model, task, seed=int(g.integers(2**31)), plant=sim.plant)
             t0 = time.perf_counter()
             tr = rollout(sim, mpc, ep_task, rng=g)
             ep_s = time.perf_counter() - t0
@@ -214,7 +240,8 @@ class LearnedMPC:
             fit_s = self._fit_model(model, data, warm=True)
             log.append(_episode_record(tr, task, iteration=it, steps=int(data["X"].shape[0]),
                                        extra={"fit_s": fit_s, "episode_s": ep_s,
-                                              "compute_median_s": float(np.median(tr.compute_s))}))
+                                              "compute_median_s": float(np.median(tr.compute_s)),
+                                              "failed_steps": int(np.sum(tr.info.get("failed", 0)))}))
             if run is not None:
                 save_state(run, data, model, log)
             if bar is not None:
@@ -225,8 +252,8 @@ class LearnedMPC:
         steps = int(data["X"].shape[0])
         report = LearnReport(interaction_s=steps * task.dt, plant_steps=steps, wall_s=time.perf_counter() - t_start,
                              trials=log, extra={"model": model, "run_dir": str(run) if run else None})
-        return self.controller(model, task, seed=int(np.random.default_rng([base, 2**31])
-                                                     .integers(2**31))), report
+        return self.controller(model, task, seed=int(np.random.default_rng([base, 2**31]).integers(2**31)),
+                               plant=sim.plant), report
 
 
 def _progress(on: bool, total: int, done: int):

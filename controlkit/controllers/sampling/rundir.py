@@ -19,6 +19,7 @@ import numpy as np
 from ...core.errors import ConfigError
 from ...core.io import atomic_write_text, save_npz
 from ...models.ensemble import EnsembleDynamicsModel
+from ...models.gp import GPDynamicsModel
 
 __all__ = ["LearnedRunError", "load_state", "save_state", "start_run"]
 
@@ -63,8 +64,6 @@ def _iter_dir(run: Path, i: int) -> Path:
 
 def save_state(run: Path, data: dict[str, np.ndarray], model: Any, log: list[dict[str, Any]]) -> None:
     """The iteration's data and model, then the log (which marks them complete)."""
-    if not isinstance(model, EnsembleDynamicsModel):
-        raise LearnedRunError("only the ensemble model is saved in a run directory; run the GP model without one")
     d = _iter_dir(run, len(log) - 1)
     d.mkdir(parents=True, exist_ok=True)
     save_npz(d / "data.npz", **data)
@@ -82,7 +81,9 @@ def load_state(run: Path) -> tuple[dict[str, np.ndarray], Any, list] | None:
         d = _iter_dir(run, len(log) - 1)
         with np.load(d / "data.npz") as z:
             data = {k: z[k] for k in ("X", "U", "X_next")}
-        model = EnsembleDynamicsModel.load(d / "model")
+        fmt = json.loads((d / "model" / "config.json").read_text()).get("format", "")
+        model = (EnsembleDynamicsModel.load(d / "model") if fmt.startswith("controlkit.EnsembleDynamicsModel")
+                 else GPDynamicsModel.load(d / "model"))
     except (OSError, KeyError, ValueError, json.JSONDecodeError) as exc:
         raise LearnedRunError(f"{run} is damaged ({type(exc).__name__}: {exc}); start the run in a new directory") \
             from None

@@ -1,0 +1,93 @@
+"""A fitted GP dynamics model's posterior mean as a CasADi function (for gradient-based MPC).
+
+``x⁺ = F(x, u)`` with the same arithmetic as `GPDynamicsModel.predict`'s mean: the angle
+features, the frozen cross-kernel against the training inputs (SE, MC-PILCO's polynomial P(d),
+their sum, the odd-symmetric variant), the weights α = K⁻¹y, the output scaling, the physics
+prior's discrete map (the CasADi plant itself, not a bridge) and the target's assembly
+(speed integration, Δx, x⁺). The training data enter as constant matrices (an MX function: one
+dense matrix product per output, not n scalar kernel evaluations), so IPOPT or an SQP solver
+differentiates it exactly. The predictive variance is not included.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ..data.features import DeltaTarget, NextStateTarget, VelocityTarget
+from .gp import _EXP_FLOOR, GPDynamicsModel
+
+__all__ = ["gp_mean_function"]
+
+
+def _dm(t) -> ca.DM:
+    return ca.DM(np.asarray(t.detach().cpu().numpy(), dtype=np.float64))
+
+
+def _features(model: GPDynamicsModel, x: ca.MX, u: ca.MX) -> ca.MX:
+    f = model.features
+    parts = [x[i] for i in f.plain_idx]
+    for i in f.angle_idx:
+        parts += [ca.cos(x[i]), ca.sin(x[i])]
+    parts += [u[j] for j in range(model.nu)]
+    return ca.vertcat(*parts)
+
+
+def _cross(fast, j: int, z: ca.MX) -> ca.MX:
+    """Row (1, n): k(z, Z_train) of output j, as `_FastCross._cross`."""
+    out = None
+    if fast.se is not None:
+        ell, ZsT, half_Zn, log_s2, _, center = fast.se
+        zs = (z - _dm(center[j, 0])) / _dm(ell[j, 0])
+        row = float(log_s2[j, 0, 0]) - 0.5 * ca.dot(zs, zs)
+        out = ca.exp(ca.fmax(_dm(half_Zn[j]) + ca.mtimes(zs.T, _dm(ZsT[j])) + row, _EXP_FLOOR))
+    if fast.poly is not None:
+        prod = None
+        for w0, ZwT, _ in fast.poly:
+            lin = float(w0[j, 0, 0]) + ca.mtimes(z.T, _dm(ZwT[j]))
+            prod = lin if prod is None else prod * lin
+        out = prod if out is None else out + prod
+    return out
+
+
+def _assemble(target, x: ca.MX, y: ca.MX) -> ca.MX:
+    if isinstance(target, DeltaTarget):
+        return x + y
+    if isinstance(target, NextStateTarget):
+        return y
+    if isinstance(target, VelocityTarget):
+        A, B = target._maps(np.zeros((1, target.nx)))  # row convention: x⁺ = x A + y B
+        return ca.mtimes(ca.DM(A).T, x) + ca.mtimes(ca.DM(B).T, y)
+    raise TypeError(f"no CasADi form for the target {type(target).__name__}")
+
+
+def _targets(target, x: ca.MX, xn: ca.MX) -> ca.MX:
+    if isinstance(target, DeltaTarget):
+        return xn - x
+    if isinstance(target, NextStateTarget):
+        return xn
+    if isinstance(target, VelocityTarget):
+        return ca.vertcat(*[xn[i] - x[i] for i in target.vel_idx])
+    raise TypeError(f"no CasADi form for the target {type(target).__name__}")
+
+
+def gp_mean_function(model: GPDynamicsModel, *, name: str = "gp_mean") -> ca.Function:
+    """``F(x, u) -> x_next``: the posterior mean of ``model`` (fitted) as a CasADi function.
+
+    Raises:
+        RuntimeError: the model is not fitted.
+    """
+    c = model._check_fitted()
+    fast = model._fast
+    x, u = ca.MX.sym("x", model.nx), ca.MX.sym("u", model.nu)
+    z = _features(model, x, u)
+    flip = None if fast.flip is None else _dm(fast.flip.reshape(-1))
+    means = []
+    for j in range(model.m):
+        k = _cross(fast, j, z) if flip is None else 0.5 * (_cross(fast, j, z) - _cross(fast, j, z * flip))
+        means.append(ca.mtimes(k, _dm(c["alpha"][j])))
+    y = ca.vertcat(*means) * _dm(c["sd"].reshape(-1)) + _dm(c["mu"].reshape(-1))
+    if model.prior is not None:
+        F0 = model.prior.plant.discretize(model.prior.spec)
+        y = y + _targets(model.target, x, F0(x, u))
+    return ca.Function(name, [x, u], [_assemble(model.target, x, y)], ["x", "u"], ["x_next"])

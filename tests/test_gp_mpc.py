@@ -1,0 +1,81 @@
+"""GP-MPC: the GP's posterior mean in CasADi equals the torch model; NMPC on it learns a swing-up."""
+
+import numpy as np
+import pytest
+import torch
+
+from controlkit.controllers.mpc import NMPC, NMPCConfig, OCPConfig
+from controlkit.controllers.registry import load_controller
+from controlkit.core import DiscretizationSpec
+from controlkit.data.features import DeltaTarget, NextStateTarget, VelocityTarget
+from controlkit.models import GPConfig, GPDynamicsModel, KernelConfig, PhysicsPrior, gp_mean_function
+from controlkit.scenarios import build
+
+
+@pytest.fixture(scope="module")
+def data():
+    b = build("mcpilco-cartpole/swing-up")
+    F = b.plant.discretize(DiscretizationSpec(dt=0.05, scheme="rk4", substeps=2))
+    rng = np.random.default_rng(0)
+    X, U = rng.normal(size=(80, 4)), rng.uniform(-10, 10, (80, 1))
+    Xn = np.stack([np.asarray(F(x, u)).ravel() for x, u in zip(X, U)])
+    return b, X, U, Xn
+
+
+CASES = [("se", "delta", False, {}), ("poly", "velocity", False, {}), ("se+poly", "velocity", True, {}),
+         ("se+poly", "next", False, {"symmetry": "odd"}), ("se", "velocity", False, {"drop": ("p",)})]
+
+
+@pytest.mark.parametrize(("kind", "target", "prior", "extra"), CASES)
+def test_casadi_gp_mean_equals_the_torch_prediction(data, kind, target, prior, extra):
+    b, X, U, Xn = data
+    st = b.plant.states
+    T = {"delta": DeltaTarget(st), "velocity": VelocityTarget(st, 0.05), "next": NextStateTarget(st)}[target]
+    cfg = GPConfig(kernel=KernelConfig(kind=kind), max_iters=15, **({"symmetry": "odd"} if "symmetry" in extra else {}))
+    m = GPDynamicsModel(st, 1, T, cfg, drop_inputs=extra.get("drop", ()),
+                        prior=PhysicsPrior(b.plant, DiscretizationSpec(dt=0.05, scheme="rk4")) if prior else None)
+    m.fit(X, U, Xn)
+    f = gp_mean_function(m)
+    rng = np.random.default_rng(1)
+    Xt, Ut = rng.normal(size=(25, 4)), rng.uniform(-10, 10, (25, 1))
+    want = m.predict(torch.as_tensor(Xt), torch.as_tensor(Ut))[0].numpy()
+    got = np.asarray(f.map(25)(Xt.T, Ut.T)).T
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10)
+    # its Jacobian (what IPOPT uses) against torch autograd through the GP
+    x0 = torch.as_tensor(Xt[:1]).requires_grad_(True)
+    u0 = torch.as_tensor(Ut[:1])
+    J_t = torch.autograd.functional.jacobian(lambda x: m.predict(x, u0)[0][0], x0)[:, 0, :].numpy()
+    J_c = np.asarray(f.jacobian()(Xt[0], Ut[0], np.zeros(4))[0])
+    np.testing.assert_allclose(J_c, J_t, rtol=1e-8, atol=1e-8)
+
+
+def test_nmpc_on_an_explicit_model_equals_the_plant_nmpc(data):
+    b = data[0]
+    task = build("mcpilco-cartpole/balance").task
+    cfg = NMPCConfig(solver="ipopt", ocp=OCPConfig(horizon=10))
+    F = b.plant.discretize(DiscretizationSpec(dt=task.dt, scheme="rk4"))
+    x = np.array([0.05, 0.0, np.pi + 0.1, 0.0])
+    np.testing.assert_allclose(NMPC(b.plant, task, cfg, model=F)(0.0, x), NMPC(b.plant, task, cfg)(0.0, x),
+                               rtol=1e-10, atol=1e-12)
+    import casadi as ca
+
+    xs = ca.SX.sym("x", 4)
+    with pytest.raises(Exception, match="must map"):
+        NMPC(b.plant, task, cfg, model=ca.Function("e", [xs], [ca.sumsqr(xs)]))
+
+
+def test_gp_mpc_kind_learns_through_the_loop_and_saves_the_gp(tmp_path):
+    bal = build("mcpilco-cartpole/balance")
+    factory = load_controller("gp-mpc").build({"horizon": 6, "iterations": 1, "episode_steps": 10,
+                                                "gp_drop_inputs": ["p"], "nmpc": {"solver": "ipopt", "max_iter": 20}})
+    assert factory.check(bal.plant, bal.sim, bal.task) is None
+    learner = factory(bal.plant, bal.sim, bal.task, np.random.default_rng(0))
+    c, rep = learner.fit(bal.sim, bal.task, rng=np.random.default_rng(0), run_dir=tmp_path)
+    assert [t["plant_steps"] for t in rep.trials] == [10, 20]
+    assert (tmp_path / "iter_001" / "model" / "config.json").is_file()
+    x = bal.task.initial_state.mean + np.array([0.0, 0.0, 0.1, 0.0])
+    u = c(0.0, x)
+    assert u.shape == (1,) and np.isfinite(u).all() and c.step_info["iterations"] >= 1 and abs(u[0]) > 0
+    # resumed: the stored run is complete, the same GP comes back
+    c2, rep2 = learner.fit(bal.sim, bal.task, rng=np.random.default_rng(0), run_dir=tmp_path)
+    np.testing.assert_allclose(c2(0.0, x), u, rtol=1e-9, atol=1e-12)
