@@ -1,0 +1,60 @@
+"""GP-MPC on the MC-PILCO cart-pole swing-up: success against interaction, through compare().
+
+Each seed: one episode (3 s) of random inputs, a GP (SE+P(2), speed integration, the cart position
+left out of the inputs) fitted on it, then ``--iterations`` episodes of NMPC (IPOPT, N = 30) on the
+GP's posterior mean written in CasADi, the GP refitted after each; the deployed controller's episode
+is the comparison's own (the scenario's initial state and noise for that seed).
+
+Usage: python benchmarks/gp_mpc.py [--seeds 5] [--iterations 2] [--json OUT.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+import torch
+
+from controlkit.compare import ControllerSpec, compare
+
+torch.set_num_threads(1)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--iterations", type=int, default=2)
+    ap.add_argument("--horizon", type=int, default=30)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    spec = ControllerSpec(name="gp-mpc", kind="gp-mpc",
+                          settings={"iterations": args.iterations, "horizon": args.horizon, "gp_drop_inputs": ["p"]})
+    res = compare(["mcpilco-cartpole/swing-up"], [spec], seeds=args.seeds,
+                  metrics=["success", "total_cost", "failed_steps", "compute_median_s"], progress=True)
+    w = res.wide()
+    print("| seed | rollouts (3 s each) | interaction s | learning wall s | training-episode success | "
+          "deployed success | median ms/step |")
+    print("|---|---|---|---|---|---|---|")
+    rows = []
+    for (_, _, seed), rep in sorted(res.learn.items(), key=lambda kv: kv[0][2]):
+        r = w[w["seed"] == seed].iloc[0]
+        tr = rep["trials"]
+        row = {"seed": seed, "rollouts": len(tr), "interaction_s": rep["interaction_s"], "wall_s": rep["wall_s"],
+               "episode_success": [t["success"] for t in tr[1:]], "success": float(r["success"]),
+               "median_ms": 1e3 * float(r["compute_median_s"])}
+        rows.append(row)
+        print(f"| {seed} | {row['rollouts']} | {row['interaction_s']:.0f} | {row['wall_s']:.0f} | "
+              f"{row['episode_success']} | {row['success']:.0f} | {row['median_ms']:.0f} |")
+    med = np.median([r["median_ms"] for r in rows])
+    print(f"deployed: {int(w['success'].sum())}/{len(w)}; median ms/step {med:.0f}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
