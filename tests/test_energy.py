@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from controlkit.controllers.energy import EnergySwingUp
-from controlkit.controllers.registry import _pendulum_indices, load_controller
+from controlkit.controllers.kinds_model import _pendulum_indices
+from controlkit.controllers.registry import load_controller
 from controlkit.core import DiscretizationSpec, load_scenario
 from controlkit.metrics import evaluate
 from controlkit.rollout import rollout
