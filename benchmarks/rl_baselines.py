@@ -27,6 +27,7 @@ from gymnasium.wrappers import RescaleAction
 
 import plants
 from controlkit.controllers.rl import SB3Learner
+from controlkit.controllers.rl.learner import ObsNormalizer
 
 torch.set_num_threads(1)
 
@@ -38,14 +39,14 @@ def make(env_id: str):
     return RescaleAction(gym.make(env_id), -1.0, 1.0)
 
 
-def evaluate(model, env_id: str, episodes: int, seed: int) -> dict:
+def evaluate(model, env_id: str, episodes: int, seed: int, norm=None) -> dict:
     env = make(env_id)
     rets, upright, turns = [], [], []
     for e in range(episodes):
         obs, info = env.reset(seed=seed + e)
         done, ret, states = False, 0.0, [info.get("state")]
         while not done:
-            a, _ = model.predict(obs, deterministic=True)
+            a, _ = model.predict(norm(obs) if norm is not None else obs, deterministic=True)
             obs, r, term, trunc, info = env.step(a)
             ret += float(r)
             states.append(info.get("state"))
@@ -72,15 +73,17 @@ def main() -> None:
     ap.add_argument("--envs", type=int, default=8)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--eval-episodes", type=int, default=10)
+    ap.add_argument("--normalize", action="store_true", help="VecNormalize (observations and rewards)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     plants.register_envs()
     env_id = ENVS[args.env]
-    learner = SB3Learner(args.algo, total_steps=args.steps, n_envs=args.envs)
+    learner = SB3Learner(args.algo, total_steps=args.steps, n_envs=args.envs, normalize=args.normalize)
     t0 = time.perf_counter()
-    model, log = learner.learn_env(lambda: make(env_id), seed=args.seed, progress=False)
+    model, log, norm = learner.learn_env(lambda: make(env_id), seed=args.seed, progress=False)
     wall = time.perf_counter() - t0
-    ev = evaluate(model, env_id, args.eval_episodes, seed=10_000)
+    ev = evaluate(model, env_id, args.eval_episodes, seed=10_000,
+                  norm=None if norm is None else ObsNormalizer(**norm))
     last10 = float(np.mean([r["return"] for r in log[-10:]])) if log else float("nan")
     print(f"{args.algo} on {env_id}: {args.steps} steps in {wall:.0f} s; mean of the last 10 training episodes "
           f"{last10:.3f}; deterministic policy over {args.eval_episodes} episodes: {ev}")
@@ -93,8 +96,8 @@ def main() -> None:
             print(f"| {int(hi)} | {np.mean(rs):.3f} |")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"env": env_id, "algo": args.algo, "steps": args.steps, "wall_s": wall,
-                       "last10_train_return": last10, "eval": ev, "log": log}, f)
+            json.dump({"env": env_id, "algo": args.algo, "steps": args.steps, "normalize": args.normalize,
+                       "wall_s": wall, "last10_train_return": last10, "eval": ev, "log": log}, f)
 
 
 if __name__ == "__main__":

@@ -68,3 +68,19 @@ def test_short_training_through_the_learner_contract_saves_and_reloads(balance, 
     assert u.shape == (1,) and abs(u[0]) <= 10.0
     c2, rep2 = learner.fit(balance.sim, balance.task, rng=np.random.default_rng(1), run_dir=tmp_path)
     assert rep2.extra.get("loaded") and np.array_equal(c2(0.0, x), u)
+
+
+def test_a_normalized_policy_applies_the_frozen_observation_scaling(balance, tmp_path):
+    if rl_available() is not None:
+        pytest.skip(rl_available())
+    from controlkit.controllers.rl import SB3Learner
+
+    learner = SB3Learner("ppo", total_steps=128, n_envs=2, normalize=True, algo_kwargs={"n_steps": 64})
+    c, _ = learner.fit(balance.sim, balance.task, seed=0, run_dir=tmp_path)
+    assert c._norm is not None and c._norm.mean.shape == (5,)
+    x = balance.task.initial_state.mean
+    c2, rep = learner.fit(balance.sim, balance.task, seed=0, run_dir=tmp_path)
+    assert rep.extra.get("loaded") and np.array_equal(c2(0.0, x), c(0.0, x))
+    obs = np.ones(5, np.float32)
+    np.testing.assert_allclose(c._norm(obs), np.clip((1 - c._norm.mean) / np.sqrt(c._norm.var + 1e-8), -10, 10),
+                               rtol=1e-6)

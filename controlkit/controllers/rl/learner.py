@@ -70,6 +70,24 @@ def _algorithm(name: str):
     raise ConfigError(f"algorithm must be one of {list(ALGORITHMS)}, got {name!r}")
 
 
+class ObsNormalizer:
+    """The observation scaling `VecNormalize` learned in training, frozen: clip((o - mean)/√(var + ε), ±clip)."""
+
+    def __init__(self, mean: Any, var: Any, epsilon: float, clip: float) -> None:
+        self.mean, self.var = np.asarray(mean, np.float64), np.asarray(var, np.float64)
+        self.epsilon, self.clip = float(epsilon), float(clip)
+
+    @classmethod
+    def from_vec_normalize(cls, vn: Any) -> dict[str, Any]:
+        """JSON-ready settings of a trained ``VecNormalize``."""
+        return {"mean": vn.obs_rms.mean.tolist(), "var": vn.obs_rms.var.tolist(), "epsilon": float(vn.epsilon),
+                "clip": float(vn.clip_obs)}
+
+    def __call__(self, obs: NDArray) -> NDArray[np.float32]:
+        z = (np.asarray(obs, np.float64) - self.mean) / np.sqrt(self.var + self.epsilon)
+        return np.clip(z, -self.clip, self.clip).astype(np.float32)
+
+
 class SB3Policy:
     """A trained stable-baselines3 policy as a `Controller` (deterministic actions).
 
@@ -78,9 +96,10 @@ class SB3Policy:
         env: The `ScenarioEnv` it was trained on (observation and action scaling).
     """
 
-    def __init__(self, model: Any, env: ScenarioEnv) -> None:
+    def __init__(self, model: Any, env: ScenarioEnv, obs_norm: dict[str, Any] | None = None) -> None:
         self.model, self._env = model, env
         self._measured = list(env.sim.states.indices(env.sim.measurement.measured))
+        self._norm = None if obs_norm is None else ObsNormalizer(**obs_norm)
         self.step_info: dict[str, Any] = {}
 
     def reset(self, *, seed: int | None = None) -> None:
@@ -89,6 +108,8 @@ class SB3Policy:
     def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
         """The policy's action at the estimate (its measured components, as in training)."""
         obs = observation(np.asarray(x_hat, dtype=np.float64)[self._measured], self._env.angle_columns)
+        if self._norm is not None:
+            obs = self._norm(obs)
         with _float32():
             action, _ = self.model.predict(obs, deterministic=True)
         return self._env.input(action)
@@ -104,11 +125,14 @@ class SB3Learner:
         reward: ``"cost"`` (minus the task's stage cost) or ``"task"`` (its reference reward).
         policy_kwargs: Passed to the policy (e.g. ``{"net_arch": [64, 64]}``).
         algo_kwargs: Passed to the algorithm (``learning_rate``, ``n_steps``, ``gamma`` ...).
+        normalize: Train behind ``VecNormalize`` (running observation and reward scaling, as the RL
+            zoo does for small or badly scaled rewards); the controller applies the frozen
+            observation scaling.
     """
 
     def __init__(self, algorithm: str = "ppo", *, total_steps: int = 100_000, n_envs: int = 4,
                  reward: str = "cost", policy_kwargs: dict[str, Any] | None = None,
-                 algo_kwargs: dict[str, Any] | None = None) -> None:
+                 algo_kwargs: dict[str, Any] | None = None, normalize: bool = False) -> None:
         if algorithm not in ALGORITHMS:
             raise ConfigError(f"algorithm must be one of {list(ALGORITHMS)}, got {algorithm!r}")
         self.algorithm = algorithm
@@ -117,18 +141,21 @@ class SB3Learner:
         self.reward = reward
         self.policy_kwargs = dict(policy_kwargs or {})
         self.algo_kwargs = dict(algo_kwargs or {})
+        self.normalize = bool(normalize)
 
     def settings(self) -> dict[str, Any]:
         """What defines a trained policy (stored beside it)."""
         return {"algorithm": self.algorithm, "total_steps": self.total_steps, "n_envs": self.n_envs,
-                "reward": self.reward, "policy_kwargs": self.policy_kwargs, "algo_kwargs": self.algo_kwargs}
+                "reward": self.reward, "policy_kwargs": self.policy_kwargs, "algo_kwargs": self.algo_kwargs,
+                "normalize": self.normalize}
 
     def learn_env(self, make_env: Any, *, seed: int, progress: bool = False,
-                  dt: float | None = None) -> tuple[Any, list[dict[str, Any]]]:
+                  dt: float | None = None) -> tuple[Any, list[dict[str, Any]], dict[str, Any] | None]:
         """Train on ``n_envs`` environments from ``make_env()`` (any gymnasium env, e.g. a reference one).
 
-        Returns the trained algorithm and the log of finished episodes (environment steps so
-        far, return, length; with ``dt`` also the interaction time so far).
+        Returns the trained algorithm, the log of finished episodes (environment steps so far,
+        return, length; with ``dt`` also the interaction time so far) and the frozen observation
+        scaling (None without ``normalize``).
         """
         why = rl_available()
         if why is not None:
@@ -136,10 +163,12 @@ class SB3Learner:
         import torch
         from stable_baselines3.common.callbacks import BaseCallback
         from stable_baselines3.common.monitor import Monitor
-        from stable_baselines3.common.vec_env import DummyVecEnv
+        from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
         vec = DummyVecEnv([lambda: Monitor(make_env()) for _ in range(self.n_envs)])
         vec.seed(seed)
+        if self.normalize:
+            vec = VecNormalize(vec, gamma=float(self.algo_kwargs.get("gamma", 0.99)))
         torch.manual_seed(seed)
         with _float32():
             model = _algorithm(self.algorithm)("MlpPolicy", vec, seed=seed, device="cpu", verbose=0,
@@ -158,7 +187,8 @@ class SB3Learner:
 
         with _float32():
             model.learn(total_timesteps=self.total_steps, callback=_Log(), progress_bar=progress)
-        return model, log
+        norm = ObsNormalizer.from_vec_normalize(vec) if self.normalize else None
+        return model, log, norm
 
     def fit(self, sim: Any, task: Any, *, rng: np.random.Generator | None = None, seed: int | None = None,
             run_dir: str | Path | None = None, progress: bool = False) -> tuple[SB3Policy, LearnReport]:
@@ -182,16 +212,18 @@ class SB3Learner:
             with _float32():
                 model = algo.load(run / "policy.zip", device="cpu")
             steps = int(stored["plant_steps"])
-            return SB3Policy(model, env), LearnReport(interaction_s=steps * task.dt, plant_steps=steps,
+            return SB3Policy(model, env, stored.get("obs_norm")), LearnReport(
+                interaction_s=steps * task.dt, plant_steps=steps,
                                                       wall_s=time.perf_counter() - t0, trials=stored["episodes"],
                                                       extra={"model": model, "loaded": True})
-        model, log = self.learn_env(lambda: ScenarioEnv(sim, task, reward=self.reward), seed=seed,
-                                    progress=progress, dt=task.dt)
+        model, log, norm = self.learn_env(lambda: ScenarioEnv(sim, task, reward=self.reward), seed=seed,
+                                          progress=progress, dt=task.dt)
         steps = int(model.num_timesteps)
         if run is not None:
             run.mkdir(parents=True, exist_ok=True)
             model.save(run / "policy.zip")
-            atomic_write_text(run / "log.json", json.dumps({"identity": ident, "plant_steps": steps, "episodes": log}))
-        return SB3Policy(model, env), LearnReport(interaction_s=steps * task.dt, plant_steps=steps,
-                                                  wall_s=time.perf_counter() - t0, trials=log,
-                                                  extra={"model": model})
+            atomic_write_text(run / "log.json", json.dumps({"identity": ident, "plant_steps": steps, "obs_norm": norm,
+                                                            "episodes": log}))
+        return SB3Policy(model, env, norm), LearnReport(interaction_s=steps * task.dt, plant_steps=steps,
+                                                        wall_s=time.perf_counter() - t0, trials=log,
+                                                        extra={"model": model})
