@@ -6,7 +6,8 @@ scenario's reference reward summed, when it has one), total cost and success are
 the plant steps used. The final controller (MPC on the last model) is then evaluated on
 ``--eval-seeds`` fresh initial states of the scenario.
 
-Usage: python benchmarks/learned_mpc.py [--only cartpole|qube|quanser] [--iterations 15] [--json OUT.json]
+Usage: python benchmarks/learned_mpc.py [--only cartpole|qube|quanser|qube-report] [--iterations 15]
+       [--json OUT.json]
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import numpy as np
 import torch
 
 from controlkit.controllers.sampling.learned import LearnedMPC, LearnedMPCConfig
+from controlkit.core import load_scenario
 from controlkit.metrics import evaluate
 from controlkit.rollout import rollout
 from controlkit.scenarios import build
@@ -33,6 +35,9 @@ PROBLEMS = {
     "cartpole": ("mcpilco-cartpole/swing-up", 15),
     "qube": ("qube/swing-up", 15),
     "quanser": ("quanser-cartpole/swing-up-saturating", 25),
+    # the course report's Qube setting: Qube-100 at 0.01 s (its 2 sub-steps), 500-step episodes, return ≤ 5.0
+    "qube-report": (load_scenario("qube/swing-up").replace(name="qube/swing-up-report", dt=0.01, substeps=2,
+                                                           task_kwargs={"duration": 5.0}), 30),
 }
 
 
@@ -51,6 +56,7 @@ def main() -> None:
         if args.only and key != args.only:
             continue
         b = build(name)
+        name = b.scenario.name
         cfg = LearnedMPCConfig(iterations=args.iterations, random_steps=args.random_steps, budget=args.budget,
                                horizon=horizon)
         t0 = time.perf_counter()
