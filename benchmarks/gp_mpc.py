@@ -5,7 +5,7 @@ left out of the inputs) fitted on it, then ``--iterations`` episodes of NMPC (IP
 GP's posterior mean written in CasADi, the GP refitted after each; the deployed controller's episode
 is the comparison's own (the scenario's initial state and noise for that seed).
 
-Usage: python benchmarks/gp_mpc.py [--seeds 5] [--iterations 2] [--json OUT.json]
+Usage: python benchmarks/gp_mpc.py [--seeds 5] [--iterations 4] [--json OUT.json]
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ torch.set_num_threads(1)
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--iterations", type=int, default=2)
+    ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--horizon", type=int, default=30)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()

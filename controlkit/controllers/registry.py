@@ -23,7 +23,7 @@ controllers are derived from the task, so nobody re-derives an equilibrium or we
   on the scenario as a gymnasium environment (`controlkit.controllers.rl`);
 * ``gp-mpc``: the same loop with a GP (speed integration) as the model and NMPC on its posterior
   mean written in CasADi (`controlkit.models.gp_mean_function`); by default one random episode,
-  then two GP-MPC episodes;
+  then four GP-MPC episodes;
 * ``mcpilco``: the MC-PILCO learner with the settings of one of its presets.
 
 More kinds come from the ``controlkit.controllers`` entry point group or `register_controller`.
@@ -151,7 +151,7 @@ CONTROLLERS: dict[str, ControllerKind] = {
                            description="TRPO (sb3-contrib, the rl extra) on the scenario, reward = -cost"),
     "gp-mpc": ControllerKind(
         "gp-mpc", _gp_mpc,
-        {"horizon": 30, "random_steps": None, "iterations": 2, "episode_steps": None, "nmpc": {"solver": "ipopt"},
+        {"horizon": 30, "random_steps": None, "iterations": 4, "episode_steps": None, "nmpc": {"solver": "ipopt"},
          "gp_target": "velocity", "gp_drop_inputs": []}, _gp_mpc_check, learner=True,
         description="GP-MPC: NMPC (IPOPT) on a GP's posterior mean in CasADi, learned in a loop from one "
                     "random episode"),
