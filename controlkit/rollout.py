@@ -45,7 +45,8 @@ def rollout(
         controller: The controller; ``reset(seed=seed)`` is called first.
         task: Timing, initial-state distribution, cost and constraints. ``task.dt`` must equal
             ``sim.dt``.
-        rng: Random generator for x0, noise; default ``np.random.default_rng(0)``.
+        rng: Random generator for x0, noise; default ``np.random.default_rng(0)`` (the trajectory's
+            ``meta["rng"]`` then says so).
         seed: Passed to ``controller.reset(seed=...)`` (the controller's own randomness).
         x0: Initial state (nx,); drawn from ``task.initial_state`` when omitted.
         estimator: Optional state estimator; required when not every state is measured.
@@ -68,6 +69,7 @@ def rollout(
                          f"(states {list(sim.state_names)})")
     if estimator is None and not sim.measurement.is_full_state:
         raise ConfigError(f"only {sim.measurement.measured} are measured; pass an estimator")
+    rng_note = "default_rng(0): no generator was given" if rng is None else "given"
     rng = np.random.default_rng(0) if rng is None else rng
     T, nx, nu = task.n_steps, sim.nx, sim.nu
     x = sim.reset(task.initial_state.sample(rng) if x0 is None else x0)
@@ -113,7 +115,7 @@ def rollout(
         u_prev = u
     return Trajectory(t=np.arange(T + 1) * task.dt, x=X, u=U, y=Y, x_hat=Xh, cost=cost, compute_s=compute_s,
                       info=_stack_info(infos, T), state_names=tuple(sim.state_names),
-                      input_names=tuple(sim.input_names), meta=_meta(sim, task))
+                      input_names=tuple(sim.input_names), meta={**_meta(sim, task), "rng": rng_note})
 
 
 def _meta(sim: SimulatorProtocol, task: Task) -> dict[str, Any]:

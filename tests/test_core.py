@@ -334,12 +334,9 @@ def test_n_steps_inverts_multiplication(n, dt):
 @settings(max_examples=50, deadline=None)
 @given(x=st.lists(st.floats(-50, 50), min_size=4, max_size=4), u=st.floats(-20, 20))
 def test_costs_backends_agree_on_random_points(x, u):
-    import casadi as ca
-
     for c in (plants.mcpilco_cartpole.swing_up_task().cost, plants.qube.swing_up_task().cost,
               plants.qube.swing_up_task(cost="saturating").cost,
               plants.quanser_cartpole.swing_up_task(cost="saturating").cost):
         v_np = float(c.numpy(np.array(x), np.array([u])))
         v_ca = float(c.function()(np.array(x), np.array([u])))
         assert v_np == pytest.approx(v_ca, rel=1e-12, abs=1e-15)
-        assert isinstance(ca.DM(v_ca), ca.DM)

@@ -117,3 +117,12 @@ def test_both_simulators_satisfy_the_protocol():
     np.testing.assert_allclose(sim10.step(sim10.step(x0, u), u), mj.step(x0, u), rtol=0, atol=1e-12)
     with pytest.raises(ConfigError, match="whole number"):
         ur5.make_simulator(dt=0.0105)
+
+
+def test_rollout_says_when_it_chose_the_generator():
+    from controlkit.scenarios import build
+
+    b = build("mcpilco-cartpole/balance")
+    a = rollout(b.sim, ZeroInput(1), b.task)
+    assert a.meta["rng"].startswith("default_rng(0)")
+    assert rollout(b.sim, ZeroInput(1), b.task, rng=np.random.default_rng(3)).meta["rng"] == "given"
