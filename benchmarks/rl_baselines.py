@@ -7,8 +7,13 @@ process; then runs the deterministic policy for ``--eval-episodes`` episodes and
 return and, for the cart-pole, whether it balances or spins (the fraction of the last second
 within 10 degrees of upright and the number of full pole turns, read off the trajectory).
 
+With ``--scenario NAME`` it trains through the Learner contract instead (`ScenarioEnv`: reward =
+minus the scenario's stage cost) and reports the scenario's success rule on ``--eval-episodes``
+new initial states, as `controlkit compare` would.
+
 Needs the ``rl`` extra. Usage:
-  python benchmarks/rl_baselines.py --env qube --algo ppo --steps 1000000 [--json OUT.json]
+  python benchmarks/rl_baselines.py --env qube --algo ppo --steps 1000000 [--normalize] [--json OUT.json]
+  python benchmarks/rl_baselines.py --scenario quanser-cartpole/swing-up-saturating --algo ppo --normalize
 """
 
 from __future__ import annotations
@@ -65,6 +70,29 @@ def evaluate(model, env_id: str, episodes: int, seed: int, norm=None) -> dict:
     return out
 
 
+def scenario_run(args) -> None:
+    from controlkit.metrics import evaluate as metrics
+    from controlkit.rollout import rollout
+    from controlkit.scenarios import build
+
+    b = build(args.scenario)
+    learner = SB3Learner(args.algo, total_steps=args.steps, n_envs=args.envs, normalize=args.normalize)
+    t0 = time.perf_counter()
+    ctl, rep = learner.fit(b.sim, b.task, seed=args.seed)
+    wall = time.perf_counter() - t0
+    ms = [metrics(rollout(b.sim, ctl, b.task, rng=np.random.default_rng(10_000 + e), estimator=b.estimator()),
+                  b.task, ["success", "total_cost"]) for e in range(args.eval_episodes)]
+    succ = sum(m["success"] for m in ms)
+    last10 = float(np.mean([r["return"] for r in rep.trials[-10:]]))
+    print(f"{args.algo} on {args.scenario} (reward = -cost): {rep.plant_steps} steps in {wall:.0f} s; last 10 "
+          f"training returns {last10:.2f}; deterministic policy: success {succ:.0f}/{len(ms)}, mean cost "
+          f"{np.mean([m['total_cost'] for m in ms]):.2f}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"scenario": args.scenario, "algo": args.algo, "steps": rep.plant_steps, "wall_s": wall,
+                       "normalize": args.normalize, "eval": ms, "log": rep.trials}, f)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--env", choices=sorted(ENVS), default="qube")
@@ -74,9 +102,12 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--normalize", action="store_true", help="VecNormalize (observations and rewards)")
+    ap.add_argument("--scenario", default=None, help="train on a registered scenario through the Learner")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     plants.register_envs()
+    if args.scenario:
+        return scenario_run(args)
     env_id = ENVS[args.env]
     learner = SB3Learner(args.algo, total_steps=args.steps, n_envs=args.envs, normalize=args.normalize)
     t0 = time.perf_counter()
