@@ -127,3 +127,12 @@ def test_the_loop_also_runs_on_a_gp(balance):
     _, rep = LearnedMPC(LearnedMPCConfig(model="gp", iterations=2, random_steps=100, budget=100, horizon=10)).fit(
         balance.sim, balance.task, seed=0)
     assert rep.plant_steps == 100 + 2 * 60 and rep.trials[-1]["success"] in (0.0, 1.0)
+
+
+def test_bad_optimiser_options_are_refused_before_any_data_is_collected():
+    from controlkit.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="optimiser 'cem'"):
+        LearnedMPCConfig(optimizer="cem", optimizer_options={"temperature": 1.0})
+    with pytest.raises(ConfigError, match="needs model='gp'"):
+        LearnedMPCConfig(controller="nmpc")

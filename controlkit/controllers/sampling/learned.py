@@ -96,6 +96,9 @@ class LearnedMPCConfig:
             check_int("episode_steps", self.episode_steps, low=1)
         if self.optimizer not in OPTIMIZERS:
             raise ConfigError(f"unknown sampling optimiser {self.optimizer!r}; expected one of {sorted(OPTIMIZERS)}")
+        # the optimiser's options are checked now, not after the random data has been collected
+        make_optimizer(self.optimizer, self.knots or self.horizon, [-1.0], [1.0], budget=self.budget,
+                       **dict(self.optimizer_options))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready settings."""
