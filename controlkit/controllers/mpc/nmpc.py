@@ -9,7 +9,8 @@ Solvers (all from the casadi wheel, called as built functions, never through ``O
 
 Every call records ``step_info`` (``status``, ``iterations``, ``solve_s``, ``failed``), which
 `controlkit.rollout` stores per step. A failed solve never raises inside a closed loop (unless
-``raise_on_fail``): the next input of the previous plan is applied and the step is marked failed.
+``raise_on_fail``): the next input of the previous plan is applied and the step is marked failed;
+IPOPT's finite but unconverged iterate is kept as the next warm start.
 """
 
 from __future__ import annotations
@@ -145,7 +146,18 @@ class NMPC:
             return w[ocp.iu[0]].copy()
         if self.config.raise_on_fail:
             raise SolverError(f"NMPC ({self.config.solver}) failed at t={t:g} s: {self.step_info['status']}")
-        if self._w is None:  # nothing to fall back on: the input box's centre
+        fallback = None
+        if self._w is not None:
+            self._w = ocp.shift(self._w)  # the previous plan's next input
+            fallback = self._w[ocp.iu[0]].copy()
+        if self.config.solver == "ipopt" and sol is not None and np.all(np.isfinite(w)):
+            # an unconverged but finite interior-point iterate (an iteration cap from a cold start) is
+            # where the next solve resumes: a cold IPOPT start on a swing-up needs ~170 iterations,
+            # spread over steps (an unconverged SQP iterate is no such start: 171 failed steps
+            # instead of 69 on the cart-pole swing-up)
+            self._w = w
+            self._lam_x = np.asarray(sol["lam_x"]).ravel()
+            self._lam_g = np.asarray(sol["lam_g"]).ravel()
+        if fallback is None:  # nothing to fall back on: the input box's centre
             return np.clip(np.zeros(ocp.nu), ocp.u_low, ocp.u_high)
-        self._w = ocp.shift(self._w)  # the previous plan's next input
-        return self._w[ocp.iu[0]].copy()
+        return fallback
