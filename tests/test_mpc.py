@@ -90,3 +90,20 @@ def test_nmpc_swings_up_the_mcpilco_cartpole(solver, seeds):
         tr = rollout(b.sim, c, task, rng=np.random.default_rng(seed), seed=seed)
         assert evaluate(tr, task, ["success"])["success"] == 1.0, (solver, seed)
         assert tr.info["iterations"].shape == (task.n_steps,) and tr.info["failed"].dtype == bool
+
+
+def test_ipopt_resumes_from_its_unconverged_cold_start_iterate():
+    X_UP = np.array([0.0, 0.0, np.pi, 0.0])
+    task = Task(name="ls-swing", dt=0.05, duration=5.0, initial_state=FixedState([0.0, 0.0, 0.01, 0.0]),
+                cost=QuadraticCost(np.diag([10.0, 0.1, 10.0, 0.1]), np.diag([0.01]), x_ref=X_UP), target=X_UP,
+                constraints=Constraints(u_low=np.array([-10.0]), u_high=np.array([10.0])))
+    c = NMPC(plants.MCPilcoCartPole(), task, NMPCConfig(solver="ipopt", max_iter=60, ocp=OCPConfig(horizon=50)))
+    x = np.array([0.0, 0.0, 0.01, 0.0])
+    failed = []
+    for _ in range(5):  # the same state: each call continues where the capped one stopped
+        c(0.0, x)
+        failed.append(c.step_info["failed"])
+    assert failed[0] and not failed[-1]
+    c.reset()
+    c(0.0, x)
+    assert c.step_info["failed"]  # reset forgets the iterate: a cold start again
