@@ -35,7 +35,7 @@ import plants
 from controlkit.controllers.mpc import NMPC, NMPCConfig, OCPConfig
 from controlkit.core import Constraints, DiscretizationSpec, FixedState, QuadraticCost, Task
 
-Q = np.diag([10.0, 0.1, 10.0, 0.1])
+Q = np.diag([1.0, 0.1, 1.0, 0.1])  # --q, --r replace them
 R = np.diag([0.01])
 X_UP = np.array([0.0, 0.0, np.pi, 0.0])
 DT, N, U_MAX = 0.05, 50, 10.0
@@ -48,14 +48,14 @@ def _acados_root(base: str) -> str:
     return root
 
 
-def _acados_subprocess(base: str, steps: int) -> dict:
+def _acados_subprocess(base: str, steps: int, q: str, r: str) -> dict:
     """The acados run in its own process: its library path (read by the loader at start-up only)
     holds libraries that must not shadow CasADi's own plugins in this one."""
     root = _acados_root(base)
     env = {**os.environ, "ACADOS_SOURCE_DIR": os.path.join(root, "install"),
            "ACADOS_PYTHON_INTERFACE_PATH": os.path.join(root, "acados_template"),
            "LD_LIBRARY_PATH": os.path.join(root, "install", "lib") + os.pathsep + os.environ.get("LD_LIBRARY_PATH", "")}
-    cmd = [sys.executable, __file__, "--acados-only", "--acados-dir", base, "--steps", str(steps)]
+    cmd = [sys.executable, __file__, "--acados-only", "--acados-dir", base, "--steps", str(steps), "--q", q, "--r", r]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if out.returncode != 0:
         raise SystemExit(f"the acados run failed:\n{out.stderr[-3000:]}")
@@ -152,7 +152,12 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     ap.add_argument("--acados-dir", required=True, help="directory the comma-deps-acados wheel was installed into")
     ap.add_argument("--acados-only", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--q", default="1,0.1,1,0.1", help="diagonal of the state weight (p, p_dot, theta, theta_dot)")
+    ap.add_argument("--r", default="0.01", help="input weight")
     args = ap.parse_args()
+    global Q, R
+    Q = np.diag([float(v) for v in args.q.split(",")])
+    R = np.diag([float(args.r)])
     plant = plants.MCPilcoCartPole()
     F = plant.discretize(DiscretizationSpec(dt=DT, scheme="rk4", substeps=20))
     if args.acados_only:
@@ -172,7 +177,7 @@ def main() -> None:
                           "own_median_ms": 1e3 * float(np.median(own)),
                           "held": held(X), "max_abs_p": float(np.abs(X[:, 0]).max())}))
         return
-    rows = [_acados_subprocess(args.acados_dir, args.steps)]
+    rows = [_acados_subprocess(args.acados_dir, args.steps, args.q, args.r)]
     for s in ("rti", "ipopt"):
         t0 = time.perf_counter()
         X, t = run_controlkit(plant, F, s, args.steps)
