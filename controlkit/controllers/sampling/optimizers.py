@@ -246,7 +246,7 @@ class ABC(SequenceOptimizer):
 
     name = "abc"
 
-    def __init__(self, horizon, low, high, *, budget=1000, n_sources: int = 50, limit: int | None = None) -> None:
+    def __init__(self, horizon, low, high, *, budget=1000, n_sources: int = 100, limit: int | None = None) -> None:
         super().__init__(horizon, low, high, budget=budget)
         self.n_sources = check_int("n_sources", n_sources, low=2)
         if self.budget < self.n_sources:
