@@ -1,8 +1,8 @@
 """The project speaks of itself only: no file mentions how it was developed.
 
-Work periods, work items, issue numbers and an unnamed "guide" belong in git history and in the
-issue tracker; the files a user reads say what the software is and does now (cite the MC-PILCO
-software guide by its authors and title).
+How and when things were built belongs in git history and in the tracker; the files a user reads
+say what the software is and does now (the MC-PILCO software guide is cited by its authors and
+title). This file, which states the rule, is the one file not scanned.
 """
 
 import pathlib
@@ -25,7 +25,8 @@ def _tracked() -> list[pathlib.Path]:
     if git is None or not (ROOT / ".git").exists():
         pytest.skip("not a git checkout")
     out = subprocess.run([git, "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout
-    return [ROOT / p for p in out.splitlines() if pathlib.Path(p).suffix in TEXT]
+    me = pathlib.Path(__file__).resolve()
+    return [ROOT / p for p in out.splitlines() if pathlib.Path(p).suffix in TEXT and (ROOT / p).resolve() != me]
 
 
 def test_no_file_speaks_of_how_the_project_was_developed():
