@@ -74,3 +74,10 @@ def test_energy_swing_up_needs_a_pendulum(swing):
         EnergySwingUp(build("ball-balancer/stabilize").plant, None, base=0, base_velocity=1, angle=2, u_max=1.0)
     with pytest.raises(Exception, match="'down' and 'up'"):
         EnergySwingUp(DoubleIntegrator(), None, base=0, base_velocity=1, angle=0, u_max=1.0)
+
+
+def test_energy_swing_up_checks_its_indices(swing):
+    with pytest.raises(Exception, match="angle=7"):
+        EnergySwingUp(swing.plant, None, base=0, base_velocity=1, angle=7, u_max=10.0)
+    with pytest.raises(Exception, match="three different"):
+        EnergySwingUp(swing.plant, None, base=0, base_velocity=0, angle=2, u_max=10.0)

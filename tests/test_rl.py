@@ -84,3 +84,14 @@ def test_a_normalized_policy_applies_the_frozen_observation_scaling(balance, tmp
     obs = np.ones(5, np.float32)
     np.testing.assert_allclose(c._norm(obs), np.clip((1 - c._norm.mean) / np.sqrt(c._norm.var + 1e-8), -10, 10),
                                rtol=1e-6)
+
+
+def test_unknown_reward_kinds_are_named(balance):
+    from controlkit.controllers.rl import SB3Learner
+
+    with pytest.raises(ConfigError, match="reward must be"):
+        ScenarioEnv(balance.sim, balance.task, reward="return")
+    with pytest.raises(ConfigError, match="reward must be"):
+        SB3Learner("ppo", reward="return")
+    with pytest.raises(ConfigError, match="the task has none"):
+        ScenarioEnv(balance.sim, balance.task, reward="task")  # the balance task has a cost, no reward

@@ -165,3 +165,20 @@ def test_sampling_mpc_kind_balances_the_cartpole_through_the_registry():
     assert evaluate(traj, built.task, ["success"])["success"] == 1.0
     ur5 = build("ur5/tracking")
     assert "CasADi plant" in factory.check(ur5.plant, ur5.sim, ur5.task)
+
+
+def test_a_non_finite_warm_start_is_refused():
+    opt = make_optimizer("mppi", H, [-1.0], [1.0], budget=50)
+    bad = torch.zeros(H, 1, dtype=torch.float64)
+    bad[1, 0] = math.nan
+    with pytest.raises(Exception, match="init"):
+        opt.minimize(_quadratic(TARGET), bad, torch.Generator().manual_seed(0))
+    with pytest.raises(Exception, match="shape"):
+        opt.minimize(_quadratic(TARGET), torch.zeros(H + 1, 1), torch.Generator().manual_seed(0))
+
+
+def test_finite_input_box():
+    assert Constraints().finite_input_box() is None
+    assert Constraints(u_low=np.array([-np.inf]), u_high=np.array([1.0])).finite_input_box() is None
+    lo, hi = Constraints(u_low=np.array([-2.0]), u_high=np.array([1.0])).finite_input_box()
+    assert lo[0] == -2.0 and hi[0] == 1.0

@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core.errors import ConfigError, as_vector, check_positive
+from ..core.errors import ConfigError, as_vector, check_int, check_positive
 
 __all__ = ["EnergySwingUp"]
 
@@ -58,6 +58,12 @@ class EnergySwingUp:
         eqs = plant.equilibria()
         if not {"down", "up"} <= set(eqs):
             raise ConfigError(f"energy swing-up needs the 'down' and 'up' equilibria; {plant.name} has {sorted(eqs)}")
+        for n, i in (("base", base), ("base_velocity", base_velocity), ("angle", angle)):
+            if check_int(n, i, low=0) >= plant.nx:
+                raise ConfigError(f"{n}={i} is not a state index of {plant.name} (nx = {plant.nx})")
+        if len({base, base_velocity, angle}) != 3:
+            raise ConfigError(f"base, base_velocity and angle must be three different states, got "
+                              f"{(base, base_velocity, angle)}")
         x, u = ca.SX.sym("x", plant.nx), ca.SX.sym("u", 1)
         at_rest = ca.vertcat(*[0 if i == base_velocity else x[i] for i in range(plant.nx)])
         Ep = plant.energy_expr(at_rest)

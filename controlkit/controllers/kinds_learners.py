@@ -5,8 +5,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from ..core.errors import ConfigError, unknown_name
 
 __all__: list[str] = []
@@ -17,8 +15,7 @@ def _learned_check(plant, sim, task, s) -> str | None:
 
     if task.cost is None:
         return "learned-mpc minimises the task's cost; the task has none"
-    lo, hi = task.constraints.u_low, task.constraints.u_high
-    if lo is None or hi is None or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+    if task.constraints.finite_input_box() is None:
         return "learned-mpc samples inside the task's input box; the task gives no finite bounds"
     if sim.measurement.ny != sim.nx:
         return f"learned-mpc learns on measured states; the scenario measures {sim.measurement.ny} of {sim.nx}"
@@ -62,8 +59,7 @@ def _rl_check(plant, sim, task, s) -> str | None:
     why = rl_available()
     if why is not None:
         return why
-    lo, hi = task.constraints.u_low, task.constraints.u_high
-    if lo is None or hi is None or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+    if task.constraints.finite_input_box() is None:
         return "a model-free learner acts inside the task's input box; the task gives no finite bounds"
     if (task.cost if s["reward"] == "cost" else task.reward) is None:
         return f"reward={s['reward']!r}: the task has no {'cost' if s['reward'] == 'cost' else 'reward'}"

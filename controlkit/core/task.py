@@ -167,6 +167,12 @@ class Constraints:
                 object.__setattr__(self, f"{what}_low", lo_a)
                 object.__setattr__(self, f"{what}_high", hi_a)
 
+    def finite_input_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """(u_low, u_high) when both are given and finite (what a sampler or an RL action space needs), else None."""
+        if self.u_low is None or not (np.all(np.isfinite(self.u_low)) and np.all(np.isfinite(self.u_high))):
+            return None
+        return self.u_low, self.u_high
+
     def state_ok(self, x: NDArray[np.float64]) -> bool:
         """X inside the state box (inclusive, as gym's ``Box.contains``)."""
         if self.x_low is None:

@@ -11,10 +11,11 @@ __all__ = ["PDReference", "SumOfSinusoids", "UniformRandom"]
 
 
 class UniformRandom:
-    """u ~ U(-u_max, u_max), a fresh draw every step (MC-PILCO's exploration)."""
+    """u ~ U(u_min, u_max), a fresh draw every step (MC-PILCO's exploration); ``u_min`` defaults to -u_max."""
 
-    def __init__(self, u_max: ArrayLike, *, seed: int = 0) -> None:
+    def __init__(self, u_max: ArrayLike, *, u_min: ArrayLike | None = None, seed: int = 0) -> None:
         self.u_max = np.atleast_1d(np.asarray(u_max, dtype=np.float64))
+        self.u_min = -self.u_max if u_min is None else np.atleast_1d(np.asarray(u_min, dtype=np.float64))
         self.seed = seed
         self.reset()
 
@@ -24,7 +25,7 @@ class UniformRandom:
 
     def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
         """One uniform draw (nu,)."""
-        return self.rng.uniform(-self.u_max, self.u_max)
+        return self.rng.uniform(self.u_min, self.u_max)
 
 
 class SumOfSinusoids:

@@ -41,14 +41,16 @@ class ScenarioEnv(gym.Env):
     metadata: dict[str, Any] = {"render_modes": []}
 
     def __init__(self, sim: Any, task: Any, *, reward: Literal["cost", "task"] = "cost") -> None:
-        lo, hi = task.constraints.u_low, task.constraints.u_high
-        if lo is None or hi is None or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        box = task.constraints.finite_input_box()
+        if box is None:
             raise ConfigError("a model-free learner acts inside the task's input box; the task gives no finite bounds")
-        fn = {"cost": task.cost, "task": task.reward}[reward] if reward in ("cost", "task") else None
+        if reward not in ("cost", "task"):
+            raise ConfigError(f"reward must be 'cost' or 'task', got {reward!r}")
+        fn = task.cost if reward == "cost" else task.reward
         if fn is None:
             raise ConfigError(f"reward={reward!r} needs the task's {'cost' if reward == 'cost' else 'reward'}; "
-                              "the task has none" if reward in ("cost", "task") else
-                              f"reward must be 'cost' or 'task', got {reward!r}")
+                              "the task has none")
+        lo, hi = box
         self.sim, self.task, self.reward_kind = sim, task, reward
         self._fn = fn
         self._mid, self._half = (np.asarray(hi) + np.asarray(lo)) / 2, (np.asarray(hi) - np.asarray(lo)) / 2

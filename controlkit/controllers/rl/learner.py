@@ -138,6 +138,8 @@ class SB3Learner:
         self.algorithm = algorithm
         self.total_steps = check_int("total_steps", total_steps, low=1)
         self.n_envs = check_int("n_envs", n_envs, low=1)
+        if reward not in ("cost", "task"):
+            raise ConfigError(f"reward must be 'cost' (minus the stage cost) or 'task' (its reward), got {reward!r}")
         self.reward = reward
         self.policy_kwargs = dict(policy_kwargs or {})
         self.algo_kwargs = dict(algo_kwargs or {})

@@ -27,6 +27,7 @@ import numpy as np
 from ...core.contracts import LearnReport
 from ...core.errors import ConfigError, check_int
 from ...models.ensemble import EnsembleConfig, EnsembleDynamicsModel
+from ...policies.exploration import UniformRandom
 from ...rollout import rollout
 from .mpc import SamplingMPC
 from .optimizers import OPTIMIZERS, make_optimizer
@@ -114,20 +115,6 @@ def json_ready(v: Any) -> Any:
     return v
 
 
-class _UniformBox:
-    """u ~ U(low, high) every step (the random-data controller)."""
-
-    def __init__(self, low: np.ndarray, high: np.ndarray, seed: int) -> None:
-        self.low, self.high, self._rng = low, high, np.random.default_rng(seed)
-
-    def reset(self, *, seed: int | None = None) -> None:
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-
-    def __call__(self, t: float, x_hat: np.ndarray) -> np.ndarray:
-        return self._rng.uniform(self.low, self.high)
-
-
 def _transitions(traj) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     X = traj.x_hat if traj.x_hat is not None else traj.x
     return X[:-1], traj.u, X[1:]
@@ -156,10 +143,10 @@ class LearnedMPC:
         self.seed = int(seed)
 
     def _box(self, sim, task) -> tuple[np.ndarray, np.ndarray]:
-        lo, hi = task.constraints.u_low, task.constraints.u_high
-        if lo is None or hi is None or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        box = task.constraints.finite_input_box()
+        if box is None:
             raise ConfigError("the learned-model MPC samples inside the input box; the task gives no finite bounds")
-        return np.asarray(lo, float), np.asarray(hi, float)
+        return box
 
     def _new_model(self, sim, seed: int):
         if self.config.model == "ensemble":
@@ -220,7 +207,7 @@ class LearnedMPC:
             while steps < n_random:  # random-input episodes of the task's length, the last one cut
                 g = np.random.default_rng([base, 0, k])
                 n = min(ep_task.n_steps, n_random - steps)
-                tr = rollout(sim, _UniformBox(lo, hi, int(g.integers(2**31))),
+                tr = rollout(sim, UniformRandom(hi, u_min=lo, seed=int(g.integers(2**31))),
                              dataclasses.replace(ep_task, duration=n * task.dt), rng=g)
                 for key, v in zip(("X", "U", "X_next"), _transitions(tr)):
                     data[key] = np.concatenate([data[key], v])

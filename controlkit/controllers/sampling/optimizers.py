@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike
 
-from ...core.errors import ConfigError, ShapeError, check_int, check_positive
+from ...core.errors import ConfigError, NonFiniteError, ShapeError, check_int, check_positive
 
 __all__ = ["ABC", "CEM", "MPPI", "OPTIMIZERS", "Cannon", "OptimResult", "RandomShooting", "SequenceOptimizer",
            "make_optimizer"]
@@ -110,6 +110,8 @@ class SequenceOptimizer(abc.ABC):
         init = torch.as_tensor(init, dtype=torch.float64)
         if init.shape != (self.horizon, self.nu):
             raise ShapeError(f"init has shape {tuple(init.shape)}, expected ({self.horizon}, {self.nu})")
+        if not bool(torch.isfinite(init).all()):
+            raise NonFiniteError("init (the warm-start sequence) holds NaN/inf")
         return self._clip(init)
 
     def minimize(self, objective: Objective, init: torch.Tensor | None, generator: torch.Generator) -> OptimResult:

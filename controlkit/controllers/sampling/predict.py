@@ -61,7 +61,7 @@ class PlantPredictor:
         self.compiled = c_compiler() is not None if compile is None else bool(compile)
         self._F = plant.discretize(spec)
         self._f: CasadiTorch | None = None  # built on the first step (a fused cost never needs it)
-        self._fused: dict[tuple, FusedSequenceCost] = {}
+        self._fused: dict[tuple, FusedSequenceCost] = {}  # keyed by (stage, horizon, terminal weight)
 
     def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """x⁺ (M, B, nx) of x (M, B, nx), u (M, B, nu)."""
@@ -72,7 +72,7 @@ class PlantPredictor:
 
     def fused_cost(self, stage: StageFunction, horizon: int, terminal_weight: float) -> FusedSequenceCost:
         """The whole horizon's cost as one function of (x0, U) (built once per setting, cached)."""
-        key = (id(stage), int(horizon), float(terminal_weight))
+        key = (stage, int(horizon), float(terminal_weight))  # the stage itself: an id could be reused
         if key not in self._fused:
             self._fused[key] = FusedSequenceCost(self._F, stage, horizon, terminal_weight, compile=self.compiled)
         return self._fused[key]
