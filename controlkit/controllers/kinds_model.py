@@ -205,6 +205,7 @@ def _energy_check(plant, sim, task, s) -> str | None:
     if task.constraints.u_high is None or not np.all(np.isfinite(task.constraints.u_high)):
         return "energy-lqr pumps at the input bound; the task gives none"
     up = dict(plant.equilibria())["up"][0]
+    # the LQR is weighted by Bryson's rule, not by the cost: only the upright equilibrium is checked
     return _lqr_check(plant, sim, _upright_task(task, up), {"q": 1.0, "r": 1.0})
 
 

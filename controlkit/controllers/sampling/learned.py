@@ -142,7 +142,8 @@ class LearnedMPC:
         self.config = config or LearnedMPCConfig()
         self.seed = int(seed)
 
-    def _box(self, sim, task) -> tuple[np.ndarray, np.ndarray]:
+    @staticmethod
+    def _box(task) -> tuple[np.ndarray, np.ndarray]:
         box = task.constraints.finite_input_box()
         if box is None:
             raise ConfigError("the learned-model MPC samples inside the input box; the task gives no finite bounds")
@@ -168,7 +169,7 @@ class LearnedMPC:
     def controller(self, model, task, seed: int, plant: Any = None):
         """The MPC on ``model`` with this configuration (GP-MPC needs the ``plant`` for its sizes and bounds)."""
         cfg = self.config
-        lo, hi = self._box(None, task)
+        lo, hi = self._box(task)
         if cfg.controller == "nmpc":
             from ...models.gp_casadi import gp_mean_function
             from ..mpc import NMPC, NMPCConfig, OCPConfig
@@ -186,7 +187,7 @@ class LearnedMPC:
         cfg = self.config
         t_start = time.perf_counter()
         base = int(rng.integers(2**62)) if rng is not None else (self.seed if seed is None else int(seed))
-        lo, hi = self._box(sim, task)
+        lo, hi = self._box(task)
         if sim.measurement.ny != sim.nx:
             raise ConfigError("the learned-model MPC learns on measured states; this simulator measures "
                               f"{sim.measurement.ny} of {sim.nx} ({', '.join(sim.measurement.measured)})")
