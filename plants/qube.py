@@ -39,7 +39,7 @@ from controlkit.core import (
     swing_up_cost,
 )
 
-__all__ = ["Qube", "QubeParams", "action_limiter", "swing_up_reward", "swing_up_task"]
+__all__ = ["Qube", "QubeParams", "action_limiter", "round_to_float32", "swing_up_reward", "swing_up_task"]
 
 #: Limiter constants of the reference: soft walls at |θ| > 1.5 rad with stiffness 20 V/rad.
 TH_LIM_MIN = 1.5
@@ -86,11 +86,31 @@ class QubeParams(Params):
         return c0, c1, c2, c3, c4
 
 
+def round_to_float32(v: ca.SX) -> ca.SX:
+    """``v`` rounded to the nearest float32 value (ties to even), as a CasADi expression.
+
+    Exact for normal float32 magnitudes (|v| in 1.2e-38 .. 3.4e38; the limiter's voltages are at most
+    5 V). Its derivative is zero almost everywhere: rounding is piecewise constant.
+    """
+    a = ca.fabs(v)
+    e = ca.floor(ca.log(a) / np.log(2.0))
+    e = ca.if_else(2.0**e > a, e - 1, ca.if_else(2.0 ** (e + 1) <= a, e + 1, e))  # log2 off by one at 2^k
+    y = v / 2.0 ** (e - 23)  # 24 significant bits left of the point
+    r = ca.if_else(y - ca.floor(y) == 0.5, 2 * ca.floor(y / 2 + 0.5), ca.floor(y + 0.5))  # ties to even
+    return ca.if_else(a == 0, v, r * 2.0 ** (e - 23))
+
+
 def action_limiter(x: ca.SX, u: ca.SX) -> ca.SX:
     """The reference ActionLimiter: soft walls near |θ| = 1.5-1.75 rad, then clip to ±5 V.
 
     When the arm is beyond ±1.5 rad and moving outwards, a non-zero wall voltage
     ``k (relu(θ-1.75) - relu(θ-1.5) - relu(-θ-1.75) + relu(-θ-1.5))`` replaces the command.
+    The reference clips that voltage with ``np.clip(force, low, high)`` against the float32 bounds
+    of its action space, which under the NumPy 1.x casting rules of its time returns a float32:
+    the wall voltage is rounded to float32 (`round_to_float32`), a commanded voltage is not.
+    Without the rounding the trajectories part by 1e-8 at the first limited sub-step and the
+    switching walls amplify it. The rounding has zero derivative, so inside the wall the applied
+    voltage's derivative with respect to θ is zero in this map.
     """
     th, th_dot = x[0], x[2]
 
@@ -100,7 +120,7 @@ def action_limiter(x: ca.SX, u: ca.SX) -> ca.SX:
     outward = ca.logic_or(ca.logic_and(th > TH_LIM_MIN, th_dot > 0), ca.logic_and(th < -TH_LIM_MIN, th_dot < 0))
     force = LIMITER_STIFFNESS * (relu(th - TH_LIM_MAX) - relu(th - TH_LIM_MIN) - relu(-th - TH_LIM_MAX)
                                  + relu(-th - TH_LIM_MIN))
-    v = ca.if_else(ca.logic_and(outward, force != 0), force, u[0])
+    v = ca.if_else(ca.logic_and(outward, force != 0), round_to_float32(force), u[0])
     return ca.fmin(ca.fmax(v, -V_MAX), V_MAX)
 
 

@@ -21,7 +21,8 @@ def qube_limiter(th, thd, a):
     if (th > th_min and thd > 0) or (th < -th_min and thd < 0):
         force = k * (relu(th - th_max) - relu(th - th_min) - relu(-th - th_max) + relu(-th - th_min))
         if force != 0:
-            a = force
+            # np.clip(force, float32 low, float32 high) under NumPy 1.x returns a float32
+            return float(np.float32(min(max(force, -5.0), 5.0)))
     return min(max(a, -5.0), 5.0)
 
 

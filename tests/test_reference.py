@@ -39,6 +39,65 @@ def test_qube_limiter_replaces_action():
     assert ref.qube_limiter(1.7, 1.0, 3.0) == pytest.approx(-4.0)
 
 
+def test_round_to_float32_matches_numpy():
+    """The CasADi float32 rounding equals NumPy's cast, including ties, powers of two and signs."""
+    import casadi as ca
+
+    from plants.qube import round_to_float32
+
+    v = ca.SX.sym("v")
+    f = ca.Function("r", [v], [round_to_float32(v)])
+    rng = np.random.default_rng(0)
+    vals = np.concatenate([rng.uniform(-5, 5, 20000), 10.0 ** rng.uniform(-30, 30, 2000),
+                           [0.0, -0.0, 1.0, 2.0, 4.0, 0.5, -0.25, 5.0, -5.0, 1e-30]])
+    two = 2.0 ** np.arange(-20, 3)
+    ties = np.concatenate([two * (1 + 2.0**-24), two * (1 + 3 * 2.0**-24), two * (1 - 2.0**-25)])  # halfway cases
+    vals = np.concatenate([vals, ties, -ties, np.nextafter(two, 0), np.nextafter(two, 10)])
+    got = np.array(f.map(vals.size)(vals[None, :])).ravel()
+    want = vals.astype(np.float32).astype(np.float64)
+    assert np.array_equal(got, want), vals[got != want][:5]
+
+
+def test_qube_reference_limiter_active_cosine():
+    """A 6 V cosine from rest drives the arm into the wall: 200 steps agree to 1e-12 (relative).
+
+    The wall voltage is the float32-rounded one (see `plants.qube.action_limiter`); the same run with
+    an unrounded wall voltage parts from controlkit by more than 1e-9, so this test sees the rounding.
+    """
+    sim = Simulator.reference(plants.Qube())
+    U = 6.0 * np.cos(np.pi * 0.01 * np.arange(200))[:, None]
+    X = sim.simulate(np.zeros(4), U)
+
+    def run(limiter):
+        x, out, walls = np.zeros(4), [], 0
+        for k in range(U.shape[0]):
+            th, al, thd, ald = x
+            for _ in range(2):
+                V = limiter(th, thd, U[k, 0])
+                walls += V != min(max(U[k, 0], -5.0), 5.0)
+                thdd, aldd = ref.qube_acc((th, al, thd, ald), V)
+                ald += 0.005 * aldd
+                thd += 0.005 * thdd
+                al += 0.005 * ald
+                th += 0.005 * thd
+            x = np.array([th, al, thd, ald])
+            out.append(x)
+        return np.array(out), walls
+
+    Xr, walls = run(ref.qube_limiter)
+    assert walls > 20, "the command must hit the wall"
+    assert max(_max_rel_err(X[k + 1], Xr[k]) for k in range(len(Xr))) < 1e-12
+
+    def unrounded(th, thd, a):
+        if (th > 1.5 and thd > 0) or (th < -1.5 and thd < 0):
+            force = 20.0 * (max(th - 1.75, 0) - max(th - 1.5, 0) - max(-th - 1.75, 0) + max(-th - 1.5, 0))
+            if force != 0:
+                return min(max(force, -5.0), 5.0)
+        return min(max(a, -5.0), 5.0)
+
+    assert np.max(np.abs(X[1:] - run(unrounded)[0])) > 1e-9
+
+
 @pytest.mark.parametrize("simplified", [False, True])
 def test_ball_balancer_reference_full_horizon_dead_zone(simplified):
     plant = plants.BallBalancer(simplified=simplified)
