@@ -1,8 +1,8 @@
 """plants: the physics of the reference plants (CasADi), their standard tasks and gym environments.
 
 Importing this package registers the gymnasium environments (``controlkit/Qube-v0``, ...).
-The CLI and ``controlkit.core.make_plant`` find the plant classes through the
-``controlkit.plants`` entry points, so ``controlkit`` never imports this package.
+The plants are registered once, as ``controlkit.plants`` entry points (``pyproject.toml``); the CLI
+and ``controlkit.core.make_plant`` find them there, so ``controlkit`` never imports this package.
 """
 
 from __future__ import annotations
@@ -16,30 +16,20 @@ from .quanser_cartpole import QuanserCartPole, QuanserCartPoleParams
 from .qube import Qube, QubeParams
 from .ur5 import UR5
 
-REGISTRY = {
-    "mcpilco-cartpole": MCPilcoCartPole,
-    "qube": Qube,
-    "ball-balancer": BallBalancer,
-    "quanser-cartpole": QuanserCartPole,
-    "mujoco-cartpole": MujocoCartPole,
-    "ur5": UR5,
-}
-
-
 def make_plant(name: str, variant: str | None = None, **param_changes: float):
-    """Instantiate a plant by name (``"qube"``, ``"quanser-cartpole"`` with ``variant="long"``, ...)."""
-    from controlkit.core.errors import unknown_name
+    """Instantiate a plant by its registered name (``"qube"``, ``"quanser-cartpole"`` with ``variant="long"``).
 
-    if name not in REGISTRY:
-        raise unknown_name("plant", name, sorted(REGISTRY))
-    return REGISTRY[name].from_variant(variant, **param_changes)
+    The one registry is the ``controlkit.plants`` entry-point group (`controlkit.core.make_plant`).
+    """
+    from controlkit.core import make_plant as _make
+
+    return _make(name, variant, **param_changes)
 
 
 register_envs()
 
 __all__ = [
     "ENV_IDS",
-    "REGISTRY",
     "UR5",
     "BallBalancer",
     "BallBalancerParams",

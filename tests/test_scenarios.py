@@ -83,3 +83,15 @@ def test_runtime_registration_and_name_checks():
     register_scenario("test/qube", lambda: Scenario(name="test/qube", plant="qube", task="qube/balance"))
     assert "test/qube" in available_scenarios()
     assert build("test/qube").task.name == "qube/balance"
+
+
+def test_one_plant_registry_the_entry_points():
+    """Every plant is found under its own name through the entry points; the package keeps no second table."""
+    import plants
+    from controlkit.core import available_plants, load_plant
+
+    assert not hasattr(plants, "REGISTRY")
+    for name in available_plants():
+        cls = load_plant(name)
+        assert cls.name == name
+        assert type(plants.make_plant(name)) is cls
