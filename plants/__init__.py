@@ -16,6 +16,7 @@ from .quanser_cartpole import QuanserCartPole, QuanserCartPoleParams
 from .qube import Qube, QubeParams
 from .ur5 import UR5
 
+
 def make_plant(name: str, variant: str | None = None, **param_changes: float):
     """Instantiate a plant by its registered name (``"qube"``, ``"quanser-cartpole"`` with ``variant="long"``).
 

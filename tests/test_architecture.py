@@ -33,6 +33,15 @@ def test_controlkit_never_imports_plants():
     assert not bad, bad
 
 
+def test_nothing_outside_benchmarks_imports_a_benchmark_script():
+    """Benchmarks use the package, never the reverse: no module of the package, the plants or the tests
+    imports a script of benchmarks/ (their smoke tests sit beside them, in benchmarks/test_scripts.py)."""
+    scripts = {f.stem for f in (ROOT / "benchmarks").glob("*.py")}
+    bad = [(str(f.relative_to(ROOT)), m, ln) for pkg in ("controlkit", "plants", "tests") for f in _files(pkg)
+           for m, ln in _imports(f) if m.split(".")[0] in scripts or m.split(".")[0] == "benchmarks"]
+    assert not bad, bad
+
+
 def test_core_imports_nothing_else_from_controlkit_and_torch_only_in_costs():
     for f in _files("controlkit/core"):
         for m, ln in _imports(f):

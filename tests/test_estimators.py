@@ -200,13 +200,11 @@ def test_zero_phase_and_rts_beat_causal_filtering():
 @pytest.mark.parametrize("which", ["mcpilco-cartpole", "qube"])
 def test_lqr_in_the_loop_with_kalman_estimators_from_positions_only(which):
     """LQR balance from position measurements: Kalman estimators cost within 10 % of full state."""
-    import sys
-    from pathlib import Path
+    import plants
+    from controlkit.estimators import ExtendedKalmanFilter, LinearKalmanFilter, UnscentedKalmanFilter
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import estimators_in_loop as bench
-
-    plant, dt, measured, angle = bench.CASES[which]
+    plant, dt, measured, angle = {"mcpilco-cartpole": (plants.MCPilcoCartPole(), 0.02, ("p", "theta"), "theta"),
+                                  "qube": (plants.Qube(), 0.01, ("theta", "alpha"), "alpha")}[which]
     spec = DiscretizationSpec(dt=dt, scheme="rk4", substeps=4)
     x_eq, u_eq = plant.equilibria()["up"]
     from controlkit.controllers import LQR
@@ -222,8 +220,11 @@ def test_lqr_in_the_loop_with_kalman_estimators_from_positions_only(which):
                 cost=QuadraticCost(Qc, Rc, x_ref=x_eq, angle_indices=plant.states.angles))
     m = MeasurementModel(plant.states, measured, noise_std=2e-3)
     base = rollout(Simulator(plant, spec), lqr, task).total_cost
-    ests = bench.estimators(plant, spec, m, x_eq)
-    for name in ("KF (linearised at upright)", "EKF", "UKF"):
+    Q, P0 = np.diag([1e-8, 1e-5, 1e-8, 1e-5]), np.diag([1e-4, 1e-3, 1e-4, 1e-3])
+    ests = {"KF (linearised at upright)": LinearKalmanFilter(plant, spec, m, Q, x_op=x_eq, P0=P0),
+            "EKF": ExtendedKalmanFilter(plant, spec, m, Q, P0=P0),
+            "UKF": UnscentedKalmanFilter(plant, spec, m, Q, P0=P0)}
+    for name in ests:
         sim = Simulator(plant, spec, measurement=m)
         tr = rollout(sim, lqr, task, estimator=ests[name], rng=np.random.default_rng(0))
         assert tr.total_cost < 1.1 * base, name

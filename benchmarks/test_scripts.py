@@ -1,0 +1,110 @@
+"""Smoke tests of the benchmark scripts (this folder is on the path when pytest collects it).
+
+The package and its tests never import a benchmark; the scripts are checked here, beside them.
+"""
+
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from controlkit.controllers.mcpilco.scenarios import build
+from controlkit.core import ConfigError
+
+
+def _run(tmp, name="cartpole-se-p2", trials=2, seed=3):
+    sim, task, trainer = build(name, smoke_run=True, n_trials=trials)
+    return trainer.fit(sim, task, seed=seed, run_dir=tmp, progress=False)[1]
+
+
+def test_replay_benchmark_equals_an_uninterrupted_run(tmp_path, monkeypatch):
+    """benchmarks/mcpilco_replay.py: trials re-run from a saved trial equal the original run's."""
+    import mcpilco_replay
+
+    sim, task, trainer = build("cartpole-se-p2", smoke_run=True, n_trials=2)
+    _, ref = trainer.fit(sim, task, seed=3, run_dir=tmp_path / "src" / "seed_3", progress=False)
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "src"), "--from-trial", "1", "--smoke", "--trials", "2",
+                                      "--out", str(tmp_path / "out")])
+    mcpilco_replay.main()
+    runs = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert [t["rollout_cost"] for t in runs[0]["trials"]] == [t["rollout_cost"] for t in ref.trials]
+    assert json.loads((tmp_path / "out" / "replay.json").read_text())["from_trial"] == 1
+    # settings that differ from those the reused trials ran with are refused
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "src"), "--from-trial", "1", "--fast", "--trials", "2",
+                                      "--out", str(tmp_path / "out2")])
+    with pytest.raises(SystemExit, match="differ"):
+        mcpilco_replay.main()
+    # --set: unknown names and out-of-range values are refused before anything is copied
+    for bad, err in (("stall_anealing=true", "unknown"), ("stall_gate_every=0", "stall_gate_every")):
+        monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "src"), "--from-trial", "1", "--smoke",
+                                          "--set", bad, "--out", str(tmp_path / "out3")])
+        with pytest.raises((SystemExit, ConfigError), match=err):
+            mcpilco_replay.main()
+        assert not (tmp_path / "out3").exists()
+    # chained replays with overrides: trial 1 re-run with an override, then continued from trial 2
+    # with the override holding from trial 1 equals one run with the override from trial 1 on; the
+    # whole-seed wall-clock chains through the first replay's figure
+    (tmp_path / "src" / "results.json").write_text(json.dumps([{"seed": 3, "wall_s": 100.0}]))
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "src"), "--from-trial", "1", "--smoke", "--trials", "2",
+                                      "--set", "lr=0.03", "--out", str(tmp_path / "a")])
+    mcpilco_replay.main()
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "a"), "--from-trial", "2", "--smoke", "--trials", "3",
+                                      "--set", "lr=0.03", "--set-from-trial", "1", "--out", str(tmp_path / "b")])
+    mcpilco_replay.main()
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "src"), "--from-trial", "1", "--smoke", "--trials", "3",
+                                      "--set", "lr=0.03", "--out", str(tmp_path / "c")])
+    mcpilco_replay.main()
+    b, c = (json.loads((tmp_path / d / "results.json").read_text())[0] for d in ("b", "c"))
+    assert [t["rollout_cost"] for t in b["trials"]] == [t["rollout_cost"] for t in c["trials"]]
+    a = json.loads((tmp_path / "a" / "results.json").read_text())[0]
+    replaced = sum(t["fit_s"] + t["policy_s"] for t in ref.trials[1:])
+    assert a["seed_wall_s"] == pytest.approx(100.0 - replaced + a["wall_s"])
+    assert b["seed_wall_s"] == pytest.approx(a["seed_wall_s"] + b["wall_s"])  # a has no trial 2 to replace
+    # without --set-from-trial the reused trial 1 (run with lr=0.03) differs from the settings: refused
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "a"), "--from-trial", "2", "--smoke", "--trials", "3",
+                                      "--set", "lr=0.03", "--out", str(tmp_path / "d")])
+    with pytest.raises(SystemExit, match="differ"):
+        mcpilco_replay.main()
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "a"), "--from-trial", "2", "--smoke",
+                                      "--set-from-trial", "3", "--out", str(tmp_path / "e")])
+    with pytest.raises(SystemExit, match="set-from-trial"):
+        mcpilco_replay.main()
+    assert not (tmp_path / "d").exists() and not (tmp_path / "e").exists()
+    # a source run without p in the GP inputs is replayed with --drop-inputs p, and refused without it
+    sim, task, trainer = build("cartpole-se-p2", smoke_run=True, n_trials=2, drop_inputs=("p",))
+    _, ref = trainer.fit(sim, task, seed=3, run_dir=tmp_path / "nop" / "seed_3", progress=False)
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "nop"), "--from-trial", "1", "--smoke", "--trials", "2",
+                                      "--out", str(tmp_path / "f")])
+    with pytest.raises(SystemExit, match="drop_inputs"):
+        mcpilco_replay.main()
+    monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "nop"), "--from-trial", "1", "--smoke", "--trials", "2",
+                                      "--drop-inputs", "p", "--out", str(tmp_path / "g")])
+    mcpilco_replay.main()
+    runs = json.loads((tmp_path / "g" / "results.json").read_text())
+    assert [t["rollout_cost"] for t in runs[0]["trials"]] == [t["rollout_cost"] for t in ref.trials]
+
+
+def test_paths_figure_script(tmp_path, monkeypatch, capsys):
+    """benchmarks/mcpilco_paths_figure.py draws a saved trial's particles both ways and reports fractions."""
+    import mcpilco_paths_figure
+
+    _run(tmp_path / "r", trials=1)
+    png = tmp_path / "fig.png"
+    monkeypatch.setattr(sys, "argv", ["fig", str(tmp_path / "r"), "--trial", "0", "--smoke", "--particles", "8",
+                                      "--out", str(png)])
+    mcpilco_paths_figure.main()
+    out = capsys.readouterr().out
+    assert png.stat().st_size > 10_000
+    assert "per-step draws: model success" in out and "function samples: model success" in out
+
+
+def test_true_model_script_runs_the_stages_on_the_plant_map():
+    """benchmarks/mcpilco_true_model.py: the staged optimisation on the simulator's own map, then the plant."""
+    import mcpilco_true_model
+
+    out = mcpilco_true_model.main(["qube-saturating", "--steps", "2", "--duration", "0.2", "--stages", "0.1",
+                                   "--upright"])
+    assert out["steps"] == 4 and out["stages"] == [0.1] and out["scales"] == [["theta_dot", 3.0], ["alpha_dot", 3.0]]
+    assert len(out["plant_costs"]) == 5 and all(np.isfinite(out["plant_costs"]))
+    assert out["best_full_cost"] <= out["first_full_cost"]
