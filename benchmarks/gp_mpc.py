@@ -11,11 +11,11 @@ Usage: python benchmarks/gp_mpc.py [--seeds 5] [--iterations 4] [--json OUT.json
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import _result  # the sibling module (this folder is on sys.path when a script runs)
 import numpy as np
 import torch
 
@@ -52,8 +52,7 @@ def main() -> None:
     med = np.median([r["median_ms"] for r in rows])
     print(f"deployed: {int(w['success'].sum())}/{len(w)}; median ms/step {med:.0f}")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=1)
+        _result.save(args.json, rows, seeds=args.seeds, iterations=args.iterations, horizon=args.horizon)
 
 
 if __name__ == "__main__":

@@ -11,11 +11,11 @@ Usage: python benchmarks/mpc_cartpole.py [--seeds 20] [--horizon 50] [--noise-fr
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import _result  # the sibling module (this folder is on sys.path when a script runs)
 import numpy as np
 
 from controlkit.compare import ControllerSpec, compare
@@ -51,9 +51,7 @@ def main() -> None:
         print(f"| {r['solver']} | {r['success']} | {r['median_ms']:.2f} | {r['p95_ms']:.2f} | {r['failed_steps']} | "
               f"{r['mean_cost']:.2f} |")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"seeds": args.seeds, "horizon": args.horizon, "noise_free": args.noise_free, "rows": rows}, f,
-                      indent=2)
+        _result.save(args.json, rows, seeds=args.seeds, horizon=args.horizon, noise_free=args.noise_free)
 
 
 if __name__ == "__main__":

@@ -17,11 +17,11 @@ Usage: python benchmarks/sampling_mpc.py [--seeds 20] [--budget 1000] [--only ca
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import _result  # the sibling module (this folder is on sys.path when a script runs)
 import numpy as np
 import torch
 
@@ -71,8 +71,7 @@ def main() -> None:
         print(f"| {r['problem']} (H = {r['horizon']}) | {r['optimizer']} | {r['success']} | {r['median_ms']:.2f} | "
               f"{r['p95_ms']:.2f} | {r['mean_cost']:.2f} |")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"seeds": args.seeds, "budget": args.budget, "rows": rows}, f, indent=2)
+        _result.save(args.json, rows, seeds=args.seeds, budget=args.budget, threads=torch.get_num_threads())
 
 
 if __name__ == "__main__":

@@ -108,3 +108,20 @@ def test_true_model_script_runs_the_stages_on_the_plant_map():
     assert out["steps"] == 4 and out["stages"] == [0.1] and out["scales"] == [["theta_dot", 3.0], ["alpha_dot", 3.0]]
     assert len(out["plant_costs"]) == 5 and all(np.isfinite(out["plant_costs"]))
     assert out["best_full_cost"] <= out["first_full_cost"]
+
+
+def test_benchmarks_tables_are_generated_from_the_result_files(tmp_path):
+    """Every generated table in BENCHMARKS.md equals what its result file gives; a changed figure shows."""
+    import tables
+
+    text = tables.DOC.read_text()
+    names = tables.BLOCK.findall(text)
+    assert names and set(names) <= set(tables.COLUMNS)
+    assert tables.regenerate(text) == text, "run python benchmarks/tables.py"
+    res = tmp_path / "results"
+    res.mkdir()
+    for n in names:
+        r = json.loads((tables.HERE / "results" / f"{n}.json").read_text())
+        r["rows"][0] = {**r["rows"][0], **{k: 0 for k, v in r["rows"][0].items() if isinstance(v, float)}}
+        (res / f"{n}.json").write_text(json.dumps(r))
+    assert tables.regenerate(text, res) != text

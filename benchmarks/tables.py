@@ -1,0 +1,94 @@
+"""Regenerate BENCHMARKS.md's tables from the result files in benchmarks/results/.
+
+Each generated block sits between ``<!-- table: NAME -->`` and ``<!-- end table -->``; its text (the
+command, date, machine and commit, then the table) is made from ``results/NAME.json`` alone, so a
+figure cannot outlive the run that produced it.
+
+Usage: python benchmarks/tables.py [--check]   (--check: exit 1 when BENCHMARKS.md is out of date)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+DOC = HERE.parent / "BENCHMARKS.md"
+BLOCK = re.compile(r"<!-- table: (?P<name>[\w-]+) -->\n.*?<!-- end table -->", re.S)
+
+
+def _ms(v: float) -> str:
+    return f"{v:.2f}"
+
+
+def _g(v: float) -> str:
+    return f"{v:.3g}"
+
+
+#: per result file: the table's columns as (header, row key or function of the row, formatter)
+COLUMNS = {
+    "compare_default": [("scenario", "scenario", str), ("controller", "controller", str),
+                        ("success", "success", str), ("mean cost", "mean_cost", _g),
+                        ("median ms per call", "median_ms", _ms)],
+    "mpc_cartpole": [("solver", "solver", str), ("swing-up and hold", "success", str),
+                     ("median ms/step", "median_ms", _ms), ("p95 ms/step", "p95_ms", _ms),
+                     ("failed steps", "failed_steps", str), ("mean cost", "mean_cost", _ms)],
+    "sampling_mpc": [("problem", lambda r: f"{r['problem']} (H = {r['horizon']})", str),
+                     ("optimiser", "optimizer", str), ("swing-up and hold", "success", str),
+                     ("median ms/step", "median_ms", _ms), ("p95 ms/step", "p95_ms", _ms),
+                     ("mean cost", "mean_cost", _ms)],
+    "gp_mpc": [("seed", "seed", str), ("rollouts", "rollouts", str),
+               ("interaction s", "interaction_s", lambda v: f"{v:.0f}"),
+               ("learning wall s", "wall_s", lambda v: f"{v:.0f}"),
+               ("training episodes that succeeded", "episode_success",
+                lambda v: f"{int(sum(v))} of {len(v)}"),
+               ("deployed success", "success", lambda v: "yes" if v else "no"),
+               ("median ms/step", "median_ms", lambda v: f"{v:.0f}")],
+}
+
+
+def render(name: str, result: dict) -> str:
+    cols = COLUMNS[name]
+    settings = ", ".join(f"{k} {v}" for k, v in result["settings"].items())
+    lines = [f"<!-- table: {name} -->",
+             f"`{result['command']}` ({result['date']}, {result['machine']}, commit {result['commit']}; "
+             f"{settings})", "",
+             "| " + " | ".join(h for h, _, _ in cols) + " |", "|" + "---|" * len(cols)]
+    for r in result["rows"]:
+        cells = [fmt(key(r) if callable(key) else r[key]) for _, key, fmt in cols]
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    return "\n".join(lines + ["<!-- end table -->"])
+
+
+def regenerate(text: str, results: Path = HERE / "results") -> str:
+    """``text`` with every generated block rebuilt from its result file (a missing file is an error)."""
+    def sub(m: re.Match) -> str:
+        name = m["name"]
+        path = results / f"{name}.json"
+        if name not in COLUMNS or not path.exists():
+            raise SystemExit(f"BENCHMARKS.md names table {name!r}, but {path} or its columns are missing")
+        return render(name, json.loads(path.read_text()))
+
+    return BLOCK.sub(sub, text)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true")
+    args = ap.parse_args()
+    old = DOC.read_text()
+    new = regenerate(old)
+    if args.check:
+        if new != old:
+            print("BENCHMARKS.md is out of date: run python benchmarks/tables.py", file=sys.stderr)
+            return 1
+        return 0
+    DOC.write_text(new)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
