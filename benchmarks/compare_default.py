@@ -19,7 +19,8 @@ from concurrent.futures import ProcessPoolExecutor
 import _result  # the sibling module (this folder is on sys.path when a script runs)
 import numpy as np
 
-from controlkit.compare import compare, load_config
+from controlkit.compare import compare
+from controlkit.compare.config import load_config
 
 
 def main() -> None:

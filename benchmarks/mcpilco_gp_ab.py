@@ -60,8 +60,8 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
+    from controlkit.controllers.mcpilco import load_policy
     from controlkit.controllers.mcpilco.scenarios import build
-    from controlkit.controllers.mcpilco.trainer import load_policy
     from controlkit.data import TransitionDataset
 
     data = TransitionDataset.load(os.path.join(args.run_dir, f"trial_{args.trial - 1:02d}", "data.npz"))

@@ -35,8 +35,8 @@ def main() -> None:
     import numpy as np
     import torch
 
+    from controlkit.controllers.mcpilco import load_policy, particle_rollout
     from controlkit.controllers.mcpilco.scenarios import build
-    from controlkit.controllers.mcpilco.trainer import load_policy, particle_rollout
     from controlkit.core.trajectory import Trajectory
     from controlkit.models.gp import GPDynamicsModel
 

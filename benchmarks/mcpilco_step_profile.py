@@ -44,9 +44,8 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    from controlkit.controllers.mcpilco import particle_rollout
+    from controlkit.controllers.mcpilco import load_policy, particle_rollout
     from controlkit.controllers.mcpilco.scenarios import build
-    from controlkit.controllers.mcpilco.trainer import load_policy
     from controlkit.models.gp import GPDynamicsModel, PhysicsPrior
 
     sim, task, trainer = build(args.scenario, fast_run=True, prior=args.prior)

@@ -24,15 +24,8 @@ def _ms(v: float) -> str:
     return f"{v:.2f}"
 
 
-def _g(v: float) -> str:
-    return f"{v:.3g}"
-
-
 #: per result file: the table's columns as (header, row key or function of the row, formatter)
 COLUMNS = {
-    "compare_default": [("scenario", "scenario", str), ("controller", "controller", str),
-                        ("success", "success", str), ("mean cost", "mean_cost", _g),
-                        ("median ms per call", "median_ms", _ms)],
     "mpc_cartpole": [("solver", "solver", str), ("swing-up and hold", "success", str),
                      ("median ms/step", "median_ms", _ms), ("p95 ms/step", "p95_ms", _ms),
                      ("failed steps", "failed_steps", str), ("mean cost", "mean_cost", _ms)],
@@ -50,16 +43,34 @@ COLUMNS = {
 }
 
 
+def _pivot(rows: list[dict]) -> list[str]:
+    """Scenario rows x controller columns: success over the seeds and the median ms per call."""
+    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
+    controllers = list(dict.fromkeys(r["controller"] for r in rows))
+    cell = {(r["scenario"], r["controller"]): f"{r['success']} · {r['median_ms']:.2g} ms" for r in rows}
+    lines = ["| scenario | " + " | ".join(controllers) + " |", "|" + "---|" * (len(controllers) + 1)]
+    for s in scenarios:
+        lines.append(f"| {s} | " + " | ".join(cell.get((s, c), "–") for c in controllers) + " |")
+    return lines
+
+
+#: results drawn as a pivot table instead of one row per result row
+PIVOTS = {"compare_default": _pivot}
+
+
 def render(name: str, result: dict) -> str:
-    cols = COLUMNS[name]
     settings = ", ".join(f"{k} {v}" for k, v in result["settings"].items())
     lines = [f"<!-- table: {name} -->",
              f"`{result['command']}` ({result['date']}, {result['machine']}, commit {result['commit']}; "
-             f"{settings})", "",
-             "| " + " | ".join(h for h, _, _ in cols) + " |", "|" + "---|" * len(cols)]
-    for r in result["rows"]:
-        cells = [fmt(key(r) if callable(key) else r[key]) for _, key, fmt in cols]
-        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+             f"{settings})", ""]
+    if name in PIVOTS:
+        lines += PIVOTS[name](result["rows"])
+    else:
+        cols = COLUMNS[name]
+        lines += ["| " + " | ".join(h for h, _, _ in cols) + " |", "|" + "---|" * len(cols)]
+        for r in result["rows"]:
+            cells = [fmt(key(r) if callable(key) else r[key]) for _, key, fmt in cols]
+            lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
     return "\n".join(lines + ["<!-- end table -->"])
 
 
@@ -68,7 +79,7 @@ def regenerate(text: str, results: Path = HERE / "results") -> str:
     def sub(m: re.Match) -> str:
         name = m["name"]
         path = results / f"{name}.json"
-        if name not in COLUMNS or not path.exists():
+        if (name not in COLUMNS and name not in PIVOTS) or not path.exists():
             raise SystemExit(f"BENCHMARKS.md names table {name!r}, but {path} or its columns are missing")
         return render(name, json.loads(path.read_text()))
 

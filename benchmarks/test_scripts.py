@@ -116,7 +116,7 @@ def test_benchmarks_tables_are_generated_from_the_result_files(tmp_path):
 
     text = tables.DOC.read_text()
     names = tables.BLOCK.findall(text)
-    assert names and set(names) <= set(tables.COLUMNS)
+    assert names and set(names) <= set(tables.COLUMNS) | set(tables.PIVOTS)
     assert tables.regenerate(text) == text, "run python benchmarks/tables.py"
     res = tmp_path / "results"
     res.mkdir()

@@ -369,8 +369,9 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--smoke", action="store_true", help="shrink every count (seconds, not hours)")
     mc.add_argument("--fast", action="store_true", help="common random numbers, 100 particles, fewer steps")
     mc.add_argument("--prior", action="store_true", help="GP with the nominal plant as physics prior mean")
-    mc.add_argument("--exploration", choices=["uniform", "sinusoids"], default=None,
-                    help="exploration inputs (default: the scenario's, uniform random)")
+    mc.add_argument("--exploration", choices=["uniform", "sinusoids", "pd"], default=None,
+                    help="exploration inputs (default: the preset's: uniform random; for ur5 pd, a PD on the "
+                         "reference)")
     mc.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
                     help="fuse the optimisation's particle step with torch.compile (needs a C++ compiler); "
                          "default: on with --fast, off otherwise")

@@ -42,6 +42,7 @@ class RBFPolicyConfig:
         center_range: Non-angle centres start uniform in ±center_range (angles: uniform angle).
         weight_scale: Initial weights uniform in ±weight_scale·u_max/2.
         tracking: Also feed the tracking error to a reference (trajectory-tracking variant).
+        error_center_range: The tracking-error centres start uniform in ±error_center_range.
         state_scales: ``((name, scale), ...)``: these non-angle states enter the bases divided by
             ``scale``, so that the initial centres (±center_range) and lengthscales cover a state
             whose range is far from ±π, e.g. a Qube pendulum speed of ±25 rad/s. Empty: none
@@ -53,12 +54,14 @@ class RBFPolicyConfig:
     center_range: float = math.pi
     weight_scale: float = 1.0
     tracking: bool = False
+    error_center_range: float = 0.5
     state_scales: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         check_int("n_basis", self.n_basis, low=1)
         check_positive("lengthscale_init", self.lengthscale_init)
         check_positive("center_range", self.center_range)
+        check_positive("error_center_range", self.error_center_range)
         try:  # JSON gives lists of lists
             pairs = tuple((str(n), float(v)) for n, v in self.state_scales)
         except (TypeError, ValueError) as e:
@@ -125,7 +128,8 @@ class RBFPolicy(torch.nn.Module):
             parts += [torch.cos(ang), torch.sin(ang)]
         if self.tracking:
             extra = self.dim - f.state_dim
-            parts.append((torch.rand(n, extra, generator=generator, dtype=torch.float64) * 2 - 1) * 0.5)
+            parts.append((torch.rand(n, extra, generator=generator, dtype=torch.float64) * 2 - 1)
+                         * cfg.error_center_range)
         self.centers = torch.nn.Parameter(torch.cat(parts, 1))
         self.log_lengthscales = torch.nn.Parameter(torch.full((self.dim,), math.log(cfg.lengthscale_init),
                                                               dtype=torch.float64))

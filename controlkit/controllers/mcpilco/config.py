@@ -226,7 +226,10 @@ class MCPilcoConfig:
     Attributes:
         n_trials: Policy trials after the exploration.
         exploration_duration: Seconds of exploration data before trial 0.
-        exploration: ``"uniform"`` (u ~ U(-u_max, u_max) each step, MC-PILCO's) or ``"sinusoids"``.
+        exploration: ``"uniform"`` (u ~ U(-u_max, u_max) each step, MC-PILCO's), ``"sinusoids"``, or
+            ``"pd"``: a PD controller on the task's reference with gains ``exploration_pd`` (MC-PILCO's
+            poorly tuned exploration of its UR5 tracking scenario).
+        exploration_pd: (kp, kd) of the ``"pd"`` exploration.
         policy: RBF policy settings.
         gp: GP model settings.
         drop_inputs: States left out of the GP inputs.
@@ -237,7 +240,8 @@ class MCPilcoConfig:
 
     n_trials: int = 5
     exploration_duration: float = 3.0
-    exploration: Literal["uniform", "sinusoids"] = "uniform"
+    exploration: Literal["uniform", "sinusoids", "pd"] = "uniform"
+    exploration_pd: tuple[float, float] = (1.0, 0.01)
     policy: RBFPolicyConfig = field(default_factory=RBFPolicyConfig)
     gp: GPConfig = field(default_factory=GPConfig)
     drop_inputs: tuple[str, ...] = ()
@@ -248,8 +252,8 @@ class MCPilcoConfig:
     def __post_init__(self) -> None:
         check_int("n_trials", self.n_trials, low=1)
         check_positive("exploration_duration", self.exploration_duration)
-        if self.exploration not in ("uniform", "sinusoids"):
-            raise ConfigError(f"exploration must be 'uniform' or 'sinusoids', got {self.exploration!r}")
+        if self.exploration not in ("uniform", "sinusoids", "pd"):
+            raise ConfigError(f"exploration must be 'uniform', 'sinusoids' or 'pd', got {self.exploration!r}")
 
     def policy_opt_for(self, trial: int) -> PolicyOptConfig:
         """Settings of trial ``trial`` (0-based)."""
@@ -269,4 +273,6 @@ class MCPilcoConfig:
         d["first_policy_opt"] = PolicyOptConfig(**d["first_policy_opt"]) if d.get("first_policy_opt") else None
         d["pms"] = PMSConfig(**d["pms"]) if d.get("pms") else None
         d["drop_inputs"] = tuple(d.get("drop_inputs", ()))
+        if "exploration_pd" in d:
+            d["exploration_pd"] = tuple(d["exploration_pd"])
         return cls(**d)

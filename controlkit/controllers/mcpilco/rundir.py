@@ -10,12 +10,22 @@ in it is damaged) is run again, bit for bit as before.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
-from ...core.errors import ConfigError
+import numpy as np
+import torch
 
-__all__ = ["TRIAL_FILES", "RunDirError", "check_new_run_dir", "check_resume", "intact_trials", "read_summary"]
+from ...core.errors import ConfigError
+from ...core.trajectory import Trajectory
+from ...models.gp import _signals_from_json
+from ...policies.rbf import RBFPolicy
+from ..policy import PolicyController
+from .config import MCPilcoConfig
+
+__all__ = ["TRIAL_FILES", "RunDirError", "check_new_run_dir", "check_resume", "intact_trials", "load_policy",
+           "read_summary"]
 
 #: Settings a resume may change: more (or fewer) trials extend (or stop) the same run.
 RESUMABLE_CHANGES = ("config.n_trials ",)
@@ -103,3 +113,25 @@ def intact_trials(out: Path, summary: dict[str, Any]) -> int:
             raise RunDirError(f"{d} is incomplete (missing {missing}); move {d} and every later trial directory "
                               f"aside and rerun with --resume to continue after trial {k - 1}")
     return n
+
+
+def load_policy(run_dir: str | os.PathLike[str], trial: int = -1) -> tuple[PolicyController, RBFPolicy]:
+    """The policy saved after ``trial`` (default: the last finished one) of a run directory."""
+    out = Path(run_dir)
+    cfg = json.loads((out / "config.json").read_text())
+    summary = json.loads((out / "summary.json").read_text())
+    if not summary["trials"]:
+        raise FileNotFoundError(f"{out} has no finished trial")
+    k = summary["trials"][trial]["trial"]
+    states = _signals_from_json(cfg["states"])
+    conf = MCPilcoConfig.from_dict(cfg["config"])
+    saved = torch.load(out / f"trial_{k:02d}" / "policy.pt", weights_only=True)
+    # a tracking policy keeps its reference as a buffer: build it with one of that shape, then load
+    ref = np.zeros(tuple(saved["reference"].shape)) if conf.policy.tracking else None
+    policy = RBFPolicy(states, np.asarray(cfg["u_max"]), conf.policy, generator=torch.Generator().manual_seed(0),
+                       reference=ref)
+    policy.load_state_dict(saved)
+    policy.eval()
+    dt = Trajectory.load(out / f"trial_{k:02d}" / "rollout.npz").t[1]
+    return PolicyController(policy, float(dt)), policy
+

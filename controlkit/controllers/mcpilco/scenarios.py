@@ -24,7 +24,7 @@ from ...core.scenario import Scenario as GenericScenario
 from ...core.scenario import load_scenario
 from ...core.success import SuccessCriterion
 from ...models.casadi_torch import c_compiler
-from ...models.gp import GPConfig, PhysicsPrior
+from ...models.gp import GPConfig, PhysicsPrior, SODConfig
 from ...models.kernels import KernelConfig
 from ...policies.rbf import RBFPolicyConfig
 from ...scenarios import build as build_scenario
@@ -91,6 +91,23 @@ _QUBE_STAGES = (1.0, 1.5, 2.0, 2.5)
 _QUBE_OPT = PolicyOptConfig(max_steps=600, horizon_stages=_QUBE_STAGES, horizon_stage_steps=300)
 
 
+#: MC-PILCO's UR5 tracking (Scenario 6): 2 trials of 4 s, the poorly tuned PD (Kp 1, Kd 0.01) as
+#: exploration, six speed-integration GPs with SE + P(1) kernels and an absolute SOD threshold of
+#: 0.001, the tracking RBF policy (400 bases, also fed the tracking errors; lengthscales π, error
+#: centres within ±0.1), 200 particles, 5000 Adam steps per trial at lr 0.01, dropout 0.25. The
+#: initial weights are ±0.005 u_max: with lengthscale 1 (the other presets') the 24-feature bases
+#: barely overlap and the cost's gradient on the weights starts 1000x smaller; with weights ±0.5 u_max
+#: the first policy throws the arm away and the saturating cost is flat (199 of 200 in the model).
+_UR5 = MCPilcoConfig(
+    n_trials=2, exploration="pd", exploration_pd=(1.0, 0.01), exploration_duration=4.0,
+    policy=RBFPolicyConfig(n_basis=400, tracking=True, lengthscale_init=math.pi, weight_scale=0.01,
+                          error_center_range=0.1),
+    gp=GPConfig(kernel=KernelConfig(kind="se+poly", degree=1), sod=SODConfig(threshold=1e-3, mode="absolute")),
+    policy_opt=PolicyOptConfig(n_particles=200, max_steps=5000, lr=0.01, lr_min=0.0025),
+    first_policy_opt=None,
+)
+
+
 SCENARIOS: dict[str, Scenario] = {
     "cartpole-se-p2": Scenario(
         name="cartpole-se-p2", scenario="mcpilco-cartpole/swing-up", config=_CARTPOLE, prior_changes=_CART_PRIOR,
@@ -138,6 +155,14 @@ SCENARIOS: dict[str, Scenario] = {
         name="mujoco-cartpole", scenario="mujoco-cartpole/swing-up", config=_CARTPOLE,
         description="MC-PILCO Scenario 5: the MuJoCo cart-pole stepped by MuJoCo (upright at theta = 0, |u| <= 2.5, "
                     "gear 100), SE+P(2) kernel, 0.05 s, 3 s, 5 trials"),
+    "ur5": Scenario(
+        name="ur5", scenario="ur5/tracking", config=_UR5,
+        # a 200-step horizon of six 24-input GPs costs 1.6 s per step with 50 particles and 200 points
+        # here (3.7 s with 100), and the tracking policy's step is not compiled: the fast schedule
+        # spends at most 400 steps on 50 particles per trial
+        fast_changes={"n_particles": 50, "max_steps": 400},
+        description="MC-PILCO Scenario 6: the MuJoCo UR5 learning a joint-space controller that tracks a 4 s "
+                    "reference (12 states, 6 torques, 0.02 s), 2 trials"),
     "quanser-cartpole": Scenario(
         name="quanser-cartpole", scenario="quanser-cartpole/swing-up", config=_CARTPOLE,
         prior_changes={"mp": 0.1, "Beq": 4.0},
@@ -221,7 +246,7 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
     built = build_scenario(gsc)
     plant, sim, task = built.plant, built.sim, built.task
     cfg = sc.config
-    if cfg.gp.noise_floor is None and gsc.measured is None:
+    if cfg.gp.noise_floor is None and gsc.measured is None and float(gsc.noise_std) > 0:
         # Δv targets difference two noisy velocity samples: noise std √2·σ. Half of that is the floor
         # below which a GP is interpolating measurement noise.
         cfg = dataclasses.replace(cfg, gp=dataclasses.replace(cfg.gp, noise_floor=0.5 * math.sqrt(2) * gsc.noise_std))

@@ -45,8 +45,8 @@ from ...data.features import VelocityTarget
 from ...estimators.kinematic import KinematicKalmanFilter
 from ...estimators.lowpass import DifferentiatingFilter
 from ...estimators.smoothing import zero_phase_states
-from ...models.gp import GPDynamicsModel, GPFunctionSamples, PhysicsPrior, _signals_from_json, _signals_to_json
-from ...policies.exploration import SumOfSinusoids, UniformRandom
+from ...models.gp import GPDynamicsModel, GPFunctionSamples, PhysicsPrior, _signals_to_json
+from ...policies.exploration import PDReference, SumOfSinusoids, UniformRandom
 from ...policies.rbf import RBFPolicy
 from ...rollout import rollout
 from ...sim.simulator import Simulator
@@ -56,7 +56,7 @@ from .particles import _dropout_free_rollout, _ParticleFilter, _ParticleKalman, 
 from .rundir import RunDirError, check_resume, intact_trials, read_summary
 from .schedule import PlateauSchedule
 
-__all__ = ["MCPilco", "MCPilcoResult", "load_policy", "particle_rollout"]
+__all__ = ["MCPilco", "MCPilcoResult", "particle_rollout"]
 
 log = logging.getLogger(__name__)
 
@@ -102,8 +102,20 @@ class MCPilco:
             raise ConfigError(f"task {task.name!r} needs input bounds (constraints.u_low/u_high) for the policy")
         if not math.isclose(sim.dt, task.dt, rel_tol=1e-12):
             raise ConfigError(f"sim.dt={sim.dt} differs from task.dt={task.dt}")
+        if (self.config.exploration == "pd" or self.config.policy.tracking) and task.reference is None:
+            raise ConfigError(f"task {task.name!r} has no reference, which the PD exploration and the tracking "
+                              "policy follow")
         if self.config.pms is None and not sim.measurement.is_full_state:
             raise ConfigError("the simulator measures only some states; set config.pms for MC-PILCO4PMS")
+
+    def _exploration(self, task: Task, u_max: np.ndarray, seed: int) -> Any:
+        cfg = self.config
+        if cfg.exploration == "uniform":
+            return UniformRandom(u_max, seed=seed)
+        if cfg.exploration == "sinusoids":
+            return SumOfSinusoids(u_max, seed=seed)
+        kp, kd = cfg.exploration_pd
+        return PDReference(task.reference, task.dt, kp, kd, u_max)
 
     def _estimator(self, sim: Simulator) -> DifferentiatingFilter | KinematicKalmanFilter | None:
         if self.config.pms is None:
@@ -261,7 +273,7 @@ class MCPilco:
                     gate_log.append((steps, v))
                     return v
             else:
-                q = self.success.fraction(t_grid, xs.detach().numpy(), names) if gate else None
+                q = self.success.fraction(t_grid, xs.detach().numpy(), names, task.reference) if gate else None
                 if q is not None:
                     quality.append(q)
             sched.update(c, s / math.sqrt(P), q)
@@ -341,7 +353,7 @@ class MCPilco:
         No gradients; the policy is left in train mode.
         """
         xs = _dropout_free_rollout(model, policy, task, x0, noise, pms, pms_noise)[0]
-        return self.success.fraction(t_grid, xs.numpy(), names)
+        return self.success.fraction(t_grid, xs.numpy(), names, task.reference)
 
     # ------------------------------------------------------------------ the loop
     def fit(self, sim: Simulator, task: Task, *, rng: np.random.Generator | None = None, seed: int | None = None,
@@ -384,7 +396,8 @@ class MCPilco:
             pms = (_ParticleKalman(est, task.n_steps) if isinstance(est, KinematicKalmanFilter)
                    else _ParticleFilter(est, pos, vel, sim.measurement.noise_std))
         _, gen0, _ = _trial_seeds(seed, -1)
-        policy = RBFPolicy(sim.plant.states, u_max, cfg.policy, generator=gen0)
+        policy = RBFPolicy(sim.plant.states, u_max, cfg.policy, generator=gen0,
+                           reference=task.reference if cfg.policy.tracking else None)
         model = self._new_model(sim)
         start = 0
         identity = {"scenario": self.name, "seed": seed, "config": cfg.to_dict(), "task": task.name}
@@ -412,8 +425,7 @@ class MCPilco:
                 log.info("resuming %s after trial %d", out, start - 1)
         if start == 0:
             rng_e, _, seed_e = _trial_seeds(seed, -1)
-            expl = (UniformRandom(u_max, seed=seed_e) if cfg.exploration == "uniform"
-                    else SumOfSinusoids(u_max, seed=seed_e))
+            expl = self._exploration(task, u_max, seed_e)
             expl_task = dataclasses.replace(task, duration=cfg.exploration_duration, name=task.name + "/exploration")
             expl_traj = self._plant_rollout(sim, expl, expl_task, rng_e)
             data = self._transitions(expl_traj, sim)
@@ -446,7 +458,7 @@ class MCPilco:
             rollouts.append(traj)
             data = data.append(self._transitions(traj, sim))
             interaction += task.duration
-            ok = bool(self.success(traj)) if self.success is not None else None
+            ok = bool(self.success(traj, task.reference)) if self.success is not None else None
             row = {"trial": trial, "particle_cost": float(per.mean()), "particle_cost_std": float(per.std()),
                    "rollout_cost": traj.total_cost, "success": ok, "interaction_s": interaction, "fit_s": fit_s,
                    "policy_s": policy_s, "policy_steps": opt_log["steps"], "n_kept": model.fit_log["n_kept"],
@@ -478,20 +490,3 @@ class MCPilco:
                                wall_s=time.perf_counter() - wall0, trials=trials, controller=controller,
                                policy=policy, model=model, rollouts=rollouts, run_dir=out)
         return controller, report
-
-
-def load_policy(run_dir: str | os.PathLike[str], trial: int = -1) -> tuple[PolicyController, RBFPolicy]:
-    """The policy saved after ``trial`` (default: the last finished one) of a run directory."""
-    out = Path(run_dir)
-    cfg = json.loads((out / "config.json").read_text())
-    summary = json.loads((out / "summary.json").read_text())
-    if not summary["trials"]:
-        raise FileNotFoundError(f"{out} has no finished trial")
-    k = summary["trials"][trial]["trial"]
-    states = _signals_from_json(cfg["states"])
-    conf = MCPilcoConfig.from_dict(cfg["config"])
-    policy = RBFPolicy(states, np.asarray(cfg["u_max"]), conf.policy, generator=torch.Generator().manual_seed(0))
-    policy.load_state_dict(torch.load(out / f"trial_{k:02d}" / "policy.pt", weights_only=True))
-    policy.eval()
-    dt = Trajectory.load(out / f"trial_{k:02d}" / "rollout.npz").t[1]
-    return PolicyController(policy, float(dt)), policy
