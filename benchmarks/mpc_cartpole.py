@@ -5,7 +5,7 @@ interval), the task's saturating cost, 5 s episodes from the scenario's initial-
 (measurement noise 0.01 by default; --noise-free for exact states), through controlkit.compare so
 that every solver sees the same initial states and noise.
 
-Usage: python benchmarks/mpc_cartpole.py [--seeds 20] [--horizon 50] [--noise-free] [--json OUT.json]
+Usage: python benchmarks/mpc_cartpole.py [--seeds 20] [--horizon 50] [--noise-free] [--compile] [--json OUT.json]
 """
 
 from __future__ import annotations
@@ -27,13 +27,16 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--horizon", type=int, default=50)
     ap.add_argument("--noise-free", action="store_true")
+    ap.add_argument("--compile", action="store_true",
+                    help="also each solver on compiled NLP functions (cached; the first build compiles)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     sc = load_scenario("mcpilco-cartpole/swing-up").replace(
         name="mcpilco-cartpole/swing-up-5s", task_kwargs={"duration": 5.0},
         **({"noise_std": 0.0} if args.noise_free else {}))
-    ctls = [ControllerSpec(name=f"nmpc-{s}", kind="nmpc", settings={"solver": s, "horizon": args.horizon})
-            for s in ("rti", "sqp", "ipopt")]
+    ctls = [ControllerSpec(name=f"nmpc-{s}" + ("-compiled" if c else ""), kind="nmpc",
+                           settings={"solver": s, "horizon": args.horizon, "compile": c})
+            for c in ((False, True) if args.compile else (False,)) for s in ("rti", "sqp", "ipopt")]
     res = compare([sc], ctls, seeds=args.seeds, metrics=["success", "time_to_success", "total_cost", "failed_steps",
                                                          "compute_median_s", "compute_p95_s"], progress=True)
     rows = []
@@ -41,7 +44,8 @@ def main() -> None:
         steps = np.concatenate([tr.compute_s for (s, n, _), tr in res.trajectories.items() if n == c.name])
         w = res.wide()
         w = w[w["controller"] == c.name]
-        rows.append({"solver": c.settings["solver"], "success": f"{int(w['success'].sum())}/{len(w)}",
+        rows.append({"solver": c.settings["solver"] + (", compiled" if c.settings["compile"] else ""),
+                     "success": f"{int(w['success'].sum())}/{len(w)}",
                      "median_ms": 1e3 * float(np.median(steps)), "p95_ms": 1e3 * float(np.quantile(steps, 0.95)),
                      "failed_steps": int(w["failed_steps"].sum()), "mean_cost": float(w["total_cost"].mean())})
     print(f"| solver (N = {args.horizon}) | swing-up and hold | median ms/step | p95 ms/step | failed steps "
@@ -51,7 +55,8 @@ def main() -> None:
         print(f"| {r['solver']} | {r['success']} | {r['median_ms']:.2f} | {r['p95_ms']:.2f} | {r['failed_steps']} | "
               f"{r['mean_cost']:.2f} |")
     if args.json:
-        _result.save(args.json, rows, seeds=args.seeds, horizon=args.horizon, noise_free=args.noise_free)
+        _result.save(args.json, rows, seeds=args.seeds, horizon=args.horizon, noise_free=args.noise_free,
+                     compiled=args.compile)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """NMPC: equals LQR where it must, warm starts, failures and fallbacks, a closed-loop swing-up."""
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,7 +9,7 @@ import pytest
 import plants
 from controlkit.controllers import LQR
 from controlkit.controllers.mpc import NMPC, OCP, NMPCConfig, OCPConfig
-from controlkit.core import Constraints, DiscretizationSpec, FixedState, QuadraticCost, SolverError, Task
+from controlkit.core import ConfigError, Constraints, DiscretizationSpec, FixedState, QuadraticCost, SolverError, Task
 from controlkit.metrics import evaluate
 from controlkit.rollout import rollout
 from controlkit.scenarios import build
@@ -107,3 +108,56 @@ def test_ipopt_resumes_from_its_unconverged_cold_start_iterate():
     c.reset()
     c(0.0, x)
     assert c.step_info["failed"]  # reset forgets the iterate: a cold start again
+
+
+def test_compiled_nlp_cache_keys_and_a_missing_compiler(monkeypatch, tmp_path):
+    """The cache key names the problem (horizon, options, compiler); without a compiler compile=True says so.
+
+    Nothing is compiled here (the default suite never compiles); `test_compiled_nmpc_equals_the_virtual_machine`
+    (slow) compiles."""
+    from controlkit.controllers.mpc import codegen
+
+    task = plants.mcpilco_cartpole.swing_up_task()
+    plant = plants.MCPilcoCartPole()
+
+    def nlp(n):
+        o = NMPC(plant, task, NMPCConfig(solver="rti", ocp=OCPConfig(horizon=n))).ocp
+        return {"x": o.w, "p": o.p, "f": o.J, "g": o.g}
+
+    a, b = nlp(4), nlp(5)
+    k = codegen.problem_key(a, "ipopt", {"x": 1}, "cc")
+    assert k == codegen.problem_key(nlp(4), "ipopt", {"x": 1}, "cc")
+    keys = {k, codegen.problem_key(b, "ipopt", {"x": 1}, "cc"), codegen.problem_key(a, "ipopt", {"x": 2}, "cc"),
+            codegen.problem_key(a, "sqpmethod", {"x": 1}, "cc"), codegen.problem_key(a, "ipopt", {"x": 1}, "gcc")}
+    assert len(keys) == 5
+    monkeypatch.setenv("CONTROLKIT_CACHE", str(tmp_path))
+    assert codegen.cache_dir() == tmp_path / "nlp"
+    monkeypatch.setattr(codegen, "c_compiler", lambda: None)
+    with pytest.raises(ConfigError, match="C compiler"):
+        NMPC(plant, task, NMPCConfig(solver="ipopt", compile=True, ocp=OCPConfig(horizon=4)))
+    with pytest.raises(ConfigError, match="compile"):
+        NMPCConfig(compile="yes")
+    assert not (tmp_path / "nlp").exists()
+
+
+@pytest.mark.slow
+def test_compiled_nmpc_equals_the_virtual_machine(monkeypatch, tmp_path):
+    """Compiled NLP functions give the same closed loop as CasADi's virtual machine; a second build loads
+    the cached library instead of compiling."""
+    import time
+
+    monkeypatch.setenv("CONTROLKIT_CACHE", str(tmp_path))
+    task = dataclasses.replace(plants.mcpilco_cartpole.swing_up_task(), duration=1.0)
+    plant = plants.MCPilcoCartPole()
+    sim = Simulator(plant, DiscretizationSpec(dt=task.dt, scheme="rk4", substeps=4))
+    for solver in ("ipopt", "rti"):
+        cfg = NMPCConfig(solver=solver, ocp=OCPConfig(horizon=6))
+        comp = NMPC(plant, task, dataclasses.replace(cfg, compile=True))
+        assert comp.library and Path(comp.library).parent == tmp_path / "nlp"
+        t0 = time.perf_counter()
+        again = NMPC(plant, task, dataclasses.replace(cfg, compile=True))
+        assert time.perf_counter() - t0 < 1.0 and again.library == comp.library
+        a = rollout(sim, comp, task, rng=np.random.default_rng(0))
+        b = rollout(sim, NMPC(plant, task, cfg), task, rng=np.random.default_rng(0))
+        np.testing.assert_allclose(a.x, b.x, rtol=1e-9, atol=1e-12)
+        assert a.info["iterations"].tolist() == b.info["iterations"].tolist()

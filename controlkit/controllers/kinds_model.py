@@ -134,10 +134,10 @@ def _nmpc_check(plant, sim, task, s) -> str | None:
     return None
 
 
-def _nmpc(plant, sim, task, rng, *, solver, horizon, substeps, terminal_weight, max_iter):
+def _nmpc(plant, sim, task, rng, *, solver, horizon, substeps, terminal_weight, max_iter, compile):
     from .mpc import NMPC, NMPCConfig, OCPConfig
 
-    return NMPC(plant, task, NMPCConfig(solver=solver, max_iter=max_iter,
+    return NMPC(plant, task, NMPCConfig(solver=solver, max_iter=max_iter, compile=compile,
                                         ocp=OCPConfig(horizon=horizon, substeps=substeps,
                                                       terminal_weight=terminal_weight)))
 

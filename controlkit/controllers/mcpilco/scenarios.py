@@ -93,15 +93,15 @@ _QUBE_OPT = PolicyOptConfig(max_steps=600, horizon_stages=_QUBE_STAGES, horizon_
 
 #: MC-PILCO's UR5 tracking (Scenario 6): 2 trials of 4 s, the poorly tuned PD (Kp 1, Kd 0.01) as
 #: exploration, six speed-integration GPs with SE + P(1) kernels and an absolute SOD threshold of
-#: 0.001, the tracking RBF policy (400 bases, also fed the tracking errors; lengthscales π, error
-#: centres within ±0.1), 200 particles, 5000 Adam steps per trial at lr 0.01, dropout 0.25. The
-#: initial weights are ±0.005 u_max: with lengthscale 1 (the other presets') the 24-feature bases
-#: barely overlap and the cost's gradient on the weights starts 1000x smaller; with weights ±0.5 u_max
-#: the first policy throws the arm away and the saturating cost is flat (199 of 200 in the model).
+#: 0.001, the tracking RBF policy (400 bases, also fed the tracking errors, whose centres start within
+#: ±0.1), 200 particles, 5000 Adam steps per trial at lr 0.01, dropout 0.25. The bases keep this
+#: project's lengthscale 1 and weights ±u_max/2 rather than MC-PILCO's lengthscales π: on the GP of
+#: the PD exploration, 100 steps brought the model cost from 183 to 114 with them, and only to 155-157
+#: with lengthscales π (weights ±0.005, lr 0.002 or 0.0005; with weights ±0.5 the first policy throws
+#: the arm away and the saturating cost is flat, 199 of 200).
 _UR5 = MCPilcoConfig(
     n_trials=2, exploration="pd", exploration_pd=(1.0, 0.01), exploration_duration=4.0,
-    policy=RBFPolicyConfig(n_basis=400, tracking=True, lengthscale_init=math.pi, weight_scale=0.01,
-                          error_center_range=0.1),
+    policy=RBFPolicyConfig(n_basis=400, tracking=True, error_center_range=0.1),
     gp=GPConfig(kernel=KernelConfig(kind="se+poly", degree=1), sod=SODConfig(threshold=1e-3, mode="absolute")),
     policy_opt=PolicyOptConfig(n_particles=200, max_steps=5000, lr=0.01, lr_min=0.0025),
     first_policy_opt=None,

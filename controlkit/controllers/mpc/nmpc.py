@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from ...core.errors import ConfigError, SolverError, as_vector, check_int
 from ...core.plant import SymbolicPlant
 from ...core.task import Task
+from .codegen import compiled_nlpsol
 from .ocp import OCP, OCPConfig
 
 __all__ = ["NMPC", "SOLVERS", "NMPCConfig"]
@@ -44,6 +45,9 @@ class NMPCConfig:
         tol: Convergence tolerance (IPOPT; the SQP's primal and dual infeasibility).
         raise_on_fail: Raise `SolverError` on a failed solve instead of falling back.
         solver_options: Extra options handed to ``casadi.nlpsol``.
+        compile: Evaluate the NLP's functions as compiled C (`controlkit.controllers.mpc.codegen`):
+            the same iterates, about half the time per step; the first build of a problem compiles
+            (seconds), later builds load the cached library. Needs a C compiler.
     """
 
     ocp: OCPConfig = field(default_factory=OCPConfig)
@@ -52,11 +56,14 @@ class NMPCConfig:
     tol: float = 1e-4
     raise_on_fail: bool = False
     solver_options: dict[str, Any] = field(default_factory=dict)
+    compile: bool = False
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
             raise ConfigError(f"solver must be one of {list(SOLVERS)}, got {self.solver!r}")
         check_int("max_iter", self.max_iter, low=1)
+        if not isinstance(self.compile, bool):
+            raise ConfigError(f"compile must be true or false, got {self.compile!r}")
 
 
 def _solver_options(cfg: NMPCConfig) -> tuple[str, dict[str, Any]]:
@@ -93,7 +100,12 @@ class NMPC:
         plugin, opts = _solver_options(cfg)
         opts = {**opts, **cfg.solver_options}
         nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.J, "g": ocp.g}
-        self.solver = ca.nlpsol("nmpc", plugin, nlp, opts)
+        #: the compiled library's path (``config.compile``), or None
+        self.library: str | None = None
+        if cfg.compile:
+            self.solver, self.library = compiled_nlpsol("nmpc", plugin, nlp, opts)
+        else:
+            self.solver = ca.nlpsol("nmpc", plugin, nlp, opts)
         self.step_info: dict[str, Any] = {}
         self.reset()
 
