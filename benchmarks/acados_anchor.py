@@ -28,6 +28,7 @@ import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import _result  # the sibling module (this folder is on sys.path when a script runs)
 import casadi as ca
 import numpy as np
 
@@ -125,11 +126,11 @@ def run_acados(solver, F, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return np.array(X), np.array(times), np.array(own)
 
 
-def run_controlkit(plant, F, solver: str, steps: int) -> tuple[np.ndarray, np.ndarray]:
+def run_controlkit(plant, F, solver: str, steps: int, compile: bool = False) -> tuple[np.ndarray, np.ndarray]:
     task = Task(name="cartpole/swing-up-ls", dt=DT, duration=steps * DT, initial_state=FixedState(X0),
                 cost=QuadraticCost(Q, R, x_ref=X_UP), target=X_UP,
                 constraints=Constraints(u_low=np.array([-U_MAX]), u_high=np.array([U_MAX])))
-    c = NMPC(plant, task, NMPCConfig(solver=solver, ocp=OCPConfig(horizon=N, terminal_weight=1.0)))
+    c = NMPC(plant, task, NMPCConfig(solver=solver, compile=compile, ocp=OCPConfig(horizon=N, terminal_weight=1.0)))
     x = X0.copy()
     X, times = [x], []
     for k in range(steps):
@@ -178,11 +179,13 @@ def main() -> None:
                           "held": held(X), "max_abs_p": float(np.abs(X[:, 0]).max())}))
         return
     rows = [_acados_subprocess(args.acados_dir, args.steps, args.q, args.r)]
-    for s in ("rti", "ipopt"):
-        t0 = time.perf_counter()
-        X, t = run_controlkit(plant, F, s, args.steps)
-        rows.append({"solver": f"controlkit NMPC {s}", "build_s": float("nan"), "median_ms": 1e3 * np.median(t),
-                     "p95_ms": 1e3 * np.quantile(t, 0.95), "held": held(X), "max_abs_p": float(np.abs(X[:, 0]).max())})
+    for compiled in (False, True):
+        for s in ("rti", "ipopt"):
+            X, t = run_controlkit(plant, F, s, args.steps, compile=compiled)
+            rows.append({"solver": f"controlkit NMPC {s}" + (", compiled" if compiled else ""), "build_s": None,
+                         "own_median_ms": None,
+                         "median_ms": 1e3 * float(np.median(t)), "p95_ms": 1e3 * float(np.quantile(t, 0.95)),
+                         "held": held(X), "max_abs_p": float(np.abs(X[:, 0]).max())})
     base = rows[0]["median_ms"]
     print(f"acados' own solve time (time_tot), median: {rows[0]['own_median_ms']:.3f} ms; the wall figures include "
           "the Python calls (set, solve, get and the shift)")
@@ -193,8 +196,7 @@ def main() -> None:
         print(f"| {r['solver']} | {r['median_ms']:.3f} | {r['p95_ms']:.3f} | {r['median_ms'] / base:.1f} | "
               f"{r['held']} | {r['max_abs_p']:.2f} |")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=1)
+        _result.save(args.json, rows, q=args.q, r=args.r, steps=args.steps)
 
 
 if __name__ == "__main__":

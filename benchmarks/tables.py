@@ -33,6 +33,11 @@ COLUMNS = {
                      ("optimiser", "optimizer", str), ("swing-up and hold", "success", str),
                      ("median ms/step", "median_ms", _ms), ("p95 ms/step", "p95_ms", _ms),
                      ("mean cost", "mean_cost", _ms)],
+    "acados_anchor": [("solver", "solver", str), ("median ms/step (wall)", "median_ms", _ms),
+                      ("p95 ms/step", "p95_ms", _ms),
+                      ("acados' own solve, median ms", "own_median_ms", lambda v: "–" if v is None else _ms(v)),
+                      ("swung up and held", "held", lambda v: "yes" if v else "no"),
+                      ("max abs(p) m", "max_abs_p", _ms)],
     "gp_mpc": [("seed", "seed", str), ("rollouts", "rollouts", str),
                ("interaction s", "interaction_s", lambda v: f"{v:.0f}"),
                ("learning wall s", "wall_s", lambda v: f"{v:.0f}"),
@@ -58,15 +63,20 @@ def _pivot(rows: list[dict]) -> list[str]:
 PIVOTS = {"compare_default": _pivot}
 
 
+def _kind(name: str) -> str:
+    """The table kind of a result name: ``acados_anchor__q10`` is an ``acados_anchor`` table."""
+    return name.split("__")[0]
+
+
 def render(name: str, result: dict) -> str:
     settings = ", ".join(f"{k} {v}" for k, v in result["settings"].items())
     lines = [f"<!-- table: {name} -->",
              f"`{result['command']}` ({result['date']}, {result['machine']}, commit {result['commit']}; "
              f"{settings})", ""]
-    if name in PIVOTS:
-        lines += PIVOTS[name](result["rows"])
+    if _kind(name) in PIVOTS:
+        lines += PIVOTS[_kind(name)](result["rows"])
     else:
-        cols = COLUMNS[name]
+        cols = COLUMNS[_kind(name)]
         lines += ["| " + " | ".join(h for h, _, _ in cols) + " |", "|" + "---|" * len(cols)]
         for r in result["rows"]:
             cells = [fmt(key(r) if callable(key) else r[key]) for _, key, fmt in cols]
@@ -79,7 +89,7 @@ def regenerate(text: str, results: Path = HERE / "results") -> str:
     def sub(m: re.Match) -> str:
         name = m["name"]
         path = results / f"{name}.json"
-        if (name not in COLUMNS and name not in PIVOTS) or not path.exists():
+        if (_kind(name) not in COLUMNS and _kind(name) not in PIVOTS) or not path.exists():
             raise SystemExit(f"BENCHMARKS.md names table {name!r}, but {path} or its columns are missing")
         return render(name, json.loads(path.read_text()))
 

@@ -116,12 +116,12 @@ def test_benchmarks_tables_are_generated_from_the_result_files(tmp_path):
 
     text = tables.DOC.read_text()
     names = tables.BLOCK.findall(text)
-    assert names and set(names) <= set(tables.COLUMNS) | set(tables.PIVOTS)
+    assert names and {tables._kind(n) for n in names} <= set(tables.COLUMNS) | set(tables.PIVOTS)
     assert tables.regenerate(text) == text, "run python benchmarks/tables.py"
     res = tmp_path / "results"
     res.mkdir()
     for n in names:
         r = json.loads((tables.HERE / "results" / f"{n}.json").read_text())
-        r["rows"][0] = {**r["rows"][0], **{k: 0 for k, v in r["rows"][0].items() if isinstance(v, float)}}
+        r["rows"][0] = {**r["rows"][0], **{k: 0.0 for k, v in r["rows"][0].items() if isinstance(v, float)}}
         (res / f"{n}.json").write_text(json.dumps(r))
     assert tables.regenerate(text, res) != text
