@@ -74,3 +74,29 @@ def test_pd_exploration_and_tracking_need_a_reference():
             MCPilco(bad, success=trainer.success).fit(sim, task, seed=0, progress=False)
     with pytest.raises(ConfigError, match="'pd'"):
         MCPilcoConfig(exploration="random")
+
+
+def test_the_nn_ensemble_stands_in_for_the_gp(tmp_path):
+    """MC-PILCO through the dynamics-model interface: an ensemble-backed run, saved, resumed bit for bit."""
+    from controlkit.data import VelocityTarget
+    from controlkit.models import EnsembleConfig, EnsembleDynamicsModel
+
+    def ensemble(sim):
+        return EnsembleDynamicsModel(sim.plant.states, sim.plant.nu,
+                                     EnsembleConfig(n_members=3, hidden=(16,), epochs=5),
+                                     target=VelocityTarget(sim.plant.states, sim.dt), seed=0)
+
+    def run(d, trials, resume=False):
+        sim, task, base = build("cartpole-se-p2", smoke_run=True, n_trials=trials)
+        tr = MCPilco(base.config, success=base.success, name="cartpole-se-p2", model=ensemble)
+        return tr.fit(sim, task, seed=3, run_dir=d, resume=resume, progress=False)[1]
+
+    full = run(tmp_path / "a", 2)
+    assert isinstance(full.model, EnsembleDynamicsModel) and len(full.trials) == 2
+    assert all(np.isfinite(t["particle_cost"]) and np.isfinite(t["rollout_cost"]) for t in full.trials)
+    assert (tmp_path / "a" / "trial_01" / "model").is_dir() and not (tmp_path / "a" / "trial_01" / "gp").exists()
+    run(tmp_path / "b", 1)
+    resumed = run(tmp_path / "b", 2, resume=True)
+    strip = [{k: v for k, v in t.items() if not k.endswith("_s") or k == "interaction_s"} for t in full.trials]
+    assert [{k: v for k, v in t.items() if not k.endswith("_s") or k == "interaction_s"} for t in resumed.trials] \
+        == strip

@@ -30,7 +30,7 @@ __all__ = ["TRIAL_FILES", "RunDirError", "check_new_run_dir", "check_resume", "i
 #: Settings a resume may change: more (or fewer) trials extend (or stop) the same run.
 RESUMABLE_CHANGES = ("config.n_trials ",)
 
-#: What every finished trial directory holds.
+#: What every finished trial directory holds ("gp", or "model" for another dynamics model).
 TRIAL_FILES = ("data.npz", "rollout.npz", "policy.pt", "gp")
 
 
@@ -108,7 +108,7 @@ def intact_trials(out: Path, summary: dict[str, Any]) -> int:
                           f"resume after trial {n - 1}")
     for k in range(n):
         d = out / f"trial_{k:02d}"
-        missing = [f for f in TRIAL_FILES if not (d / f).exists()]
+        missing = [f for f in TRIAL_FILES if not (d / f).exists() and not (f == "gp" and (d / "model").exists())]
         if missing:
             raise RunDirError(f"{d} is incomplete (missing {missing}); move {d} and every later trial directory "
                               f"aside and rerun with --resume to continue after trial {k - 1}")

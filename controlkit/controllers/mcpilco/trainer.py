@@ -44,15 +44,14 @@ from ...data.dataset import TransitionDataset
 from ...data.features import VelocityTarget
 from ...estimators.kinematic import KinematicKalmanFilter
 from ...estimators.lowpass import DifferentiatingFilter
-from ...estimators.smoothing import zero_phase_states
 from ...models.gp import GPDynamicsModel, GPFunctionSamples, PhysicsPrior, _signals_to_json
-from ...policies.exploration import PDReference, SumOfSinusoids, UniformRandom
 from ...policies.rbf import RBFPolicy
 from ...rollout import rollout
 from ...sim.simulator import Simulator
 from ..policy import PolicyController
 from .config import MCPilcoConfig, PolicyOptConfig
 from .particles import _dropout_free_rollout, _ParticleFilter, _ParticleKalman, compiled_particle_step, particle_rollout
+from .plant_data import exploration_policy, online_estimator, transitions
 from .rundir import RunDirError, check_resume, intact_trials, read_summary
 from .schedule import PlateauSchedule
 
@@ -88,11 +87,17 @@ class MCPilco:
         prior: Optional physics prior for the GP.
         success: ``success(trajectory) -> bool`` on the true states of a plant rollout.
         name: Scenario name written into the summary.
+        model: Instead of the GP of ``config.gp``: ``model(sim) -> DynamicsModel``, a factory of any
+            model with ``fit(X, U, X_next)``, ``sample(x, u, eps)``, ``n_outputs``, ``save(dir)`` and
+            a ``load(dir)`` class method (the NN ensemble, `EnsembleDynamicsModel`). Refits continue
+            from the previous weights where ``fit`` takes ``warm_start``.
     """
 
     def __init__(self, config: MCPilcoConfig, *, prior: PhysicsPrior | None = None,
-                 success: SuccessFn | None = None, name: str = "mcpilco") -> None:
+                 success: SuccessFn | None = None, name: str = "mcpilco",
+                 model: Callable[[Any], Any] | None = None) -> None:
         self.config, self.prior, self.success, self.name = config, prior, success, name
+        self.model_factory = model
 
     # ------------------------------------------------------------------ helpers
     def _check(self, sim: Simulator, task: Task) -> None:
@@ -108,36 +113,18 @@ class MCPilco:
         if self.config.pms is None and not sim.measurement.is_full_state:
             raise ConfigError("the simulator measures only some states; set config.pms for MC-PILCO4PMS")
 
-    def _exploration(self, task: Task, u_max: np.ndarray, seed: int) -> Any:
-        cfg = self.config
-        if cfg.exploration == "uniform":
-            return UniformRandom(u_max, seed=seed)
-        if cfg.exploration == "sinusoids":
-            return SumOfSinusoids(u_max, seed=seed)
-        kp, kd = cfg.exploration_pd
-        return PDReference(task.reference, task.dt, kp, kd, u_max)
-
     def _estimator(self, sim: Simulator) -> DifferentiatingFilter | KinematicKalmanFilter | None:
-        if self.config.pms is None:
-            return None
-        if self.config.pms.online == "kalman":
-            return KinematicKalmanFilter(sim.measurement, sim.dt, accel_std=self.config.pms.kalman_accel_std,
-                                         v0_std=self.config.pms.kalman_v0_std)
-        cutoff_hz = self.config.pms.online_cutoff * 0.5 / sim.dt
-        return DifferentiatingFilter.finite_difference_lowpass(sim.measurement, sim.dt, cutoff_hz,
-                                                               self.config.pms.online_order)
+        return online_estimator(self.config, sim)
 
     def _transitions(self, traj: Trajectory, sim: Simulator) -> TransitionDataset:
-        if self.config.pms is None:
-            S = traj.y
-        else:
-            S = zero_phase_states(traj.y, sim.measurement, sim.dt, cutoff_hz=self.config.pms.offline_cutoff_hz)
-        return TransitionDataset(S[:-1], traj.u, S[1:])
+        return transitions(self.config, traj, sim)
 
     def _plant_rollout(self, sim, controller, task, rng) -> Trajectory:
         return rollout(sim, controller, task, rng=rng, estimator=self._estimator(sim))
 
     def _new_model(self, sim: Simulator) -> GPDynamicsModel:
+        if self.model_factory is not None:
+            return self.model_factory(sim)
         states = sim.plant.states
         return GPDynamicsModel(states, sim.plant.nu, VelocityTarget(states, sim.dt), self.config.gp,
                                prior=self.prior, drop_inputs=self.config.drop_inputs)
@@ -340,10 +327,21 @@ class MCPilco:
         return out
 
     @staticmethod
+    def _fit(model: Any, X: np.ndarray, U: np.ndarray, Xn: np.ndarray, gen: torch.Generator, trial: int) -> None:
+        if isinstance(model, GPDynamicsModel):
+            model.fit(X, U, Xn, generator=gen)
+        elif trial > 0:  # fitted at the previous trial (or loaded from it on resume): continue from its weights
+            model.fit(X, U, Xn, warm_start=True)
+        else:
+            model.fit(X, U, Xn)
+
+    @staticmethod
     def _dynamics(model: GPDynamicsModel, P: int, opt_cfg: PolicyOptConfig,
                   gen: torch.Generator) -> GPDynamicsModel | GPFunctionSamples:
         """What the particles step through: the model (per-step draws) or P function samples of it."""
         if opt_cfg.sampling == "paths":
+            if not hasattr(model, "draw_paths"):
+                raise ConfigError(f"sampling='paths' draws GP function samples; {type(model).__name__} has none")
             return model.draw_paths(P, gen, n_features=opt_cfg.n_path_features)
         return model
 
@@ -414,7 +412,8 @@ class MCPilco:
                 last = out / f"trial_{start - 1:02d}"
                 try:
                     data = TransitionDataset.load(last / "data.npz")
-                    model = GPDynamicsModel.load(last / "gp", prior=self.prior)
+                    model = (GPDynamicsModel.load(last / "gp", prior=self.prior) if self.model_factory is None
+                             else type(model).load(last / "model"))
                     policy.load_state_dict(torch.load(last / "policy.pt", weights_only=True))
                     rollouts = [Trajectory.load(out / f"trial_{k:02d}" / "rollout.npz") for k in range(start)]
                 except Exception as exc:  # truncated or corrupt files: say which and how to recover
@@ -425,7 +424,7 @@ class MCPilco:
                 log.info("resuming %s after trial %d", out, start - 1)
         if start == 0:
             rng_e, _, seed_e = _trial_seeds(seed, -1)
-            expl = self._exploration(task, u_max, seed_e)
+            expl = exploration_policy(cfg, task, u_max, seed_e)
             expl_task = dataclasses.replace(task, duration=cfg.exploration_duration, name=task.name + "/exploration")
             expl_traj = self._plant_rollout(sim, expl, expl_task, rng_e)
             data = self._transitions(expl_traj, sim)
@@ -441,7 +440,7 @@ class MCPilco:
             rng, gen, _ = _trial_seeds(seed, trial)
             t0 = time.perf_counter()
             X, U, Xn = data.arrays()
-            model.fit(X, U, Xn, generator=gen)
+            self._fit(model, X, U, Xn, gen, trial)
             fit_s = time.perf_counter() - t0
             t0 = time.perf_counter()
             opt_log = self.optimize_policy(model, policy, task, cfg.policy_opt_for(trial), rng, gen, pms=pms,
@@ -461,7 +460,8 @@ class MCPilco:
             ok = bool(self.success(traj, task.reference)) if self.success is not None else None
             row = {"trial": trial, "particle_cost": float(per.mean()), "particle_cost_std": float(per.std()),
                    "rollout_cost": traj.total_cost, "success": ok, "interaction_s": interaction, "fit_s": fit_s,
-                   "policy_s": policy_s, "policy_steps": opt_log["steps"], "n_kept": model.fit_log["n_kept"],
+                   "policy_s": policy_s, "policy_steps": opt_log["steps"],
+                   "n_kept": model.fit_log.get("n_kept", len(X)),
                    "nan_resamples": opt_log["nan_resamples"], "reinitialised_at": opt_log["reinitialised_at"],
                    "schedule_events": opt_log["events"],
                    "compiled": opt_log.get("compiled", False), "compile_note": opt_log.get("compile_note", ""),
@@ -474,7 +474,7 @@ class MCPilco:
                 d.mkdir(exist_ok=True)
                 data.save(d / "data.npz")
                 traj.save(d / "rollout.npz")
-                model.save(d / "gp")
+                model.save(d / ("gp" if self.model_factory is None else "model"))
                 _atomic_write(d / "policy.pt", lambda p: torch.save(policy.state_dict(), p))
                 keys = ("cost", "cost_std", "lr", "p_dropout", "model_success", "gate_checks", "horizon_steps",
                         "stages")
