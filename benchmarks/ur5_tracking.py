@@ -25,7 +25,7 @@ def main() -> None:
                                                                u_high=p.inputs.high),
              "computed torque (Kp 400, Kd 40)": ComputedTorque(p, ref, 0.02, 400.0, 40.0, u_low=p.inputs.low,
                                                                u_high=p.inputs.high),
-             "PD, Kp 1, Kd 0.01 (guide's exploration)": JointPD(ref, 0.02, 1.0, 0.01, u_low=-np.ones(6),
+             "PD, Kp 1, Kd 0.01 (MC-PILCO's exploration)": JointPD(ref, 0.02, 1.0, 0.01, u_low=-np.ones(6),
                                                                  u_high=np.ones(6))}
     for name, c in ctrls.items():
         t0 = time.perf_counter()

@@ -14,12 +14,23 @@ __all__ = ["frame_strip", "save_video"]
 
 
 def save_video(plant: MujocoPlant, X: NDArray[np.float64], path: str | os.PathLike[str], *, width: int = 480,
-               height: int = 360, fps: float | None = None) -> Path:
-    """Render every state of X (T+1, nx) and write an ``.mp4`` (imageio-ffmpeg) or ``.gif``."""
+               height: int = 360, fps: float | None = None, reference: NDArray[np.float64] | None = None) -> Path:
+    """Render every state of X (T+1, nx) and write an ``.mp4`` (imageio-ffmpeg) or ``.gif``.
+
+    ``reference`` (T+1, nx): each frame shows the rollout (left) next to the reference (right).
+    """
     import imageio.v2 as imageio
 
     path = Path(path)
-    frames = [plant.render(x, width=width, height=height) for x in X]
+    X = np.asarray(X, dtype=np.float64)
+    if reference is not None:
+        reference = np.asarray(reference, dtype=np.float64)
+        if reference.shape != X.shape:
+            raise ValueError(f"reference has shape {reference.shape}, the rollout {X.shape}")
+        frames = [np.hstack([plant.render(x, width=width, height=height), plant.render(r, width=width, height=height)])
+                  for x, r in zip(X, reference)]
+    else:
+        frames = [plant.render(x, width=width, height=height) for x in X]
     fps = fps or 1.0 / plant.dt
     if path.suffix.lower() == ".gif":
         imageio.mimsave(path, frames, duration=1.0 / fps, loop=0)

@@ -166,6 +166,15 @@ def test_rendering_produces_a_non_blank_frame(tmp_path):
     MujocoCartPole().save_video(X, tmp_path / "v.gif", width=64, height=48)
     MujocoCartPole().frame_strip(X, tmp_path / "s.png", n_frames=3, width=64, height=48)
     assert (tmp_path / "v.gif").stat().st_size > 1000 and (tmp_path / "s.png").stat().st_size > 500
+    # beside a reference: each frame is the rollout and the reference side by side
+    arm = UR5()
+    Xa = np.tile(np.concatenate([Q0, np.zeros(6)]), (2, 1))
+    arm.save_video(Xa, tmp_path / "r.gif", reference=Xa + 0.3, width=48, height=32)
+    import imageio.v2 as imageio
+
+    assert imageio.mimread(tmp_path / "r.gif")[0].shape[:2] == (32, 96)
+    with pytest.raises(ValueError, match="reference"):
+        arm.save_video(Xa, tmp_path / "bad.gif", reference=Xa[:1])
 
 
 def test_bad_input():
