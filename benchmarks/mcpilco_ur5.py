@@ -1,12 +1,13 @@
 """MC-PILCO on the UR5 (Scenario 6): tracking error per trial against the baselines, figure and video.
 
-Reads a run directory of ``controlkit mcpilco ur5 ... --out RUN`` and reports, per trial, the joint
+Reads run directories of ``controlkit mcpilco ur5 ... --out RUN`` and reports, per trial, the joint
 RMSE of the plant rollout against the reference, its tracking cost, and the fit and policy
 seconds; beside them the computed-torque controller on MuJoCo's exact model and MC-PILCO's
 exploration PD, run here. ``--figure`` draws the joints of the last trial, the PD and the
-reference; ``--video`` renders the last trial (left) next to the reference (right).
+reference; ``--video`` renders the last trial (left) next to the reference (right); both of the
+first run.
 
-Usage: python benchmarks/mcpilco_ur5.py RUN [--figure OUT.png] [--video OUT.mp4] [--json OUT.json]
+Usage: python benchmarks/mcpilco_ur5.py RUN [RUN ...] [--figure OUT.png] [--video OUT.mp4] [--json OUT.json]
 """
 
 from __future__ import annotations
@@ -31,20 +32,23 @@ from plants.ur5 import UR5, reference_trajectory, tracking_cost, tracking_rmse
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("run")
+    ap.add_argument("runs", nargs="+")
     ap.add_argument("--figure", default=None)
     ap.add_argument("--video", default=None)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    run = Path(args.run)
-    summary = json.loads((run / "summary.json").read_text())
     p, ref = UR5(), reference_trajectory()
     rows = []
-    for t in summary["trials"]:
-        tr = Trajectory.load(run / f"trial_{t['trial']:02d}" / "rollout.npz")
-        rows.append({"controller": f"MC-PILCO trial {t['trial']}", "rmse": tracking_rmse(tr.x, ref),
-                     "cost": float(tracking_cost(tr.x, ref).sum()), "interaction_s": t["interaction_s"],
-                     "learning_s": t["fit_s"] + t["policy_s"], "steps": t["policy_steps"]})
+    for run in map(Path, args.runs):
+        summary = json.loads((run / "summary.json").read_text())
+        for t in summary["trials"]:
+            tr = Trajectory.load(run / f"trial_{t['trial']:02d}" / "rollout.npz")
+            rows.append({"controller": f"MC-PILCO seed {summary['seed']}, trial {t['trial']}",
+                         "rmse": tracking_rmse(tr.x, ref), "cost": float(tracking_cost(tr.x, ref).sum()),
+                         "interaction_s": t["interaction_s"], "learning_s": t["fit_s"] + t["policy_s"],
+                         "steps": t["policy_steps"]})
+    run = Path(args.runs[0])
+    summary = json.loads((run / "summary.json").read_text())
     task = Task(name="ur5/tracking", dt=0.02, duration=4.0, initial_state=FixedState(ref[0]))
     base = {"computed torque (MuJoCo model, Kp 900, Kd 60)":
             ComputedTorque(p, ref, 0.02, 900.0, 60.0, u_low=p.inputs.low, u_high=p.inputs.high),
@@ -83,7 +87,7 @@ def main() -> None:
     if args.video:
         p.save_video(last.x, args.video, reference=ref, width=320, height=240)
     if args.json:
-        _result.save(args.json, rows, run=run.name)
+        _result.save(args.json, rows, runs=len(args.runs))
 
 
 if __name__ == "__main__":

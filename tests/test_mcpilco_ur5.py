@@ -100,3 +100,12 @@ def test_the_nn_ensemble_stands_in_for_the_gp(tmp_path):
     strip = [{k: v for k, v in t.items() if not k.endswith("_s") or k == "interaction_s"} for t in full.trials]
     assert [{k: v for k, v in t.items() if not k.endswith("_s") or k == "interaction_s"} for t in resumed.trials] \
         == strip
+
+
+def test_compare_takes_the_ur5_preset_on_the_tracking_scenario():
+    from controlkit.compare import ControllerSpec, plan
+
+    cells = plan(["ur5/tracking"], [ControllerSpec(name="mc", kind="mcpilco", settings={"preset": "ur5"})], 1)
+    assert len(cells) == 1
+    with pytest.raises(ConfigError, match="no tracking policy"):
+        plan(["ur5/tracking"], [ControllerSpec(name="mc", kind="mcpilco", settings={"preset": "cartpole-se-p2"})], 1)

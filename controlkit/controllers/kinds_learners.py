@@ -82,7 +82,13 @@ def _mcpilco_check(plant, sim, task, s) -> str | None:
     if task.cost is None or task.constraints.u_high is None:
         return "mcpilco needs a task cost and input bounds"
     if getattr(task.cost, "time_varying", False):
-        return "mcpilco's presets here are for regulation tasks (time-varying costs need the tracking policy)"
+        from .mcpilco.scenarios import SCENARIOS
+
+        sc = SCENARIOS.get(s.get("preset"))
+        if sc is not None and not sc.config.policy.tracking:
+            tracking = [n for n, v in SCENARIOS.items() if v.config.policy.tracking]
+            return (f"the task tracks a reference, and preset {s['preset']!r} has no tracking policy "
+                    f"(presets with one: {tracking})")
     return None
 
 
