@@ -10,10 +10,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from controlkit.core import Scenario, SuccessCriterion
+from controlkit.core import RegulationSuccess, Scenario, SuccessCriterion
 
 __all__ = [
     "ball_balancer_stabilize",
+    "ball_balancer_stabilize_50hz",
     "mcpilco_cartpole_balance",
     "mcpilco_cartpole_balance_kalman",
     "mcpilco_cartpole_swing_up",
@@ -30,6 +31,8 @@ __all__ = [
 ]
 
 _CART = SuccessCriterion(angle="theta", use_abs=True, position="p")
+#: the ball within 1 cm of the plate centre (both axes) over the last second
+_BALL_CENTRED = RegulationSuccess(states=("x", "y"), tol=0.01)
 
 
 def mcpilco_cartpole_balance() -> Scenario:
@@ -114,7 +117,15 @@ def quanser_cartpole_balance() -> Scenario:
 def ball_balancer_stabilize() -> Scenario:
     """Quanser 2-DoF Ball Balancer: bring the ball to the plate centre (reference task)."""
     return Scenario(name="ball-balancer/stabilize", plant="ball-balancer", task="ball-balancer/stabilize",
-                    description="Quanser Ball Balancer, ball to the centre")
+                    success=_BALL_CENTRED, description="Quanser Ball Balancer, ball to the centre")
+
+
+def ball_balancer_stabilize_50hz() -> Scenario:
+    """The Ball Balancer task at 50 Hz control: each input held for five of the reference's 0.004 s steps."""
+    return Scenario(name="ball-balancer/stabilize-50hz", plant="ball-balancer", task="ball-balancer/stabilize",
+                    dt=0.02, substeps=5, task_kwargs={"dt": 0.02}, success=_BALL_CENTRED,
+                    description="Quanser Ball Balancer, ball to the centre, 50 Hz control (the reference "
+                                "integration, inputs held for 0.02 s)")
 
 
 def mujoco_cartpole_swing_up() -> Scenario:

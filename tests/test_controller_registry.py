@@ -44,3 +44,23 @@ def test_checks_and_settings():
     with pytest.raises(UnknownNameError, match="computed-torque"):
         load_controller("computed_torque")
     assert {"lqr", "zero", "pd", "computed-torque", "mcpilco"} <= set(available_controllers())
+
+
+def test_ball_balancer_lqr_needs_a_state_floor_and_then_centres_the_ball():
+    """The reward leaves the hidden plate angles unweighted: the default floor is refused with the fix named;
+    with q_floor = 1e-3 the ball ends within 1 cm of the centre (the scenario's success rule)."""
+    import numpy as np
+    import pytest
+
+    from controlkit.controllers.registry import load_controller
+    from controlkit.core import SolverError
+    from controlkit.rollout import rollout
+    from controlkit.scenarios import build
+
+    b = build("ball-balancer/stabilize")
+    kind = load_controller("lqr")
+    with pytest.raises(SolverError, match="q_floor"):
+        kind.build({**kind.defaults})(b.plant, b.sim, b.task, np.random.default_rng(0))
+    lqr = kind.build({**kind.defaults, "q_floor": 1e-3})(b.plant, b.sim, b.task, np.random.default_rng(0))
+    tr = rollout(b.sim, lqr, b.task, rng=np.random.default_rng(0))
+    assert b.task.success(tr) and np.all(np.abs(tr.x[-1, 2:4]) < 0.01)

@@ -24,7 +24,7 @@ def test_every_registered_scenario_builds_with_one_name_everywhere():
         b = build(n)
         assert b.scenario.name == n
         assert b.task.dt == pytest.approx(b.sim.dt) and b.task.nx == b.sim.nx
-        assert b.task.success is not None or n == "ball-balancer/stabilize"
+        assert b.task.success is not None
         assert n.split("/")[0] == b.plant.name  # the plant's name is its registry key
         if not b.sim.measurement.is_full_state:
             assert b.estimator() is not None
@@ -95,3 +95,24 @@ def test_one_plant_registry_the_entry_points():
         cls = load_plant(name)
         assert cls.name == name
         assert type(plants.make_plant(name)) is cls
+
+
+def test_regulation_success_by_hand_and_from_a_table():
+    from controlkit.core import RegulationSuccess
+
+    rule = RegulationSuccess(states=("x", "y"), tol=0.01, window=0.2)
+    t = np.arange(11) * 0.1
+    X = np.zeros((11, 2, 3))
+    X[:, 1, 0] = 0.02  # particle 1 stays 2 cm off in x
+    X[:7, 0, 1] = 0.05  # particle 0 arrives at t = 0.7
+    assert rule.condition(t, X, ["x", "y", "v"]).shape == (11, 2)
+    assert rule._ok(t, X, ["x", "y", "v"]).tolist() == [True, False]
+    assert RegulationSuccess(states=("x",), tol=0.01, setpoint=(0.02,), window=0.2)._ok(t, X, ["x", "y", "v"])[1]
+    with pytest.raises(ConfigError, match="set points"):
+        RegulationSuccess(states=("x", "y"), tol=0.01, setpoint=(0.0,))
+    with pytest.raises(UnknownNameError, match="v"):
+        rule.condition(t, X, ["x", "q", "v"])
+    sc = scenario_from_dict({"name": "bb", "plant": "ball-balancer", "task": "ball-balancer/stabilize",
+                             "success": {"kind": "regulation", "states": ["x", "y"], "tol": 0.02}})
+    assert sc.success == RegulationSuccess(states=("x", "y"), tol=0.02)
+    assert sc.to_dict()["success"]["kind"] == "regulation"

@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from ..core.errors import SolverError
+
 __all__ = ["cost_weights"]
 
 
@@ -85,7 +87,11 @@ def _lqr(plant, sim, task, rng, *, q, r, q_floor, design_scheme, design_substeps
     # every marginal mode (the cart position) detectable, so the Riccati equation has a solution
     Q = Q + q_floor * max(float(np.abs(np.diag(Q)).max()), 1e-12) * np.eye(plant.nx)
     spec = DiscretizationSpec(dt=task.dt, scheme=design_scheme, substeps=design_substeps)
-    return LQR.from_plant(plant, x_eq, u_eq, Q, R, spec)
+    try:
+        return LQR.from_plant(plant, x_eq, u_eq, Q, R, spec)
+    except SolverError as exc:
+        raise SolverError(f"{exc}; the lqr kind adds q_floor = {q_floor:g} x max(diag Q) to every state's weight: "
+                          "a larger q_floor (e.g. 1e-3) weighs the states the cost leaves out") from None
 
 
 # ---------------------------------------------------------------------------------------- tracking

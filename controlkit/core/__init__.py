@@ -24,7 +24,7 @@ from .plant import SCHEMES, DiscretizationSpec, Params, SymbolicPlant
 from .registry import available_plants, available_tasks, load_plant, make_plant, make_task, register_plant
 from .scenario import Scenario, available_scenarios, load_scenario, register_scenario, scenario_from_dict
 from .signals import Signal, SignalSpec
-from .success import SuccessCriterion, SuccessRule, TrackingSuccess
+from .success import RegulationSuccess, SuccessCriterion, SuccessRule, TrackingSuccess
 from .task import Constraints, FixedState, GaussianState, InitialStateDistribution, MixtureState, Task, UniformState
 from .timegrid import n_steps
 from .trajectory import Trajectory
@@ -49,6 +49,7 @@ __all__ = [
     "NonFiniteError",
     "Params",
     "QuadraticCost",
+    "RegulationSuccess",
     "RewardAsCost",
     "SaturatingCost",
     "SaturatingTrackingCost",

@@ -18,7 +18,7 @@ from importlib.metadata import entry_points
 from typing import Any
 
 from .errors import ConfigError, unknown_name
-from .success import SuccessCriterion, SuccessRule, TrackingSuccess
+from .success import RegulationSuccess, SuccessCriterion, SuccessRule, TrackingSuccess
 
 __all__ = ["ESTIMATORS", "Scenario", "available_scenarios", "load_scenario", "register_scenario", "scenario_from_dict"]
 
@@ -97,7 +97,8 @@ class Scenario:
             if callable(v) and f.name in ("plant", "task"):
                 v = f"<{getattr(v, '__module__', '?')}.{getattr(v, '__qualname__', repr(v))}>"
             elif f.name == "success" and v is not None:
-                v = {"kind": "tracking" if isinstance(v, TrackingSuccess) else "angle", **dataclasses.asdict(v)}
+                kind = {TrackingSuccess: "tracking", RegulationSuccess: "regulation"}.get(type(v), "angle")
+                v = {"kind": kind, **dataclasses.asdict(v)}
             elif isinstance(v, Mapping):
                 v = dict(v)
             elif isinstance(v, tuple):
@@ -106,7 +107,7 @@ class Scenario:
         return d
 
 
-_SUCCESS_KINDS = {"angle": SuccessCriterion, "tracking": TrackingSuccess}
+_SUCCESS_KINDS = {"angle": SuccessCriterion, "tracking": TrackingSuccess, "regulation": RegulationSuccess}
 _FIELDS = {f.name for f in dataclasses.fields(Scenario)}
 
 

@@ -9,6 +9,8 @@ and gives the time to success (the first time after which the condition holds to
   within a tolerance of 0 (the MC-PILCO success rule, fixed before any measurement: the last second,
   10°, |cart| < 0.1 m).
 * `TrackingSuccess`: every tracked state within a tolerance of the task's reference.
+* `RegulationSuccess`: every named state within a tolerance of a set point (the Ball Balancer's
+  ball at the plate centre).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from numpy.typing import NDArray
 from .errors import ConfigError, ShapeError, unknown_name
 from .trajectory import Trajectory
 
-__all__ = ["SuccessCriterion", "SuccessRule", "TrackingSuccess"]
+__all__ = ["RegulationSuccess", "SuccessCriterion", "SuccessRule", "TrackingSuccess"]
 
 
 class SuccessRule(Protocol):
@@ -155,3 +157,41 @@ class TrackingSuccess(_WindowRule):
         idx = [names.index(n) for n in self.states]
         err = X[:, :, idx] - ref[: X.shape[0], None, idx]
         return np.all(np.abs(err) < self.tol, axis=-1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RegulationSuccess(_WindowRule):
+    """Every state in ``states`` within ``tol`` of its set point over the last ``window`` s.
+
+    Attributes:
+        states: Names of the regulated states.
+        tol: Tolerance, in the states' units.
+        setpoint: One value per state (default: 0 for each).
+        window: Final window [s].
+    """
+
+    states: tuple[str, ...]
+    tol: float
+    setpoint: tuple[float, ...] | None = None
+    window: float = 1.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "states", tuple(self.states))
+        if not self.states or not self.tol > 0 or self.window < 0:
+            raise ConfigError(f"RegulationSuccess needs states, tol > 0 and window >= 0, got {self}")
+        if self.setpoint is not None:
+            object.__setattr__(self, "setpoint", tuple(float(v) for v in self.setpoint))
+            if len(self.setpoint) != len(self.states):
+                raise ConfigError(f"RegulationSuccess: {len(self.setpoint)} set points for {len(self.states)} states")
+
+    def condition(self, t, X, names, reference=None) -> NDArray[np.bool_]:
+        """All regulated states within ``tol`` of their set points at each sample (T+1, P)."""
+        names = list(names)
+        t, X = _check(t, X, names)
+        for n in self.states:
+            if n not in names:
+                raise unknown_name("state", n, names)
+        idx = [names.index(n) for n in self.states]
+        sp = np.zeros(len(idx)) if self.setpoint is None else np.asarray(self.setpoint)
+        return np.all(np.abs(X[:, :, idx] - sp) < self.tol, axis=-1)
+
