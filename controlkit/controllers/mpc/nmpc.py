@@ -75,8 +75,14 @@ def _solver_options(cfg: NMPCConfig) -> tuple[str, dict[str, Any]]:
                                             "acceptable_tol": 10 * cfg.tol, "warm_start_init_point": "yes",
                                             "sb": "yes", "mu_init": 1e-5, "warm_start_bound_push": 1e-6,
                                             "warm_start_mult_bound_push": 1e-6}}
+    # RTI: eigen-clip with a margin. Clipping the Hessian's eigenvalues to 0 leaves it only
+    # semi-definite, and qrqp then returned a non-finite step at 18-29 % of the real-time iterations
+    # of the cart-pole swing-up; with a margin of 1e-3 (1e-2 alike, 1e-4 not enough) RTI swung up
+    # 19/20 seeds with 49 failed steps, against 10/20 with 580 (BENCHMARKS.md). The full SQP keeps
+    # no margin: with it, its iteration cap was hit at 129 steps instead of 69.
+    margin = 1e-3 if cfg.solver == "rti" else 0.0
     return "sqpmethod", {**quiet, "qpsol": "qrqp", "print_header": False, "print_iteration": False,
-                         "print_status": False, "convexify_strategy": "eigen-clip",
+                         "print_status": False, "convexify_strategy": "eigen-clip", "convexify_margin": margin,
                          "max_iter": 1 if cfg.solver == "rti" else cfg.max_iter,
                          "tol_pr": cfg.tol, "tol_du": cfg.tol,
                          "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
