@@ -29,7 +29,9 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     scenarios = ["qube/swing-up", "quanser-cartpole/swing-up-saturating", "ball-balancer/stabilize-50hz"]
-    ctls = [ControllerSpec(name=s, kind="nmpc", settings={"solver": s, "horizon": 50}) for s in ("rti", "sqp", "ipopt")]
+    ctls = [ControllerSpec(name=n, kind="nmpc", settings={"solver": s, "horizon": 50, "convexify_margin": m})
+            for n, s, m in (("rti", "rti", 0.0), ("rti (margin 1e-3)", "rti", 1e-3), ("sqp", "sqp", 0.0),
+                            ("ipopt", "ipopt", 0.0))]
     res = compare(scenarios, ctls, seeds=args.seeds, metrics=["success", "total_cost", "failed_steps"], progress=True)
     w = res.wide()
     rows = []

@@ -163,14 +163,14 @@ def test_compiled_nmpc_equals_the_virtual_machine(monkeypatch, tmp_path):
         assert a.info["iterations"].tolist() == b.info["iterations"].tolist()
 
 
-def test_rti_convexifies_with_a_margin_and_keeps_the_swing_up():
-    """Eigenvalues clipped to exactly 0 leave qrqp a semi-definite QP: on this seed RTI then fails 84 steps
-    and loses the swing-up; with the default margin (1e-3) it swings up with no failed step."""
+def test_rti_with_a_convexification_margin_keeps_the_swing_up():
+    """Eigenvalues clipped to exactly 0 (the default) leave qrqp a semi-definite QP: on this seed RTI then
+    fails 84 steps and loses the swing-up; with a margin of 1e-3 it swings up with no failed step."""
     b = build("mcpilco-cartpole/swing-up")
     task = dataclasses.replace(b.task, duration=5.0)
     cfg = NMPCConfig(solver="rti", ocp=OCPConfig(horizon=50))
-    bare = rollout(b.sim, NMPC(b.plant, task, dataclasses.replace(cfg, solver_options={"convexify_margin": 0.0})),
-                   task, rng=np.random.default_rng(5))
-    tr = rollout(b.sim, NMPC(b.plant, task, cfg), task, rng=np.random.default_rng(5))
+    bare = rollout(b.sim, NMPC(b.plant, task, cfg), task, rng=np.random.default_rng(5))
+    tr = rollout(b.sim, NMPC(b.plant, task, dataclasses.replace(cfg, convexify_margin=1e-3)), task,
+                 rng=np.random.default_rng(5))
     assert bare.info["failed"].sum() > 20 and not task.success(bare)
     assert tr.info["failed"].sum() == 0 and task.success(tr)

@@ -140,10 +140,11 @@ def _nmpc_check(plant, sim, task, s) -> str | None:
     return None
 
 
-def _nmpc(plant, sim, task, rng, *, solver, horizon, substeps, terminal_weight, max_iter, compile):
+def _nmpc(plant, sim, task, rng, *, solver, horizon, substeps, terminal_weight, max_iter, compile, convexify_margin):
     from .mpc import NMPC, NMPCConfig, OCPConfig
 
     return NMPC(plant, task, NMPCConfig(solver=solver, max_iter=max_iter, compile=compile,
+                                        convexify_margin=convexify_margin,
                                         ocp=OCPConfig(horizon=horizon, substeps=substeps,
                                                       terminal_weight=terminal_weight)))
 

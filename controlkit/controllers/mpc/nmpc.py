@@ -45,6 +45,11 @@ class NMPCConfig:
         tol: Convergence tolerance (IPOPT; the SQP's primal and dual infeasibility).
         raise_on_fail: Raise `SolverError` on a failed solve instead of falling back.
         solver_options: Extra options handed to ``casadi.nlpsol``.
+        convexify_margin: SQP / RTI: the Hessian's eigenvalues are clipped to at least this. With 0
+            the QP can be semi-definite, and qrqp then returned non-finite steps at 18-29 % of the
+            real-time iterations of the cart-pole swing-up (10/20 seeds); 1e-3 gave 19/20 there with
+            few failed steps, but 0/10 on the Qube swing-up (5/10 with 0), whose cost is flatter:
+            a setting, not a default (BENCHMARKS.md).
         compile: Evaluate the NLP's functions as compiled C (`controlkit.controllers.mpc.codegen`):
             the same iterates, about half the time per step; the first build of a problem compiles
             (seconds), later builds load the cached library. Needs a C compiler.
@@ -56,12 +61,15 @@ class NMPCConfig:
     tol: float = 1e-4
     raise_on_fail: bool = False
     solver_options: dict[str, Any] = field(default_factory=dict)
+    convexify_margin: float = 0.0
     compile: bool = False
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
             raise ConfigError(f"solver must be one of {list(SOLVERS)}, got {self.solver!r}")
         check_int("max_iter", self.max_iter, low=1)
+        if not (isinstance(self.convexify_margin, (int, float)) and self.convexify_margin >= 0):
+            raise ConfigError(f"convexify_margin must be a number >= 0, got {self.convexify_margin!r}")
         if not isinstance(self.compile, bool):
             raise ConfigError(f"compile must be true or false, got {self.compile!r}")
 
@@ -75,14 +83,9 @@ def _solver_options(cfg: NMPCConfig) -> tuple[str, dict[str, Any]]:
                                             "acceptable_tol": 10 * cfg.tol, "warm_start_init_point": "yes",
                                             "sb": "yes", "mu_init": 1e-5, "warm_start_bound_push": 1e-6,
                                             "warm_start_mult_bound_push": 1e-6}}
-    # RTI: eigen-clip with a margin. Clipping the Hessian's eigenvalues to 0 leaves it only
-    # semi-definite, and qrqp then returned a non-finite step at 18-29 % of the real-time iterations
-    # of the cart-pole swing-up; with a margin of 1e-3 (1e-2 alike, 1e-4 not enough) RTI swung up
-    # 19/20 seeds with 49 failed steps, against 10/20 with 580 (BENCHMARKS.md). The full SQP keeps
-    # no margin: with it, its iteration cap was hit at 129 steps instead of 69.
-    margin = 1e-3 if cfg.solver == "rti" else 0.0
     return "sqpmethod", {**quiet, "qpsol": "qrqp", "print_header": False, "print_iteration": False,
-                         "print_status": False, "convexify_strategy": "eigen-clip", "convexify_margin": margin,
+                         "print_status": False, "convexify_strategy": "eigen-clip",
+                         "convexify_margin": cfg.convexify_margin,
                          "max_iter": 1 if cfg.solver == "rti" else cfg.max_iter,
                          "tol_pr": cfg.tol, "tol_du": cfg.tol,
                          "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
