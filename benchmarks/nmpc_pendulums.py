@@ -1,4 +1,4 @@
-"""NMPC on the Qube and Quanser cart-pole swing-ups and the Ball Balancer, every solver.
+"""NMPC on the Qube and Quanser cart-pole swing-ups and the Ball Balancer: RTI (two margins) and IPOPT.
 
 Through `compare()` (every solver sees the same initial states and noise), N = 50, RK4 prediction
 (one step per interval), the scenarios' own costs and success rules:
@@ -29,9 +29,10 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     scenarios = ["qube/swing-up", "quanser-cartpole/swing-up-saturating", "ball-balancer/stabilize-50hz"]
+    # the full SQP is left out: 160-420 ms per step on the Quanser cart-pole and the Ball Balancer, at
+    # its iteration cap on every step there, in a first run
     ctls = [ControllerSpec(name=n, kind="nmpc", settings={"solver": s, "horizon": 50, "convexify_margin": m})
-            for n, s, m in (("rti", "rti", 0.0), ("rti (margin 1e-3)", "rti", 1e-3), ("sqp", "sqp", 0.0),
-                            ("ipopt", "ipopt", 0.0))]
+            for n, s, m in (("rti", "rti", 1e-7), ("rti (margin 1e-3)", "rti", 1e-3), ("ipopt", "ipopt", 1e-7))]
     res = compare(scenarios, ctls, seeds=args.seeds, metrics=["success", "total_cost", "failed_steps"], progress=True)
     w = res.wide()
     rows = []

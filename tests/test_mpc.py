@@ -164,12 +164,13 @@ def test_compiled_nmpc_equals_the_virtual_machine(monkeypatch, tmp_path):
 
 
 def test_rti_with_a_convexification_margin_keeps_the_swing_up():
-    """Eigenvalues clipped to exactly 0 (the default) leave qrqp a semi-definite QP: on this seed RTI then
-    fails 84 steps and loses the swing-up; with a margin of 1e-3 it swings up with no failed step."""
+    """Eigenvalues clipped to 0 leave qrqp a semi-definite QP: on this seed RTI then fails 84 steps and
+    loses the swing-up; with a margin of 1e-3 it swings up with no failed step."""
     b = build("mcpilco-cartpole/swing-up")
     task = dataclasses.replace(b.task, duration=5.0)
     cfg = NMPCConfig(solver="rti", ocp=OCPConfig(horizon=50))
-    bare = rollout(b.sim, NMPC(b.plant, task, cfg), task, rng=np.random.default_rng(5))
+    bare = rollout(b.sim, NMPC(b.plant, task, dataclasses.replace(cfg, convexify_margin=0.0)), task,
+                   rng=np.random.default_rng(5))
     tr = rollout(b.sim, NMPC(b.plant, task, dataclasses.replace(cfg, convexify_margin=1e-3)), task,
                  rng=np.random.default_rng(5))
     assert bare.info["failed"].sum() > 20 and not task.success(bare)

@@ -127,7 +127,7 @@ CONTROLLERS: dict[str, ControllerKind] = {
     "pd": ControllerKind("pd", _pd, {"kp": 1.0, "kd": 0.01}, _tracking_check(False),
                          description="joint PD on the reference (MC-PILCO's poorly tuned exploration PD)"),
     "nmpc": ControllerKind("nmpc", _nmpc, {"solver": "rti", "horizon": 50, "substeps": 1, "terminal_weight": 1.0,
-                                           "max_iter": 100, "compile": False, "convexify_margin": 0.0},
+                                           "max_iter": 100, "compile": False, "convexify_margin": 1e-7},
                            _nmpc_check,
                            description="nonlinear MPC on the nominal plant (multiple shooting; ipopt, sqp or rti)"),
     "sampling-mpc": ControllerKind(

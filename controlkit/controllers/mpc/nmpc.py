@@ -45,11 +45,11 @@ class NMPCConfig:
         tol: Convergence tolerance (IPOPT; the SQP's primal and dual infeasibility).
         raise_on_fail: Raise `SolverError` on a failed solve instead of falling back.
         solver_options: Extra options handed to ``casadi.nlpsol``.
-        convexify_margin: SQP / RTI: the Hessian's eigenvalues are clipped to at least this. With 0
-            the QP can be semi-definite, and qrqp then returned non-finite steps at 18-29 % of the
-            real-time iterations of the cart-pole swing-up (10/20 seeds); 1e-3 gave 19/20 there with
-            few failed steps, but 0/10 on the Qube swing-up (5/10 with 0), whose cost is flatter:
-            a setting, not a default (BENCHMARKS.md).
+        convexify_margin: SQP / RTI: the Hessian's eigenvalues are clipped to at least this (default
+            CasADi's 1e-7). Near 0 the QP is almost semi-definite, and qrqp then returned non-finite
+            steps at 18-29 % of the real-time iterations of the cart-pole swing-up (10/20 seeds);
+            1e-3 gave 19/20 there with few failed steps, but 0/10 on the Qube swing-up, whose cost
+            is flatter: a setting, not a default (BENCHMARKS.md).
         compile: Evaluate the NLP's functions as compiled C (`controlkit.controllers.mpc.codegen`):
             the same iterates, about half the time per step; the first build of a problem compiles
             (seconds), later builds load the cached library. Needs a C compiler.
@@ -61,7 +61,7 @@ class NMPCConfig:
     tol: float = 1e-4
     raise_on_fail: bool = False
     solver_options: dict[str, Any] = field(default_factory=dict)
-    convexify_margin: float = 0.0
+    convexify_margin: float = 1e-7
     compile: bool = False
 
     def __post_init__(self) -> None:
