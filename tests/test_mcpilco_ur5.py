@@ -74,6 +74,9 @@ def test_pd_exploration_and_tracking_need_a_reference():
             MCPilco(bad, success=trainer.success).fit(sim, task, seed=0, progress=False)
     with pytest.raises(ConfigError, match="'pd'"):
         MCPilcoConfig(exploration="random")
+    for bad in ((1.0,), (1.0, float("nan")), (-1.0, 0.0)):
+        with pytest.raises(ConfigError, match="exploration_pd"):
+            MCPilcoConfig(exploration="pd", exploration_pd=bad)
 
 
 def test_the_nn_ensemble_stands_in_for_the_gp(tmp_path):

@@ -110,6 +110,10 @@ def test_regulation_success_by_hand_and_from_a_table():
     assert RegulationSuccess(states=("x",), tol=0.01, setpoint=(0.02,), window=0.2)._ok(t, X, ["x", "y", "v"])[1]
     with pytest.raises(ConfigError, match="set points"):
         RegulationSuccess(states=("x", "y"), tol=0.01, setpoint=(0.0,))
+    with pytest.raises(ConfigError, match="finite"):
+        RegulationSuccess(states=("x",), tol=0.01, setpoint=(float("inf"),))
+    with pytest.raises(ConfigError, match="tol"):
+        RegulationSuccess(states=("x",), tol=float("nan"))
     with pytest.raises(UnknownNameError, match="v"):
         rule.condition(t, X, ["x", "q", "v"])
     sc = scenario_from_dict({"name": "bb", "plant": "ball-balancer", "task": "ball-balancer/stabilize",

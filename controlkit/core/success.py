@@ -183,6 +183,8 @@ class RegulationSuccess(_WindowRule):
             object.__setattr__(self, "setpoint", tuple(float(v) for v in self.setpoint))
             if len(self.setpoint) != len(self.states):
                 raise ConfigError(f"RegulationSuccess: {len(self.setpoint)} set points for {len(self.states)} states")
+            if not all(math.isfinite(v) for v in self.setpoint):
+                raise ConfigError(f"RegulationSuccess: set points must be finite, got {self.setpoint}")
 
     def condition(self, t, X, names, reference=None) -> NDArray[np.bool_]:
         """All regulated states within ``tol`` of their set points at each sample (T+1, P)."""

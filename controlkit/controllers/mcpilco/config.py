@@ -254,6 +254,9 @@ class MCPilcoConfig:
         check_positive("exploration_duration", self.exploration_duration)
         if self.exploration not in ("uniform", "sinusoids", "pd"):
             raise ConfigError(f"exploration must be 'uniform', 'sinusoids' or 'pd', got {self.exploration!r}")
+        pd = tuple(self.exploration_pd)
+        if len(pd) != 2 or not all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in pd):
+            raise ConfigError(f"exploration_pd must be (kp, kd), two finite numbers >= 0, got {self.exploration_pd!r}")
 
     def policy_opt_for(self, trial: int) -> PolicyOptConfig:
         """Settings of trial ``trial`` (0-based)."""
