@@ -19,6 +19,7 @@ import _result  # the sibling module (this folder is on sys.path when a script r
 import numpy as np
 
 from controlkit.compare import ControllerSpec, compare
+from controlkit.controllers.mpc import NMPCConfig
 from controlkit.core import load_scenario
 
 
@@ -34,7 +35,9 @@ def main() -> None:
     sc = load_scenario("mcpilco-cartpole/swing-up").replace(
         name="mcpilco-cartpole/swing-up-5s", task_kwargs={"duration": 5.0},
         **({"noise_std": 0.0} if args.noise_free else {}))
-    variants = [("rti", "rti", 1e-7), ("rti-margin", "rti", 1e-3), ("sqp", "sqp", 1e-7), ("ipopt", "ipopt", 1e-7)]
+    default = NMPCConfig().convexify_margin
+    variants = [("rti", "rti", default), ("rti-margin", "rti", 1e-3), ("sqp", "sqp", default),
+                ("ipopt", "ipopt", default)]
     ctls = [ControllerSpec(name=f"nmpc-{v}" + ("-compiled" if c else ""), kind="nmpc",
                            settings={"solver": s, "horizon": args.horizon, "compile": c, "convexify_margin": m})
             for c in ((False, True) if args.compile else (False,)) for v, s, m in variants]
@@ -45,7 +48,7 @@ def main() -> None:
         steps = np.concatenate([tr.compute_s for (s, n, _), tr in res.trajectories.items() if n == c.name])
         w = res.wide()
         w = w[w["controller"] == c.name]
-        margin = f" (margin {c.settings['convexify_margin']:g})" if c.settings["convexify_margin"] != 1e-7 else ""
+        margin = f" (margin {c.settings['convexify_margin']:g})" if c.settings["convexify_margin"] != default else ""
         rows.append({"solver": c.settings["solver"] + margin + (", compiled" if c.settings["compile"] else ""),
                      "success": f"{int(w['success'].sum())}/{len(w)}",
                      "median_ms": 1e3 * float(np.median(steps)), "p95_ms": 1e3 * float(np.quantile(steps, 0.95)),

@@ -21,6 +21,7 @@ import _result  # the sibling module (this folder is on sys.path when a script r
 import numpy as np
 
 from controlkit.compare import ControllerSpec, compare
+from controlkit.controllers.mpc import NMPCConfig
 
 
 def main() -> None:
@@ -32,7 +33,8 @@ def main() -> None:
     # the full SQP is left out: 160-420 ms per step on the Quanser cart-pole and the Ball Balancer, at
     # its iteration cap on every step there, in a first run
     ctls = [ControllerSpec(name=n, kind="nmpc", settings={"solver": s, "horizon": 50, "convexify_margin": m})
-            for n, s, m in (("rti", "rti", 1e-7), ("rti (margin 1e-3)", "rti", 1e-3), ("ipopt", "ipopt", 1e-7))]
+            for n, s, m in (("rti", "rti", NMPCConfig().convexify_margin), ("rti (margin 1e-3)", "rti", 1e-3),
+                            ("ipopt", "ipopt", NMPCConfig().convexify_margin))]
     res = compare(scenarios, ctls, seeds=args.seeds, metrics=["success", "total_cost", "failed_steps"], progress=True)
     w = res.wide()
     rows = []

@@ -98,6 +98,8 @@ class MCPilco:
                  model: Callable[[Any], Any] | None = None) -> None:
         self.config, self.prior, self.success, self.name = config, prior, success, name
         self.model_factory = model
+        #: the trial directory's model folder: "gp" for the GP, "model" for another model
+        self._model_dir = "gp" if model is None else "model"
 
     # ------------------------------------------------------------------ helpers
     def _check(self, sim: Simulator, task: Task) -> None:
@@ -412,8 +414,8 @@ class MCPilco:
                 last = out / f"trial_{start - 1:02d}"
                 try:
                     data = TransitionDataset.load(last / "data.npz")
-                    model = (GPDynamicsModel.load(last / "gp", prior=self.prior) if self.model_factory is None
-                             else type(model).load(last / "model"))
+                    model = (GPDynamicsModel.load(last / self._model_dir, prior=self.prior)
+                             if self.model_factory is None else type(model).load(last / self._model_dir))
                     policy.load_state_dict(torch.load(last / "policy.pt", weights_only=True))
                     rollouts = [Trajectory.load(out / f"trial_{k:02d}" / "rollout.npz") for k in range(start)]
                 except Exception as exc:  # truncated or corrupt files: say which and how to recover
@@ -474,7 +476,7 @@ class MCPilco:
                 d.mkdir(exist_ok=True)
                 data.save(d / "data.npz")
                 traj.save(d / "rollout.npz")
-                model.save(d / ("gp" if self.model_factory is None else "model"))
+                model.save(d / self._model_dir)
                 _atomic_write(d / "policy.pt", lambda p: torch.save(policy.state_dict(), p))
                 keys = ("cost", "cost_std", "lr", "p_dropout", "model_success", "gate_checks", "horizon_steps",
                         "stages")
