@@ -24,7 +24,7 @@ def _di_task(dt=0.1, u_max=100.0, x_box=None):
                 cost=QuadraticCost(np.diag([1.0, 0.1]), np.eye(1) * 0.01), constraints=c)
 
 
-@pytest.mark.parametrize("solver", ["ipopt", "sqp", "rti"])
+@pytest.mark.parametrize("solver", ["ipopt", "sqp", "rti", "gn-rti"])
 def test_long_horizon_nmpc_with_inactive_constraints_is_lqr(solver):
     plant, task = DoubleIntegrator(), _di_task()
     c = NMPC(plant, task, NMPCConfig(solver=solver, tol=1e-10, ocp=OCPConfig(horizon=150)))

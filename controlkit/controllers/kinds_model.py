@@ -140,11 +140,13 @@ def _nmpc_check(plant, sim, task, s) -> str | None:
     return None
 
 
-def _nmpc(plant, sim, task, rng, *, solver, horizon, substeps, terminal_weight, max_iter, compile, convexify_margin):
+def _nmpc(plant, sim, task, rng, *, solver, horizon, substeps, terminal_weight, max_iter, compile, convexify_margin,
+          qp_solver, hessian_floor):
     from .mpc import NMPC, NMPCConfig, OCPConfig
 
     return NMPC(plant, task, NMPCConfig(solver=solver, max_iter=max_iter, compile=compile,
-                                        convexify_margin=convexify_margin,
+                                        convexify_margin=convexify_margin, qp_solver=qp_solver,
+                                        hessian_floor=hessian_floor,
                                         ocp=OCPConfig(horizon=horizon, substeps=substeps,
                                                       terminal_weight=terminal_weight)))
 

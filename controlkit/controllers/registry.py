@@ -127,9 +127,10 @@ CONTROLLERS: dict[str, ControllerKind] = {
     "pd": ControllerKind("pd", _pd, {"kp": 1.0, "kd": 0.01}, _tracking_check(False),
                          description="joint PD on the reference (MC-PILCO's poorly tuned exploration PD)"),
     "nmpc": ControllerKind("nmpc", _nmpc, {"solver": "rti", "horizon": 50, "substeps": 1, "terminal_weight": 1.0,
-                                           "max_iter": 100, "compile": False, "convexify_margin": 1e-7},
+                                           "max_iter": 100, "compile": False, "convexify_margin": 1e-7,
+                                           "qp_solver": "hpipm", "hessian_floor": 1e-2},
                            _nmpc_check,
-                           description="nonlinear MPC on the nominal plant (multiple shooting; ipopt, sqp or rti)"),
+                           description="nonlinear MPC on the nominal plant (multiple shooting; ipopt, sqp, rti or gn-rti)"),
     "sampling-mpc": ControllerKind(
         "sampling-mpc", _sampling,
         {"optimizer": "mppi", "horizon": 15, "knots": None, "budget": 1000, "options": {}, "predict_scheme": "rk4",

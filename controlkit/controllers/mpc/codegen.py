@@ -26,7 +26,7 @@ import casadi as ca
 from ...core.errors import ConfigError
 from ...models.casadi_torch import c_compiler
 
-__all__ = ["CFLAGS", "cache_dir", "compiled_nlpsol", "problem_key"]
+__all__ = ["CFLAGS", "cache_dir", "compiled_function", "compiled_nlpsol", "problem_key"]
 
 #: Flags of the compile (part of the cache key). -O1: -O2/-O3 compile several times longer for the
 #: large generated sources and run no faster here.
@@ -47,17 +47,12 @@ def problem_key(nlp: dict[str, ca.SX], plugin: str, opts: dict[str, Any], compil
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:24]
 
 
-def compiled_nlpsol(name: str, plugin: str, nlp: dict[str, ca.SX], opts: dict[str, Any]) -> tuple[ca.Function, str]:
-    """``casadi.nlpsol(name, plugin, nlp, opts)`` on compiled NLP functions: (solver, library path).
-
-    Raises:
-        ConfigError: no C compiler was found, or the compile failed (with the compiler's message).
-    """
+def _compile(name: str, key: str, write_source: Any) -> Path:
+    """The cached library ``name_key.so``, compiled from the C that ``write_source(file_name)`` writes."""
     cc = c_compiler()
     if cc is None:
         raise ConfigError("compile=True needs a C compiler: none found (set $CC or install cc/gcc), "
                           "or leave compile off to use CasADi's virtual machine")
-    key = problem_key(nlp, plugin, opts, cc)
     folder = cache_dir()
     lib = folder / f"{name}_{key}.so"
     if not lib.exists():
@@ -65,16 +60,40 @@ def compiled_nlpsol(name: str, plugin: str, nlp: dict[str, ca.SX], opts: dict[st
         with tempfile.TemporaryDirectory(dir=folder) as tmp:
             src = Path(tmp) / f"{name}_{key}.c"
             out = Path(tmp) / lib.name
-            # generate_dependencies writes a bare file name into the working directory
+            # CasADi's code generators write a bare file name into the working directory
             here = os.getcwd()
             try:
                 os.chdir(tmp)
-                ca.nlpsol(name, plugin, nlp, opts).generate_dependencies(src.name)
+                write_source(src.name)
             finally:
                 os.chdir(here)
             done = subprocess.run([cc, *CFLAGS, str(src), "-o", str(out)], capture_output=True, text=True)
             if done.returncode != 0:
-                raise ConfigError(f"compiling the NLP of {name!r} failed: {done.stderr.strip()[-300:]}")
+                raise ConfigError(f"compiling {name!r} failed: {done.stderr.strip()[-300:]}")
             os.replace(out, lib)  # atomic: a concurrent build sees the whole library or none
+    return lib
+
+
+def compiled_function(fn: ca.Function) -> tuple[ca.Function, str]:
+    """``fn`` evaluated as compiled C (``casadi.external`` of a cached library): (function, library path).
+
+    Raises:
+        ConfigError: no C compiler was found, or the compile failed.
+    """
+    cc = c_compiler() or ""
+    key = hashlib.sha256("\0".join([fn.serialize(), ca.__version__, cc, " ".join(CFLAGS)]).encode()).hexdigest()[:24]
+    lib = _compile(fn.name(), key, lambda file_name: fn.generate(file_name, {"with_header": False}))
+    return ca.external(fn.name(), str(lib)), str(lib)
+
+
+def compiled_nlpsol(name: str, plugin: str, nlp: dict[str, ca.SX], opts: dict[str, Any]) -> tuple[ca.Function, str]:
+    """``casadi.nlpsol(name, plugin, nlp, opts)`` on compiled NLP functions: (solver, library path).
+
+    Raises:
+        ConfigError: no C compiler was found, or the compile failed (with the compiler's message).
+    """
+    cc = c_compiler() or ""
+    key = problem_key(nlp, plugin, opts, cc)
+    lib = _compile(name, key, lambda file_name: ca.nlpsol(name, plugin, nlp, opts).generate_dependencies(file_name))
     run_opts = {k: v for k, v in opts.items() if k != "expand"}  # a compiled NLP has no expressions to expand
     return ca.nlpsol(name, plugin, str(lib), run_opts), str(lib)

@@ -5,7 +5,10 @@ Solvers (all from the casadi wheel, called as built functions, never through ``O
 * ``"ipopt"``: interior point, the robust reference (primal and dual warm start);
 * ``"sqp"``: CasADi's SQP (``sqpmethod``) on the ``qrqp`` active-set QP solver, exact Hessian
   convexified by eigenvalue clipping, line search, up to ``max_iter`` iterations;
-* ``"rti"``: the real-time iteration: the same SQP stopped after one QP per control step.
+* ``"rti"``: the real-time iteration: the same SQP stopped after one QP per control step;
+* ``"gn-rti"``: the real-time iteration on a generalised Gauss-Newton Hessian (the objective's own,
+  made positive definite stage by stage) with the stage-structured QP solved by HPIPM (or qrqp,
+  OSQP): `controlkit.controllers.mpc.rti`. No multipliers, a strictly convex QP at every step.
 
 Every call records ``step_info`` (``status``, ``iterations``, ``solve_s``, ``failed``), which
 `controlkit.rollout` stores per step. A failed solve never raises inside a closed loop (unless
@@ -15,6 +18,7 @@ IPOPT's finite but unconverged iterate is kept as the next warm start.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -28,10 +32,11 @@ from ...core.plant import SymbolicPlant
 from ...core.task import Task
 from .codegen import compiled_nlpsol
 from .ocp import OCP, OCPConfig
+from .rti import QP_SOLVERS, StageQP
 
 __all__ = ["NMPC", "SOLVERS", "NMPCConfig"]
 
-SOLVERS = ("ipopt", "sqp", "rti")
+SOLVERS = ("ipopt", "sqp", "rti", "gn-rti")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -50,9 +55,15 @@ class NMPCConfig:
             steps at 18-29 % of the real-time iterations of the cart-pole swing-up (10/20 seeds);
             1e-3 gave 19/20 there with few failed steps, but 0/10 on the Qube swing-up, whose cost
             is flatter: a setting, not a default (BENCHMARKS.md).
-        compile: Evaluate the NLP's functions as compiled C (`controlkit.controllers.mpc.codegen`):
-            the same iterates, about half the time per step; the first build of a problem compiles
-            (seconds), later builds load the cached library. Needs a C compiler.
+        compile: Evaluate the NLP's functions (``gn-rti``: the QP data) as compiled C
+            (`controlkit.controllers.mpc.codegen`): the same iterates, about half the time per step;
+            the first build of a problem compiles (seconds), later builds load the cached library.
+            Needs a C compiler.
+        qp_solver: ``gn-rti``: the QP solver, one of ``QP_SOLVERS`` (HPIPM exploits the stages).
+        hessian_floor: ``gn-rti``: the Gauss-Newton Hessian's smallest eigenvalue (a Gershgorin
+            margin on every row). 1e-2 swung the cart-pole up every time; 1e-3 and below let the
+            plan diverge there, 1e-1 damped the steps so much that the pole was not caught
+            (BENCHMARKS.md).
     """
 
     ocp: OCPConfig = field(default_factory=OCPConfig)
@@ -63,6 +74,8 @@ class NMPCConfig:
     solver_options: dict[str, Any] = field(default_factory=dict)
     convexify_margin: float = 1e-7
     compile: bool = False
+    qp_solver: str = "hpipm"
+    hessian_floor: float = 1e-2
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
@@ -72,6 +85,11 @@ class NMPCConfig:
             raise ConfigError(f"convexify_margin must be a number >= 0, got {self.convexify_margin!r}")
         if not isinstance(self.compile, bool):
             raise ConfigError(f"compile must be true or false, got {self.compile!r}")
+        if self.qp_solver not in QP_SOLVERS:
+            raise ConfigError(f"qp_solver must be one of {list(QP_SOLVERS)}, got {self.qp_solver!r}")
+        if not (isinstance(self.hessian_floor, (int, float)) and math.isfinite(self.hessian_floor)
+                and self.hessian_floor > 0):
+            raise ConfigError(f"hessian_floor must be a finite number > 0, got {self.hessian_floor!r}")
 
 
 def _solver_options(cfg: NMPCConfig) -> tuple[str, dict[str, Any]]:
@@ -106,17 +124,25 @@ class NMPC:
                  model: ca.Function | None = None) -> None:
         self.config = cfg = config or NMPCConfig()
         self.ocp = ocp = OCP(plant, task, cfg.ocp, model=model)
+        #: the compiled library's path (``config.compile``), or None
+        self.library: str | None = None
+        #: ``gn-rti``: the structured QP of the real-time iteration
+        self.rti: StageQP | None = None
+        self.solver: ca.Function | None = None
+        self.step_info: dict[str, Any] = {}
+        self.reset()
+        if cfg.solver == "gn-rti":
+            self.rti = StageQP(ocp, qp_solver=cfg.qp_solver, floor=cfg.hessian_floor, compile=cfg.compile,
+                               qp_options=cfg.solver_options)
+            self.library = self.rti.library
+            return
         plugin, opts = _solver_options(cfg)
         opts = {**opts, **cfg.solver_options}
         nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.J, "g": ocp.g}
-        #: the compiled library's path (``config.compile``), or None
-        self.library: str | None = None
         if cfg.compile:
             self.solver, self.library = compiled_nlpsol("nmpc", plugin, nlp, opts)
         else:
             self.solver = ca.nlpsol("nmpc", plugin, nlp, opts)
-        self.step_info: dict[str, Any] = {}
-        self.reset()
 
     def reset(self, *, seed: int | None = None) -> None:
         """Forget the warm start (the next call starts from a constant guess)."""
@@ -124,6 +150,7 @@ class NMPC:
         self._lam_x: NDArray[np.float64] | None = None
         self._lam_g: NDArray[np.float64] | None = None
         self._k_plan = 0
+        self._zero_lam_x, self._zero_lam_g = np.zeros(self.ocp.nw), np.zeros(self.ocp.ng)
 
     @property
     def plan(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
@@ -142,6 +169,9 @@ class NMPC:
             w0, lam_x, lam_g = ocp.shift(self._w), self._lam_x, self._lam_g
             w0[ocp.ix[0]] = x_hat
         t0 = time.perf_counter()
+        if self.rti is not None:
+            return self._gn_rti(t, t0, w0, x_hat)
+        assert self.solver is not None
         try:
             sol = self.solver(x0=w0, p=x_hat, lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg,
                               lam_x0=lam_x, lam_g0=lam_g)
@@ -179,6 +209,26 @@ class NMPC:
             self._w = w
             self._lam_x = np.asarray(sol["lam_x"]).ravel()
             self._lam_g = np.asarray(sol["lam_g"]).ravel()
+        return self._fallback(fallback)
+
+    def _fallback(self, fallback: NDArray[np.float64] | None) -> NDArray[np.float64]:
         if fallback is None:  # nothing to fall back on: the input box's centre
-            return np.clip(np.zeros(ocp.nu), ocp.u_low, ocp.u_high)
+            return np.clip(np.zeros(self.ocp.nu), self.ocp.u_low, self.ocp.u_high)
         return fallback
+
+    def _gn_rti(self, t: float, t0: float, w0: NDArray[np.float64], x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
+        assert self.rti is not None
+        w, st = self.rti.step(w0, x_hat)
+        self.step_info = {"status": st["return_status"], "iterations": st["iter_count"],
+                          "solve_s": time.perf_counter() - t0, "failed": not st["success"]}
+        if st["success"]:
+            self._w = w
+            self._lam_x, self._lam_g = self._zero_lam_x, self._zero_lam_g  # unused: no multipliers needed
+            return w[self.ocp.iu[0]].copy()
+        if self.config.raise_on_fail:
+            raise SolverError(f"NMPC (gn-rti) failed at t={t:g} s: {self.step_info['status']}")
+        fallback = None
+        if self._w is not None:
+            self._w = self.ocp.shift(self._w)
+            fallback = self._w[self.ocp.iu[0]].copy()
+        return self._fallback(fallback)

@@ -1,0 +1,154 @@
+"""Gauss-Newton real-time iteration on the stage-structured QP (HPIPM, qrqp or OSQP).
+
+One control step linearises the OCP at the shifted plan ``w`` and solves one QP in the step
+``Δw``, then applies ``w + Δw`` (Diehl, Bock, Schlöder et al., "Real-time optimization and
+nonlinear model predictive control of processes governed by differential-algebraic equations",
+J. Process Control 12(4), 2002):
+
+    min  ½ Δwᵀ H Δw + ∇J(w)ᵀ Δw
+    s.t. lbg - g(w) ≤ ∇g(w)ᵀ Δw ≤ ubg - g(w),   lbw - w ≤ Δw ≤ ubw - w,   Δx_0 = x̂ - x_0
+
+H is a generalised Gauss-Newton Hessian: the Hessian of the objective alone (the dynamics'
+curvature, which multiplies the multipliers, is left out), made positive definite stage by stage
+by raising each block's diagonal to Gershgorin dominance with margin ``floor``. It needs no
+multipliers, so the QP is strictly convex whatever the plan, unlike the exact Hessian of CasADi's
+SQP, whose near-singular clipped QPs were where qrqp failed.
+
+The QP keeps the OCP's stage-wise layout ``[x_0 u_0 s_0 | x_1 u_1 s_1 | ... | x_N]`` and its
+constraints ``[gap_0, soft_0, gap_1, soft_1, ...]`` (x_0 = x̂ moves from the constraints into the
+bounds), which is the form HPIPM's Riccati-based interior point method takes: the inputs of stage
+k are its u_k and slacks s_k. HPIPM's last stage has no inputs, so the terminal slacks s_N join
+stage N-1 and the terminal soft bounds are imposed on F(x_{N-1}, u_{N-1}), equal to x_N wherever
+the dynamics hold (the same NLP solution). All QP data come from one CasADi function of
+``(w, x̂)``, optionally compiled to C and cached like the NLP solvers.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from ...core.errors import ConfigError
+from .codegen import compiled_function
+from .ocp import OCP
+
+__all__ = ["QP_SOLVERS", "StageQP"]
+
+#: QP solvers of the real-time iteration (all in the casadi wheel).
+QP_SOLVERS = ("hpipm", "qrqp", "osqp")
+
+
+def _block_diag_sparsity(sizes: list[int]) -> ca.Sparsity:
+    return ca.diagcat(*[ca.Sparsity.dense(m, m) for m in sizes])
+
+
+def _gershgorin(H: ca.SX, sizes: list[int], floor: float) -> ca.SX:
+    """H (block diagonal) with each row's diagonal raised until its Gershgorin disc lies in [floor, inf).
+
+    Each diagonal entry becomes at least ``floor + sum_j!=i |H_ij|``: every block is then diagonally
+    dominant, so positive definite with eigenvalues >= floor (acados' GERSHGORIN_LEVENBERG_MARQUARDT
+    regularisation). Symbolic, so it is part of the generated QP data (no eigendecomposition per step).
+    """
+    out, o = [], 0
+    for m in sizes:
+        B = H[o:o + m, o:o + m]
+        off = ca.sum2(ca.fabs(B)) - ca.fabs(ca.diag(B))
+        lift = ca.fmax(0, floor + off - ca.diag(B))
+        out.append(B + ca.diag(lift))
+        o += m
+    return ca.diagcat(*out)
+
+
+class StageQP:
+    """The real-time iteration's QP of ``ocp``: built once, linearised and solved each step.
+
+    Args:
+        ocp: The problem (`OCP`).
+        qp_solver: One of `QP_SOLVERS`.
+        floor: The Gauss-Newton Hessian's smallest eigenvalue (Gershgorin margin of each row).
+        compile: Evaluate the QP data as compiled C (cached on disk by a hash of the function).
+        qp_options: Extra options of ``casadi.conic``.
+    """
+
+    def __init__(self, ocp: OCP, *, qp_solver: str = "hpipm", floor: float = 1e-2, compile: bool = False,
+                 qp_options: dict[str, Any] | None = None) -> None:
+        if qp_solver not in QP_SOLVERS:
+            raise ConfigError(f"qp_solver must be one of {list(QP_SOLVERS)}, got {qp_solver!r}")
+        if not (isinstance(floor, (int, float)) and np.isfinite(floor) and floor > 0):
+            raise ConfigError(f"the Hessian floor must be a number > 0, got {floor!r}")
+        self.ocp, self.floor = ocp, float(floor)
+        N, nx, nu, ns = ocp.N, ocp.nx, ocp.nu, ocp.ns
+        # QP order: the OCP's stage blocks [x_k u_k s_k], except that the terminal slacks s_N join the
+        # inputs of stage N-1 (HPIPM's last stage has no inputs) and the terminal soft bounds are
+        # written on F(x_{N-1}, u_{N-1}), which the dynamics make equal to x_N
+        self.perm = np.concatenate([ocp.ix[:-1], ocp.iu, ocp.is_[:-1]], axis=1).ravel()
+        if ns:
+            self.perm = np.concatenate([self.perm, ocp.is_[-1]])
+        self.perm = np.concatenate([self.perm, ocp.ix[-1]]).astype(int)
+        sizes = [nx + nu + ns] * (N - 1) + [nx + nu + 2 * ns, nx]
+        hsp = _block_diag_sparsity(sizes)
+        # the OCP in SX (its stage functions expanded), so that the QP data are one flat expression
+        nlp = ca.Function("nlp", [ocp.w, ocp.p], [ocp.J, ocp.g]).expand()
+        wq, x_hat = ca.SX.sym("w", ocp.nw), ca.SX.sym("x_hat", nx)
+        w = ca.SX.zeros(ocp.nw)
+        w[self.perm.tolist()] = wq  # the OCP's vector in terms of the QP's
+        J, g_all = nlp(w, x_hat)
+        g = g_all[nx:]  # x_0 = x̂ becomes a bound
+        lbg, ubg = ocp.lbg[nx:].copy(), ocp.ubg[nx:].copy()
+        if ns:  # the terminal soft bounds on the prediction of x_N
+            xn = ocp.F(w[ocp.ix[N - 1].tolist()], w[ocp.iu[N - 1].tolist()])[ocp.soft.tolist()]
+            sn = w[ocp.is_[N].tolist()]
+            g = ca.vertcat(g[:-2 * ns], xn + sn, xn - sn)
+        # the objective's Hessian alone (no multipliers), its blocks made diagonally dominant
+        H = ca.project(_gershgorin(ca.project(ca.hessian(J, wq)[0], hsp), sizes, self.floor), hsp)
+        A = ca.jacobian(g, wq)
+        grad = ca.gradient(J, wq)
+        # the QP in the step dw: bounds moved by the linearisation point; dx_0 = x̂ - x_0
+        lbx = ca.DM(ocp.lbw[self.perm]) - wq
+        ubx = ca.DM(ocp.ubw[self.perm]) - wq
+        ix0 = list(range(nx))  # x_0 leads both orders
+        lbx[ix0] = x_hat - wq[ix0]
+        ubx[ix0] = x_hat - wq[ix0]
+        data = ca.Function("rti_qp_data", [wq, x_hat], [H, grad, A, ca.DM(lbg) - g, ca.DM(ubg) - g, lbx, ubx],
+                           ["w", "x_hat"], ["h", "g", "a", "lba", "uba", "lbx", "ubx"])
+        if data.sparsity_out("h") != hsp:
+            raise AssertionError("the QP Hessian lost its block structure")  # the QP solvers index it blockwise
+        self.library: str | None = None
+        if compile:
+            data, self.library = compiled_function(data)
+        opts: dict[str, Any] = {"print_time": False, "error_on_fail": False}
+        if qp_solver == "hpipm":
+            # the interface boxes every variable, the free ones at ±inf (CasADi's default 1e8): from a cold
+            # start HPIPM then reached the solution but not its stopping test in 100 iterations; a step
+            # bounded by ±1e6 converges in 4-7. Mode "speed_abs" (absolute tolerances) stopped 1e-3 away
+            # from the solution; "speed" agrees with qrqp to 1e-6 (tests/test_mpc_rti.py)
+            opts.update({"N": N, "nx": [nx] * (N + 1), "nu": [nu + ns] * (N - 1) + [nu + 2 * ns, 0],
+                         "ng": [2 * ns] * (N - 1) + [4 * ns, 0], "inf": 1e6,
+                         "hpipm": {"mode": "speed", "iter_max": 50}})
+        elif qp_solver == "qrqp":
+            opts.update({"print_iter": False, "print_header": False, "print_info": False})
+        else:
+            opts.update({"osqp": {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "polish": True}})
+        opts.update(qp_options or {})
+        self.qp_solver = qp_solver
+        self._qp = qp = ca.conic("rti_qp", qp_solver, {"h": hsp, "a": A.sparsity()}, opts)
+        self._data = data
+
+    def step(self, w: NDArray[np.float64], x_hat: NDArray[np.float64]) -> tuple[NDArray[np.float64], dict[str, Any]]:
+        """One real-time iteration from ``w`` (with x_0 as it is): ``(w + dw, stats)``."""
+        # two calls: inside one composed function the QP solver's statistics would not be readable
+        d = self._data(w[self.perm], x_hat)
+        try:
+            sol = self._qp(h=d[0], g=d[1], a=d[2], lba=d[3], uba=d[4], lbx=d[5], ubx=d[6])
+        except RuntimeError as exc:  # non-finite data (a diverged plan): the solver refuses them
+            return np.full_like(w, np.nan), {"success": False, "iter_count": 0,
+                                             "return_status": f"exception: {str(exc).splitlines()[-1][:80]}"}
+        w_next = w.copy()
+        w_next[self.perm] += np.asarray(sol["x"]).ravel()
+        st = self._qp.stats()
+        ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(w_next)))
+        return w_next, {"success": ok, "return_status": str(st.get("return_status", "")),
+                        "iter_count": int(st.get("iter_count", 1))}

@@ -1,0 +1,127 @@
+"""The Gauss-Newton real-time iteration on the stage-structured QP (solver "gn-rti")."""
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import plants
+from controlkit.controllers.mpc import NMPC, OCP, NMPCConfig, OCPConfig
+from controlkit.controllers.mpc.rti import StageQP, _gershgorin
+from controlkit.core import ConfigError, Constraints, FixedState, QuadraticCost, Task
+from controlkit.metrics import evaluate
+from controlkit.rollout import rollout
+from controlkit.scenarios import build
+
+
+def _boxed_cartpole_task(p_max=0.3):
+    """Balance from 0.4 rad off upright with the cart boxed in: the (soft) track bound is active."""
+    x_up = np.array([0.0, 0.0, np.pi, 0.0])
+    return Task(name="boxed", dt=0.05, duration=2.0, initial_state=FixedState([0.0, 0.0, np.pi - 0.4, 0.0]),
+                cost=QuadraticCost(np.diag([1.0, 0.1, 10.0, 0.1]), np.diag([0.01]), x_ref=x_up), target=x_up,
+                constraints=Constraints(u_low=np.array([-10.0]), u_high=np.array([10.0]),
+                                        x_low=np.array([-p_max, -np.inf, -np.inf, -np.inf]),
+                                        x_high=np.array([p_max, np.inf, np.inf, np.inf])))
+
+
+def test_gershgorin_lift_makes_every_block_positive_definite_and_keeps_dominant_ones():
+    rng = np.random.default_rng(0)
+    sizes, floor = [3, 5, 2], 1e-2
+    blocks = [rng.normal(size=(m, m)) for m in sizes]
+    blocks = [b + b.T for b in blocks]
+    blocks[2] = np.array([[4.0, 1.0], [1.0, 3.0]])  # already dominant by more than the floor
+    H = ca.SX.sym("h", sum(sizes), sum(sizes))
+    fn = ca.Function("g", [H], [_gershgorin(H, sizes, floor)])
+    full = np.zeros((10, 10))
+    o = 0
+    for b in blocks:
+        full[o:o + len(b), o:o + len(b)] = b
+        o += len(b)
+    out = np.asarray(fn(full))
+    o = 0
+    for b in blocks:
+        m = len(b)
+        lifted = out[o:o + m, o:o + m]
+        assert np.linalg.eigvalsh(lifted).min() >= floor - 1e-12
+        np.testing.assert_array_equal(lifted - np.diag(np.diag(lifted)), b - np.diag(np.diag(b)))  # only the diagonal
+        o += m
+    np.testing.assert_array_equal(out[8:, 8:], blocks[2])
+
+
+@pytest.mark.parametrize("qp_solver", ["qrqp", "osqp"])
+def test_hpipm_takes_the_same_step_as_a_general_qp_solver(qp_solver):
+    """HPIPM (Riccati, stage structure, the terminal slacks moved to stage N-1) against qrqp / OSQP on the whole
+    sparse QP, with the track bound active, from a perturbed plan."""
+    plant, task = plants.MCPilcoCartPole(), _boxed_cartpole_task()
+    ocp = OCP(plant, task, OCPConfig(horizon=12))
+    assert ocp.ns == 1
+    rng = np.random.default_rng(1)
+    x0 = np.array([0.25, 0.5, np.pi - 0.4, 0.0])
+    w = ocp.initial_guess(x0) + 0.05 * rng.normal(size=ocp.nw)
+    w[ocp.iu] = np.clip(w[ocp.iu], -10, 10)
+    w[ocp.is_] = np.abs(w[ocp.is_])
+    a, sa = StageQP(ocp, qp_solver="hpipm").step(w, x0)
+    b, sb = StageQP(ocp, qp_solver=qp_solver).step(w, x0)
+    assert sa["success"] and sb["success"]
+    np.testing.assert_allclose(a, b, atol=1e-5)
+    assert np.abs(a - b).max() > 0  # (two solvers, not one)
+
+
+@pytest.mark.parametrize("qp_solver", ["qrqp", "hpipm"])
+def test_the_real_time_iteration_has_the_nlp_solution_as_its_fixed_point(qp_solver):
+    """Repeated at one state, the iteration converges to IPOPT's local solution (KKT point), soft bounds included."""
+    plant, task = plants.MCPilcoCartPole(), _boxed_cartpole_task(p_max=0.15)
+    cfg = OCPConfig(horizon=20)
+    x0 = np.array([0.0, 0.0, np.pi - 0.4, 0.0])
+    ref = NMPC(plant, task, NMPCConfig(solver="ipopt", tol=1e-10, max_iter=500, ocp=cfg))
+    ref(0.0, x0)
+    assert not ref.step_info["failed"]
+    w_star = ref._w
+    X, _ = ref.plan
+    assert np.abs(X[:, 0]).max() > 0.149  # the track bound is active
+    qp = StageQP(ref.ocp, qp_solver=qp_solver)
+    stay, st = qp.step(w_star, x0)
+    assert st["success"]
+    np.testing.assert_allclose(stay, w_star, atol=1e-5)  # no step away from a KKT point (IPOPT: tol 1e-10)
+    if qp_solver != "hpipm":
+        return  # from the perturbed plan below qrqp and OSQP stop at their iteration caps (1000) on most QPs
+    w = w_star.copy()
+    w[ref.ocp.iu] += 0.3  # a perturbed plan comes back
+    for _ in range(30):
+        w, st = qp.step(w, x0)
+        assert st["success"]
+    np.testing.assert_allclose(w, w_star, atol=1e-5)
+
+
+def test_gn_rti_swings_up_the_mcpilco_cartpole_without_a_failed_step():
+    b = build("mcpilco-cartpole/swing-up")
+    task = dataclasses.replace(b.task, duration=5.0)
+    c = NMPC(b.plant, task, NMPCConfig(solver="gn-rti", ocp=OCPConfig(horizon=50)))
+    for seed in (0, 1):
+        tr = rollout(b.sim, c, task, rng=np.random.default_rng(seed), seed=seed)
+        assert evaluate(tr, task, ["success"])["success"] == 1.0, seed
+        assert not tr.info["failed"].any()
+
+
+def test_gn_rti_reports_a_failed_qp_and_falls_back_to_the_shifted_plan():
+    plant, task = plants.MCPilcoCartPole(), plants.mcpilco_cartpole.swing_up_task()
+    cfg = NMPCConfig(solver="gn-rti", ocp=OCPConfig(horizon=20))
+    good = NMPC(plant, task, cfg)
+    bad = NMPC(plant, task, dataclasses.replace(cfg, solver_options={"hpipm": {"mode": "speed", "iter_max": 1}}))
+    x = np.array([0.0, 0.0, 0.3, 0.0])
+    assert np.all(bad(0.0, x) == 0.0) and bad.step_info["failed"]  # no plan yet: the box centre
+    good(0.0, x)
+    X, U = good.plan
+    bad._w = good._w
+    u = bad(0.05, X[1])
+    assert bad.step_info["failed"] and u == pytest.approx(U[1])
+
+
+def test_gn_rti_settings_are_checked():
+    with pytest.raises(ConfigError, match="qp_solver"):
+        NMPCConfig(solver="gn-rti", qp_solver="gurobi")
+    with pytest.raises(ConfigError, match="hessian_floor"):
+        NMPCConfig(solver="gn-rti", hessian_floor=0.0)
+    with pytest.raises(ConfigError, match="hessian_floor"):
+        NMPCConfig(solver="gn-rti", hessian_floor=float("nan"))
