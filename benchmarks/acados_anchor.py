@@ -180,7 +180,7 @@ def main() -> None:
         return
     rows = [_acados_subprocess(args.acados_dir, args.steps, args.q, args.r)]
     for compiled in (False, True):
-        for s in ("rti", "ipopt"):
+        for s in ("gn-rti", "rti", "ipopt"):
             X, t = run_controlkit(plant, F, s, args.steps, compile=compiled)
             rows.append({"solver": f"controlkit NMPC {s}" + (", compiled" if compiled else ""), "build_s": None,
                          "own_median_ms": None,

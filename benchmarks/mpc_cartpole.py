@@ -36,8 +36,8 @@ def main() -> None:
         name="mcpilco-cartpole/swing-up-5s", task_kwargs={"duration": 5.0},
         **({"noise_std": 0.0} if args.noise_free else {}))
     default = NMPCConfig().convexify_margin
-    variants = [("rti", "rti", default), ("rti-margin", "rti", 1e-3), ("sqp", "sqp", default),
-                ("ipopt", "ipopt", default)]
+    variants = [("gn-rti", "gn-rti", default), ("rti", "rti", default), ("rti-margin", "rti", 1e-3),
+                ("sqp", "sqp", default), ("ipopt", "ipopt", default)]
     ctls = [ControllerSpec(name=f"nmpc-{v}" + ("-compiled" if c else ""), kind="nmpc",
                            settings={"solver": s, "horizon": args.horizon, "compile": c, "convexify_margin": m})
             for c in ((False, True) if args.compile else (False,)) for v, s, m in variants]

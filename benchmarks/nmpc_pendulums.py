@@ -32,9 +32,12 @@ def main() -> None:
     scenarios = ["qube/swing-up", "quanser-cartpole/swing-up-saturating", "ball-balancer/stabilize-50hz"]
     # the full SQP is left out: 160-420 ms per step on the Quanser cart-pole and the Ball Balancer, at
     # its iteration cap on every step there, in a first run
-    ctls = [ControllerSpec(name=n, kind="nmpc", settings={"solver": s, "horizon": 50, "convexify_margin": m})
-            for n, s, m in (("rti", "rti", NMPCConfig().convexify_margin), ("rti (margin 1e-3)", "rti", 1e-3),
-                            ("ipopt", "ipopt", NMPCConfig().convexify_margin))]
+    margin, floor = NMPCConfig().convexify_margin, NMPCConfig().hessian_floor
+    ctls = [ControllerSpec(name=n, kind="nmpc",
+                           settings={"solver": s, "horizon": 50, "convexify_margin": m, "hessian_floor": f})
+            for n, s, m, f in (("rti", "rti", margin, floor), ("rti (margin 1e-3)", "rti", 1e-3, floor),
+                               ("gn-rti", "gn-rti", margin, floor), ("gn-rti (floor 1e-5)", "gn-rti", margin, 1e-5),
+                               ("ipopt", "ipopt", margin, floor))]
     res = compare(scenarios, ctls, seeds=args.seeds, metrics=["success", "total_cost", "failed_steps"], progress=True)
     w = res.wide()
     rows = []

@@ -150,7 +150,7 @@ def test_compiled_nmpc_equals_the_virtual_machine(monkeypatch, tmp_path):
     task = dataclasses.replace(plants.mcpilco_cartpole.swing_up_task(), duration=1.0)
     plant = plants.MCPilcoCartPole()
     sim = Simulator(plant, DiscretizationSpec(dt=task.dt, scheme="rk4", substeps=4))
-    for solver in ("ipopt", "rti"):
+    for solver in ("ipopt", "rti", "gn-rti"):
         cfg = NMPCConfig(solver=solver, ocp=OCPConfig(horizon=6))
         comp = NMPC(plant, task, dataclasses.replace(cfg, compile=True))
         assert comp.library and Path(comp.library).parent == tmp_path / "nlp"

@@ -126,7 +126,7 @@ CONTROLLERS: dict[str, ControllerKind] = {
                                       description="inverse dynamics of the plant's own model + PD on the reference"),
     "pd": ControllerKind("pd", _pd, {"kp": 1.0, "kd": 0.01}, _tracking_check(False),
                          description="joint PD on the reference (MC-PILCO's poorly tuned exploration PD)"),
-    "nmpc": ControllerKind("nmpc", _nmpc, {"solver": "rti", "horizon": 50, "substeps": 1, "terminal_weight": 1.0,
+    "nmpc": ControllerKind("nmpc", _nmpc, {"solver": "gn-rti", "horizon": 50, "substeps": 1, "terminal_weight": 1.0,
                                            "max_iter": 100, "compile": False, "convexify_margin": 1e-7,
                                            "qp_solver": "hpipm", "hessian_floor": 1e-2},
                            _nmpc_check,
