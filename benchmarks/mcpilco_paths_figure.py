@@ -4,7 +4,7 @@ Usage: python benchmarks/mcpilco_paths_figure.py RUN_DIR --trial 2 [--particles 
 
 Loads the GP the trial optimised on (``trial_KK/gp``) and the policy deployed at that trial, rolls
 ``--particles`` particles through the model without dropout twice — per-step draws (the paper's)
-and `GPFunctionSamples` (``sampling="paths"``) — and draws the cart position and the pole angle of
+and `GPFunctionSamples` (``PolicyOptConfig(paths=PathSampling())``) — and draws the cart position and the pole angle of
 both against the plant's rollout of that trial. Prints the model success fraction of each.
 """
 

@@ -150,7 +150,7 @@ def main() -> None:
     ap.add_argument("--out", required=True)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="policy-optimisation setting for the replayed trials only (an experiment, e.g. "
-                         "stall_anneal=true); recorded in DIR/replay.json")
+                         "lr=0.02, or a JSON value such as stall={\"steps\": 100}); recorded in DIR/replay.json")
     ap.add_argument("--set-from-trial", type=int, default=None, metavar="J",
                     help="the --set overrides hold from trial J <= --from-trial on; the reused trials J.. "
                          "must have run with them (default: --from-trial)")

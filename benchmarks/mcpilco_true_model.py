@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> dict:
         stages = tuple(h for h in base.horizon_stages if h < task.duration)
     else:
         stages = () if args.stages == "none" else tuple(float(v) for v in args.stages.split(","))
-    ocfg = dataclasses.replace(base, max_steps=args.steps, stall_steps=None, stall_min_success=None,
+    ocfg = dataclasses.replace(base, max_steps=args.steps, stall=None,
                                horizon_stages=stages, horizon_stage_steps=args.steps,
                                **({"lr": args.lr} if args.lr is not None else {}),
                                **({"p_dropout": 0.0} if args.policy == "linear" else {}))

@@ -36,7 +36,7 @@ def test_replay_benchmark_equals_an_uninterrupted_run(tmp_path, monkeypatch):
     with pytest.raises(SystemExit, match="differ"):
         mcpilco_replay.main()
     # --set: unknown names and out-of-range values are refused before anything is copied
-    for bad, err in (("stall_anealing=true", "unknown"), ("stall_gate_every=0", "stall_gate_every")):
+    for bad, err in (("stall_anealing=true", "unknown"), ('stall={"steps": 100, "gate_every": 0}', "gate_every")):
         monkeypatch.setattr(sys, "argv", ["replay", str(tmp_path / "src"), "--from-trial", "1", "--smoke",
                                           "--set", bad, "--out", str(tmp_path / "out3")])
         with pytest.raises((SystemExit, ConfigError), match=err):

@@ -13,11 +13,14 @@ from controlkit.controllers.mcpilco import (
     MCPilco,
     MCPilcoConfig,
     PlateauSchedule,
+    PathSampling,
     PMSConfig,
     PolicyOptConfig,
+    StallStop,
     load_policy,
     particle_rollout,
 )
+from controlkit.controllers.mcpilco.config import policy_opt_from_dict
 from controlkit.controllers.mcpilco.scenarios import SCENARIOS, build
 from controlkit.controllers.mcpilco.trainer import _ParticleFilter, _ParticleKalman
 from controlkit.core import ConfigError, MeasurementModel, ShapeError, Trajectory, UnknownNameError
@@ -103,15 +106,13 @@ def test_schedule_on_synthetic_costs():
     # after min_steps (no plateau in SE units); in raw cost units |s| <= 0.01: plateaus as when flat
     slow = list(5.0 - 0.01 * np.arange(400))
     assert not _feed(PlateauSchedule(cfg), slow, std=0.02).events
-    raw = _feed(PlateauSchedule(dataclasses.replace(cfg, monitor_units="cost")), slow, std=0.02)
+    raw = _feed(PlateauSchedule(cfg), slow, std=1.0)  # the same decline in units of a larger error: plateaus
     assert [e["step"] for e in raw.events] == [50, 80, 110] and raw.stop
-    with pytest.raises(ConfigError):
-        PolicyOptConfig(monitor_units="nats")
 
 
 def test_stall_stop_on_synthetic_costs():
-    cfg = PolicyOptConfig(max_steps=5000, min_steps=50, n_s=10_000, stall_steps=100, stall_tol=0.005,
-                          stall_spread=0.02)
+    stall = StallStop(steps=100, tol=0.005, spread=0.02)
+    cfg = PolicyOptConfig(max_steps=5000, min_steps=50, n_s=10_000, stall=stall)
     # converging: 10 + 5·exp(-j/20) gains < 0.05 over 100 steps once 5·exp(-(j-100)/20) < 0.05, j ≈ 192
     j = np.arange(5000)
     f = 10 + 5 * np.exp(-j / 20)
@@ -127,9 +128,9 @@ def test_stall_stop_on_synthetic_costs():
     flat = _feed(PlateauSchedule(cfg), [5.0] * 1000)
     assert flat.steps == 101 and flat.stop
     # off by default
-    assert not _feed(PlateauSchedule(dataclasses.replace(cfg, stall_steps=None)), [5.0] * 1000).stop
+    assert not _feed(PlateauSchedule(dataclasses.replace(cfg, stall=None)), [5.0] * 1000).stop
     # with the success gate: converged but predicted to fail -> keeps going; predicted to succeed -> stops
-    gated = dataclasses.replace(cfg, stall_min_success=0.9)
+    gated = dataclasses.replace(cfg, stall=dataclasses.replace(stall, min_success=0.9))
     sched = PlateauSchedule(gated)
     for q in [0.5] * 400 + [0.95] * 10:
         sched.update(5.0, 1.0, q)
@@ -140,14 +141,14 @@ def test_stall_stop_on_synthetic_costs():
     for _ in range(1000):
         never.update(5.0, 1.0)  # no quality given: the gate stays shut
     assert not never.stop
-    # a callable gate is evaluated only while the other conditions hold, at most every stall_gate_every steps
+    # a callable gate is evaluated only while the other conditions hold, at most every gate_every steps
     calls = []
 
     def lazy():
         calls.append(sched.steps)
         return 0.95 if len(calls) >= 3 else 0.5
 
-    sched = PlateauSchedule(dataclasses.replace(gated, stall_gate_every=25))
+    sched = PlateauSchedule(dataclasses.replace(gated, stall=dataclasses.replace(gated.stall, gate_every=25)))
     for c in [9.0] * 50 + list(9.0 - np.linspace(0, 4, 100)) + [5.0] * 1000:  # converged from step ~250
         sched.update(c, 1.0, lazy)
         if sched.stop:
@@ -155,33 +156,29 @@ def test_stall_stop_on_synthetic_costs():
     first = calls[0]
     assert first > 150 and calls == [first, first + 25, first + 50] and sched.stop and sched.steps == first + 50
     assert sched.gate_evaluations == 3
-    # stall_anneal: a converged stall that the gate refuses takes the plateau step and a fresh window
-    ann = PlateauSchedule(dataclasses.replace(gated, stall_anneal=True, lr=0.01, lr_min=0.0025, p_dropout=0.25))
-    for _ in range(1000):
-        ann.update(5.0, 1.0, 0.5)
-        if ann.stop:
-            break
-    assert [(e["step"], e["lr"], e["p_dropout"]) for e in ann.events] == [
-        (101, 0.005, 0.125), (202, 0.0025, 0.0), (303, 0.00125, 0.0)]
-    assert all(e["stall_anneal"] for e in ann.events) and ann.stop and ann.steps == 303
-    ann = PlateauSchedule(dataclasses.replace(gated, stall_anneal=True))
-    for q in [0.5] * 150 + [0.95] * 200:  # annealed once at 101, then the gate opens at the next stall
-        ann.update(5.0, 1.0, q)
-        if ann.stop:
-            break
-    assert ann.steps == 202 and ann.events[0]["stall_anneal"] and ann.events[-1]["stall"]
     with pytest.raises(ConfigError, match="common_random_numbers"):
-        PolicyOptConfig(stall_gate="dropout-free")
-    with pytest.raises(ConfigError, match="stall_gate"):
-        PolicyOptConfig(stall_gate="always", common_random_numbers=True)
-    with pytest.raises(ConfigError):
-        PolicyOptConfig(stall_gate_every=0)
-    with pytest.raises(ConfigError):
-        PolicyOptConfig(stall_min_success=1.5)
-    with pytest.raises(ConfigError):
-        PolicyOptConfig(stall_steps=0)
-    with pytest.raises(ConfigError):
-        PolicyOptConfig(stall_tol=-1.0)
+        PolicyOptConfig(stall=StallStop(steps=5, gate="dropout-free"))
+    with pytest.raises(ConfigError, match="stall.gate"):
+        StallStop(steps=5, gate="always")
+    for bad in ({"gate_every": 0}, {"min_success": 1.5}, {"steps": 0}, {"tol": -1.0}):
+        with pytest.raises(ConfigError, match="stall"):
+            StallStop(**{"steps": 5, **bad})
+    with pytest.raises(ConfigError, match="StallStop"):
+        PolicyOptConfig(stall=200)
+
+
+def test_policy_opt_settings_saved_in_the_flat_form_of_earlier_releases_still_load():
+    flat = {**{k: v for k, v in dataclasses.asdict(PolicyOptConfig()).items() if k not in ("stall", "paths")},
+            "monitor_units": "sem", "stall_steps": 200, "stall_tol": 0.005, "stall_spread": 0.02,
+            "stall_min_success": 0.9, "stall_gate": "step", "stall_gate_every": 20, "stall_anneal": False,
+            "sampling": "paths", "n_path_features": 64}
+    cfg = policy_opt_from_dict(flat)
+    assert cfg.stall == StallStop(steps=200, min_success=0.9) and cfg.paths == PathSampling(n_features=64)
+    assert policy_opt_from_dict({**flat, "stall_steps": None, "sampling": "per-step"}).stall is None
+    assert policy_opt_from_dict(dataclasses.asdict(cfg)) == cfg  # the current form round-trips
+    for removed, value in (("monitor_units", "cost"), ("stall_anneal", True)):
+        with pytest.raises(ConfigError, match=removed):
+            policy_opt_from_dict({**flat, removed: value})
 
 
 def test_rbf_policy_equals_the_direct_formula_and_masks_apply():
@@ -421,8 +418,8 @@ def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_pa
         crit.fraction(t, X, ("p", "p_dot", "phi", "phi_dot"))
     # the trainer records the model-predicted success per step and needs a rule with fraction()
     sim, task, trainer = build("cartpole-se-p2", smoke_run=True, n_trials=1)
-    po = dataclasses.replace(trainer.config.policy_opt, stall_steps=2, min_steps=1, max_steps=6,
-                             stall_min_success=0.0, common_random_numbers=True)
+    po = dataclasses.replace(trainer.config.policy_opt, stall=StallStop(steps=2, min_success=0.0), min_steps=1,
+                             max_steps=6, common_random_numbers=True)
     trainer.config = dataclasses.replace(trainer.config, policy_opt=po, first_policy_opt=po)
     _, res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / "run", progress=False)
     z = np.load(tmp_path / "run" / "trial_00" / "optimization.npz")
@@ -430,7 +427,7 @@ def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_pa
                                                                                 & (z["model_success"] <= 1))
     assert res.trials[0]["schedule_events"][-1].get("stall")  # gate 0: a flat smoke objective stops at once
     # the dropout-free gate: evaluated on demand on the deployed (dropout-free) policy, and logged
-    po_free = dataclasses.replace(po, stall_gate="dropout-free", stall_min_success=1.0, max_steps=8)
+    po_free = dataclasses.replace(po, stall=StallStop(steps=2, gate="dropout-free", min_success=1.0), max_steps=8)
     trainer.config = dataclasses.replace(trainer.config, policy_opt=po_free, first_policy_opt=po_free)
     _, res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / "run_free", progress=False)
     z = np.load(tmp_path / "run_free" / "trial_00" / "optimization.npz")
@@ -462,8 +459,8 @@ def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_pa
 def test_dropout_free_gate_with_online_estimators(tmp_path, name):
     # the gate's rollout runs the particles' online velocity estimator too (MC-PILCO4PMS)
     sim, task, trainer = build(name, smoke_run=True, n_trials=1)
-    po = dataclasses.replace(trainer.config.policy_opt, stall_steps=2, min_steps=1, max_steps=6, stall_min_success=0.0,
-                             common_random_numbers=True, stall_gate="dropout-free")
+    po = dataclasses.replace(trainer.config.policy_opt, stall=StallStop(steps=2, min_success=0.0, gate="dropout-free"),
+                             min_steps=1, max_steps=6, common_random_numbers=True)
     trainer.config = dataclasses.replace(trainer.config, policy_opt=po, first_policy_opt=po)
     _, res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / name, progress=False)
     checks = np.load(tmp_path / name / "trial_00" / "optimization.npz")["gate_checks"]
@@ -471,7 +468,7 @@ def test_dropout_free_gate_with_online_estimators(tmp_path, name):
     assert res.trials[0]["policy_steps"] == int(checks[0, 0]) < 6
     # the fast schedule uses it from trial 1 on and keeps the step gate on trial 0; it round-trips
     cfg = build(name, fast_run=True)[2].config
-    assert cfg.policy_opt.stall_gate == "dropout-free" and cfg.first_policy_opt.stall_gate == "step"
+    assert cfg.policy_opt.stall.gate == "dropout-free" and cfg.first_policy_opt.stall.gate == "step"
     assert MCPilcoConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
 
 
@@ -581,17 +578,17 @@ def test_keep_best_returns_the_lowest_deterministic_cost():
 
 
 def test_function_sample_particles_in_a_run(tmp_path):
-    """sampling='paths': seeded runs stay bit-identical, differ from per-step draws, and the particle
+    """PathSampling: seeded runs stay bit-identical, differ from per-step draws, and the particle
     cost is that of a rollout through the drawn functions (checked by re-drawing them)."""
-    def run(tmp, sampling):
+    def run(tmp, paths):
         sim, task, trainer = build("cartpole-se-p2", smoke_run=True, fast_run=True, n_trials=2)
-        opt = dataclasses.replace(trainer.config.policy_opt, sampling=sampling)
+        opt = dataclasses.replace(trainer.config.policy_opt, paths=paths)
         trainer.config = dataclasses.replace(trainer.config, policy_opt=opt)
         return trainer.fit(sim, task, seed=3, run_dir=tmp, progress=False)[1], task, opt
 
-    a, task, opt = run(tmp_path / "a", "paths")
-    b, _, _ = run(tmp_path / "b", "paths")
-    c, _, _ = run(tmp_path / "c", "per-step")
+    a, task, opt = run(tmp_path / "a", PathSampling())
+    b, _, _ = run(tmp_path / "b", PathSampling())
+    c, _, _ = run(tmp_path / "c", None)
     assert _strip(a.trials) == _strip(b.trials)
     assert _strip(a.trials)[0] == _strip(c.trials)[0]  # trial 0 keeps first_policy_opt (per-step)
     assert a.trials[1]["particle_cost"] != c.trials[1]["particle_cost"]
@@ -603,10 +600,10 @@ def test_function_sample_particles_in_a_run(tmp_path):
         per = particle_rollout(paths, a.policy, task, x0)[2]
     sem = float(per.std()) / np.sqrt(2000) + a.trials[1]["particle_cost_std"] / np.sqrt(opt.n_particles)
     assert abs(float(per.mean()) - a.trials[1]["particle_cost"]) < 5 * sem
-    with pytest.raises(ValueError, match="sampling"):
-        PolicyOptConfig(sampling="trajectory")
-    with pytest.raises(ValueError, match="n_path_features"):
-        PolicyOptConfig(n_path_features=0)
+    with pytest.raises(ValueError, match="PathSampling"):
+        PolicyOptConfig(paths="trajectory")
+    with pytest.raises(ValueError, match="n_features"):
+        PathSampling(n_features=0)
 
 
 def test_fast_schedule_keeps_a_scenarios_cap_and_its_changes():

@@ -13,7 +13,93 @@ from ...core.errors import ConfigError, check_int, check_nonnegative, check_posi
 from ...models.gp import GPConfig
 from ...policies.rbf import RBFPolicyConfig
 
-__all__ = ["MCPilcoConfig", "PMSConfig", "PolicyOptConfig"]
+__all__ = ["MCPilcoConfig", "PMSConfig", "PathSampling", "PolicyOptConfig", "StallStop", "policy_opt_from_dict"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class StallStop:
+    """Stop a trial's optimisation once it has converged (not the paper's rule).
+
+    After ``min_steps``, stop when the lowest cost seen has improved by less than ``tol`` (relative)
+    over the last ``steps`` steps *and* the median cost of those steps lies within ``spread``
+    (relative) of it: converged, rather than on a plateau it may still leave (a long flat stretch well
+    above the best, as before a swing-up is found, does not stop it). Meant for the
+    common-random-numbers schedule with ``keep_best``.
+
+    Attributes:
+        steps: The window W.
+        tol: See above.
+        spread: See above.
+        min_success: The stop also needs at least this fraction of the particles to meet the
+            trainer's success rule (in the model, no plant data); None: no such condition. Needs a
+            trainer whose ``success`` has a ``fraction`` method (the scenarios' `SuccessCriterion`).
+        gate: Which particles ``min_success`` is measured on. ``"step"``: those of the optimisation
+            step itself (with its dropout masks). ``"dropout-free"``: the current policy without
+            dropout on the common random numbers (the policy that will be deployed; needs
+            ``common_random_numbers``), evaluated without gradients only while the other conditions
+            hold, at most every ``gate_every`` steps.
+        gate_every: See ``gate``.
+    """
+
+    steps: int
+    tol: float = 0.005
+    spread: float = 0.02
+    min_success: float | None = None
+    gate: Literal["step", "dropout-free"] = "step"
+    gate_every: int = 20
+
+    def __post_init__(self) -> None:
+        check_int("stall.steps", self.steps, low=1)
+        check_nonnegative("stall.tol", self.tol)
+        check_nonnegative("stall.spread", self.spread)
+        if self.min_success is not None and not 0 <= self.min_success <= 1:
+            raise ConfigError(f"stall.min_success must be in [0, 1], got {self.min_success}")
+        if self.gate not in ("step", "dropout-free"):
+            raise ConfigError(f"stall.gate must be 'step' or 'dropout-free', got {self.gate!r}")
+        check_int("stall.gate_every", self.gate_every, low=1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PathSampling:
+    """Particles that each follow one function drawn from the GP posterior for the whole rollout.
+
+    Pathwise conditioning (`GPFunctionSamples`, random Fourier features for the SE prior), so that
+    systematic model errors (a bias near the upright, where data are few) appear in the particles as
+    consistent drifts; with common random numbers the functions are drawn once per trial. Measured
+    on the cart-pole from trial 2 on: 12/16 against 11/16 at the third trial, at a median whole-seed
+    wall-clock of 753.8 s against 709.2 s; adopted by no preset.
+
+    Attributes:
+        n_features: Random Fourier features of the SE prior.
+    """
+
+    n_features: int = 256
+
+    def __post_init__(self) -> None:
+        check_int("paths.n_features", self.n_features, low=1)
+
+
+#: PolicyOptConfig fields of earlier releases that were measured, adopted by no preset and removed,
+#: with the only value a saved configuration may still give them (the behaviour that remains)
+_REMOVED = {"monitor_units": "sem", "stall_anneal": False}
+_FLAT_STALL = {"stall_steps": "steps", "stall_tol": "tol", "stall_spread": "spread",
+               "stall_min_success": "min_success", "stall_gate": "gate", "stall_gate_every": "gate_every"}
+
+
+def policy_opt_from_dict(d: dict[str, Any]) -> PolicyOptConfig:
+    """A `PolicyOptConfig` from its JSON form, including the flat form of earlier releases."""
+    d = dict(d)
+    for key, kept in _REMOVED.items():
+        if key in d and d.pop(key) != kept:
+            raise ConfigError(f"this saved configuration sets {key!r}, an option that no longer exists "
+                              f"(only {kept!r} remains)")
+    if any(k in d for k in _FLAT_STALL):
+        flat = {new: d.pop(old) for old, new in _FLAT_STALL.items() if old in d}
+        d["stall"] = StallStop(**flat) if flat.get("steps") is not None else None
+    if "sampling" in d or "n_path_features" in d:
+        mode, n = d.pop("sampling", "per-step"), d.pop("n_path_features", 256)
+        d["paths"] = PathSampling(n_features=n) if mode == "paths" else None
+    return PolicyOptConfig(**d)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -40,43 +126,10 @@ class PolicyOptConfig:
         keep_best: With common random numbers, return the parameters of the lowest cost seen, or
             the last iterate if that is better once both are evaluated without dropout on the same
             random numbers (guards against an optimisation that wanders off to a worse plateau).
-        monitor_units: ``"sem"``: the monitoring signal smooths cost changes divided by the Monte
-            Carlo standard error of the mean cost (σ/√M); ``"cost"``: raw cost changes. The plateau
-            threshold ``sigma_s`` is in these units. (The MC-PILCO software guide does not define the reference's
-            normalisation; with ``"sem"`` the paper schedule ran 2000 trial-0 steps where the
-            reference stopped after 1549.)
-        stall_steps: Stop early (None: never) once, after ``min_steps``, the lowest cost seen has
-            improved by less than ``stall_tol`` (relative) over the last ``stall_steps`` steps *and*
-            the median cost of those steps lies within ``stall_spread`` (relative) of it: the
-            optimisation has converged rather than sitting on a plateau it may still leave (a long
-            flat stretch well above the best, as before a swing-up is found, does not stop it).
-            Not the paper's rule; meant for the common-random-numbers schedule with ``keep_best``.
-        stall_tol: See ``stall_steps``.
-        stall_spread: See ``stall_steps``.
-        stall_min_success: The convergence stop also needs at least this fraction of the step's
-            particles to meet the trainer's success rule (in the model, no plant data); None: no
-            such condition. Needs a trainer whose ``success`` has a ``fraction`` method (the
-            scenarios' `SuccessCriterion`).
-        stall_gate: Which particles ``stall_min_success`` is measured on. ``"step"``: those of the
-            optimisation step itself (with its dropout masks). ``"dropout-free"``: the current
-            policy without dropout on the common random numbers (the policy that will be deployed;
-            needs ``common_random_numbers``), evaluated without gradients only while the other stall
-            conditions hold, at most every ``stall_gate_every`` steps.
-        stall_gate_every: See ``stall_gate``.
-        stall_anneal: When the stall conditions hold but the gate fails, take the plateau step
-            (``lr_factor``, ``p_dropout_reduction``; stop below ``lr_min``) and restart the stall
-            window, instead of running on unchanged. Measured worse on the cart-pole's third
-            trial (9/16 against 11/16; BENCHMARKS.md, run E): off in every scenario.
-        sampling: How particles draw from the GP. ``"per-step"`` (the paper's): a fresh
-            reparameterised draw of the predictive at every step, so a particle's model error is white
-            in time. ``"paths"``: each particle follows one function drawn from the GP posterior for
-            the whole rollout (`GPFunctionSamples`: pathwise conditioning, random Fourier features for
-            the SE prior), so systematic model errors (a bias near the upright, where data are few)
-            appear in the particles as consistent drifts. With common random numbers the functions
-            are drawn once per trial. Measured on the cart-pole from trial 2 on (BENCHMARKS.md, runs
-            H and J): 12/16 against 11/16 at the third trial, at a median whole-seed wall-clock of
-            753.8 s against 709.2 s; off in every scenario.
-        n_path_features: Random Fourier features of the SE prior for ``sampling="paths"``.
+        stall: An early convergence stop (`StallStop`; None: the paper's schedule alone).
+        paths: Draw each particle's dynamics as one GP function for the whole rollout (`PathSampling`)
+            instead of a fresh draw of the predictive at every step (None, the paper's). Measured and
+            adopted by no preset; kept to reproduce its figure.
         optimizer: ``"adam"`` (the paper's) or ``"lbfgs"`` (quasi-Newton with a strong-Wolfe line
             search; needs ``common_random_numbers`` and no dropout, so the objective is deterministic;
             ``max_steps`` then counts objective evaluations).
@@ -112,16 +165,8 @@ class PolicyOptConfig:
     max_nan_resamples: int = 5
     n_snapshot_particles: int = 50
     keep_best: bool = True
-    monitor_units: Literal["sem", "cost"] = "sem"
-    stall_steps: int | None = None
-    stall_tol: float = 0.005
-    stall_spread: float = 0.02
-    stall_min_success: float | None = None
-    stall_gate: Literal["step", "dropout-free"] = "step"
-    stall_gate_every: int = 20
-    stall_anneal: bool = False
-    sampling: Literal["per-step", "paths"] = "per-step"
-    n_path_features: int = 256
+    stall: StallStop | None = None
+    paths: PathSampling | None = None
     optimizer: Literal["adam", "lbfgs"] = "adam"
     horizon_stages: tuple[float, ...] = ()
     horizon_stage_steps: int = 300
@@ -156,23 +201,17 @@ class PolicyOptConfig:
         check_int("min_steps", self.min_steps, low=0)
         check_int("max_nan_resamples", self.max_nan_resamples, low=0)
         check_int("n_snapshot_particles", self.n_snapshot_particles, low=0)
-        if self.monitor_units not in ("sem", "cost"):
-            raise ConfigError(f"monitor_units must be 'sem' or 'cost', got {self.monitor_units!r}")
-        if self.stall_steps is not None:
-            check_int("stall_steps", self.stall_steps, low=1)
-        check_nonnegative("stall_tol", self.stall_tol)
-        check_nonnegative("stall_spread", self.stall_spread)
-        if self.stall_min_success is not None and not 0 <= self.stall_min_success <= 1:
-            raise ConfigError(f"stall_min_success must be in [0, 1], got {self.stall_min_success}")
-        if self.stall_gate not in ("step", "dropout-free"):
-            raise ConfigError(f"stall_gate must be 'step' or 'dropout-free', got {self.stall_gate!r}")
-        check_int("stall_gate_every", self.stall_gate_every, low=1)
-        if self.stall_gate == "dropout-free" and not self.common_random_numbers:
-            raise ConfigError("stall_gate='dropout-free' evaluates the policy on the common random numbers: "
+        if isinstance(self.stall, dict):  # JSON
+            object.__setattr__(self, "stall", StallStop(**self.stall))
+        if isinstance(self.paths, dict):
+            object.__setattr__(self, "paths", PathSampling(**self.paths))
+        if self.stall is not None and not isinstance(self.stall, StallStop):
+            raise ConfigError(f"stall must be a StallStop or None, got {self.stall!r}")
+        if self.paths is not None and not isinstance(self.paths, PathSampling):
+            raise ConfigError(f"paths must be a PathSampling or None, got {self.paths!r}")
+        if self.stall is not None and self.stall.gate == "dropout-free" and not self.common_random_numbers:
+            raise ConfigError("stall gate 'dropout-free' evaluates the policy on the common random numbers: "
                               "it needs common_random_numbers=True")
-        if self.sampling not in ("per-step", "paths"):
-            raise ConfigError(f"sampling must be 'per-step' or 'paths', got {self.sampling!r}")
-        check_int("n_path_features", self.n_path_features, low=1)
         if self.optimizer not in ("adam", "lbfgs"):
             raise ConfigError(f"optimizer must be 'adam' or 'lbfgs', got {self.optimizer!r}")
         if self.optimizer == "lbfgs" and (not self.common_random_numbers or self.p_dropout > 0):
@@ -272,8 +311,8 @@ class MCPilcoConfig:
         d = dict(d)
         d["policy"] = RBFPolicyConfig(**d["policy"])
         d["gp"] = GPConfig.from_dict(d["gp"])
-        d["policy_opt"] = PolicyOptConfig(**d["policy_opt"])
-        d["first_policy_opt"] = PolicyOptConfig(**d["first_policy_opt"]) if d.get("first_policy_opt") else None
+        d["policy_opt"] = policy_opt_from_dict(d["policy_opt"])
+        d["first_policy_opt"] = policy_opt_from_dict(d["first_policy_opt"]) if d.get("first_policy_opt") else None
         d["pms"] = PMSConfig(**d["pms"]) if d.get("pms") else None
         d["drop_inputs"] = tuple(d.get("drop_inputs", ()))
         if "exploration_pd" in d:

@@ -71,6 +71,12 @@ def check_resume(out: Path, identity: dict[str, Any]) -> None:
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise RunDirError(f"{f} is damaged ({exc}); the run cannot be resumed, start it in a new directory") from None
     stored_id = {k: stored.get(k) for k in identity}
+    if isinstance(stored_id.get("config"), dict):  # in the current form (a run saved by an earlier release)
+        try:
+            stored_id["config"] = json.loads(json.dumps(MCPilcoConfig.from_dict(stored_id["config"]).to_dict(),
+                                                        default=str))
+        except (ConfigError, TypeError, KeyError):
+            pass  # compared as stored: the difference is reported below
     asked = json.loads(json.dumps(identity, default=str))
     diffs = [d for d in _diff(stored_id, asked) if not d.startswith(RESUMABLE_CHANGES)]
     if diffs:

@@ -29,7 +29,7 @@ from ...models.kernels import KernelConfig
 from ...policies.rbf import RBFPolicyConfig
 from ...scenarios import build as build_scenario
 from ...sim.simulator import Simulator
-from .config import MCPilcoConfig, PMSConfig, PolicyOptConfig
+from .config import MCPilcoConfig, PMSConfig, PolicyOptConfig, StallStop
 from .trainer import MCPilco
 
 __all__ = ["SCENARIOS", "Scenario", "SuccessCriterion", "build"]
@@ -183,6 +183,10 @@ def smoke(config: MCPilcoConfig) -> MCPilcoConfig:
                                gp=dataclasses.replace(config.gp, max_iters=5), policy_opt=po, first_policy_opt=po)
 
 
+def _dropout_free(stall: StallStop | None) -> StallStop | None:
+    return None if stall is None else dataclasses.replace(stall, gate="dropout-free")
+
+
 def fast(config: MCPilcoConfig) -> MCPilcoConfig:
     """A cheaper schedule than the paper's.
 
@@ -190,22 +194,22 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
     0.01 after, at most 1500 steps (or the scenario's own cap, if lower), the best iterate kept.
     With a deterministic objective the Monte Carlo standard error is no longer the noise of the
     cost, so the plateau threshold is tightened (σ_s = 0.02 over 100 steps).
-    A trial also ends once it has converged (``stall_steps=200``: the best cost improved < 0.5 % in
-    200 steps and their median is within 2 % of it) *and* at least 90 % of the particles meet the
-    scenario's success rule in the model (``stall_min_success``): without that gate a run stopped
+    A trial also ends once it has converged (``StallStop(steps=200)``: the best cost improved < 0.5 %
+    in 200 steps and their median is within 2 % of it) *and* at least 90 % of the particles meet the
+    scenario's success rule in the model (``min_success``): without that gate a run stopped
     in slow-swing-up local optima (BENCHMARKS.md). From trial 1 on, that fraction is
-    measured on the policy without dropout, the one deployed (``stall_gate="dropout-free"``; the
+    measured on the policy without dropout, the one deployed (``gate="dropout-free"``; the
     step's dropout-perturbed particles under-read it, BENCHMARKS.md).
     The optimisation's particle step runs through ``torch.compile`` (`PolicyOptConfig.compile`).
     """
     first = dataclasses.replace(config.policy_opt, n_particles=100, max_steps=min(1500, config.policy_opt.max_steps),
                                 min_steps=200, n_s=100,
                                 sigma_s=0.02, lr=0.02, lr_min=0.005, common_random_numbers=True,
-                                stall_steps=200, stall_tol=0.005, stall_spread=0.02, stall_min_success=0.9)
+                                stall=StallStop(steps=200, tol=0.005, spread=0.02, min_success=0.9))
     # later trials start from a working policy: the paper's lr 0.01 keeps Adam from wandering off
     # ...and from trial 1 on, the success gate is measured on the policy that will be deployed (no
     # dropout), not on the step's dropout-perturbed particles, which under-read it
-    later = dataclasses.replace(first, lr=0.01, lr_min=0.0025, stall_gate="dropout-free")
+    later = dataclasses.replace(first, lr=0.01, lr_min=0.0025, stall=_dropout_free(first.stall))
     # the particle step fused by torch.compile: the same steps up to rounding, 1.3-1.7x faster per
     # step, 1.46x per seed (BENCHMARKS.md); eager where it does not apply or cannot compile
     first, later = (dataclasses.replace(c, compile=True) for c in (first, later))
@@ -260,8 +264,9 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         if prior:
             # with a physics prior the first trial can already succeed (BENCHMARKS.md): read its
             # success gate on the deployed, dropout-free policy too, as later trials do
-            cfg = dataclasses.replace(cfg, first_policy_opt=dataclasses.replace(cfg.first_policy_opt,
-                                                                                stall_gate="dropout-free"))
+            first = cfg.first_policy_opt
+            cfg = dataclasses.replace(cfg, first_policy_opt=dataclasses.replace(first,
+                                                                                stall=_dropout_free(first.stall)))
     if smoke_run:
         cfg = smoke(cfg)
     if n_trials is not None:

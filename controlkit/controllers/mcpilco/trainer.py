@@ -140,13 +140,13 @@ class MCPilco:
             return self._optimize_staged(model, policy, task, opt_cfg, rng, gen, pms=pms, progress=progress, desc=desc)
         P, T = opt_cfg.n_particles, task.n_steps
         sched = PlateauSchedule(opt_cfg)
-        gate = opt_cfg.stall_steps is not None and opt_cfg.stall_min_success is not None
+        gate = opt_cfg.stall is not None and opt_cfg.stall.min_success is not None
         if gate and not hasattr(self.success, "fraction"):
-            raise ConfigError("stall_min_success needs a trainer success rule with a fraction(t, X, names) method "
+            raise ConfigError("stall.min_success needs a trainer success rule with a fraction(t, X, names) method "
                               "(e.g. a scenario's SuccessCriterion)")
         t_grid, names = np.arange(T + 1) * task.dt, tuple(model.states.names)
         quality: list[float] = []
-        gate_log: list[tuple[int, float]] = []  # (step, dropout-free fraction) of stall_gate="dropout-free"
+        gate_log: list[tuple[int, float]] = []  # (step, dropout-free fraction) of the "dropout-free" stall gate
         opt = torch.optim.Adam(policy.parameters(), lr=sched.lr)
         costs, stds, lrs, pds = [], [], [], []
         nan_resamples, reinits = 0, []
@@ -195,7 +195,7 @@ class MCPilco:
                     "compile_note": "the L-BFGS path runs eager steps" if opt_cfg.compile else ""}
         step_fn, compile_note = None, ""
         if opt_cfg.compile:
-            if not crn and opt_cfg.sampling == "paths":  # no one model object to refer to
+            if not crn and opt_cfg.paths is not None:  # no one model object to refer to
                 compile_note = "function samples are redrawn every step without common random numbers"
             else:
                 step_fn, compile_note = compiled_particle_step(dyn_fixed if crn else model, policy, task, pms=pms)
@@ -255,7 +255,7 @@ class MCPilco:
             stds.append(s)
             lrs.append(sched.lr)
             pds.append(sched.p_dropout)
-            if gate and opt_cfg.stall_gate == "dropout-free":
+            if gate and opt_cfg.stall is not None and opt_cfg.stall.gate == "dropout-free":
                 def q(steps=sched.steps + 1) -> float:  # the deployed policy's fraction, on demand
                     v = self._dropout_free_fraction(dyn_fixed, policy, task, x0_fixed, noise_fixed, pms, pms_noise,
                                                     t_grid, names)
@@ -299,8 +299,8 @@ class MCPilco:
         for h in opt_cfg.horizon_stages:
             if h >= task.duration:
                 raise ConfigError(f"horizon stage {h} s is not shorter than the task's {task.duration} s horizon")
-        stage_cfg = dataclasses.replace(full, max_steps=opt_cfg.horizon_stage_steps, stall_steps=None,
-                                        stall_min_success=None, min_steps=opt_cfg.horizon_stage_steps)
+        stage_cfg = dataclasses.replace(full, max_steps=opt_cfg.horizon_stage_steps, stall=None,
+                                        min_steps=opt_cfg.horizon_stage_steps)
         runs: list[tuple[int, dict[str, Any]]] = []
         for h in opt_cfg.horizon_stages:
             stage_task = dataclasses.replace(task, duration=h)
@@ -341,10 +341,10 @@ class MCPilco:
     def _dynamics(model: GPDynamicsModel, P: int, opt_cfg: PolicyOptConfig,
                   gen: torch.Generator) -> GPDynamicsModel | GPFunctionSamples:
         """What the particles step through: the model (per-step draws) or P function samples of it."""
-        if opt_cfg.sampling == "paths":
+        if opt_cfg.paths is not None:
             if not hasattr(model, "draw_paths"):
-                raise ConfigError(f"sampling='paths' draws GP function samples; {type(model).__name__} has none")
-            return model.draw_paths(P, gen, n_features=opt_cfg.n_path_features)
+                raise ConfigError(f"paths draws GP function samples; {type(model).__name__} has none")
+            return model.draw_paths(P, gen, n_features=opt_cfg.paths.n_features)
         return model
 
     def _dropout_free_fraction(self, model, policy, task, x0, noise, pms, pms_noise, t_grid, names) -> float:
