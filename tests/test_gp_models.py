@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import plants
-from controlkit.core import DiscretizationSpec, NonFiniteError, ShapeError, SolverError
+from controlkit.core import ConfigError, DiscretizationSpec, NonFiniteError, ShapeError, SolverError
 from controlkit.data import DeltaTarget, VelocityTarget
 from controlkit.models import (
     CasadiTorch,
@@ -599,3 +599,37 @@ def test_odd_gp_function_samples_save_load_and_approximations(tmp_path):
     torch.testing.assert_close(m3, m0, rtol=1e-3, atol=1e-4)
     with pytest.raises(ValueError, match="symmetry"):
         GPConfig(symmetry="even")
+
+
+def test_velocity_target_with_delta_states_learns_the_ball_balancers_plate_angles_as_changes():
+    """Ball Balancer: 4 position/velocity pairs integrated by the trapezoid rule, the 2 plate angles (no
+    velocity) as Δx outputs; written out by hand, in numpy and torch, and round-tripped through its config."""
+    from controlkit.data.features import make_target
+
+    p = plants.make_plant("ball-balancer")
+    names = list(p.states.names)
+    with pytest.raises(ConfigError, match="plate_a"):
+        VelocityTarget(p.states, 0.02)  # the plate angles are neither
+    with pytest.raises(ConfigError, match="velocity pair"):
+        VelocityTarget(p.states, 0.02, delta=("plate_a", "plate_b", "x"))
+    with pytest.raises(ConfigError, match="does not have"):
+        VelocityTarget(p.states, 0.02, delta=("plate_c",))
+    tgt = VelocityTarget(p.states, 0.02, delta=("plate_a", "plate_b"))
+    assert tgt.n_outputs == 6 and [names[i] for i in tgt.vel_idx][-2:] == ["plate_a", "plate_b"]
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(9, 10)), rng.normal(size=(9, 6))
+    expected = x.copy()
+    for j, (q, v) in enumerate(zip(tgt.pos_idx, tgt.vel_idx[:4])):
+        expected[:, v] = x[:, v] + y[:, j]
+        expected[:, q] = x[:, q] + 0.01 * (x[:, v] + expected[:, v])
+    expected[:, 8] = x[:, 8] + y[:, 4]
+    expected[:, 9] = x[:, 9] + y[:, 5]
+    np.testing.assert_allclose(tgt.assemble(x, y), expected, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(tgt.assemble(torch.as_tensor(x), torch.as_tensor(y)).numpy(), expected, atol=1e-14)
+    np.testing.assert_allclose(tgt.targets(x, expected), y, atol=1e-12)
+    var = rng.uniform(size=(9, 6))
+    v = tgt.assemble_var(var)
+    np.testing.assert_allclose(v[:, [8, 9]], var[:, 4:])
+    np.testing.assert_allclose(v[:, tgt.pos_idx], 1e-4 * var[:, :4])
+    again = make_target(tgt.to_config(), p.states)
+    assert again.vel_idx == tgt.vel_idx and again.delta == tgt.delta

@@ -79,3 +79,20 @@ def test_gp_mpc_kind_learns_through_the_loop_and_saves_the_gp(tmp_path):
     # resumed: the stored run is complete, the same GP comes back
     c2, rep2 = learner.fit(bal.sim, bal.task, rng=np.random.default_rng(0), run_dir=tmp_path)
     np.testing.assert_allclose(c2(0.0, x), u, rtol=1e-9, atol=1e-12)
+
+
+def test_casadi_gp_mean_with_delta_states_equals_the_torch_prediction():
+    """The Ball Balancer's mixed target (speed integration + Δx for the plate angles) in CasADi."""
+    import plants
+
+    p = plants.make_plant("ball-balancer")
+    rng = np.random.default_rng(0)
+    X, U = 0.1 * rng.normal(size=(60, 10)), rng.uniform(-5, 5, (60, 2))
+    Xn = X + 0.01 * rng.normal(size=X.shape)
+    T = VelocityTarget(p.states, 0.02, delta=("plate_a", "plate_b"))
+    m = GPDynamicsModel(p.states, 2, T, GPConfig(kernel=KernelConfig(kind="se+poly", degree=1), max_iters=10))
+    m.fit(X, U, Xn)
+    f = gp_mean_function(m)
+    Xt, Ut = 0.1 * rng.normal(size=(15, 10)), rng.uniform(-5, 5, (15, 2))
+    want = m.predict(torch.as_tensor(Xt), torch.as_tensor(Ut))[0].numpy()
+    np.testing.assert_allclose(np.asarray(f.map(15)(Xt.T, Ut.T)).T, want, rtol=1e-10, atol=1e-10)

@@ -120,38 +120,54 @@ class VelocityTarget(Target):
     """MC-PILCO's speed-integration structure: one output per velocity, learning Δv over dt.
 
     Velocities: v⁺ = v + Δv. Positions: q⁺ = q + dt (v + v⁺)/2 (trapezoid rule). Every state
-    must be a position with a declared velocity (``derivative_of``) or that velocity.
+    must be a position with a declared velocity (``derivative_of``) or that velocity, or be named
+    in ``delta``: a state without a velocity (the Ball Balancer's hidden plate angles) learnt as
+    Δx = x⁺ - x, an output of its own.
 
     Args:
         states: The plant's state signals.
         dt: Sampling time [s].
+        delta: Names of the states learnt as Δx.
+
+    Attributes:
+        pos_idx: Positions integrated from their velocities.
+        vel_idx: The states of the outputs: the velocities (in ``pos_idx`` order), then the ``delta`` states.
     """
 
     kind = "velocity"
 
-    def __init__(self, states: SignalSpec, dt: float) -> None:
+    def __init__(self, states: SignalSpec, dt: float, *, delta: tuple[str, ...] = ()) -> None:
         super().__init__(states)
         self.dt = check_positive("dt", dt)
         pairs = states.velocity_pairs()
         covered = {i for pv in pairs for i in pv}
-        missing = [states.names[i] for i in range(len(states)) if i not in covered]
+        unknown = [n for n in delta if n not in states.names]
+        if unknown:
+            raise ConfigError(f"delta names states the plant does not have: {unknown}; states: {list(states.names)}")
+        self.delta = tuple(delta)
+        paired = [n for n in self.delta if states.names.index(n) in covered]
+        if paired:
+            raise ConfigError(f"delta states {paired} have a velocity pair: they are integrated from it")
+        missing = [states.names[i] for i in range(len(states)) if i not in covered and states.names[i] not in delta]
         if missing:
             raise ConfigError(f"the speed-integration target needs every state to be a position with a "
-                              f"velocity or a velocity; {missing} are neither (use DeltaTarget)")
+                              f"velocity or a velocity; {missing} are neither (name them in delta= to learn "
+                              f"their change, or use DeltaTarget)")
         self.pos_idx = [p for p, _ in pairs]
-        self.vel_idx = [v for _, v in pairs]
+        self.vel_idx = [v for _, v in pairs] + [i for i in range(len(states)) if states.names[i] in self.delta]
+        self._n_pairs = len(pairs)
 
     @property
     def n_outputs(self) -> int:
-        """One output per velocity."""
+        """One output per velocity and per ``delta`` state."""
         return len(self.vel_idx)
 
     def targets(self, x, x_next):
-        """Δv (..., n_vel)."""
+        """Δv and the ``delta`` states' Δx (..., n_outputs)."""
         return x_next[..., self.vel_idx] - x[..., self.vel_idx]
 
     def assemble(self, x, y):
-        """Velocity update and trapezoidal position update.
+        """Velocity update, trapezoidal position update, x + Δx for the ``delta`` states.
 
         Linear in (x, y): x⁺ = x A + y B with v⁺ = v + y and q⁺ = q + dt v + (dt/2) y, written as two
         small matrix products (a few ops on the particle hot path instead of gathers and a concat).
@@ -170,23 +186,25 @@ class VelocityTarget(Target):
                 A[v, q] = self.dt
                 B[j, v] = 1.0
                 B[j, q] = self.dt / 2
+            for j in range(self._n_pairs, self.n_outputs):
+                B[j, self.vel_idx[j]] = 1.0
             if lib is not np:
                 A, B = (lib.as_tensor(M, dtype=x.dtype, device=x.device) for M in (A, B))
             cache[key] = (A, B)
         return cache[key]
 
     def assemble_var(self, var):
-        """Var(v⁺) = var, Var(q⁺) = (dt/2)² var (diagonal; the q-v covariance is not returned)."""
-        return _cat(_lib(var), [(self.dt / 2) ** 2 * var, var])[..., self._order()]
+        """Var(v⁺) = var, Var(q⁺) = (dt/2)² var, Var(x⁺) = var for ``delta`` (diagonal; no q-v covariance)."""
+        return _cat(_lib(var), [(self.dt / 2) ** 2 * var[..., :self._n_pairs], var])[..., self._order()]
 
     def _order(self) -> list[int]:
-        # positions then velocities -> plant order
+        # positions, then the outputs' states -> plant order
         src = self.pos_idx + self.vel_idx
         return [src.index(i) for i in range(self.nx)]
 
     def to_config(self) -> dict[str, Any]:
         """JSON description."""
-        return {"kind": self.kind, "dt": self.dt}
+        return {"kind": self.kind, "dt": self.dt, **({"delta": list(self.delta)} if self.delta else {})}
 
 
 class DeltaTarget(Target):
@@ -239,7 +257,7 @@ def make_target(config: dict[str, Any], states: SignalSpec) -> Target:
     """Rebuild a target from `Target.to_config`."""
     kind = config["kind"]
     if kind == "velocity":
-        return VelocityTarget(states, config["dt"])
+        return VelocityTarget(states, config["dt"], delta=tuple(config.get("delta", ())))
     if kind == "delta":
         return DeltaTarget(states)
     if kind == "next_state":

@@ -272,6 +272,8 @@ class MCPilcoConfig:
         policy: RBF policy settings.
         gp: GP model settings.
         drop_inputs: States left out of the GP inputs.
+        delta_states: States without a velocity (the Ball Balancer's hidden plate angles) that the
+            speed-integration GPs learn as Δx = x⁺ - x (`VelocityTarget`).
         policy_opt: Policy optimisation settings for every trial...
         first_policy_opt: ...except trial 0, when given.
         pms: Partially-measured-system settings (None: all states measured).
@@ -284,6 +286,7 @@ class MCPilcoConfig:
     policy: RBFPolicyConfig = field(default_factory=RBFPolicyConfig)
     gp: GPConfig = field(default_factory=GPConfig)
     drop_inputs: tuple[str, ...] = ()
+    delta_states: tuple[str, ...] = ()
     policy_opt: PolicyOptConfig = field(default_factory=lambda: PolicyOptConfig(max_steps=4000))
     first_policy_opt: PolicyOptConfig | None = field(default_factory=lambda: PolicyOptConfig(max_steps=2000))
     pms: PMSConfig | None = None
@@ -315,6 +318,7 @@ class MCPilcoConfig:
         d["first_policy_opt"] = policy_opt_from_dict(d["first_policy_opt"]) if d.get("first_policy_opt") else None
         d["pms"] = PMSConfig(**d["pms"]) if d.get("pms") else None
         d["drop_inputs"] = tuple(d.get("drop_inputs", ()))
+        d["delta_states"] = tuple(d.get("delta_states", ()))
         if "exploration_pd" in d:
             d["exploration_pd"] = tuple(d["exploration_pd"])
         return cls(**d)

@@ -108,6 +108,20 @@ _UR5 = MCPilcoConfig(
 )
 
 
+#: The Quanser Ball Balancer at 50 Hz: 4 speed-integration GPs (servo angles, ball position) and 2 Δx
+#: GPs (the hidden plate angles, which have no velocity), SE + P(1) kernels (near the centre the ball
+#: rolls as a linear system), the reference reward's cost, 2 s of uniform random voltages. The
+#: policy sees the ball position and speed and the servo speeds scaled so that their ranges (±0.15 m,
+#: ±0.5 m/s, ±4π rad/s) map onto the centres' ±π.
+_BALL = MCPilcoConfig(
+    n_trials=5, exploration_duration=2.0, delta_states=("plate_a", "plate_b"),
+    policy=RBFPolicyConfig(n_basis=200, state_scales=(("x", 0.05), ("y", 0.05), ("x_dot", 0.16), ("y_dot", 0.16),
+                                                      ("theta_x_dot", 4.0), ("theta_y_dot", 4.0))),
+    gp=GPConfig(kernel=KernelConfig(kind="se+poly", degree=1)),
+    policy_opt=_po(4000), first_policy_opt=_po(2000),
+)
+
+
 SCENARIOS: dict[str, Scenario] = {
     "cartpole-se-p2": Scenario(
         name="cartpole-se-p2", scenario="mcpilco-cartpole/swing-up", config=_CARTPOLE, prior_changes=_CART_PRIOR,
@@ -163,6 +177,10 @@ SCENARIOS: dict[str, Scenario] = {
         fast_changes={"n_particles": 50, "max_steps": 400},
         description="MC-PILCO Scenario 6: the MuJoCo UR5 learning a joint-space controller that tracks a 4 s "
                     "reference (12 states, 6 torques, 0.02 s), 2 trials"),
+    "ball-balancer": Scenario(
+        name="ball-balancer", scenario="ball-balancer/stabilize-50hz", config=_BALL,
+        description="Quanser Ball Balancer: the ball to the plate centre from the reference's ring of start "
+                    "positions, 50 Hz control, 4 s, the reference reward as cost; plate angles learnt as Δx"),
     "quanser-cartpole": Scenario(
         name="quanser-cartpole", scenario="quanser-cartpole/swing-up", config=_CARTPOLE,
         prior_changes={"mp": 0.1, "Beq": 4.0},

@@ -128,7 +128,8 @@ class MCPilco:
         if self.model_factory is not None:
             return self.model_factory(sim)
         states = sim.plant.states
-        return GPDynamicsModel(states, sim.plant.nu, VelocityTarget(states, sim.dt), self.config.gp,
+        target = VelocityTarget(states, sim.dt, delta=self.config.delta_states)
+        return GPDynamicsModel(states, sim.plant.nu, target, self.config.gp,
                                prior=self.prior, drop_inputs=self.config.drop_inputs)
 
     # ------------------------------------------------------------------ policy optimisation
