@@ -5,7 +5,7 @@ left out of the inputs) fitted on it, then ``--iterations`` episodes of NMPC (IP
 GP's posterior mean written in CasADi, the GP refitted after each; the deployed controller's episode
 is the comparison's own (the scenario's initial state and noise for that seed).
 
-Usage: python benchmarks/gp_mpc.py [--seeds 5] [--iterations 4] [--json OUT.json]
+Usage: python benchmarks/gp_mpc.py [--seeds 5] [--iterations 4] [--solver ipopt] [--json OUT.json]
 """
 
 from __future__ import annotations
@@ -29,10 +29,12 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--horizon", type=int, default=30)
+    ap.add_argument("--solver", default="ipopt", help="the NMPC solver on the GP mean (ipopt, gn-rti, ...)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     spec = ControllerSpec(name="gp-mpc", kind="gp-mpc",
-                          settings={"iterations": args.iterations, "horizon": args.horizon, "gp_drop_inputs": ["p"]})
+                          settings={"iterations": args.iterations, "horizon": args.horizon, "gp_drop_inputs": ["p"],
+                                    "nmpc": {"solver": args.solver}})
     res = compare(["mcpilco-cartpole/swing-up"], [spec], seeds=args.seeds,
                   metrics=["success", "total_cost", "failed_steps", "compute_median_s"], progress=True)
     w = res.wide()
@@ -52,7 +54,8 @@ def main() -> None:
     med = np.median([r["median_ms"] for r in rows])
     print(f"deployed: {int(w['success'].sum())}/{len(w)}; median ms/step {med:.0f}")
     if args.json:
-        _result.save(args.json, rows, seeds=args.seeds, iterations=args.iterations, horizon=args.horizon)
+        _result.save(args.json, rows, seeds=args.seeds, iterations=args.iterations, horizon=args.horizon,
+                     solver=args.solver)
 
 
 if __name__ == "__main__":
