@@ -12,8 +12,8 @@ from controlkit.cli import main
 from controlkit.controllers.mcpilco import (
     MCPilco,
     MCPilcoConfig,
-    PlateauSchedule,
     PathSampling,
+    PlateauSchedule,
     PMSConfig,
     PolicyOptConfig,
     StallStop,

@@ -130,7 +130,8 @@ CONTROLLERS: dict[str, ControllerKind] = {
                                            "max_iter": 100, "compile": False, "convexify_margin": 1e-7,
                                            "qp_solver": "hpipm", "hessian_floor": 1e-2},
                            _nmpc_check,
-                           description="nonlinear MPC on the nominal plant (multiple shooting; ipopt, sqp, rti or gn-rti)"),
+                           description="nonlinear MPC on the nominal plant (multiple shooting; gn-rti, ipopt, sqp "
+                                       "or rti)"),
     "sampling-mpc": ControllerKind(
         "sampling-mpc", _sampling,
         {"optimizer": "mppi", "horizon": 15, "knots": None, "budget": 1000, "options": {}, "predict_scheme": "rk4",

@@ -10,10 +10,11 @@ optimisation stops when the learning rate falls below ``lr_min`` or at ``max_ste
 Optional convergence stop (``stall``, a `StallStop` with window W = ``stall.steps``, not the
 paper's): after ``min_steps``, stop when the lowest cost seen improved by less than
 ``stall.tol``·|best| over the last W steps and the median of those W costs is within
-``stall.spread``·|best| of the best (and, with ``stall.min_success``, the ``quality`` passed with the step, the fraction of particles that meet
-the success rule in the model, is at least that). ``quality`` may be a zero-argument callable: it
-is then called only when the other stall conditions hold, and at most every ``stall.gate_every``
-steps (an evaluation that costs a rollout is not paid at every step).
+``stall.spread``·|best| of the best (and, with ``stall.min_success``, the ``quality`` passed with
+the step, the fraction of particles that meet the success rule in the model, is at least that).
+``quality`` may be a zero-argument callable: it is then called only when the other stall
+conditions hold, and at most every ``stall.gate_every`` steps (an evaluation that costs a rollout
+is not paid at every step).
 """
 
 from __future__ import annotations

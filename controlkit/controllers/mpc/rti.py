@@ -134,7 +134,7 @@ class StageQP:
             opts.update({"osqp": {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "polish": True}})
         opts.update(qp_options or {})
         self.qp_solver = qp_solver
-        self._qp = qp = ca.conic("rti_qp", qp_solver, {"h": hsp, "a": A.sparsity()}, opts)
+        self._qp = ca.conic("rti_qp", qp_solver, {"h": hsp, "a": A.sparsity()}, opts)
         self._data = data
 
     def step(self, w: NDArray[np.float64], x_hat: NDArray[np.float64]) -> tuple[NDArray[np.float64], dict[str, Any]]:
