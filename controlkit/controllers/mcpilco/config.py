@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal
 
 import numpy as np
@@ -99,6 +99,9 @@ def policy_opt_from_dict(d: dict[str, Any]) -> PolicyOptConfig:
     if "sampling" in d or "n_path_features" in d:
         mode, n = d.pop("sampling", "per-step"), d.pop("n_path_features", 256)
         d["paths"] = PathSampling(n_features=n) if mode == "paths" else None
+    unknown = sorted(set(d) - {f.name for f in fields(PolicyOptConfig)})
+    if unknown:
+        raise ConfigError(f"unknown policy-optimisation settings {unknown}")
     return PolicyOptConfig(**d)
 
 

@@ -150,7 +150,6 @@ class NMPC:
         self._lam_x: NDArray[np.float64] | None = None
         self._lam_g: NDArray[np.float64] | None = None
         self._k_plan = 0
-        self._zero_lam_x, self._zero_lam_g = np.zeros(self.ocp.nw), np.zeros(self.ocp.ng)
 
     @property
     def plan(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
@@ -197,10 +196,7 @@ class NMPC:
             return w[ocp.iu[0]].copy()
         if self.config.raise_on_fail:
             raise SolverError(f"NMPC ({self.config.solver}) failed at t={t:g} s: {self.step_info['status']}")
-        fallback = None
-        if self._w is not None:
-            self._w = ocp.shift(self._w)  # the previous plan's next input
-            fallback = self._w[ocp.iu[0]].copy()
+        u = self._shift_plan()
         if self.config.solver == "ipopt" and sol is not None and np.all(np.isfinite(w)):
             # an unconverged but finite interior-point iterate (an iteration cap from a cold start) is
             # where the next solve resumes: a cold IPOPT start on a swing-up needs ~170 iterations,
@@ -209,12 +205,14 @@ class NMPC:
             self._w = w
             self._lam_x = np.asarray(sol["lam_x"]).ravel()
             self._lam_g = np.asarray(sol["lam_g"]).ravel()
-        return self._fallback(fallback)
+        return u
 
-    def _fallback(self, fallback: NDArray[np.float64] | None) -> NDArray[np.float64]:
-        if fallback is None:  # nothing to fall back on: the input box's centre
+    def _shift_plan(self) -> NDArray[np.float64]:
+        """After a failed solve: the next input of the previous plan, moved one stage on (or the box centre)."""
+        if self._w is None:
             return np.clip(np.zeros(self.ocp.nu), self.ocp.u_low, self.ocp.u_high)
-        return fallback
+        self._w = self.ocp.shift(self._w)
+        return self._w[self.ocp.iu[0]].copy()
 
     def _gn_rti(self, t: float, t0: float, w0: NDArray[np.float64], x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
         assert self.rti is not None
@@ -222,13 +220,8 @@ class NMPC:
         self.step_info = {"status": st["return_status"], "iterations": st["iter_count"],
                           "solve_s": time.perf_counter() - t0, "failed": not st["success"]}
         if st["success"]:
-            self._w = w
-            self._lam_x, self._lam_g = self._zero_lam_x, self._zero_lam_g  # unused: no multipliers needed
+            self._w = w  # (no multipliers: the Gauss-Newton QP needs none)
             return w[self.ocp.iu[0]].copy()
         if self.config.raise_on_fail:
             raise SolverError(f"NMPC (gn-rti) failed at t={t:g} s: {self.step_info['status']}")
-        fallback = None
-        if self._w is not None:
-            self._w = self.ocp.shift(self._w)
-            fallback = self._w[self.ocp.iu[0]].copy()
-        return self._fallback(fallback)
+        return self._shift_plan()
