@@ -6,7 +6,7 @@ scenario's reference reward summed, when it has one), total cost and success are
 the plant steps used. The final controller (MPC on the last model) is then evaluated on
 ``--eval-seeds`` fresh initial states of the scenario.
 
-Usage: python benchmarks/learned_mpc.py [--only cartpole|qube|quanser|qube-report] [--iterations 15]
+Usage: python benchmarks/learned_mpc.py [--only cartpole|qube|quanser|qube-report|ball-balancer] [--iterations 15]
        [--json OUT.json]
 """
 
@@ -30,14 +30,17 @@ from controlkit.scenarios import build
 
 torch.set_num_threads(1)
 
-# scenario, MPC horizon [steps]
+# scenario, MPC horizon [steps], other LearnedMPCConfig settings
 PROBLEMS = {
-    "cartpole": ("mcpilco-cartpole/swing-up", 15),
-    "qube": ("qube/swing-up", 15),
-    "quanser": ("quanser-cartpole/swing-up-saturating", 25),
+    "cartpole": ("mcpilco-cartpole/swing-up", 15, {}),
+    "qube": ("qube/swing-up", 15, {}),
+    "quanser": ("quanser-cartpole/swing-up-saturating", 25, {}),
     # the course report's Qube setting: Qube-100 at 0.01 s (its 2 sub-steps), 500-step episodes, return ≤ 5.0
     "qube-report": (load_scenario("qube/swing-up").replace(name="qube/swing-up-report", dt=0.01, substeps=2,
-                                                           task_kwargs={"duration": 5.0}), 30),
+                                                           task_kwargs={"duration": 5.0}), 30, {}),
+    # the plate's servos integrate: a 1 s horizon of 10 knots (CEM; MPPI and H <= 40 leave the ball off
+    # centre on the true model)
+    "ball-balancer": ("ball-balancer/stabilize-50hz", 50, {"knots": 10, "optimizer": "cem"}),
 }
 
 
@@ -52,13 +55,13 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     out = {}
-    for key, (name, horizon) in PROBLEMS.items():
+    for key, (name, horizon, extra) in PROBLEMS.items():
         if args.only and key != args.only:
             continue
         b = build(name)
         name = b.scenario.name
         cfg = LearnedMPCConfig(iterations=args.iterations, random_steps=args.random_steps, budget=args.budget,
-                               horizon=horizon)
+                               horizon=horizon, **extra)
         t0 = time.perf_counter()
         ctl, rep = LearnedMPC(cfg).fit(b.sim, b.task, seed=args.seed, progress=True)
         wall = time.perf_counter() - t0

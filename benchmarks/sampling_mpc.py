@@ -1,4 +1,4 @@
-"""Sampling MPC on the true model: every optimiser at the same budget, swing-ups on three pendulums.
+"""Sampling MPC on the true model: every optimiser at the same budget, swing-ups on three pendulums, the Ball Balancer.
 
 Problems (initial states and noise from the scenarios, through controlkit.compare so every
 optimiser sees the same ones):
@@ -6,12 +6,15 @@ optimiser sees the same ones):
 * the MC-PILCO cart-pole swing-up, dt 0.05 s, 5 s episodes (success over the last second),
   horizon 15 steps (0.75 s);
 * the Qube swing-up (dt 0.02 s, 3 s, the Qube-100 reward as cost), horizon 15;
-* the Quanser cart-pole swing-up with the saturating cost (dt 0.02 s), horizon 25.
+* the Quanser cart-pole swing-up with the saturating cost (dt 0.02 s), horizon 25;
+* the Ball Balancer at 50 Hz (4 s from the reference's ring of start positions, its reward as
+  cost), horizon 50 in 10 knots (``--only ball-balancer``).
 
 Each optimiser evaluates ``--budget`` sequences per control step on the nominal plant's RK4 map
 (one compiled horizon-cost call per batch), one thread.
 
-Usage: python benchmarks/sampling_mpc.py [--seeds 20] [--budget 1000] [--only cartpole] [--json OUT.json]
+Usage: python benchmarks/sampling_mpc.py [--seeds 20] [--budget 1000] [--only cartpole] [--optimizers cem,mppi]
+                                        [--horizon H] [--knots K] [--json OUT.json]
 """
 
 from __future__ import annotations
@@ -35,6 +38,8 @@ PROBLEMS = {
                                                                     task_kwargs={"duration": 5.0}), 15),
     "qube": (load_scenario("qube/swing-up"), 15),
     "quanser": (load_scenario("quanser-cartpole/swing-up-saturating"), 25),
+    # 50 Hz: the plate's servos integrate, so the horizon is 1 s, in 10 linearly interpolated knots
+    "ball-balancer": (load_scenario("ball-balancer/stabilize-50hz"), 50, 10),
 }
 OPTIMIZERS = ("random", "cem", "mppi", "abc", "cannon")
 
@@ -45,14 +50,20 @@ def main() -> None:
     ap.add_argument("--budget", type=int, default=1000)
     ap.add_argument("--only", choices=sorted(PROBLEMS), default=None)
     ap.add_argument("--optimizers", default=",".join(OPTIMIZERS))
+    ap.add_argument("--horizon", type=int, default=None, help="replaces the problems' horizons")
+    ap.add_argument("--knots", type=int, default=None, help="replaces the problems' knots (0: one per step)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     rows = []
-    for key, (sc, horizon) in PROBLEMS.items():
+    for key, (sc, horizon, *knots) in PROBLEMS.items():
         if args.only and key != args.only:
             continue
+        horizon = args.horizon or horizon
+        if args.knots is not None:
+            knots = [args.knots] if args.knots else []
         ctls = [ControllerSpec(name=o, kind="sampling-mpc",
-                               settings={"optimizer": o, "horizon": horizon, "budget": args.budget})
+                               settings={"optimizer": o, "horizon": horizon, "budget": args.budget,
+                                         "knots": knots[0] if knots else None})
                 for o in args.optimizers.split(",")]
         res = compare([sc], ctls, seeds=args.seeds, metrics=["success", "total_cost", "compute_median_s"],
                       progress=True)
@@ -60,11 +71,12 @@ def main() -> None:
         for c in ctls:
             steps = np.concatenate([tr.compute_s for (s, n, _), tr in res.trajectories.items() if n == c.name])
             wc = w[w["controller"] == c.name]
-            rows.append({"problem": sc.name, "optimizer": c.name, "horizon": horizon,
+            rows.append({"problem": sc.name, "optimizer": c.name,
+                         "horizon": f"{horizon}, {knots[0]} knots" if knots else horizon,
                          "success": f"{int(wc['success'].sum())}/{len(wc)}",
                          "median_ms": 1e3 * float(np.median(steps)), "p95_ms": 1e3 * float(np.quantile(steps, 0.95)),
                          "mean_cost": float(wc["total_cost"].mean())})
-    print(f"| problem | optimiser ({args.budget} sequences/step) | swing-up and hold | median ms/step | p95 ms/step "
+    print(f"| problem | optimiser ({args.budget} sequences/step) | success | median ms/step | p95 ms/step "
           "| mean cost |")
     print("|---|---|---|---|---|---|")
     for r in rows:
