@@ -12,7 +12,8 @@ minus the scenario's stage cost) and reports the scenario's success rule on ``--
 new initial states, as `controlkit compare` would.
 
 Needs the ``rl`` extra. Usage:
-  python benchmarks/rl_baselines.py --env qube --algo ppo --steps 1000000 [--normalize] [--json OUT.json]
+  python benchmarks/rl_baselines.py --env qube --algo ppo --steps 1000000 [--normalize] [--eval-every 50000]
+                                    [--json OUT.json]
   python benchmarks/rl_baselines.py --scenario quanser-cartpole/swing-up-saturating --algo ppo --normalize
 """
 
@@ -76,7 +77,8 @@ def scenario_run(args) -> None:
     from controlkit.scenarios import build
 
     b = build(args.scenario)
-    learner = SB3Learner(args.algo, total_steps=args.steps, n_envs=args.envs, normalize=args.normalize)
+    learner = SB3Learner(args.algo, total_steps=args.steps, n_envs=args.envs, normalize=args.normalize,
+                         eval_every=args.eval_every)
     t0 = time.perf_counter()
     ctl, rep = learner.fit(b.sim, b.task, seed=args.seed)
     wall = time.perf_counter() - t0
@@ -102,6 +104,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--normalize", action="store_true", help="VecNormalize (observations and rewards)")
+    ap.add_argument("--eval-every", type=int, default=None,
+                    help="evaluate the deterministic policy every N training steps and keep the best one")
     ap.add_argument("--scenario", default=None, help="train on a registered scenario through the Learner")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
@@ -109,7 +113,8 @@ def main() -> None:
     if args.scenario:
         return scenario_run(args)
     env_id = ENVS[args.env]
-    learner = SB3Learner(args.algo, total_steps=args.steps, n_envs=args.envs, normalize=args.normalize)
+    learner = SB3Learner(args.algo, total_steps=args.steps, n_envs=args.envs, normalize=args.normalize,
+                         eval_every=args.eval_every)
     t0 = time.perf_counter()
     model, log, norm = learner.learn_env(lambda: make(env_id), seed=args.seed, progress=False)
     wall = time.perf_counter() - t0
@@ -118,6 +123,11 @@ def main() -> None:
     last10 = float(np.mean([r["return"] for r in log[-10:]])) if log else float("nan")
     print(f"{args.algo} on {env_id}: {args.steps} steps in {wall:.0f} s; mean of the last 10 training episodes "
           f"{last10:.3f}; deterministic policy over {args.eval_episodes} episodes: {ev}")
+    if learner.evaluations:
+        ev_steps = sum(e["eval_steps"] for e in learner.evaluations)
+        print(f"kept the policy evaluated best (5 episodes) after {learner.evaluations[-1]['chosen_steps']} steps; "
+              f"{ev_steps} further steps spent evaluating; evaluations: "
+              + ", ".join(f"{e['plant_steps']}: {e['return']:.3f}" for e in learner.evaluations))
     marks = np.linspace(0, args.steps, 11)[1:]
     print("| env steps | mean return of the episodes ending there |")
     print("|---|---|")
@@ -128,7 +138,8 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"env": env_id, "algo": args.algo, "steps": args.steps, "normalize": args.normalize,
-                       "wall_s": wall, "last10_train_return": last10, "eval": ev, "log": log}, f)
+                       "wall_s": wall, "last10_train_return": last10, "eval": ev, "log": log,
+                       "evaluations": learner.evaluations}, f)
 
 
 if __name__ == "__main__":

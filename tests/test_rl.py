@@ -1,5 +1,7 @@
 """Model-free baselines: the scenario environment, and PPO/TRPO through the Learner contract."""
 
+import json
+
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
@@ -95,3 +97,26 @@ def test_unknown_reward_kinds_are_named(balance):
         SB3Learner("ppo", reward="return")
     with pytest.raises(ConfigError, match="the task has none"):
         ScenarioEnv(balance.sim, balance.task, reward="task")  # the balance task has a cost, no reward
+
+
+def test_the_best_evaluated_policy_is_kept_with_its_scaling(balance, tmp_path):
+    if rl_available() is not None:
+        pytest.skip(rl_available())
+    from controlkit.controllers.rl import SB3Learner
+    from controlkit.controllers.rl.learner import ObsNormalizer, deterministic_return
+
+    learner = SB3Learner("ppo", total_steps=256, n_envs=2, normalize=True, eval_every=64, eval_episodes=2,
+                         algo_kwargs={"n_steps": 32, "batch_size": 32, "learning_rate": 3e-3})
+    c, rep = learner.fit(balance.sim, balance.task, seed=0, run_dir=tmp_path)
+    ev = rep.extra["evaluations"]
+    assert [e["plant_steps"] for e in ev] == [64, 128, 192, 256, 256]  # and the final policy
+    assert all(e["eval_steps"] == 2 * balance.task.n_steps for e in ev)
+    best = max(ev, key=lambda e: e["return"])
+    assert ev[-1]["chosen_steps"] == best["plant_steps"]
+    assert len({round(e["return"], 9) for e in ev}) > 1  # the policies differ, so the choice matters
+    # the returned policy and scaling score the best evaluation's return on the same initial states
+    env = ScenarioEnv(balance.sim, balance.task)
+    ret, _ = deterministic_return(c.model, env, 2, seed=7919, norm=ObsNormalizer(**vars(c._norm)))
+    assert ret == pytest.approx(best["return"], rel=1e-9)
+    _, rep2 = learner.fit(balance.sim, balance.task, seed=0, run_dir=tmp_path)
+    assert rep2.extra["loaded"] and rep2.extra["evaluations"] == json.loads(json.dumps(ev))

@@ -74,7 +74,8 @@ def _rl(algorithm: str):
     return make
 
 
-_RL_DEFAULTS = {"total_steps": 200_000, "n_envs": 4, "reward": "cost", "policy_kwargs": {}, "algo_kwargs": {}}
+_RL_DEFAULTS = {"total_steps": 200_000, "n_envs": 4, "reward": "cost", "policy_kwargs": {}, "algo_kwargs": {},
+                "normalize": False, "eval_every": None, "eval_episodes": 5}
 
 
 # ---------------------------------------------------------------------------------------- MC-PILCO

@@ -13,6 +13,7 @@ report that they need it.
 from __future__ import annotations
 
 import contextlib
+import copy
 import json
 import time
 from pathlib import Path
@@ -26,7 +27,7 @@ from ...core.errors import ConfigError, check_int
 from ...core.io import atomic_write_text
 from .env import ScenarioEnv, observation
 
-__all__ = ["ALGORITHMS", "SB3Learner", "SB3Policy", "rl_available"]
+__all__ = ["ALGORITHMS", "SB3Learner", "SB3Policy", "deterministic_return", "rl_available"]
 
 ALGORITHMS = ("ppo", "trpo")
 
@@ -88,6 +89,24 @@ class ObsNormalizer:
         return np.clip(z, -self.clip, self.clip).astype(np.float32)
 
 
+def deterministic_return(model: Any, env: Any, episodes: int, *, seed: int,
+                         norm: ObsNormalizer | None = None) -> tuple[float, int]:
+    """Mean return of ``model``'s deterministic actions over ``episodes`` episodes, and the steps spent.
+
+    Episode e starts from ``env.reset(seed=seed + e)``, so repeated calls see the same initial states.
+    """
+    rets, n = [], 0
+    for e in range(episodes):
+        obs, _ = env.reset(seed=seed + e)
+        done, ret = False, 0.0
+        while not done:
+            a, _ = model.predict(norm(obs) if norm is not None else obs, deterministic=True)
+            obs, r, term, trunc, _ = env.step(a)
+            ret, n, done = ret + float(r), n + 1, term or trunc
+        rets.append(ret)
+    return float(np.mean(rets)), n
+
+
 class SB3Policy:
     """A trained stable-baselines3 policy as a `Controller` (deterministic actions).
 
@@ -128,11 +147,19 @@ class SB3Learner:
         normalize: Train behind ``VecNormalize`` (running observation and reward scaling, as the RL
             zoo does for small or badly scaled rewards); the controller applies the frozen
             observation scaling.
+        eval_every: Every this many training steps, run the deterministic policy for
+            ``eval_episodes`` episodes on a separate environment (the same seeded initial states
+            each time) and keep the best-scoring policy with its observation scaling, as the RL zoo's
+            best-model evaluation does; the trained policy is then the best one evaluated (the final
+            policy is evaluated too). None: the final policy. The evaluation episodes' steps are
+            counted apart (`evaluations`).
+        eval_episodes: Episodes per evaluation.
     """
 
     def __init__(self, algorithm: str = "ppo", *, total_steps: int = 100_000, n_envs: int = 4,
                  reward: str = "cost", policy_kwargs: dict[str, Any] | None = None,
-                 algo_kwargs: dict[str, Any] | None = None, normalize: bool = False) -> None:
+                 algo_kwargs: dict[str, Any] | None = None, normalize: bool = False,
+                 eval_every: int | None = None, eval_episodes: int = 5) -> None:
         if algorithm not in ALGORITHMS:
             raise ConfigError(f"algorithm must be one of {list(ALGORITHMS)}, got {algorithm!r}")
         self.algorithm = algorithm
@@ -144,12 +171,19 @@ class SB3Learner:
         self.policy_kwargs = dict(policy_kwargs or {})
         self.algo_kwargs = dict(algo_kwargs or {})
         self.normalize = bool(normalize)
+        self.eval_every = None if eval_every is None else check_int("eval_every", eval_every, low=1)
+        self.eval_episodes = check_int("eval_episodes", eval_episodes, low=1)
+        #: the last training's evaluations: environment steps, mean return, steps spent evaluating
+        self.evaluations: list[dict[str, Any]] = []
 
     def settings(self) -> dict[str, Any]:
         """What defines a trained policy (stored beside it)."""
-        return {"algorithm": self.algorithm, "total_steps": self.total_steps, "n_envs": self.n_envs,
-                "reward": self.reward, "policy_kwargs": self.policy_kwargs, "algo_kwargs": self.algo_kwargs,
-                "normalize": self.normalize}
+        out = {"algorithm": self.algorithm, "total_steps": self.total_steps, "n_envs": self.n_envs,
+               "reward": self.reward, "policy_kwargs": self.policy_kwargs, "algo_kwargs": self.algo_kwargs,
+               "normalize": self.normalize}
+        if self.eval_every is not None:  # absent otherwise, so runs saved before the option still load
+            out |= {"eval_every": self.eval_every, "eval_episodes": self.eval_episodes}
+        return out
 
     def learn_env(self, make_env: Any, *, seed: int, progress: bool = False,
                   dt: float | None = None) -> tuple[Any, list[dict[str, Any]], dict[str, Any] | None]:
@@ -187,9 +221,40 @@ class SB3Learner:
                                     "return": float(ep["r"]), "length": int(ep["l"])})
                 return True
 
+        self.evaluations = []
+        best: dict[str, Any] = {}
+        eval_env = make_env() if self.eval_every is not None else None
+
+        def evaluate_now(steps: int) -> None:
+            norm = ObsNormalizer.from_vec_normalize(vec) if self.normalize else None
+            ret, n = deterministic_return(model, eval_env, self.eval_episodes, seed=seed + 7919,
+                                          norm=None if norm is None else ObsNormalizer(**norm))
+            self.evaluations.append({"plant_steps": steps, "return": ret, "eval_steps": n})
+            if not best or ret > best["return"]:
+                best.update({"return": ret, "plant_steps": steps, "norm": norm,
+                             "params": copy.deepcopy(model.policy.state_dict())})
+
+        class _Best(BaseCallback):
+            def __init__(self) -> None:
+                super().__init__()
+                self.next_at = learner.eval_every
+
+            def _on_step(self) -> bool:
+                if self.num_timesteps >= self.next_at:
+                    self.next_at += learner.eval_every
+                    evaluate_now(int(self.num_timesteps))
+                return True
+
+        learner = self
+        callbacks = [_Log()] + ([_Best()] if eval_env is not None else [])
         with _float32():
-            model.learn(total_timesteps=self.total_steps, callback=_Log(), progress_bar=progress)
-        norm = ObsNormalizer.from_vec_normalize(vec) if self.normalize else None
+            model.learn(total_timesteps=self.total_steps, callback=callbacks, progress_bar=progress)
+            norm = ObsNormalizer.from_vec_normalize(vec) if self.normalize else None
+            if eval_env is not None:
+                evaluate_now(int(model.num_timesteps))  # the final policy competes too
+                model.policy.load_state_dict(best["params"])
+                norm = best["norm"]
+                self.evaluations[-1]["chosen_steps"] = best["plant_steps"]
         return model, log, norm
 
     def fit(self, sim: Any, task: Any, *, rng: np.random.Generator | None = None, seed: int | None = None,
@@ -217,7 +282,8 @@ class SB3Learner:
             return SB3Policy(model, env, stored.get("obs_norm")), LearnReport(
                 interaction_s=steps * task.dt, plant_steps=steps,
                                                       wall_s=time.perf_counter() - t0, trials=stored["episodes"],
-                                                      extra={"model": model, "loaded": True})
+                                                      extra={"model": model, "loaded": True,
+                                                             "evaluations": stored.get("evaluations", [])})
         model, log, norm = self.learn_env(lambda: ScenarioEnv(sim, task, reward=self.reward), seed=seed,
                                           progress=progress, dt=task.dt)
         steps = int(model.num_timesteps)
@@ -225,7 +291,7 @@ class SB3Learner:
             run.mkdir(parents=True, exist_ok=True)
             model.save(run / "policy.zip")
             atomic_write_text(run / "log.json", json.dumps({"identity": ident, "plant_steps": steps, "obs_norm": norm,
-                                                            "episodes": log}))
+                                                            "episodes": log, "evaluations": self.evaluations}))
         return SB3Policy(model, env, norm), LearnReport(interaction_s=steps * task.dt, plant_steps=steps,
                                                         wall_s=time.perf_counter() - t0, trials=log,
-                                                        extra={"model": model})
+                                                        extra={"model": model, "evaluations": self.evaluations})
