@@ -6,8 +6,8 @@ scenario's reference reward summed, when it has one), total cost and success are
 the plant steps used. The final controller (MPC on the last model) is then evaluated on
 ``--eval-seeds`` fresh initial states of the scenario.
 
-Usage: python benchmarks/learned_mpc.py [--only cartpole|qube|quanser|qube-report|ball-balancer] [--iterations 15]
-       [--json OUT.json]
+Usage: python benchmarks/learned_mpc.py [--only cartpole|qube|quanser|quanser-4s|qube-report|ball-balancer]
+       [--iterations 15] [--json OUT.json]
 """
 
 from __future__ import annotations
@@ -38,6 +38,10 @@ PROBLEMS = {
     # the course report's Qube setting: Qube-100 at 0.01 s (its 2 sub-steps), 500-step episodes, return ≤ 5.0
     "qube-report": (load_scenario("qube/swing-up").replace(name="qube/swing-up-report", dt=0.01, substeps=2,
                                                            task_kwargs={"duration": 5.0}), 30, {}),
+    # a longer episode, so the swing-up's first second weighs less in the fraction of the maximum (400 here;
+    # the course report quotes its cart-pole returns as fractions of 4000)
+    "quanser-4s": (load_scenario("quanser-cartpole/swing-up-saturating").replace(
+        name="quanser-cartpole/swing-up-saturating-4s", task_kwargs={"duration": 4.0, "cost": "saturating"}), 25, {}),
     # the plate's servos integrate: a 1 s horizon of 10 knots (CEM; MPPI and H <= 40 leave the ball off
     # centre on the true model)
     "ball-balancer": ("ball-balancer/stabilize-50hz", 50, {"knots": 10, "optimizer": "cem"}),
