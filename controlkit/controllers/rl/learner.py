@@ -96,7 +96,7 @@ def deterministic_return(model: Any, env: Any, episodes: int, *, seed: int,
     Episode e starts from ``env.reset(seed=seed + e)``, so repeated calls see the same initial states.
     """
     rets, n = [], 0
-    for e in range(episodes):
+    for e in range(check_int("episodes", episodes, low=1)):
         obs, _ = env.reset(seed=seed + e)
         done, ret = False, 0.0
         while not done:
@@ -234,18 +234,17 @@ class SB3Learner:
                 best.update({"return": ret, "plant_steps": steps, "norm": norm,
                              "params": copy.deepcopy(model.policy.state_dict())})
 
+        every = self.eval_every
+
         class _Best(BaseCallback):
-            def __init__(self) -> None:
-                super().__init__()
-                self.next_at = learner.eval_every
+            next_at = every
 
             def _on_step(self) -> bool:
                 if self.num_timesteps >= self.next_at:
-                    self.next_at += learner.eval_every
+                    self.next_at += every
                     evaluate_now(int(self.num_timesteps))
                 return True
 
-        learner = self
         callbacks = [_Log()] + ([_Best()] if eval_env is not None else [])
         with _float32():
             model.learn(total_timesteps=self.total_steps, callback=callbacks, progress_bar=progress)
