@@ -13,7 +13,7 @@ new initial states, as `controlkit compare` would.
 
 Needs the ``rl`` extra. Usage:
   python benchmarks/rl_baselines.py --env qube --algo ppo --steps 1000000 [--normalize] [--eval-every 50000]
-                                    [--json OUT.json]
+                                    [--action-repeat K] [--algo-kwargs JSON] [--json OUT.json]
   python benchmarks/rl_baselines.py --scenario quanser-cartpole/swing-up-saturating --algo ppo --normalize
 """
 
@@ -32,7 +32,7 @@ import torch
 from gymnasium.wrappers import RescaleAction
 
 import plants
-from controlkit.controllers.rl import SB3Learner
+from controlkit.controllers.rl import ActionRepeat, SB3Learner
 from controlkit.controllers.rl.learner import ObsNormalizer
 
 torch.set_num_threads(1)
@@ -41,12 +41,13 @@ ENVS = {"qube": "controlkit/Qube-v0", "ball-balancer": "controlkit/BallBalancer-
         "cartpole": "controlkit/CartpoleSwingShort-v0"}
 
 
-def make(env_id: str):
-    return RescaleAction(gym.make(env_id), -1.0, 1.0)
+def make(env_id: str, repeat: int = 1):
+    env = RescaleAction(gym.make(env_id), -1.0, 1.0)
+    return ActionRepeat(env, repeat) if repeat > 1 else env
 
 
-def evaluate(model, env_id: str, episodes: int, seed: int, norm=None) -> dict:
-    env = make(env_id)
+def evaluate(model, env_id: str, episodes: int, seed: int, norm=None, repeat: int = 1) -> dict:
+    env = make(env_id, repeat)
     rets, upright, turns = [], [], []
     for e in range(episodes):
         obs, info = env.reset(seed=seed + e)
@@ -55,7 +56,7 @@ def evaluate(model, env_id: str, episodes: int, seed: int, norm=None) -> dict:
             a, _ = model.predict(norm(obs) if norm is not None else obs, deterministic=True)
             obs, r, term, trunc, info = env.step(a)
             ret += float(r)
-            states.append(info.get("state"))
+            states.extend(info["states"] if "states" in info else [info.get("state")])
             done = term or trunc
         rets.append(ret)
         if env_id.startswith("controlkit/Cartpole") and states[0] is not None:
@@ -106,20 +107,32 @@ def main() -> None:
     ap.add_argument("--normalize", action="store_true", help="VecNormalize (observations and rewards)")
     ap.add_argument("--eval-every", type=int, default=None,
                     help="evaluate the deterministic policy every N training steps and keep the best one")
+    ap.add_argument("--action-repeat", type=int, default=1,
+                    help="hold each action for K reference steps (rewards summed); --steps counts reference steps")
+    ap.add_argument("--algo-kwargs", default="{}", help='JSON passed to the algorithm, e.g. \'{"gamma": 0.995}\'')
     ap.add_argument("--scenario", default=None, help="train on a registered scenario through the Learner")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     plants.register_envs()
     if args.scenario:
         return scenario_run(args)
-    env_id = ENVS[args.env]
-    learner = SB3Learner(args.algo, total_steps=args.steps, n_envs=args.envs, normalize=args.normalize,
-                         eval_every=args.eval_every)
+    env_id, k = ENVS[args.env], args.action_repeat
+    # --steps and --eval-every count plant steps; the learner counts decisions, k plant steps each
+    learner = SB3Learner(args.algo, total_steps=args.steps // k, n_envs=args.envs, normalize=args.normalize,
+                         eval_every=None if args.eval_every is None else max(1, args.eval_every // k),
+                         algo_kwargs=json.loads(args.algo_kwargs))
     t0 = time.perf_counter()
-    model, log, norm = learner.learn_env(lambda: make(env_id), seed=args.seed, progress=False)
+    model, log, norm = learner.learn_env(lambda: make(env_id, k), seed=args.seed, progress=False)
     wall = time.perf_counter() - t0
+    for row in log:  # decisions -> plant steps (an episode's last decision may repeat fewer than k)
+        row["plant_steps"] *= k
+        row["length"] *= k
+    for e in learner.evaluations:
+        for key in ("plant_steps", "eval_steps", "chosen_steps"):
+            if key in e:
+                e[key] *= k
     ev = evaluate(model, env_id, args.eval_episodes, seed=10_000,
-                  norm=None if norm is None else ObsNormalizer(**norm))
+                  norm=None if norm is None else ObsNormalizer(**norm), repeat=k)
     last10 = float(np.mean([r["return"] for r in log[-10:]])) if log else float("nan")
     print(f"{args.algo} on {env_id}: {args.steps} steps in {wall:.0f} s; mean of the last 10 training episodes "
           f"{last10:.3f}; deterministic policy over {args.eval_episodes} episodes: {ev}")
@@ -138,6 +151,7 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"env": env_id, "algo": args.algo, "steps": args.steps, "normalize": args.normalize,
+                       "action_repeat": k, "algo_kwargs": json.loads(args.algo_kwargs),
                        "wall_s": wall, "last10_train_return": last10, "eval": ev, "log": log,
                        "evaluations": learner.evaluations}, f)
 

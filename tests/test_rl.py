@@ -7,7 +7,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from controlkit.controllers.registry import load_controller
-from controlkit.controllers.rl import ScenarioEnv, observation, rl_available
+from controlkit.controllers.rl import ActionRepeat, ScenarioEnv, observation, rl_available
 from controlkit.core.errors import ConfigError
 from controlkit.scenarios import build
 
@@ -32,6 +32,30 @@ def test_scenario_env_passes_gymnasium_checks_and_scores_the_task_cost(balance):
     while not env.step(np.zeros(1, np.float32))[3]:
         n += 1
     assert n == balance.task.n_steps
+
+
+def test_action_repeat_equals_k_steps_of_the_wrapped_env(balance):
+    plain, held = ScenarioEnv(balance.sim, balance.task), ActionRepeat(ScenarioEnv(balance.sim, balance.task), 4)
+    check_env(held, skip_render_check=True)
+    a = np.array([0.3], np.float32)
+    o1, _ = plain.reset(seed=5)
+    o2, _ = held.reset(seed=5)
+    np.testing.assert_array_equal(o1, o2)
+    out = [plain.step(a) for _ in range(4)]
+    obs, r, term, trunc, info = held.step(a)
+    np.testing.assert_array_equal(obs, out[-1][0])
+    rewards = [o[1] for o in out]
+    np.testing.assert_array_equal(held.unwrapped.x, plain.x)
+    assert r == pytest.approx(sum(rewards), rel=1e-12) and info["repeated"] == 4
+    # the last decision of an episode whose length k does not divide repeats only what is left
+    n, steps = balance.task.n_steps, 4
+    while not (trunc or term):
+        obs, r, term, trunc, info = held.step(a)
+        steps += info["repeated"]
+    assert steps == n and info["repeated"] == n - 4 * ((n - 1) // 4)
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(ConfigError, match="action repeat"):
+            ActionRepeat(plain, bad)
 
 
 def test_observation_encodes_angles_continuously():

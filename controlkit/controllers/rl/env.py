@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from ...core.errors import ConfigError, NonFiniteError, SolverError
 
-__all__ = ["ScenarioEnv", "observation"]
+__all__ = ["ActionRepeat", "ScenarioEnv", "observation"]
 
 
 def observation(y: NDArray[np.float64], angle_columns: list[int]) -> NDArray[np.float32]:
@@ -91,3 +91,36 @@ class ScenarioEnv(gym.Env):
         if not np.all(np.isfinite(self.x)):  # a diverged state ends the episode with the worst reward seen
             return np.zeros(self.observation_space.shape, np.float32), r, True, False, {"diverged": True}
         return self._obs(), r, False, self.k >= self.task.n_steps, {}
+
+
+class ActionRepeat(gym.Wrapper):
+    """Hold each action for ``k`` steps of the wrapped environment and sum their rewards.
+
+    The usual action repeat of continuous-control RL (PlaNet, Dreamer, DrQ on dm_control): a
+    500 Hz reference environment becomes a 500/k Hz decision problem, so a discount of 0.99 spans
+    100·k steps of the plant. The observation is the last step's. An episode that ends inside the
+    repetition ends the step there. ``info["repeated"]`` counts the wrapped steps taken, and
+    ``info["states"]``, where the wrapped environment reports ``info["state"]``, lists every one
+    of them (so a trajectory read off the wrapper keeps the plant's rate). Unlike gymnasium's
+    ``MaxAndSkipObservation`` (Atari frame skipping), no maximum over observations is taken.
+    """
+
+    def __init__(self, env: gym.Env, k: int) -> None:
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
+            raise ConfigError(f"action repeat must be a positive integer, got {k!r}")
+        super().__init__(env)
+        self.k = int(k)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        total, states = 0.0, []
+        for i in range(self.k):
+            obs, r, term, trunc, info = self.env.step(action)
+            total += float(r)
+            if "state" in info:
+                states.append(info["state"])
+            if term or trunc:
+                break
+        info = dict(info, repeated=i + 1)
+        if states:
+            info["states"] = states
+        return obs, total, term, trunc, info
