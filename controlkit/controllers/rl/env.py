@@ -112,15 +112,16 @@ class ActionRepeat(gym.Wrapper):
         self.k = int(k)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        total, states = 0.0, []
-        for i in range(self.k):
+        """Up to ``k`` steps with ``action``: the last observation, the summed reward, the last flags."""
+        total, states, n = 0.0, [], 0
+        while n < self.k:
             obs, r, term, trunc, info = self.env.step(action)
-            total += float(r)
+            total, n = total + float(r), n + 1
             if "state" in info:
                 states.append(info["state"])
             if term or trunc:
                 break
-        info = dict(info, repeated=i + 1)
+        info = dict(info, repeated=n)
         if states:
             info["states"] = states
         return obs, total, term, trunc, info
