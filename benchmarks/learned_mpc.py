@@ -7,7 +7,7 @@ the plant steps used. The final controller (MPC on the last model) is then evalu
 ``--eval-seeds`` fresh initial states of the scenario.
 
 Usage: python benchmarks/learned_mpc.py [--only cartpole|qube|quanser|quanser-4s|qube-report|ball-balancer]
-       [--iterations 15] [--json OUT.json]
+       [--iterations 15] [--optimizer random|cem|mppi|abc|cannon] [--model ensemble|gp] [--json OUT.json]
 """
 
 from __future__ import annotations
@@ -54,6 +54,8 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=15)
     ap.add_argument("--random-steps", type=int, default=500)
     ap.add_argument("--budget", type=int, default=300)
+    ap.add_argument("--optimizer", default=None, help="the sampling optimiser (default: the problem's; mppi)")
+    ap.add_argument("--model", choices=["ensemble", "gp"], default="ensemble")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--eval-seeds", type=int, default=10)
     ap.add_argument("--json", default=None)
@@ -64,8 +66,9 @@ def main() -> None:
             continue
         b = build(name)
         name = b.scenario.name
+        extra = dict(extra, **({"optimizer": args.optimizer} if args.optimizer else {}))
         cfg = LearnedMPCConfig(iterations=args.iterations, random_steps=args.random_steps, budget=args.budget,
-                               horizon=horizon, **extra)
+                               horizon=horizon, model=args.model, **extra)
         t0 = time.perf_counter()
         ctl, rep = LearnedMPC(cfg).fit(b.sim, b.task, seed=args.seed, progress=True)
         wall = time.perf_counter() - t0
@@ -88,7 +91,8 @@ def main() -> None:
         print(f"final controller on {args.eval_seeds} new initial states: success {succ:.0f}/{args.eval_seeds}, "
               f"return {np.mean(ret):.3f}" + (f" of at most {max_ret:.3f}" if max_ret else ""))
         first = next((r["plant_steps"] for r in rep.trials[1:] if r["success"] == 1.0), None)
-        out[name] = {"plant_steps": rep.plant_steps, "learning_s": wall, "first_success_steps": first,
+        out[name] = {"optimizer": cfg.optimizer, "model": cfg.model, "plant_steps": rep.plant_steps,
+                     "learning_s": wall, "first_success_steps": first,
                      "log": rep.trials, "eval_success": succ, "eval_return_mean": float(np.mean(ret)),
                      "max_return": max_ret}
     if args.json:
