@@ -99,7 +99,7 @@ def scenario_run(args) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--env", choices=sorted(ENVS), default="qube")
-    ap.add_argument("--algo", choices=["ppo", "trpo"], default="ppo")
+    ap.add_argument("--algo", choices=["ppo", "trpo", "sac"], default="ppo")
     ap.add_argument("--steps", type=int, default=1_000_000)
     ap.add_argument("--envs", type=int, default=8)
     ap.add_argument("--seed", type=int, default=0)

@@ -64,6 +64,28 @@ def test_step_is_deterministic():
         assert plant.dt == pytest.approx(0.05 if isinstance(plant, MujocoCartPole) else 0.02)
 
 
+def test_cartpole_is_mirror_symmetric_but_for_the_pole_offset():
+    """The assumption of odd GPs, F(-x, -u) = -F(x, u): exact with the pole's COM put on its axis,
+    and off by less than 1e-2 (θ̇ after one 0.05 s step, about 2.4e-3 at the upright) with the
+    reference's 0.5 mm offset."""
+    from plants._mujoco import MujocoPlant
+    from plants.mujoco_cartpole import XML
+
+    centred = XML.replace('fromto="0 0 0 0.001 0 0.6"', 'fromto="0 0 0 0 0 0.6"').replace(
+        '<inertial pos="0.0005 0 0.3"', '<inertial pos="0 0 0.3"').replace(
+        'quat="0.0008333324652792869 0 -0.9999996527784408 0"', 'quat="0 0 1 0"')
+    assert centred != XML
+    offset, exact = MujocoCartPole(), MujocoPlant(centred, 5)
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for _ in range(5):
+        x, u = rng.normal(0, 0.5, 4), rng.uniform(-1, 1, 1)
+        np.testing.assert_array_equal(exact.step(-x, -u), -exact.step(x, u))
+        worst = max(worst, float(np.abs(offset.step(-x, -u) + offset.step(x, u)).max()))
+    assert 1e-4 < worst < 1e-2
+    assert offset.step(np.zeros(4), np.zeros(1))[3] == pytest.approx(2.4e-3, rel=0.05)
+
+
 def test_inverse_dynamics_identity_and_mass_matrix():
     p = UR5()
     rng = np.random.default_rng(1)

@@ -29,7 +29,7 @@ from .env import ScenarioEnv, observation
 
 __all__ = ["ALGORITHMS", "SB3Learner", "SB3Policy", "deterministic_return", "rl_available"]
 
-ALGORITHMS = ("ppo", "trpo")
+ALGORITHMS = ("ppo", "trpo", "sac")
 
 
 def rl_available() -> str | None:
@@ -68,6 +68,10 @@ def _algorithm(name: str):
         from sb3_contrib import TRPO
 
         return TRPO
+    if name == "sac":
+        from stable_baselines3 import SAC
+
+        return SAC
     raise ConfigError(f"algorithm must be one of {list(ALGORITHMS)}, got {name!r}")
 
 
