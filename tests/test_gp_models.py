@@ -219,6 +219,24 @@ def test_fast_cross_kernel_with_a_collapsed_lengthscale_is_exact_and_finite():
     (gp,) = torch.autograd.grad((_dense(kern.kernels[1], z, Z)[1] ** 2).sum(), z)
     assert torch.isfinite(gz).all()
     torch.testing.assert_close(gz, gp, rtol=1e-12, atol=1e-12)
+    # lengthscale 1e-30 on inputs of 0.1 with queries 1e-12 from training points: the expansion
+    # |a|² + |b|² - 2a·b of 1e57-sized terms cancels to about ±1e41 (exp = inf, seen in a fitted
+    # Ball Balancer GP) where the true exponent is -5e35; that output takes the difference form
+    Z = 0.1 * torch.randn(2, 30, 3, generator=g, dtype=torch.float64)
+    se.base_kernel.lengthscale = torch.tensor([[[0.7, 1.3, 2.0]], [[1e-30, 0.9, 1.1]]], dtype=torch.float64)
+    fast = _FastCross(kern, Z)
+    assert fast.direct == [1]
+    z = Z[:, :5].clone()
+    z[..., 0] += 1e-12
+    z.requires_grad_()
+    Ks = fast.cross(z)
+    with torch.no_grad():
+        poly_only = _dense(kern.kernels[1], z, Z)
+        ref0 = _dense(kern, z, Z)[0]
+    torch.testing.assert_close(Ks[1].detach(), poly_only[1], rtol=1e-12, atol=0)
+    torch.testing.assert_close(Ks[0].detach(), ref0, rtol=1e-12, atol=1e-14)  # the expanded output: as before
+    (gz,) = torch.autograd.grad(Ks.sum(), z)
+    assert torch.isfinite(gz).all()
 
 
 def test_sod_drops_duplicates_and_threshold_is_monotone():

@@ -558,6 +558,24 @@ def test_lbfgs_option_needs_a_deterministic_objective_and_runs():
     assert 1 <= log["steps"] <= 6 and log["cost"][-1] <= log["cost"][0]
 
 
+def test_a_model_non_finite_for_every_policy_stops_the_optimisation_by_name(monkeypatch, caplog):
+    """A model whose predictions are NaN whatever the policy (a fitted GP's cross-kernel once
+    overflowed so) used to re-initialise the policy forever; three re-initialisations at one step
+    now end the optimisation with a NonFiniteError that says so."""
+    from controlkit.core import NonFiniteError
+
+    p, model = _tiny_model()
+    task = plants.mcpilco_cartpole.swing_up_task(duration=0.3)
+    po = PolicyOptConfig(n_particles=4, max_steps=5, max_nan_resamples=1, compile=False)
+    policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=5), generator=torch.Generator().manual_seed(0))
+    real = type(model).predict_outputs
+    monkeypatch.setattr(type(model), "predict_outputs", lambda self, x, u: tuple(t * np.nan for t in real(self, x, u)))
+    with pytest.raises(NonFiniteError, match="non-finite at step 0 through 3 policy re-initialisations"):
+        MCPilco(MCPilcoConfig()).optimize_policy(model, policy, task, po, np.random.default_rng(0),
+                                                 torch.Generator().manual_seed(0))
+    assert sum("re-initialising" in r.message for r in caplog.records) == 3
+
+
 def test_keep_best_returns_the_lowest_deterministic_cost():
     p, model = _tiny_model()
     task = plants.mcpilco_cartpole.swing_up_task(duration=0.3)

@@ -203,6 +203,9 @@ def _dense(kernel: gpytorch.kernels.Kernel, x1: torch.Tensor, x2: torch.Tensor, 
 
 #: Floor of the SE cross-kernel's exponent in `_FastCross` (exp(-700) ~ 1e-304).
 _EXP_FLOOR = -700.0
+#: Largest squared scaled training input |Z/ℓ|² for which `_FastCross` expands |a - b|² (rounding
+#: error of the exponent ~1e-16 times this: 1e-10).
+_EXPANSION_LIMIT = 1e6
 
 
 class _FastCross:
@@ -219,6 +222,7 @@ class _FastCross:
         parts = kernel.kernels if isinstance(kernel, gpytorch.kernels.AdditiveKernel) else [kernel]
         self.se = None
         self.poly = None
+        self.direct: list[int] = []
         with torch.no_grad():
             for k in parts:
                 if isinstance(k, gpytorch.kernels.ScaleKernel):
@@ -231,6 +235,15 @@ class _FastCross:
                     # exp(-|a - b|²/2) s² = exp(a·b - |a|²/2 - |b|²/2 + log s²): one baddbmm, one add, one exp
                     self.se = (ell, Zs.transpose(-2, -1).contiguous(), -0.5 * (Zs * Zs).sum(-1).unsqueeze(-2),
                                log_s2, k.outputscale.detach(), center)
+                    # ...unless an output's lengthscales have collapsed (the fit switched its SE part off:
+                    # scaled inputs of 1e5 and more); the expansion then cancels to garbage or inf - inf,
+                    # so those outputs take the difference form |a - b|² (static index lists: no branch
+                    # in a compiled step; none flagged, the expanded path is the only one)
+                    far = (Zs * Zs).sum(-1).amax(-1) > _EXPANSION_LIMIT
+                    self.direct = torch.nonzero(far).flatten().tolist()
+                    self.expanded = torch.nonzero(~far).flatten().tolist()
+                    self.Zs_direct = Zs[self.direct]
+                    self.order = torch.argsort(torch.tensor(self.expanded + self.direct))
                 elif isinstance(k, PolynomialKernel):
                     W = k.weights.detach()  # (m, deg, 1 + d)
                     self.poly = [(W[:, r, 0].view(-1, 1, 1),
@@ -242,6 +255,7 @@ class _FastCross:
             cast = lambda t: t.to(dtype)  # noqa: E731
             if self.se is not None:
                 self.se = tuple(cast(t) for t in self.se)
+                self.Zs_direct = cast(self.Zs_direct)
             if self.poly is not None:
                 self.poly = [tuple(cast(t) for t in p) for p in self.poly]
         self.flip = None if flip is None else flip.to(dtype)
@@ -257,6 +271,8 @@ class _FastCross:
         if self.se is not None:
             ell, ZsT, half_Zn, log_s2, _, center = self.se
             zs = (z - center) / ell
+            if self.direct:
+                return self._cross_split(z, zs)
             row = log_s2 - 0.5 * (zs * zs).sum(-1, keepdim=True)  # (m, P, 1)
             # floored at -700 (exp = 1e-304, zero against any other term): below about -745 exp
             # underflows to zero on a scalar slow path, 25-40x slower per element than the vector
@@ -268,6 +284,26 @@ class _FastCross:
                 lin = torch.baddbmm(w0, z, ZwT)
                 prod = lin if prod is None else prod * lin
             out = prod if out is None else out + prod
+        return out
+
+    def _cross_split(self, z: torch.Tensor, zs: torch.Tensor) -> torch.Tensor:
+        """`_cross` with the SE part of the `direct` outputs in the difference form."""
+        _, ZsT, half_Zn, log_s2, _, _ = self.se
+        e, d = self.expanded, self.direct
+        parts = []
+        if e:
+            ze = zs[e]
+            row = log_s2[e] - 0.5 * (ze * ze).sum(-1, keepdim=True)
+            parts.append(torch.exp((torch.baddbmm(half_Zn[e], ze, ZsT[e]) + row).clamp_min(_EXP_FLOOR)))
+        d2 = ((zs[d].unsqueeze(-2) - self.Zs_direct.unsqueeze(-3)) ** 2).sum(-1)  # (|d|, P, n)
+        parts.append(torch.exp((log_s2[d] - 0.5 * d2).clamp_min(_EXP_FLOOR)))
+        out = torch.cat(parts)[self.order]
+        if self.poly is not None:
+            prod = None
+            for w0, ZwT, _ in self.poly:
+                lin = torch.baddbmm(w0, z, ZwT)
+                prod = lin if prod is None else prod * lin
+            out = out + prod
         return out
 
     def diag(self, z: torch.Tensor) -> torch.Tensor:

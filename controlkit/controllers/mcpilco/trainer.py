@@ -35,7 +35,7 @@ from torch.nn.utils import parameters_to_vector, vector_to_parameters
 from tqdm import tqdm
 
 from ...core.contracts import LearnReport
-from ...core.errors import ConfigError
+from ...core.errors import ConfigError, NonFiniteError
 from ...core.io import atomic_write as _atomic_write
 from ...core.io import save_npz as _save_npz
 from ...core.task import Task
@@ -60,6 +60,12 @@ __all__ = ["MCPilco", "MCPilcoResult", "particle_rollout"]
 log = logging.getLogger(__name__)
 
 SuccessFn = Callable[[Trajectory], bool]
+
+
+#: Re-initialisations of the policy at one optimisation step, with no finite cost in between, after
+#: which the policy optimisation stops with `NonFiniteError` (a model that is non-finite for every
+#: policy; before, such a trial re-initialised forever).
+_MAX_REINITS = 3
 
 
 def _trial_seeds(seed: int, trial: int) -> tuple[np.random.Generator, torch.Generator, int]:
@@ -240,6 +246,11 @@ class MCPilco:
                 log.warning("%s: non-finite particle cost at step %d, resampling (%d)", desc, sched.steps, attempt + 1)
             else:
                 reinits.append(sched.steps)
+                if len(reinits) > _MAX_REINITS and reinits[-_MAX_REINITS - 1] == sched.steps:
+                    raise NonFiniteError(
+                        f"{desc}: the particle cost stayed non-finite at step {sched.steps} through "
+                        f"{_MAX_REINITS} policy re-initialisations of {opt_cfg.max_nan_resamples + 1} draws each: "
+                        "the model's predictions are non-finite there, whatever the policy")
                 log.warning("%s: cost stayed non-finite after %d resamples; re-initialising the policy",
                             desc, opt_cfg.max_nan_resamples)
                 policy.reinitialize(gen)
