@@ -255,7 +255,8 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
             the cart-pole's dynamics do not depend on the cart position. None keeps the scenario's (all
             states in, as MC-PILCO's).
         symmetry: The GPs' symmetry (`GPConfig.symmetry`): ``"odd"`` for a mirror-symmetric plant
-            (every scenario's plant here: f(-x, -u) = -f(x, u), tested), ``"none"``; None keeps the
+            (f(-x, -u) = -f(x, u): every CasADi plant here exactly, the MuJoCo cart-pole to within
+            its pole's 0.5 mm COM offset; tested), ``"none"``; None keeps the
             scenario's (none, as MC-PILCO's; ``"odd"`` in the `fast` schedule of ``cartpole-se-p2``).
         duration: Episode length [s] instead of the scenario's.
     """
