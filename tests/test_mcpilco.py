@@ -635,11 +635,13 @@ def test_fast_schedule_keeps_a_scenarios_cap_and_its_changes():
     cp = build("cartpole-se-p2", fast_run=True)[2].config
     assert (cp.first_policy_opt.max_steps, cp.first_policy_opt.lr, cp.policy_opt.lr) == (1500, 0.02, 0.01)
     assert cp.policy_opt.horizon_stages == () and cp.policy.state_scales == ()
-    # Scenario 1's fast schedule learns odd GPs (its fast_gp_changes); the paper's settings, the other
-    # scenarios and an explicit symmetry="none" keep the plain ones
+    # Scenarios 1's and 5's fast schedules learn odd GPs (their fast_gp_changes); the paper's settings,
+    # the other scenarios and an explicit symmetry="none" keep the plain ones
     assert cp.gp.symmetry == "odd" and cfg.gp.symmetry == "none"
     assert build("cartpole-se-p2")[2].config.gp.symmetry == "none"
     assert build("cartpole-se", fast_run=True)[2].config.gp.symmetry == "none"
+    assert build("mujoco-cartpole", fast_run=True)[2].config.gp.symmetry == "odd"
+    assert build("mujoco-cartpole")[2].config.gp.symmetry == "none"
     assert build("cartpole-se-p2", fast_run=True, symmetry="none")[2].config.gp.symmetry == "none"
     with pytest.raises(ConfigError, match="symmetry"):
         build("cartpole-se-p2", symmetry="even")

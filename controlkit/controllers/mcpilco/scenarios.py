@@ -167,6 +167,10 @@ SCENARIOS: dict[str, Scenario] = {
                     "start; policy speeds scaled by 1/3, horizon curriculum 1-1.5-2-2.5-3 s"),
     "mujoco-cartpole": Scenario(
         name="mujoco-cartpole", scenario="mujoco-cartpole/swing-up", config=_CARTPOLE,
+        # odd GPs as in Scenario 1's fast schedule: mirror-symmetric up to the pole's 0.5 mm COM offset
+        # (tested); over 10 seeds they lifted the first successes by the fifth trial from 5/10 to the
+        # figure in BENCHMARKS.md; the paper's settings keep the plain GPs
+        fast_gp_changes={"symmetry": "odd"},
         description="MC-PILCO Scenario 5: the MuJoCo cart-pole stepped by MuJoCo (upright at theta = 0, |u| <= 2.5, "
                     "gear 100), SE+P(2) kernel, 0.05 s, 3 s, 5 trials"),
     "ur5": Scenario(
