@@ -560,9 +560,12 @@ def test_lbfgs_option_needs_a_deterministic_objective_and_runs():
 
 def test_a_model_non_finite_for_every_policy_stops_the_optimisation_by_name(monkeypatch, caplog):
     """A model whose predictions are NaN whatever the policy (a fitted GP's cross-kernel once
-    overflowed so) used to re-initialise the policy forever; three re-initialisations at one step
-    now end the optimisation with a NonFiniteError that says so."""
+    overflowed so) used to re-initialise the policy forever; _MAX_REINITS re-initialisations at one
+    step (3 here) now end the optimisation with a NonFiniteError that says so."""
+    from controlkit.controllers.mcpilco import trainer as trainer_module
     from controlkit.core import NonFiniteError
+
+    monkeypatch.setattr(trainer_module, "_MAX_REINITS", 3)
 
     p, model = _tiny_model()
     task = plants.mcpilco_cartpole.swing_up_task(duration=0.3)

@@ -64,8 +64,8 @@ SuccessFn = Callable[[Trajectory], bool]
 
 #: Re-initialisations of the policy at one optimisation step, with no finite cost in between, after
 #: which the policy optimisation stops with `NonFiniteError` (a model that is non-finite for every
-#: policy; before, such a trial re-initialised forever).
-_MAX_REINITS = 3
+#: policy would otherwise re-initialise forever; a recovering run needed 8 at one step).
+_MAX_REINITS = 25
 
 
 def _trial_seeds(seed: int, trial: int) -> tuple[np.random.Generator, torch.Generator, int]:
