@@ -168,8 +168,8 @@ SCENARIOS: dict[str, Scenario] = {
     "mujoco-cartpole": Scenario(
         name="mujoco-cartpole", scenario="mujoco-cartpole/swing-up", config=_CARTPOLE,
         # odd GPs as in Scenario 1's fast schedule: mirror-symmetric up to the pole's 0.5 mm COM offset
-        # (tested); over 10 seeds they lifted the first successes by the fifth trial from 5/10 to the
-        # figure in BENCHMARKS.md; the paper's settings keep the plain GPs
+        # (tested); over 10 seeds, first successes by the third / fifth trial 6/10 and 8/10 against 0/10
+        # and 5/10 with plain GPs (BENCHMARKS.md); the paper's settings keep the plain GPs
         fast_gp_changes={"symmetry": "odd"},
         description="MC-PILCO Scenario 5: the MuJoCo cart-pole stepped by MuJoCo (upright at theta = 0, |u| <= 2.5, "
                     "gear 100), SE+P(2) kernel, 0.05 s, 3 s, 5 trials"),
