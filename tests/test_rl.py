@@ -75,7 +75,7 @@ def test_scenario_env_needs_an_input_box(balance):
         ScenarioEnv(balance.sim, task)
 
 
-@pytest.mark.parametrize("algorithm", ["ppo", "trpo"])
+@pytest.mark.parametrize("algorithm", ["ppo", "trpo", "sac"])
 def test_short_training_through_the_learner_contract_saves_and_reloads(balance, tmp_path, algorithm):
     if rl_available() is not None:
         kind = load_controller(algorithm)
@@ -83,8 +83,9 @@ def test_short_training_through_the_learner_contract_saves_and_reloads(balance, 
         assert "rl extra" in reason  # the kind says what is missing instead of failing in a cell
         pytest.skip(rl_available())
     kind = load_controller(algorithm)
-    factory = kind.build({"total_steps": 256, "n_envs": 2, "algo_kwargs": {"n_steps": 64} if algorithm == "ppo"
-                          else {"n_steps": 64, "batch_size": 64}})
+    algo_kwargs = {"ppo": {"n_steps": 64}, "trpo": {"n_steps": 64, "batch_size": 64},
+                   "sac": {"learning_starts": 64, "batch_size": 32, "buffer_size": 1000}}[algorithm]
+    factory = kind.build({"total_steps": 256, "n_envs": 2, "algo_kwargs": algo_kwargs})
     assert factory.check(balance.plant, balance.sim, balance.task) is None
     learner = factory(balance.plant, balance.sim, balance.task, np.random.default_rng(0))
     c, rep = learner.fit(balance.sim, balance.task, rng=np.random.default_rng(1), run_dir=tmp_path)

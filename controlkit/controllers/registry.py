@@ -41,6 +41,7 @@ import numpy as np
 from ..core.errors import ConfigError, unknown_name
 from .kinds_learners import (
     _RL_DEFAULTS,
+    _SAC_DEFAULTS,
     _gp_mpc,
     _gp_mpc_check,
     _learned,
@@ -152,6 +153,8 @@ CONTROLLERS: dict[str, ControllerKind] = {
                           description="PPO (stable-baselines3, the rl extra) on the scenario, reward = -cost"),
     "trpo": ControllerKind("trpo", _rl("trpo"), _RL_DEFAULTS, _rl_check, learner=True,
                            description="TRPO (sb3-contrib, the rl extra) on the scenario, reward = -cost"),
+    "sac": ControllerKind("sac", _rl("sac"), _SAC_DEFAULTS, _rl_check, learner=True,
+                          description="SAC (stable-baselines3, rl extra; off-policy) on the scenario, reward = -cost"),
     "gp-mpc": ControllerKind(
         "gp-mpc", _gp_mpc,
         {"horizon": 30, "random_steps": None, "iterations": 4, "episode_steps": None, "nmpc": {"solver": "ipopt"},

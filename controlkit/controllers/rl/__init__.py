@@ -1,4 +1,4 @@
-"""Model-free baselines (the ``rl`` extra): PPO and TRPO as Learners on any scenario."""
+"""Model-free baselines (the ``rl`` extra): PPO, TRPO and SAC as Learners on any scenario."""
 
 from .env import ActionRepeat, ScenarioEnv, observation
 from .learner import ALGORITHMS, SB3Learner, SB3Policy, rl_available

@@ -139,10 +139,10 @@ class SB3Policy:
 
 
 class SB3Learner:
-    """PPO or TRPO on the scenario as a `Learner`.
+    """PPO, TRPO or SAC on the scenario as a `Learner`.
 
     Args:
-        algorithm: ``"ppo"`` or ``"trpo"``.
+        algorithm: ``"ppo"``, ``"trpo"`` or ``"sac"`` (off-policy; one environment is its usual setting).
         total_steps: Environment steps of training.
         n_envs: Parallel environments (one process, ``DummyVecEnv``).
         reward: ``"cost"`` (minus the task's stage cost) or ``"task"`` (its reference reward).
