@@ -272,12 +272,13 @@ class _FastCross:
             ell, ZsT, half_Zn, log_s2, _, center = self.se
             zs = (z - center) / ell
             if self.direct:
-                return self._cross_split(z, zs)
-            row = log_s2 - 0.5 * (zs * zs).sum(-1, keepdim=True)  # (m, P, 1)
-            # floored at -700 (exp = 1e-304, zero against any other term): below about -745 exp
-            # underflows to zero on a scalar slow path, 25-40x slower per element than the vector
-            # path (a collapsed lengthscale puts whole cross-kernels there; BENCHMARKS.md)
-            out = torch.exp((torch.baddbmm(half_Zn, zs, ZsT) + row).clamp_min_(_EXP_FLOOR))
+                out = self._se_split(zs)
+            else:
+                row = log_s2 - 0.5 * (zs * zs).sum(-1, keepdim=True)  # (m, P, 1)
+                # floored at -700 (exp = 1e-304, zero against any other term): below about -745 exp
+                # underflows to zero on a scalar slow path, 25-40x slower per element than the vector
+                # path (a collapsed lengthscale puts whole cross-kernels there; BENCHMARKS.md)
+                out = torch.exp((torch.baddbmm(half_Zn, zs, ZsT) + row).clamp_min_(_EXP_FLOOR))
         if self.poly is not None:
             prod = None
             for w0, ZwT, _ in self.poly:
@@ -286,8 +287,8 @@ class _FastCross:
             out = prod if out is None else out + prod
         return out
 
-    def _cross_split(self, z: torch.Tensor, zs: torch.Tensor) -> torch.Tensor:
-        """`_cross` with the SE part of the `direct` outputs in the difference form."""
+    def _se_split(self, zs: torch.Tensor) -> torch.Tensor:
+        """The SE part of `_cross`, the `direct` outputs' in the difference form."""
         _, ZsT, half_Zn, log_s2, _, _ = self.se
         e, d = self.expanded, self.direct
         parts = []
@@ -297,14 +298,7 @@ class _FastCross:
             parts.append(torch.exp((torch.baddbmm(half_Zn[e], ze, ZsT[e]) + row).clamp_min(_EXP_FLOOR)))
         d2 = ((zs[d].unsqueeze(-2) - self.Zs_direct.unsqueeze(-3)) ** 2).sum(-1)  # (|d|, P, n)
         parts.append(torch.exp((log_s2[d] - 0.5 * d2).clamp_min(_EXP_FLOOR)))
-        out = torch.cat(parts)[self.order]
-        if self.poly is not None:
-            prod = None
-            for w0, ZwT, _ in self.poly:
-                lin = torch.baddbmm(w0, z, ZwT)
-                prod = lin if prod is None else prod * lin
-            out = out + prod
-        return out
+        return torch.cat(parts)[self.order]
 
     def diag(self, z: torch.Tensor) -> torch.Tensor:
         """k(z, z) (m, P)."""
