@@ -208,6 +208,15 @@ _EXP_FLOOR = -700.0
 _EXPANSION_LIMIT = 1e6
 
 
+def _se_expanded(zs: torch.Tensor, ZsT: torch.Tensor, half_Zn: torch.Tensor, log_s2: torch.Tensor) -> torch.Tensor:
+    """s² exp(-|a - b|²/2) as exp(a·b - |a|²/2 - |b|²/2 + log s²) for scaled queries ``zs`` (m, P, d)."""
+    row = log_s2 - 0.5 * (zs * zs).sum(-1, keepdim=True)  # (m, P, 1)
+    # floored at -700 (exp = 1e-304, zero against any other term): below about -745 exp
+    # underflows to zero on a scalar slow path, 25-40x slower per element than the vector
+    # path (a collapsed lengthscale puts whole cross-kernels there; BENCHMARKS.md)
+    return torch.exp((torch.baddbmm(half_Zn, zs, ZsT) + row).clamp_min_(_EXP_FLOOR))
+
+
 class _FastCross:
     """Cross-kernel K(z, Z_train) for SE / P(d) / SE+P(d) with the fitted hyperparameters frozen.
 
@@ -271,14 +280,7 @@ class _FastCross:
         if self.se is not None:
             ell, ZsT, half_Zn, log_s2, _, center = self.se
             zs = (z - center) / ell
-            if self.direct:
-                out = self._se_split(zs)
-            else:
-                row = log_s2 - 0.5 * (zs * zs).sum(-1, keepdim=True)  # (m, P, 1)
-                # floored at -700 (exp = 1e-304, zero against any other term): below about -745 exp
-                # underflows to zero on a scalar slow path, 25-40x slower per element than the vector
-                # path (a collapsed lengthscale puts whole cross-kernels there; BENCHMARKS.md)
-                out = torch.exp((torch.baddbmm(half_Zn, zs, ZsT) + row).clamp_min_(_EXP_FLOOR))
+            out = self._se_split(zs) if self.direct else _se_expanded(zs, ZsT, half_Zn, log_s2)
         if self.poly is not None:
             prod = None
             for w0, ZwT, _ in self.poly:
@@ -293,9 +295,7 @@ class _FastCross:
         e, d = self.expanded, self.direct
         parts = []
         if e:
-            ze = zs[e]
-            row = log_s2[e] - 0.5 * (ze * ze).sum(-1, keepdim=True)
-            parts.append(torch.exp((torch.baddbmm(half_Zn[e], ze, ZsT[e]) + row).clamp_min(_EXP_FLOOR)))
+            parts.append(_se_expanded(zs[e], ZsT[e], half_Zn[e], log_s2[e]))
         d2 = ((zs[d].unsqueeze(-2) - self.Zs_direct.unsqueeze(-3)) ** 2).sum(-1)  # (|d|, P, n)
         parts.append(torch.exp((log_s2[d] - 0.5 * d2).clamp_min(_EXP_FLOOR)))
         return torch.cat(parts)[self.order]
