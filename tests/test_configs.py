@@ -6,11 +6,11 @@ import pytest
 
 from controlkit.compare import plan
 from controlkit.compare.config import load_config
-from controlkit.controllers.rl import rl_available
+from controlkit.controllers.rl import ALGORITHMS, rl_available
 from controlkit.core.errors import ConfigError
 
 CONFIGS = sorted((Path(__file__).resolve().parent.parent / "configs").glob("*.toml"))
-RL_KINDS = {"ppo", "trpo"}
+RL_KINDS = set(ALGORITHMS)
 
 
 def test_there_are_configs():
