@@ -573,10 +573,20 @@ def test_a_model_non_finite_for_every_policy_stops_the_optimisation_by_name(monk
     policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=5), generator=torch.Generator().manual_seed(0))
     real = type(model).predict_outputs
     monkeypatch.setattr(type(model), "predict_outputs", lambda self, x, u: tuple(t * np.nan for t in real(self, x, u)))
+    calls = []
+    reinit = policy.reinitialize
+
+    def counted(gen):  # without the bound this would loop forever: fail after 10 instead of hanging
+        calls.append(1)
+        if len(calls) > 10:
+            raise AssertionError("the re-initialisations are not bounded")
+        reinit(gen)
+
+    monkeypatch.setattr(policy, "reinitialize", counted)
     with pytest.raises(NonFiniteError, match="non-finite at step 0 through 3 policy re-initialisations"):
         MCPilco(MCPilcoConfig()).optimize_policy(model, policy, task, po, np.random.default_rng(0),
                                                  torch.Generator().manual_seed(0))
-    assert sum("re-initialising" in r.message for r in caplog.records) == 3
+    assert sum("re-initialising" in r.message for r in caplog.records) == 3 == len(calls)
 
 
 def test_keep_best_returns_the_lowest_deterministic_cost():
