@@ -14,6 +14,15 @@ from .core.errors import ConfigError, UnknownNameError
 __all__ = ["add_parsers", "cmd_compare", "cmd_report"]
 
 
+def cli_seeds(text: str) -> list[int]:
+    """``--seeds``: a bare count (``"5"`` -> 0..4, as ``seeds = 5`` in a config) or ``"A..B"`` (inclusive)."""
+    from .compare.config import parse_seeds
+
+    if text.strip().isdigit():
+        return parse_seeds(int(text))
+    return parse_seeds(text)
+
+
 def _executor(args: argparse.Namespace) -> tuple[Any, Any]:
     """(executor, closer) for --executor serial|process|dask."""
     if args.workers is not None and args.workers < 1:
@@ -50,7 +59,7 @@ def _executor(args: argparse.Namespace) -> tuple[Any, Any]:
 def cmd_compare(args: argparse.Namespace) -> int:
     """Run a comparison (a TOML config, or the embedded default); write the results and the report."""
     from .compare import compare
-    from .compare.config import load_config, parse_seeds
+    from .compare.config import load_config
     from .compare.report import format_table, write_report
 
     out = Path(args.out)
@@ -61,7 +70,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
                          "another --out")
     try:  # every problem of the config is bad input: exit 2, before a cell runs
         cfg = load_config(args.config)
-        seeds = parse_seeds(args.seeds) if args.seeds is not None else cfg.seeds
+        seeds = cli_seeds(args.seeds) if args.seeds is not None else cfg.seeds
     except (ConfigError, UnknownNameError) as exc:
         raise UsageError(str(exc)) from None
     created = not out.exists()
@@ -132,7 +141,8 @@ def add_parsers(sub: Any) -> None:
     c.add_argument("config", nargs="?", default=None, help="TOML config (default: the embedded default comparison)")
     c.add_argument("--out", default="compare_out", help="output directory (default: compare_out)")
     c.add_argument("--seeds", default=None,
-                   help="override the config's seeds: a count (5), 'A..B' (inclusive) or one seed")
+                   help="override the config's seeds: a count (5 runs 0..4) or 'A..B' (inclusive; '3..3' runs seed 3 "
+                        "alone)")
     c.add_argument("--executor", choices=["serial", "process", "dask"], default="serial")
     c.add_argument("--workers", type=int, default=None, help="process or local Dask workers (default: the CPU count)")
     c.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (with --executor dask)")

@@ -292,3 +292,20 @@ def test_cli_compare_report_and_bad_input(tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.startswith("controlkit: error:") and err.count("\n") == 1, err
     assert json.loads((out / "config.json").read_text())["seeds"] == [0, 1]
+
+
+def test_cli_seeds_is_a_count_or_a_range_as_in_a_config(tmp_path, capsys):
+    from controlkit.cli_compare import cli_seeds
+
+    assert cli_seeds("3") == [0, 1, 2] == parse_config({"seeds": 3, "scenarios": ["qube/balance"],
+                                                        "controllers": ["zero"]}).seeds
+    assert cli_seeds("3..3") == [3] and cli_seeds(" 2..4 ") == [2, 3, 4]
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('seeds = 5\nscenarios = ["qube/balance"]\ncontrollers = ["zero"]\n')
+    assert main(["compare", str(cfg), "--out", str(tmp_path / "o"), "--seeds", "2", "--quiet", "--no-figures"]) == 0
+    capsys.readouterr()
+    assert json.loads((tmp_path / "o" / "config.json").read_text())["seeds"] == [0, 1]
+    for bad in ("0", "4..2", "two", "-1"):
+        assert main(["compare", str(cfg), "--out", str(tmp_path / f"b{bad}"), "--seeds", bad, "--quiet"]) == 2, bad
+        err = capsys.readouterr().err
+        assert err.startswith("controlkit: error:") and "seed" in err and err.count("\n") == 1, err
