@@ -29,10 +29,10 @@ def main() -> None:
 
     torch.set_num_threads(1)
     from controlkit.controllers.mcpilco.config import MCPilcoConfig
+    from controlkit.core.signals import signals_from_json
     from controlkit.core.trajectory import Trajectory
     from controlkit.data import TransitionDataset, VelocityTarget
     from controlkit.models import GPDynamicsModel
-    from controlkit.models.gp import _signals_from_json
 
     print("| run | trial | N | MLL warm | MLL fresh | MLL both | RMSE warm | RMSE fresh | RMSE both |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -42,7 +42,7 @@ def main() -> None:
         if cfg.get("prior"):
             print(f"skipping {run}: physics-prior runs need the prior object")
             continue
-        states = _signals_from_json(cfg["states"])
+        states = signals_from_json(cfg["states"])
         gp_cfg = MCPilcoConfig.from_dict(cfg["config"]).gp
         expl = Trajectory.load(run / "exploration.npz")
         dt = float(expl.t[1])

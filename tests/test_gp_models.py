@@ -200,7 +200,7 @@ def test_compiled_casadi_torch_bridge_equals_the_virtual_machine(monkeypatch):
 def test_fast_cross_kernel_with_a_collapsed_lengthscale_is_exact_and_finite():
     # a lengthscale fitted to ~1e-119 (seen under the physics prior) puts the SE exponent near -1e238;
     # the floored exponent must still give the exact kernel (SE part zero) and zero, finite gradients
-    from controlkit.models.gp import _dense, _FastCross
+    from controlkit.models.gp_cross import FastCross, dense_kernel
     from controlkit.models.kernels import make_kernel
 
     g = torch.Generator().manual_seed(0)
@@ -208,15 +208,15 @@ def test_fast_cross_kernel_with_a_collapsed_lengthscale_is_exact_and_finite():
     kern = make_kernel(KernelConfig(kind="se+poly"), 3, torch.Size([2])).to(torch.float64)
     se = kern.kernels[0]
     se.base_kernel.lengthscale = torch.tensor([[[0.7, 1.3, 2.0]], [[1e-119, 0.9, 1.1]]], dtype=torch.float64)
-    fast = _FastCross(kern, Z)
+    fast = FastCross(kern, Z)
     z = torch.randn(2, 5, 3, generator=g, dtype=torch.float64, requires_grad=True)
     Ks = fast.cross(z)
     with torch.no_grad():
-        ref, poly_only = _dense(kern, z, Z), _dense(kern.kernels[1], z, Z)
+        ref, poly_only = dense_kernel(kern, z, Z), dense_kernel(kern.kernels[1], z, Z)
     torch.testing.assert_close(Ks.detach(), ref, rtol=1e-10, atol=1e-12)
     torch.testing.assert_close(Ks[1].detach(), poly_only[1], rtol=1e-12, atol=0)  # SE part exactly gone
     (gz,) = torch.autograd.grad((Ks[1] ** 2).sum(), z)
-    (gp,) = torch.autograd.grad((_dense(kern.kernels[1], z, Z)[1] ** 2).sum(), z)
+    (gp,) = torch.autograd.grad((dense_kernel(kern.kernels[1], z, Z)[1] ** 2).sum(), z)
     assert torch.isfinite(gz).all()
     torch.testing.assert_close(gz, gp, rtol=1e-12, atol=1e-12)
     # lengthscale 1e-30 on inputs of 0.1 with queries 1e-12 from training points: the expansion
@@ -224,15 +224,15 @@ def test_fast_cross_kernel_with_a_collapsed_lengthscale_is_exact_and_finite():
     # Ball Balancer GP) where the true exponent is -5e35; that output takes the difference form
     Z = 0.1 * torch.randn(2, 30, 3, generator=g, dtype=torch.float64)
     se.base_kernel.lengthscale = torch.tensor([[[0.7, 1.3, 2.0]], [[1e-30, 0.9, 1.1]]], dtype=torch.float64)
-    fast = _FastCross(kern, Z)
+    fast = FastCross(kern, Z)
     assert fast.direct == [1]
     z = Z[:, :5].clone()
     z[..., 0] += 1e-12
     z.requires_grad_()
     Ks = fast.cross(z)
     with torch.no_grad():
-        poly_only = _dense(kern.kernels[1], z, Z)
-        ref0 = _dense(kern, z, Z)[0]
+        poly_only = dense_kernel(kern.kernels[1], z, Z)
+        ref0 = dense_kernel(kern, z, Z)[0]
     torch.testing.assert_close(Ks[1].detach(), poly_only[1], rtol=1e-12, atol=0)
     torch.testing.assert_close(Ks[0].detach(), ref0, rtol=1e-12, atol=1e-14)  # the expanded output: as before
     (gz,) = torch.autograd.grad(Ks.sum(), z)

@@ -8,13 +8,14 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .errors import ConfigError, unknown_name
 
-__all__ = ["Signal", "SignalSpec"]
+__all__ = ["Signal", "SignalSpec", "signals_from_json", "signals_to_json"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -137,3 +138,17 @@ class SignalSpec(Sequence[Signal]):
             for i, s in enumerate(self._signals)
             if s.derivative_of is not None
         )
+
+
+def signals_to_json(spec: SignalSpec) -> list[dict[str, Any]]:
+    """JSON-ready form of ``spec`` (infinite bounds as null), as saved models and run directories store it."""
+    return [{"name": s.name, "unit": s.unit, "low": s.low if np.isfinite(s.low) else None,
+             "high": s.high if np.isfinite(s.high) else None, "is_angle": s.is_angle,
+             "derivative_of": s.derivative_of} for s in spec]
+
+
+def signals_from_json(items: list[dict[str, Any]]) -> SignalSpec:
+    """Inverse of `signals_to_json`."""
+    return SignalSpec([Signal(name=d["name"], unit=d["unit"], low=-np.inf if d["low"] is None else d["low"],
+                              high=np.inf if d["high"] is None else d["high"], is_angle=d["is_angle"],
+                              derivative_of=d["derivative_of"]) for d in items])

@@ -29,9 +29,8 @@ from numpy.typing import ArrayLike
 
 from ..core.errors import ConfigError, NonFiniteError, ShapeError, as_array, check_int, check_positive
 from ..core.io import atomic_write, atomic_write_text
-from ..core.signals import SignalSpec
+from ..core.signals import SignalSpec, signals_from_json, signals_to_json
 from ..data.features import AngleFeatures, DeltaTarget, Target, make_target
-from .gp import _signals_from_json, _signals_to_json
 
 __all__ = ["EnsembleConfig", "EnsembleDynamicsModel"]
 
@@ -227,7 +226,7 @@ class EnsembleDynamicsModel:
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         cfg = {"format": "controlkit.EnsembleDynamicsModel/1", "config": asdict(self.config),
-               "states": _signals_to_json(self.states), "nu": self.nu, "target": self.target.to_config(),
+               "states": signals_to_json(self.states), "nu": self.nu, "target": self.target.to_config(),
                "seed": self.seed}
         state = {**{f"net.{k}": v for k, v in self.net.state_dict().items()}, **self.stats}
         atomic_write(d / "state.pt", lambda p: torch.save(state, p))
@@ -241,7 +240,7 @@ class EnsembleDynamicsModel:
         cfg = json.loads((d / "config.json").read_text())
         if cfg.get("format") != "controlkit.EnsembleDynamicsModel/1":
             raise ValueError(f"{d} does not hold a saved EnsembleDynamicsModel")
-        states = _signals_from_json(cfg["states"])
+        states = signals_from_json(cfg["states"])
         c = dict(cfg["config"])
         c["hidden"] = tuple(c["hidden"])
         m = cls(states, cfg["nu"], EnsembleConfig(**c), target=make_target(cfg["target"], states), seed=cfg["seed"])

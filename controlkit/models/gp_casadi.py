@@ -15,7 +15,8 @@ import casadi as ca
 import numpy as np
 
 from ..data.features import DeltaTarget, NextStateTarget, VelocityTarget
-from .gp import _EXP_FLOOR, GPDynamicsModel
+from .gp import GPDynamicsModel
+from .gp_cross import EXP_FLOOR
 
 __all__ = ["gp_mean_function"]
 
@@ -34,13 +35,13 @@ def _features(model: GPDynamicsModel, x: ca.MX, u: ca.MX) -> ca.MX:
 
 
 def _cross(fast, j: int, z: ca.MX) -> ca.MX:
-    """Row (1, n): k(z, Z_train) of output j, as `_FastCross._cross`."""
+    """Row (1, n): k(z, Z_train) of output j, as `FastCross._cross`."""
     out = None
     if fast.se is not None:
         ell, ZsT, half_Zn, log_s2, _, center = fast.se
         zs = (z - _dm(center[j, 0])) / _dm(ell[j, 0])
         row = float(log_s2[j, 0, 0]) - 0.5 * ca.dot(zs, zs)
-        out = ca.exp(ca.fmax(_dm(half_Zn[j]) + ca.mtimes(zs.T, _dm(ZsT[j])) + row, _EXP_FLOOR))
+        out = ca.exp(ca.fmax(_dm(half_Zn[j]) + ca.mtimes(zs.T, _dm(ZsT[j])) + row, EXP_FLOOR))
     if fast.poly is not None:
         prod = None
         for w0, ZwT, _ in fast.poly:

@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 from ...core.errors import ConfigError
+from ...core.signals import signals_from_json
 from ...core.trajectory import Trajectory
-from ...models.gp import _signals_from_json
 from ...policies.rbf import RBFPolicy
 from ..policy import PolicyController
 from .config import MCPilcoConfig
@@ -129,7 +129,7 @@ def load_policy(run_dir: str | os.PathLike[str], trial: int = -1) -> tuple[Polic
     if not summary["trials"]:
         raise FileNotFoundError(f"{out} has no finished trial")
     k = summary["trials"][trial]["trial"]
-    states = _signals_from_json(cfg["states"])
+    states = signals_from_json(cfg["states"])
     conf = MCPilcoConfig.from_dict(cfg["config"])
     saved = torch.load(out / f"trial_{k:02d}" / "policy.pt", weights_only=True)
     # a tracking policy keeps its reference as a buffer: build it with one of that shape, then load

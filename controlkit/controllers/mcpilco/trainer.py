@@ -38,13 +38,14 @@ from ...core.contracts import LearnReport
 from ...core.errors import ConfigError, NonFiniteError
 from ...core.io import atomic_write as _atomic_write
 from ...core.io import save_npz as _save_npz
+from ...core.signals import signals_to_json
 from ...core.task import Task
 from ...core.trajectory import Trajectory
 from ...data.dataset import TransitionDataset
 from ...data.features import VelocityTarget
 from ...estimators.kinematic import KinematicKalmanFilter
 from ...estimators.lowpass import DifferentiatingFilter
-from ...models.gp import GPDynamicsModel, GPFunctionSamples, PhysicsPrior, _signals_to_json
+from ...models.gp import GPDynamicsModel, GPFunctionSamples, PhysicsPrior
 from ...policies.rbf import RBFPolicy
 from ...rollout import rollout
 from ...sim.simulator import Simulator
@@ -447,7 +448,7 @@ class MCPilco:
                 expl_traj.save(out / "exploration.npz")
                 _atomic_write(out / "config.json", lambda p: Path(p).write_text(json.dumps(
                     {**identity,
-                     "states": _signals_to_json(sim.plant.states), "u_max": u_max.tolist(),
+                     "states": signals_to_json(sim.plant.states), "u_max": u_max.tolist(),
                      "prior": self.prior.describe() if self.prior else None}, indent=2)))
                 _atomic_write(out / "summary.json", lambda p: Path(p).write_text(json.dumps(summary, indent=2)))
         for trial in tqdm(range(start, cfg.n_trials), disable=not progress, desc=f"{self.name} seed {seed}"):

@@ -1,0 +1,42 @@
+"""Subset-of-data selection for a GP: the greedy rule of `SODConfig`."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import solve_triangular
+
+__all__ = ["greedy_subset"]
+
+
+def greedy_subset(K: NDArray[np.float64], noise: float, threshold: float,
+                  order: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Indices (sorted) of the points kept by the greedy rule, visiting them in ``order``.
+
+    A point is kept when its latent posterior variance given the points kept so far exceeds
+    ``threshold``².
+
+    Args:
+        K: Kernel matrix (N, N) of all points.
+        noise: Noise variance, in the units of ``K``.
+        threshold: Posterior std above which a point is kept.
+        order: Visiting order (a permutation of 0..N-1); its first point is always kept.
+    """
+    kept = [order[0]]
+    L = np.array([[math.sqrt(K[order[0], order[0]] + noise)]])
+    for i in order[1:]:
+        k = K[kept, i]
+        v = solve_triangular(L, k, lower=True, check_finite=False)
+        var = K[i, i] - v @ v
+        if var > threshold**2:
+            d = math.sqrt(max(var + noise, 1e-300))
+            n = L.shape[0]
+            L2 = np.zeros((n + 1, n + 1))
+            L2[:n, :n] = L
+            L2[n, :n] = v
+            L2[n, n] = d
+            L = L2
+            kept.append(i)
+    return np.sort(np.array(kept))
