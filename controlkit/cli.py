@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from .cli_common import UsageError, check_writable
+from .cli_common import UsageError, check_writable, parse_state_scales
 from .cli_compare import add_parsers as add_compare_parsers
 from .core.errors import ConfigError, DivergenceError, NonFiniteError, ShapeError, SolverError, UnknownNameError
 from .core.io import atomic_write
@@ -270,7 +270,7 @@ def cmd_mcpilco(args: argparse.Namespace) -> int:
         sim, task, trainer = build(args.scenario, smoke_run=args.smoke, fast_run=args.fast, n_trials=args.trials,
                                    prior=args.prior, exploration=args.exploration, compile=args.compile,
                                    drop_inputs=tuple(args.drop_inputs) if args.drop_inputs else None,
-                                   symmetry=args.symmetry)
+                                   symmetry=args.symmetry, state_scales=parse_state_scales(args.state_scales))
     except ConfigError as exc:  # a setting that does not fit the preset
         raise UsageError(str(exc)) from None
     if args.resume:
@@ -380,6 +380,9 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--symmetry", choices=["none", "odd"], default=None,
                     help="odd: the GPs learn functions with f(-x, -u) = -f(x, u), the mirror symmetry of "
                          "every scenario's plant (default: none, as MC-PILCO)")
+    mc.add_argument("--state-scales", nargs="+", default=None, metavar="STATE=S",
+                    help="the policy sees STATE divided by S, e.g. x_dot=1.2 (its bases' centres span ±π); "
+                         "'none' for no scaling (default: the preset's)")
     mc.add_argument("--resume", action="store_true", help="continue after the last finished trial")
     mc.add_argument("--quiet", action="store_true", help="no progress bars")
     mc.set_defaults(func=cmd_mcpilco)

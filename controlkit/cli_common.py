@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["UsageError", "check_writable"]
+__all__ = ["UsageError", "check_writable", "parse_state_scales"]
 
 
 class UsageError(Exception):
@@ -20,3 +20,21 @@ def check_writable(out: Path) -> None:
         probe.unlink()
     except OSError as exc:
         raise UsageError(f"cannot write to --out {out}: {exc.strerror or exc}") from None
+
+
+def parse_state_scales(items: list[str] | None) -> tuple[tuple[str, float], ...] | None:
+    """``--state-scales`` values: ``STATE=S`` pairs, ``none`` for no scaling, None when not given."""
+    if items is None:
+        return None
+    if items == ["none"]:
+        return ()
+    pairs = []
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            pairs.append((name, float(value)))
+        except ValueError:
+            sep = ""
+        if not sep or not name:
+            raise UsageError(f"--state-scales takes STATE=S pairs (e.g. x_dot=1.2) or 'none', got {item!r}")
+    return tuple(pairs)

@@ -379,6 +379,34 @@ def test_cli_drop_inputs_reaches_the_gp(tmp_path, capsys):
     assert "'cart'" in capsys.readouterr().err and not (tmp_path / "bad" / "summary.json").exists()
 
 
+def test_cli_state_scales_reach_the_saved_policy(tmp_path, capsys):
+    """--state-scales p_dot=2 theta_dot=8: the run's config and its saved policy divide those states
+    (the policy equals an unscaled one fed the divided states); 'none' clears a preset's scales; a
+    malformed pair or an unknown state exits 2 with one line and writes no run."""
+    from controlkit.controllers.mcpilco.rundir import load_policy
+
+    out = tmp_path / "scaled"
+    args = ["mcpilco", "cartpole-se-p2", "--seed", "1", "--smoke", "--quiet", "--trials", "1"]
+    assert main([*args, "--out", str(out), "--state-scales", "p_dot=2", "theta_dot=8"]) == 0
+    assert json.loads((out / "config.json").read_text())["config"]["policy"]["state_scales"] == [
+        ["p_dot", 2.0], ["theta_dot", 8.0]]
+    _, policy = load_policy(out)
+    plain = RBFPolicy(plants.MCPilcoCartPole().states, policy.squash.u_max.numpy(),
+                      dataclasses.replace(policy.config, state_scales=()), generator=torch.Generator())
+    plain.load_state_dict({k: v for k, v in policy.state_dict().items() if k != "state_inv_scale"})
+    x = torch.tensor([[0.3, 1.0, 4.0, -12.0], [-0.2, 2.5, -1.0, 6.0]], dtype=torch.float64)
+    with torch.no_grad():
+        torch.testing.assert_close(policy(x), plain(x / torch.tensor([1.0, 2.0, 1.0, 8.0], dtype=torch.float64)),
+                                   rtol=1e-12, atol=1e-12)
+    assert build("mujoco-cartpole", fast_run=True, state_scales=())[2].config.policy.state_scales == ()
+    for bad, cause in (("theta_dot", "STATE=S"), ("theta_dot=fast", "STATE=S"), ("cart=2", "'cart'"),
+                       ("p_dot=0", "positive")):
+        assert main([*args, "--out", str(tmp_path / "bad"), "--state-scales", bad]) == 2
+        err = capsys.readouterr().err
+        assert cause in err and len(err.strip().splitlines()) == 1
+        assert not (tmp_path / "bad" / "summary.json").exists()
+
+
 def test_cli_symmetry_reaches_the_gp_and_the_compiled_step(tmp_path):
     """--symmetry odd: the run's config and saved GP are odd (mirrored inputs give negated outputs),
     and the compiled particle step through that GP equals the eager one up to rounding."""

@@ -46,6 +46,7 @@ class Scenario:
         prior_changes: Parameter changes of the deliberately wrong nominal plant of ``--prior``.
         fast_changes: `PolicyOptConfig` fields that the `fast` schedule sets otherwise (every trial).
         fast_gp_changes: `GPConfig` fields that the `fast` schedule sets otherwise.
+        fast_policy_changes: `RBFPolicyConfig` fields that the `fast` schedule sets otherwise.
         description: One line.
     """
 
@@ -55,6 +56,7 @@ class Scenario:
     prior_changes: dict[str, float] | None = None
     fast_changes: dict[str, Any] = field(default_factory=dict)
     fast_gp_changes: dict[str, Any] = field(default_factory=dict)
+    fast_policy_changes: dict[str, Any] = field(default_factory=dict)
     description: str = ""
 
     @property
@@ -241,7 +243,8 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
 def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trials: int | None = None,
           prior: bool = False, exploration: str | None = None,
           compile: bool | None = None, drop_inputs: tuple[str, ...] | None = None,
-          symmetry: str | None = None, duration: float | None = None) -> tuple[Simulator, Any, MCPilco]:
+          symmetry: str | None = None, state_scales: tuple[tuple[str, float], ...] | None = None,
+          duration: float | None = None) -> tuple[Simulator, Any, MCPilco]:
     """(simulator, task, trainer) of scenario ``name``.
 
     Args:
@@ -262,6 +265,8 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
             (f(-x, -u) = -f(x, u): every CasADi plant here exactly, the MuJoCo cart-pole to within
             its pole's 0.5 mm COM offset; tested), ``"none"``; None keeps the
             scenario's (none, as MC-PILCO's; ``"odd"`` in the `fast` schedule of ``cartpole-se-p2``).
+        state_scales: The policy's input scales (`RBFPolicyConfig.state_scales`): pairs (state, s),
+            the policy then seeing that state divided by s; ``()`` for none; None keeps the scenario's.
         duration: Episode length [s] instead of the scenario's.
     """
     if name not in SCENARIOS:
@@ -284,6 +289,8 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
                                       first_policy_opt=dataclasses.replace(cfg.first_policy_opt, **sc.fast_changes))
         if sc.fast_gp_changes:
             cfg = dataclasses.replace(cfg, gp=dataclasses.replace(cfg.gp, **sc.fast_gp_changes))
+        if sc.fast_policy_changes:
+            cfg = dataclasses.replace(cfg, policy=dataclasses.replace(cfg.policy, **sc.fast_policy_changes))
         if prior:
             # with a physics prior the first trial can already succeed (BENCHMARKS.md): read its
             # success gate on the deployed, dropout-free policy too, as later trials do
@@ -302,6 +309,10 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         cfg = dataclasses.replace(cfg, drop_inputs=names)
     if symmetry is not None:
         cfg = dataclasses.replace(cfg, gp=dataclasses.replace(cfg.gp, symmetry=symmetry))  # checked there
+    if state_scales is not None:
+        policy = dataclasses.replace(cfg.policy, state_scales=tuple(state_scales))  # pairs checked there
+        plant.states.indices([n for n, _ in policy.state_scales])  # an unknown name raises here, before any run
+        cfg = dataclasses.replace(cfg, policy=policy)
     if compile is not None:
         first = cfg.first_policy_opt
         cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, compile=bool(compile)),
