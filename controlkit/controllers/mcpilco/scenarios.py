@@ -86,6 +86,8 @@ _CART_PRIOR = {"pole_mass": 0.4, "friction": 0.2}
 
 #: Qube speeds reach ±25 rad/s: the policy sees them divided by 3, so its ±π centres span ±9.4 rad/s.
 _QUBE_SPEED_SCALES = (("theta_dot", 3.0), ("alpha_dot", 3.0))
+#: MuJoCo cart-pole speeds in a swing-up: |x_dot| <= 3.8 m/s, |theta_dot| <= 9 rad/s; divided by 1.2 and 3.
+_MUJOCO_SPEED_SCALES = (("x_dot", 1.2), ("theta_dot", 3.0))
 #: Horizon curriculum of the Qube swing-up (1, 1.5, 2, 2.5 s, then 3 s; BENCHMARKS.md).
 _QUBE_STAGES = (1.0, 1.5, 2.0, 2.5)
 #: ...300 steps each, then at most 600 at the full horizon, where on the true dynamics the stages had
@@ -170,9 +172,12 @@ SCENARIOS: dict[str, Scenario] = {
     "mujoco-cartpole": Scenario(
         name="mujoco-cartpole", scenario="mujoco-cartpole/swing-up", config=_CARTPOLE,
         # odd GPs as in Scenario 1's fast schedule: mirror-symmetric up to the pole's 0.5 mm COM offset
-        # (tested); over 10 seeds, first successes by the third / fifth trial 6/10 and 8/10 against 0/10
-        # and 5/10 with plain GPs (BENCHMARKS.md); the paper's settings keep the plain GPs
+        # (tested); and the policy's speeds scaled so that those of a swing-up (|x_dot| <= 3.8 m/s,
+        # |theta_dot| <= 9 rad/s) map onto the centres' ±π: unscaled, one seed's policy chattered
+        # between the input bounds at every sample from its first trial on (BENCHMARKS.md). The
+        # paper's settings keep the plain GPs and the unscaled policy.
         fast_gp_changes={"symmetry": "odd"},
+        fast_policy_changes={"state_scales": _MUJOCO_SPEED_SCALES},
         description="MC-PILCO Scenario 5: the MuJoCo cart-pole stepped by MuJoCo (upright at theta = 0, |u| <= 2.5, "
                     "gear 100), SE+P(2) kernel, 0.05 s, 3 s, 5 trials"),
     "ur5": Scenario(
