@@ -32,9 +32,10 @@ def parse_state_scales(items: list[str] | None) -> tuple[tuple[str, float], ...]
     for item in items:
         name, sep, value = item.partition("=")
         try:
-            pairs.append((name, float(value)))
+            scale = float(value)
         except ValueError:
-            sep = ""
-        if not sep or not name:
+            scale = None
+        if not (sep and name) or scale is None:
             raise UsageError(f"--state-scales takes STATE=S pairs (e.g. x_dot=1.2) or 'none', got {item!r}")
+        pairs.append((name, scale))
     return tuple(pairs)
