@@ -257,6 +257,49 @@ def test_sod_drops_duplicates_and_threshold_is_monotone():
     assert huge.fit_log["n_kept"] == [1, 1]
 
 
+def test_sod_rule_and_inducing_pivots_equal_direct_solves():
+    """greedy_subset keeps exactly the points whose latent variance given the kept ones, by a direct
+    solve, exceeds the threshold²; pivoted_cholesky_pivots picks each largest Schur-complement diagonal
+    of the direct formula; bad arguments raise, naming them."""
+    from controlkit.models.gp_approx import pivoted_cholesky_pivots
+    from controlkit.models.gp_sod import greedy_subset
+
+    rng = np.random.default_rng(5)
+    Z = rng.normal(size=(40, 3))
+    K = np.exp(-0.5 * ((Z[:, None] - Z[None]) ** 2).sum(-1) / 0.8**2)
+    noise, thr = 0.01, 0.3
+    order = rng.permutation(40)
+    kept = [order[0]]
+    for i in order[1:]:
+        S = np.array(kept)
+        k = K[S, i]
+        if K[i, i] - k @ np.linalg.solve(K[np.ix_(S, S)] + noise * np.eye(len(S)), k) > thr**2:
+            kept.append(i)
+    got = greedy_subset(K, noise, thr, order)
+    assert 3 < len(got) < 40 and got.tolist() == sorted(kept)
+    piv: list[int] = []
+    for _ in range(20):
+        R = K - (K[:, piv] @ np.linalg.solve(K[np.ix_(piv, piv)], K[piv]) if piv else 0)
+        d = np.diag(R).copy()
+        d[piv] = -np.inf
+        piv.append(int(np.argmax(d)))
+    assert pivoted_cholesky_pivots(K, 20) == piv
+    with pytest.raises(ShapeError, match="square"):
+        greedy_subset(K[:5], noise, thr, order)
+    with pytest.raises(NonFiniteError, match="K"):
+        greedy_subset(np.where(np.eye(40) > 0, np.nan, K), noise, thr, order)
+    with pytest.raises(ConfigError, match="noise"):
+        greedy_subset(K, -1.0, thr, order)
+    with pytest.raises(ConfigError, match="threshold"):
+        greedy_subset(K, noise, 0.0, order)
+    with pytest.raises(ConfigError, match="permutation"):
+        greedy_subset(K, noise, thr, np.zeros(40, dtype=int))
+    with pytest.raises(ShapeError, match="square"):
+        pivoted_cholesky_pivots(K[:5], 3)
+    with pytest.raises(ConfigError, match="m must"):
+        pivoted_cholesky_pivots(K, 0)
+
+
 def test_errors():
     X, U, Xn, _ = _cartpole_data(2, 20)
     m = _cartpole_model()

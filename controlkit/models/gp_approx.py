@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from ..core.errors import ConfigError, SolverError, check_int
+from ..core.errors import ConfigError, ShapeError, SolverError, as_array, check_int
 from .gp_cross import FastCross, QuadForm
 
 if TYPE_CHECKING:
@@ -26,8 +26,15 @@ __all__ = ["build_approximation", "pivoted_cholesky_pivots", "predict_approx"]
 
 
 def pivoted_cholesky_pivots(K: NDArray[np.float64], m: int) -> list[int]:
-    """Indices of the m pivots of a greedy pivoted Cholesky of K (largest residual variance first)."""
+    """Indices of the m pivots of a greedy pivoted Cholesky of K (largest residual variance first).
+
+    Fewer than ``m`` when K's residual variance runs out first (K of rank below m).
+    """
+    K = as_array("K", K, (None, None))
     n = K.shape[0]
+    if K.shape != (n, n):
+        raise ShapeError(f"K must be a square kernel matrix, got shape {K.shape}")
+    m = min(check_int("m", m, low=1), n)
     d = np.diag(K).astype(np.float64).copy()
     L = np.zeros((m, n))
     piv: list[int] = []
