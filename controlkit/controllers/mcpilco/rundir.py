@@ -1,4 +1,6 @@
-"""MC-PILCO run directories: what a run is, whether a resume matches it, and which trials are intact.
+"""MC-PILCO run directories: what a run is, whether a resume matches it, which trials are intact.
+
+Also where the run's files are written and read back.
 
 A run directory holds ``config.json`` (what the run is: preset, seed, MC-PILCO configuration,
 task), ``exploration.npz``, one ``trial_XX/`` per finished trial and ``summary.json`` (one row per
@@ -11,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -18,14 +21,16 @@ import numpy as np
 import torch
 
 from ...core.errors import ConfigError
-from ...core.signals import signals_from_json
+from ...core.io import atomic_write, save_npz
+from ...core.signals import SignalSpec, signals_from_json, signals_to_json
 from ...core.trajectory import Trajectory
+from ...data.dataset import TransitionDataset
 from ...policies.rbf import RBFPolicy
 from ..policy import PolicyController
 from .config import MCPilcoConfig
 
 __all__ = ["TRIAL_FILES", "RunDirError", "check_new_run_dir", "check_resume", "intact_trials", "load_policy",
-           "read_summary"]
+           "load_trials", "read_summary", "write_start", "write_trial"]
 
 #: Settings a resume may change: more (or fewer) trials extend (or stop) the same run.
 RESUMABLE_CHANGES = ("config.n_trials ",)
@@ -119,6 +124,64 @@ def intact_trials(out: Path, summary: dict[str, Any]) -> int:
             raise RunDirError(f"{d} is incomplete (missing {missing}); move {d} and every later trial directory "
                               f"aside and rerun with --resume to continue after trial {k - 1}")
     return n
+
+
+#: The optimisation log's arrays kept in a trial's ``optimization.npz``.
+OPT_LOG_KEYS = ("cost", "cost_std", "lr", "p_dropout", "model_success", "gate_checks", "horizon_steps", "stages")
+
+
+def _write_summary(out: Path, summary: dict[str, Any]) -> None:
+    atomic_write(out / "summary.json", lambda p: Path(p).write_text(json.dumps(summary, indent=2)))
+
+
+def write_start(out: Path, identity: dict[str, Any], exploration: Trajectory, summary: dict[str, Any], *,
+                states: SignalSpec, u_max: np.ndarray, prior: Any) -> None:
+    """Write a new run's ``exploration.npz``, ``config.json`` and ``summary.json``.
+
+    ``config.json`` holds ``identity`` with the states, ``u_max`` and the prior's description.
+    """
+    exploration.save(out / "exploration.npz")
+    atomic_write(out / "config.json", lambda p: Path(p).write_text(json.dumps(
+        {**identity, "states": signals_to_json(states), "u_max": np.asarray(u_max).tolist(), "prior": prior},
+        indent=2)))
+    _write_summary(out, summary)
+
+
+def write_trial(out: Path, trial: int, summary: dict[str, Any], *, data: TransitionDataset, rollout: Trajectory,
+                model: Any, model_dir: str, policy: torch.nn.Module, opt_log: dict[str, Any],
+                particles: np.ndarray, dt: float) -> None:
+    """Write ``trial_XX/`` (data, rollout, model, policy, optimisation log, particle snapshot), then the summary.
+
+    The summary is written last, so it lists the trial only once its directory is complete.
+    """
+    d = out / f"trial_{trial:02d}"
+    d.mkdir(exist_ok=True)
+    data.save(d / "data.npz")
+    rollout.save(d / "rollout.npz")
+    model.save(d / model_dir)
+    atomic_write(d / "policy.pt", lambda p: torch.save(policy.state_dict(), p))
+    save_npz(d / "optimization.npz", **{k: opt_log[k] for k in OPT_LOG_KEYS if k in opt_log})
+    save_npz(d / "particles.npz", x=particles, t=np.arange(particles.shape[0]) * dt)
+    _write_summary(out, summary)
+
+
+def load_trials(out: Path, n: int, policy: torch.nn.Module, load_model: Callable[[Path], Any],
+                model_dir: str) -> tuple[TransitionDataset, Any, list[Trajectory]]:
+    """What a resume after ``n`` finished trials continues from: (data, model, rollouts).
+
+    The last trial's data and model, its policy loaded into ``policy``, and every trial's rollout;
+    `RunDirError` names a damaged file and how to recover.
+    """
+    last = out / f"trial_{n - 1:02d}"
+    try:
+        data = TransitionDataset.load(last / "data.npz")
+        model = load_model(last / model_dir)
+        policy.load_state_dict(torch.load(last / "policy.pt", weights_only=True))
+        rollouts = [Trajectory.load(out / f"trial_{k:02d}" / "rollout.npz") for k in range(n)]
+    except Exception as exc:  # truncated or corrupt files: say which and how to recover
+        raise RunDirError(f"{last} is damaged ({type(exc).__name__}: {str(exc).splitlines()[0][:120]}); "
+                          f"move {last} aside and rerun with --resume to continue after trial {n - 2}") from None
+    return data, model, rollouts
 
 
 def load_policy(run_dir: str | os.PathLike[str], trial: int = -1) -> tuple[PolicyController, RBFPolicy]:

@@ -19,7 +19,6 @@ References:
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
 import os
@@ -36,9 +35,6 @@ from tqdm import tqdm
 
 from ...core.contracts import LearnReport
 from ...core.errors import ConfigError, NonFiniteError
-from ...core.io import atomic_write as _atomic_write
-from ...core.io import save_npz as _save_npz
-from ...core.signals import signals_to_json
 from ...core.task import Task
 from ...core.trajectory import Trajectory
 from ...data.dataset import TransitionDataset
@@ -53,7 +49,7 @@ from ..policy import PolicyController
 from .config import MCPilcoConfig, PolicyOptConfig
 from .particles import _dropout_free_rollout, _ParticleFilter, _ParticleKalman, compiled_particle_step, particle_rollout
 from .plant_data import exploration_policy, online_estimator, transitions
-from .rundir import RunDirError, check_resume, intact_trials, read_summary
+from .rundir import check_resume, intact_trials, load_trials, read_summary, write_start, write_trial
 from .schedule import PlateauSchedule
 
 __all__ = ["MCPilco", "MCPilcoResult", "particle_rollout"]
@@ -424,17 +420,9 @@ class MCPilco:
                             len(summary["trials"]) - 1)
                 summary["trials"] = summary["trials"][:start]
             if start:
-                last = out / f"trial_{start - 1:02d}"
-                try:
-                    data = TransitionDataset.load(last / "data.npz")
-                    model = (GPDynamicsModel.load(last / self._model_dir, prior=self.prior)
-                             if self.model_factory is None else type(model).load(last / self._model_dir))
-                    policy.load_state_dict(torch.load(last / "policy.pt", weights_only=True))
-                    rollouts = [Trajectory.load(out / f"trial_{k:02d}" / "rollout.npz") for k in range(start)]
-                except Exception as exc:  # truncated or corrupt files: say which and how to recover
-                    raise RunDirError(f"{last} is damaged ({type(exc).__name__}: {str(exc).splitlines()[0][:120]}); "
-                                      f"move {last} aside and rerun with --resume to continue after trial "
-                                      f"{start - 2}") from None
+                load_model = ((lambda d: GPDynamicsModel.load(d, prior=self.prior)) if self.model_factory is None
+                              else type(model).load)
+                data, model, rollouts = load_trials(out, start, policy, load_model, self._model_dir)
                 interaction = summary["trials"][-1]["interaction_s"]
                 log.info("resuming %s after trial %d", out, start - 1)
         if start == 0:
@@ -445,12 +433,8 @@ class MCPilco:
             data = self._transitions(expl_traj, sim)
             interaction = cfg.exploration_duration
             if out is not None:
-                expl_traj.save(out / "exploration.npz")
-                _atomic_write(out / "config.json", lambda p: Path(p).write_text(json.dumps(
-                    {**identity,
-                     "states": signals_to_json(sim.plant.states), "u_max": u_max.tolist(),
-                     "prior": self.prior.describe() if self.prior else None}, indent=2)))
-                _atomic_write(out / "summary.json", lambda p: Path(p).write_text(json.dumps(summary, indent=2)))
+                write_start(out, identity, expl_traj, summary, states=sim.plant.states, u_max=u_max,
+                            prior=self.prior.describe() if self.prior else None)
         for trial in tqdm(range(start, cfg.n_trials), disable=not progress, desc=f"{self.name} seed {seed}"):
             rng, gen, _ = _trial_seeds(seed, trial)
             t0 = time.perf_counter()
@@ -485,18 +469,9 @@ class MCPilco:
             log.info("trial %d: particle cost %.3f, rollout cost %.3f, success %s", trial, row["particle_cost"],
                      row["rollout_cost"], ok)
             if out is not None:
-                d = out / f"trial_{trial:02d}"
-                d.mkdir(exist_ok=True)
-                data.save(d / "data.npz")
-                traj.save(d / "rollout.npz")
-                model.save(d / self._model_dir)
-                _atomic_write(d / "policy.pt", lambda p: torch.save(policy.state_dict(), p))
-                keys = ("cost", "cost_std", "lr", "p_dropout", "model_success", "gate_checks", "horizon_steps",
-                        "stages")
-                _save_npz(d / "optimization.npz", **{k: opt_log[k] for k in keys if k in opt_log})
                 n_snap = min(cfg.policy_opt_for(trial).n_snapshot_particles, xs.shape[1])
-                _save_npz(d / "particles.npz", x=xs[:, :n_snap].numpy(), t=np.arange(xs.shape[0]) * task.dt)
-                _atomic_write(out / "summary.json", lambda p: Path(p).write_text(json.dumps(summary, indent=2)))
+                write_trial(out, trial, summary, data=data, rollout=traj, model=model, model_dir=self._model_dir,
+                            policy=policy, opt_log=opt_log, particles=xs[:, :n_snap].numpy(), dt=task.dt)
         policy.eval()
         controller = PolicyController(policy, task.dt)
         trials = summary["trials"]
