@@ -24,7 +24,7 @@ from controlkit.controllers.mcpilco.config import policy_opt_from_dict
 from controlkit.controllers.mcpilco.scenarios import SCENARIOS, build
 from controlkit.controllers.mcpilco.trainer import _ParticleFilter, _ParticleKalman
 from controlkit.core import ConfigError, MeasurementModel, ShapeError, Trajectory, UnknownNameError
-from controlkit.data import VelocityTarget
+from controlkit.data import TransitionDataset, VelocityTarget
 from controlkit.estimators import DifferentiatingFilter, KinematicKalmanFilter
 from controlkit.models import GPConfig, GPDynamicsModel, KernelConfig
 from controlkit.policies import RBFPolicy, RBFPolicyConfig
@@ -320,6 +320,46 @@ def test_resume_after_crash_equals_uninterrupted(tmp_path):
         assert torch.equal(va, vb)
     summary = json.loads((tmp_path / "crash" / "summary.json").read_text())
     assert [t["trial"] for t in summary["trials"]] == [0, 1]
+
+
+def _limited_count(traj, i, limit):
+    """Transitions of ``traj`` in which state ``i`` reaches ``limit`` at either end, one by one."""
+    return sum(abs(traj.y[k, i]) >= limit or abs(traj.y[k + 1, i]) >= limit for k in range(traj.n_steps))
+
+
+def test_data_limits_leave_out_exactly_the_transitions_that_reach_them(tmp_path):
+    """A run with ``data_limits`` on the cart position fits its GP on the transitions that stay inside
+    them, counts those left out per rollout, and explores exactly as the unlimited run does."""
+    sim, task, trainer = build("cartpole-se-p2", smoke_run=True, n_trials=1)
+    free = trainer.fit(sim, task, seed=3, run_dir=tmp_path / "free", progress=False)[1]
+    expl = Trajectory.load(tmp_path / "free" / "exploration.npz")
+    limit = float(np.quantile(np.abs(expl.y[:, 0]), 0.6))  # about half the transitions reach it
+    cfg = dataclasses.replace(trainer.config, data_limits=(("p", limit),))
+    res = MCPilco(cfg, success=trainer.success).fit(sim, task, seed=3, run_dir=tmp_path / "lim", progress=False)[1]
+    assert free.trials[0]["left_out"] == 0
+    assert np.array_equal(Trajectory.load(tmp_path / "lim" / "exploration.npz").y, expl.y)
+    summary = json.loads((tmp_path / "lim" / "summary.json").read_text())
+    n_expl = _limited_count(expl, 0, limit)
+    n_roll = _limited_count(res.rollouts[0], 0, limit)
+    assert 0 < n_expl < expl.n_steps and summary["exploration_left_out"] == n_expl
+    assert res.trials[0]["left_out"] == n_roll
+    X, _, Xn = TransitionDataset.load(tmp_path / "lim" / "trial_00" / "data.npz").arrays()
+    assert len(X) == expl.n_steps + res.rollouts[0].n_steps - n_expl - n_roll
+    assert np.all(np.abs(X[:, 0]) < limit) and np.all(np.abs(Xn[:, 0]) < limit)
+    # a limit that every transition reaches, a state the plant does not have, malformed pairs
+    with pytest.raises(ConfigError, match="every transition"):
+        MCPilco(dataclasses.replace(cfg, data_limits=(("p", 1e-12),))).fit(sim, task, seed=3, progress=False)
+    with pytest.raises(UnknownNameError, match="cart"):
+        MCPilco(dataclasses.replace(cfg, data_limits=(("cart", 1.0),))).fit(sim, task, seed=3, progress=False)
+    for bad, match in (((("x", 0.0),), "positive"), ((("x", 1.0), ("x", 2.0)), "twice"), ((("x",),), "pairs"),
+                       ((("x", float("nan")),), "positive")):
+        with pytest.raises(ConfigError, match=match):
+            MCPilcoConfig(data_limits=bad)
+    # Scenario 5's preset leaves out the slider's stops in both schedules; Scenario 1 keeps every transition
+    for fast_run in (False, True):
+        assert build("mujoco-cartpole", fast_run=fast_run)[2].config.data_limits == (("x", 4.9),)
+    assert build("cartpole-se-p2", fast_run=True)[2].config.data_limits == ()
+    assert MCPilcoConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
 
 
 def test_load_and_apply_reproduces_saved_rollout(tmp_path):

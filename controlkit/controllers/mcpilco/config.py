@@ -277,6 +277,11 @@ class MCPilcoConfig:
         drop_inputs: States left out of the GP inputs.
         delta_states: States without a velocity (the Ball Balancer's hidden plate angles) that the
             speed-integration GPs learn as Δx = x⁺ - x (`VelocityTarget`).
+        data_limits: ``((name, limit), ...)``: a transition in which that state reaches ±limit (at
+            either end) is left out of the model's data. For a plant's end stops: a cart pinned at the
+            end of its slider, or thrown back by it, follows a non-smooth constraint force that a smooth
+            GP cannot fit and spreads to the free motion nearby (on the MuJoCo cart-pole, such data
+            taught the model a swing-up off the stop; BENCHMARKS.md). Empty: every transition is kept.
         policy_opt: Policy optimisation settings for every trial...
         first_policy_opt: ...except trial 0, when given.
         pms: Partially-measured-system settings (None: all states measured).
@@ -290,6 +295,7 @@ class MCPilcoConfig:
     gp: GPConfig = field(default_factory=GPConfig)
     drop_inputs: tuple[str, ...] = ()
     delta_states: tuple[str, ...] = ()
+    data_limits: tuple[tuple[str, float], ...] = ()
     policy_opt: PolicyOptConfig = field(default_factory=lambda: PolicyOptConfig(max_steps=4000))
     first_policy_opt: PolicyOptConfig | None = field(default_factory=lambda: PolicyOptConfig(max_steps=2000))
     pms: PMSConfig | None = None
@@ -302,6 +308,16 @@ class MCPilcoConfig:
         pd = tuple(self.exploration_pd)
         if len(pd) != 2 or not all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in pd):
             raise ConfigError(f"exploration_pd must be (kp, kd), two finite numbers >= 0, got {self.exploration_pd!r}")
+        try:  # JSON gives lists
+            limits = tuple((str(n), float(v)) for n, v in self.data_limits)
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"data_limits must be (state, limit) pairs, got {self.data_limits!r}") from e
+        if len({n for n, _ in limits}) != len(limits):
+            raise ConfigError(f"data_limits names a state twice: {[n for n, _ in limits]}")
+        for n, v in limits:
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"data_limits[{n!r}] must be a finite positive limit, got {v}")
+        object.__setattr__(self, "data_limits", limits)
 
     def policy_opt_for(self, trial: int) -> PolicyOptConfig:
         """Settings of trial ``trial`` (0-based)."""

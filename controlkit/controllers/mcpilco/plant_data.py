@@ -37,10 +37,20 @@ def online_estimator(cfg: MCPilcoConfig, sim: Any) -> DifferentiatingFilter | Ki
     return DifferentiatingFilter.finite_difference_lowpass(sim.measurement, sim.dt, cutoff_hz, cfg.pms.online_order)
 
 
-def transitions(cfg: MCPilcoConfig, traj: Trajectory, sim: Any) -> TransitionDataset:
-    """The GP's training transitions of a rollout: measured states, or their zero-phase estimate (PMS)."""
+def transitions(cfg: MCPilcoConfig, traj: Trajectory, sim: Any) -> tuple[TransitionDataset, int]:
+    """The GP's training transitions of a rollout and how many `MCPilcoConfig.data_limits` left out.
+
+    The states are the measured ones, or their zero-phase estimate (PMS); a transition is left out
+    when a limited state reaches its limit at either end.
+    """
     if cfg.pms is None:
         S = traj.y
     else:
         S = zero_phase_states(traj.y, sim.measurement, sim.dt, cutoff_hz=cfg.pms.offline_cutoff_hz)
-    return TransitionDataset(S[:-1], traj.u, S[1:])
+    X, U, Xn = S[:-1], traj.u, S[1:]
+    if not cfg.data_limits:
+        return TransitionDataset(X, U, Xn), 0
+    idx = sim.plant.states.indices([n for n, _ in cfg.data_limits])
+    lim = np.array([v for _, v in cfg.data_limits])
+    keep = ~((np.abs(X[:, idx]) >= lim) | (np.abs(Xn[:, idx]) >= lim)).any(axis=1)
+    return TransitionDataset(X[keep], U[keep], Xn[keep]), int((~keep).sum())

@@ -88,6 +88,10 @@ _CART_PRIOR = {"pole_mass": 0.4, "friction": 0.2}
 _QUBE_SPEED_SCALES = (("theta_dot", 3.0), ("alpha_dot", 3.0))
 #: MuJoCo cart-pole speeds in a swing-up: |x_dot| <= 3.8 m/s, |theta_dot| <= 9 rad/s; divided by 1.2 and 3.
 _MUJOCO_SPEED_SCALES = (("x_dot", 1.2), ("theta_dot", 3.0))
+#: The MuJoCo cart-pole's slider stops at ±5 m. Uniform random exploration pins the cart there in
+#: 3 of 10 seeds (10-16 of its 60 transitions), once with the pole thrown over the top by the impact:
+#: transitions within 0.1 m of the stops are left out of the GPs' data (`MCPilcoConfig.data_limits`).
+_MUJOCO_CARTPOLE = dataclasses.replace(_CARTPOLE, data_limits=(("x", 4.9),))
 #: Horizon curriculum of the Qube swing-up (1, 1.5, 2, 2.5 s, then 3 s; BENCHMARKS.md).
 _QUBE_STAGES = (1.0, 1.5, 2.0, 2.5)
 #: ...300 steps each, then at most 600 at the full horizon, where on the true dynamics the stages had
@@ -170,7 +174,7 @@ SCENARIOS: dict[str, Scenario] = {
                     "l_alpha = 3 rad) instead of the Qube-100 reward, whose cost is flat (1 - 5e-5) at the hanging "
                     "start; policy speeds scaled by 1/3, horizon curriculum 1-1.5-2-2.5-3 s"),
     "mujoco-cartpole": Scenario(
-        name="mujoco-cartpole", scenario="mujoco-cartpole/swing-up", config=_CARTPOLE,
+        name="mujoco-cartpole", scenario="mujoco-cartpole/swing-up", config=_MUJOCO_CARTPOLE,
         # odd GPs as in Scenario 1's fast schedule: mirror-symmetric up to the pole's 0.5 mm COM offset
         # (tested); and the policy's speeds scaled so that those of a swing-up (|x_dot| <= 3.8 m/s,
         # |theta_dot| <= 9 rad/s) map onto the centres' ±π: unscaled, one seed's policy chattered
@@ -179,7 +183,8 @@ SCENARIOS: dict[str, Scenario] = {
         fast_gp_changes={"symmetry": "odd"},
         fast_policy_changes={"state_scales": _MUJOCO_SPEED_SCALES},
         description="MC-PILCO Scenario 5: the MuJoCo cart-pole stepped by MuJoCo (upright at theta = 0, |u| <= 2.5, "
-                    "gear 100), SE+P(2) kernel, 0.05 s, 3 s, 5 trials"),
+                    "gear 100), SE+P(2) kernel, 0.05 s, 3 s, 5 trials; transitions at the slider's stops (|x| >= "
+                    "4.9 m) left out of the GP data"),
     "ur5": Scenario(
         name="ur5", scenario="ur5/tracking", config=_UR5,
         # a 200-step horizon of six 24-input GPs costs 1.6 s per step with 50 particles and 200 points

@@ -117,11 +117,12 @@ class MCPilco:
                               "policy follow")
         if self.config.pms is None and not sim.measurement.is_full_state:
             raise ConfigError("the simulator measures only some states; set config.pms for MC-PILCO4PMS")
+        sim.plant.states.indices([n for n, _ in self.config.data_limits])  # an unknown name raises, listing them
 
     def _estimator(self, sim: Simulator) -> DifferentiatingFilter | KinematicKalmanFilter | None:
         return online_estimator(self.config, sim)
 
-    def _transitions(self, traj: Trajectory, sim: Simulator) -> TransitionDataset:
+    def _transitions(self, traj: Trajectory, sim: Simulator) -> tuple[TransitionDataset, int]:
         return transitions(self.config, traj, sim)
 
     def _plant_rollout(self, sim, controller, task, rng) -> Trajectory:
@@ -430,7 +431,13 @@ class MCPilco:
             expl = exploration_policy(cfg, task, u_max, seed_e)
             expl_task = dataclasses.replace(task, duration=cfg.exploration_duration, name=task.name + "/exploration")
             expl_traj = self._plant_rollout(sim, expl, expl_task, rng_e)
-            data = self._transitions(expl_traj, sim)
+            data, left_out = self._transitions(expl_traj, sim)
+            if not len(data):
+                raise ConfigError(f"data_limits {cfg.data_limits} leave out every transition of the exploration; "
+                                  "raise the limits")
+            if left_out:
+                log.info("exploration: %d transitions reach data_limits and are left out", left_out)
+                summary["exploration_left_out"] = left_out
             interaction = cfg.exploration_duration
             if out is not None:
                 write_start(out, identity, expl_traj, summary, states=sim.plant.states, u_max=u_max,
@@ -454,13 +461,14 @@ class MCPilco:
             controller = PolicyController(policy, task.dt)
             traj = self._plant_rollout(sim, controller, task, rng)
             rollouts.append(traj)
-            data = data.append(self._transitions(traj, sim))
+            new, left_out = self._transitions(traj, sim)
+            data = data.append(new)
             interaction += task.duration
             ok = bool(self.success(traj, task.reference)) if self.success is not None else None
             row = {"trial": trial, "particle_cost": float(per.mean()), "particle_cost_std": float(per.std()),
                    "rollout_cost": traj.total_cost, "success": ok, "interaction_s": interaction, "fit_s": fit_s,
                    "policy_s": policy_s, "policy_steps": opt_log["steps"],
-                   "n_kept": model.fit_log.get("n_kept", len(X)),
+                   "n_kept": model.fit_log.get("n_kept", len(X)), "left_out": left_out,
                    "nan_resamples": opt_log["nan_resamples"], "reinitialised_at": opt_log["reinitialised_at"],
                    "schedule_events": opt_log["events"],
                    "compiled": opt_log.get("compiled", False), "compile_note": opt_log.get("compile_note", ""),
