@@ -3,6 +3,7 @@
 Usage: python benchmarks/mcpilco_cartpole.py [--seeds 0 1 2] [--fast] [--prior] [--trials 5]
                                              [--out DIR] [--jobs 2] [--exploration sinusoids] [--[no-]compile]
                                              [--symmetry none|odd] [--state-scales STATE=S ... | none]
+                                             [--data-limits STATE=L ... | none]
        python benchmarks/mcpilco_cartpole.py --step-timing [--compile]
 
 Records per trial the success rate (rule in controlkit.controllers.mcpilco.scenarios), the
@@ -33,14 +34,15 @@ def map_jobs(fn, jobs: list, n_jobs: int) -> list:
 
 def run_seed(args: tuple) -> dict:
     """One seed's run (resumed where its directory already holds trials); its trials' summary rows."""
-    seed, scenario, fast, prior, trials, out, exploration, compile_, drop, symmetry, scales = args
+    seed, scenario, fast, prior, trials, out, exploration, compile_, drop, symmetry, scales, limits = args
     import torch
 
     torch.set_num_threads(1)
     from controlkit.controllers.mcpilco.scenarios import build
 
     sim, task, trainer = build(scenario, fast_run=fast, prior=prior, n_trials=trials, exploration=exploration,
-                               compile=compile_, drop_inputs=drop, symmetry=symmetry, state_scales=scales)
+                               compile=compile_, drop_inputs=drop, symmetry=symmetry, state_scales=scales,
+                               data_limits=limits)
     t0 = time.perf_counter()
     _, res = trainer.fit(sim, task, seed=seed, run_dir=Path(out) / f"seed_{seed}", resume=True, progress=False)
     return {"seed": seed, "trials": res.trials, "wall_s": time.perf_counter() - t0}
@@ -115,7 +117,7 @@ def step_timing(repeats: int = 5, variances: tuple[str, ...] = ("cholesky", "inv
 
 
 def main() -> None:
-    from controlkit.cli_common import UsageError, parse_state_scales
+    from controlkit.cli_common import UsageError, parse_data_limits, parse_state_scales
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--step-timing", action="store_true", help="only time optimisation steps of the paper config")
@@ -135,24 +137,29 @@ def main() -> None:
     ap.add_argument("--state-scales", nargs="+", default=None, metavar="STATE=S",
                     help="the policy sees STATE divided by S, e.g. x_dot=1.2; 'none' for no scaling "
                          "(default: the scenario's)")
+    ap.add_argument("--data-limits", nargs="+", default=None, metavar="STATE=L",
+                    help="transitions in which STATE reaches ±L are left out of the GP data, e.g. x=4.9; "
+                         "'none' to keep every one (default: the scenario's)")
     ap.add_argument("--out", default="mcpilco_bench")
     args = ap.parse_args()
     try:
         scales = parse_state_scales(args.state_scales)
+        limits = parse_data_limits(args.data_limits)
     except UsageError as exc:
         ap.error(str(exc))
     if args.step_timing:
         step_timing(compiled=bool(args.compile))
         return
     jobs = [(s, args.scenario, args.fast, args.prior, args.trials, args.out, args.exploration, args.compile,
-             tuple(args.drop_inputs) if args.drop_inputs else None, args.symmetry, scales) for s in args.seeds]
+             tuple(args.drop_inputs) if args.drop_inputs else None, args.symmetry, scales, limits) for s in args.seeds]
     runs = map_jobs(run_seed, jobs, args.jobs)
     n = args.trials
     print(f"\n{args.scenario} ({'fast' if args.fast else 'paper'} schedule{', physics prior' if args.prior else ''}"
           f"{'' if args.compile is None else ', compile ' + ('on' if args.compile else 'off')}"
           f"{', GP without ' + ' '.join(args.drop_inputs) if args.drop_inputs else ''}"
           f"{', GP symmetry ' + args.symmetry if args.symmetry else ''}"
-          f"{'' if scales is None else ', policy scales ' + (str(scales) if scales else 'none')}), "
+          f"{'' if scales is None else ', policy scales ' + (str(scales) if scales else 'none')}"
+          f"{'' if limits is None else ', data limits ' + (str(limits) if limits else 'none')}), "
           f"{args.exploration} exploration, seeds {args.seeds}")
     print("| trial (0-based) | interaction s | success at this trial | first success by this trial | "
           "median policy s | median steps | median fit s |\n|---|---|---|---|---|---|---|")

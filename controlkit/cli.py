@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from .cli_common import UsageError, check_writable, parse_state_scales
+from .cli_common import UsageError, check_writable, parse_data_limits, parse_state_scales
 from .cli_compare import add_parsers as add_compare_parsers
 from .core.errors import ConfigError, DivergenceError, NonFiniteError, ShapeError, SolverError, UnknownNameError
 from .core.io import atomic_write
@@ -270,7 +270,8 @@ def cmd_mcpilco(args: argparse.Namespace) -> int:
         sim, task, trainer = build(args.scenario, smoke_run=args.smoke, fast_run=args.fast, n_trials=args.trials,
                                    prior=args.prior, exploration=args.exploration, compile=args.compile,
                                    drop_inputs=tuple(args.drop_inputs) if args.drop_inputs else None,
-                                   symmetry=args.symmetry, state_scales=parse_state_scales(args.state_scales))
+                                   symmetry=args.symmetry, state_scales=parse_state_scales(args.state_scales),
+                                   data_limits=parse_data_limits(args.data_limits))
     except ConfigError as exc:  # a setting that does not fit the preset
         raise UsageError(str(exc)) from None
     if args.resume:
@@ -383,6 +384,9 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--state-scales", nargs="+", default=None, metavar="STATE=S",
                     help="the policy sees STATE divided by S, e.g. x_dot=1.2 (its bases' centres span ±π); "
                          "'none' for no scaling (default: the preset's)")
+    mc.add_argument("--data-limits", nargs="+", default=None, metavar="STATE=L",
+                    help="transitions in which STATE reaches ±L are left out of the GP data, e.g. x=4.9 (a "
+                         "plant's end stops); 'none' to keep every one (default: the preset's)")
     mc.add_argument("--resume", action="store_true", help="continue after the last finished trial")
     mc.add_argument("--quiet", action="store_true", help="no progress bars")
     mc.set_defaults(func=cmd_mcpilco)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["UsageError", "check_writable", "parse_state_scales"]
+__all__ = ["UsageError", "check_writable", "parse_data_limits", "parse_state_scales"]
 
 
 class UsageError(Exception):
@@ -24,6 +24,15 @@ def check_writable(out: Path) -> None:
 
 def parse_state_scales(items: list[str] | None) -> tuple[tuple[str, float], ...] | None:
     """``--state-scales`` values: ``STATE=S`` pairs, ``none`` for no scaling, None when not given."""
+    return _state_pairs(items, "--state-scales", "STATE=S", "x_dot=1.2")
+
+
+def parse_data_limits(items: list[str] | None) -> tuple[tuple[str, float], ...] | None:
+    """``--data-limits`` values: ``STATE=L`` pairs, ``none`` for no limits, None when not given."""
+    return _state_pairs(items, "--data-limits", "STATE=L", "x=4.9")
+
+
+def _state_pairs(items: list[str] | None, option: str, form: str, example: str) -> tuple[tuple[str, float], ...] | None:
     if items is None:
         return None
     if items == ["none"]:
@@ -36,6 +45,6 @@ def parse_state_scales(items: list[str] | None) -> tuple[tuple[str, float], ...]
         except ValueError:
             scale = None
         if not (sep and name) or scale is None:
-            raise UsageError(f"--state-scales takes STATE=S pairs (e.g. x_dot=1.2) or 'none', got {item!r}")
+            raise UsageError(f"{option} takes {form} pairs (e.g. {example}) or 'none', got {item!r}")
         pairs.append((name, scale))
     return tuple(pairs)

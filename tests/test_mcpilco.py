@@ -447,6 +447,28 @@ def test_cli_state_scales_reach_the_saved_policy(tmp_path, capsys):
         assert not (tmp_path / "bad" / "summary.json").exists()
 
 
+def test_cli_data_limits_reach_the_run(tmp_path, capsys):
+    """--data-limits p=0.09: the run's config holds the limit and its summary counts the transitions
+    that reach it; 'none' clears a preset's limits; a malformed pair or an unknown state exits 2 with
+    one line and writes no run."""
+    out = tmp_path / "lim"
+    args = ["mcpilco", "cartpole-se-p2", "--seed", "1", "--smoke", "--quiet", "--trials", "1"]
+    assert main([*args, "--out", str(out), "--data-limits", "p=0.09"]) == 0
+    assert json.loads((out / "config.json").read_text())["config"]["data_limits"] == [["p", 0.09]]
+    summary = json.loads((out / "summary.json").read_text())
+    expl = Trajectory.load(out / "exploration.npz")
+    assert summary.get("exploration_left_out", 0) == _limited_count(expl, 0, 0.09)
+    rollout = Trajectory.load(out / "trial_00" / "rollout.npz")
+    assert summary["trials"][0]["left_out"] == _limited_count(rollout, 0, 0.09)
+    assert summary.get("exploration_left_out", 0) + summary["trials"][0]["left_out"] > 0
+    assert build("mujoco-cartpole", fast_run=True, data_limits=())[2].config.data_limits == ()
+    for bad, cause in (("p", "STATE=L"), ("p=far", "STATE=L"), ("cart=1", "'cart'"), ("p=-1", "positive")):
+        assert main([*args, "--out", str(tmp_path / "bad"), "--data-limits", bad]) == 2
+        err = capsys.readouterr().err
+        assert cause in err and len(err.strip().splitlines()) == 1
+        assert not (tmp_path / "bad" / "summary.json").exists()
+
+
 def test_cli_symmetry_reaches_the_gp_and_the_compiled_step(tmp_path):
     """--symmetry odd: the run's config and saved GP are odd (mirrored inputs give negated outputs),
     and the compiled particle step through that GP equals the eager one up to rounding."""

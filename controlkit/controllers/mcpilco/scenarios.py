@@ -254,6 +254,7 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
           prior: bool = False, exploration: str | None = None,
           compile: bool | None = None, drop_inputs: tuple[str, ...] | None = None,
           symmetry: str | None = None, state_scales: tuple[tuple[str, float], ...] | None = None,
+          data_limits: tuple[tuple[str, float], ...] | None = None,
           duration: float | None = None) -> tuple[Simulator, Any, MCPilco]:
     """(simulator, task, trainer) of scenario ``name``.
 
@@ -277,6 +278,8 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
             scenario's (none, as MC-PILCO's; ``"odd"`` in the `fast` schedule of ``cartpole-se-p2``).
         state_scales: The policy's input scales (`RBFPolicyConfig.state_scales`): pairs (state, s),
             the policy then seeing that state divided by s; ``()`` for none; None keeps the scenario's.
+        data_limits: `MCPilcoConfig.data_limits`: pairs (state, limit); ``()`` for none; None keeps
+            the scenario's.
         duration: Episode length [s] instead of the scenario's.
     """
     if name not in SCENARIOS:
@@ -323,6 +326,9 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         policy = dataclasses.replace(cfg.policy, state_scales=tuple(state_scales))  # pairs checked there
         plant.states.indices([n for n, _ in policy.state_scales])  # an unknown name raises here, before any run
         cfg = dataclasses.replace(cfg, policy=policy)
+    if data_limits is not None:
+        cfg = dataclasses.replace(cfg, data_limits=tuple(data_limits))  # pairs checked there
+        plant.states.indices([n for n, _ in cfg.data_limits])  # an unknown name raises here, before any run
     if compile is not None:
         first = cfg.first_policy_opt
         cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, compile=bool(compile)),
