@@ -730,7 +730,7 @@ def test_function_sample_particles_in_a_run(tmp_path):
 def test_fast_schedule_keeps_a_scenarios_cap_and_its_changes():
     """fast() keeps the Qube's 600-step cap and its horizon stages, and the Qube's fast_changes (lr 0.02)
     reach every trial; the cart-pole's fast schedule is as before (1500 steps, lr 0.02 then 0.01), with
-    odd GPs; the MuJoCo cart-pole's also scales its policy's speeds."""
+    odd GPs; the MuJoCo cart-pole's also scales its policy's speeds and stages its later trials' horizon."""
     cfg = build("qube-saturating", fast_run=True)[2].config
     for po in (cfg.first_policy_opt, cfg.policy_opt):
         assert (po.max_steps, po.lr, po.lr_min, po.horizon_stages) == (600, 0.02, 0.005, (1.0, 1.5, 2.0, 2.5))
@@ -748,6 +748,11 @@ def test_fast_schedule_keeps_a_scenarios_cap_and_its_changes():
     # ...and Scenario 5's fast schedule scales the policy's speeds; its paper settings do not
     assert build("mujoco-cartpole", fast_run=True)[2].config.policy.state_scales == (("x_dot", 1.2), ("theta_dot", 3.0))
     assert build("mujoco-cartpole")[2].config.policy.state_scales == ()
+    # ...and runs the Qube's horizon curriculum from its second trial on (200 steps a stage), not in its first
+    mj = build("mujoco-cartpole", fast_run=True)[2].config
+    assert (mj.policy_opt.horizon_stages, mj.policy_opt.horizon_stage_steps) == ((1.0, 1.5, 2.0, 2.5), 200)
+    assert mj.first_policy_opt.horizon_stages == () and mj.policy_opt.lr == cp.policy_opt.lr
+    assert build("mujoco-cartpole")[2].config.policy_opt.horizon_stages == ()
     assert build("cartpole-se-p2", fast_run=True, symmetry="none")[2].config.gp.symmetry == "none"
     with pytest.raises(ConfigError, match="symmetry"):
         build("cartpole-se-p2", symmetry="even")

@@ -45,6 +45,8 @@ class Scenario:
         config: MC-PILCO's configuration.
         prior_changes: Parameter changes of the deliberately wrong nominal plant of ``--prior``.
         fast_changes: `PolicyOptConfig` fields that the `fast` schedule sets otherwise (every trial).
+        fast_later_changes: `PolicyOptConfig` fields that the `fast` schedule sets otherwise from the
+            second trial on (after ``fast_changes``).
         fast_gp_changes: `GPConfig` fields that the `fast` schedule sets otherwise.
         fast_policy_changes: `RBFPolicyConfig` fields that the `fast` schedule sets otherwise.
         description: One line.
@@ -55,6 +57,7 @@ class Scenario:
     config: MCPilcoConfig
     prior_changes: dict[str, float] | None = None
     fast_changes: dict[str, Any] = field(default_factory=dict)
+    fast_later_changes: dict[str, Any] = field(default_factory=dict)
     fast_gp_changes: dict[str, Any] = field(default_factory=dict)
     fast_policy_changes: dict[str, Any] = field(default_factory=dict)
     description: str = ""
@@ -182,6 +185,9 @@ SCENARIOS: dict[str, Scenario] = {
         # paper's settings keep the plain GPs and the unscaled policy.
         fast_gp_changes={"symmetry": "odd"},
         fast_policy_changes={"state_scales": _MUJOCO_SPEED_SCALES},
+        # from the second trial on, the Qube's horizon curriculum (200 steps each): it takes the
+        # slow-swing-up optimum's seeds to a fast swing-up (BENCHMARKS.md)
+        fast_later_changes={"horizon_stages": _QUBE_STAGES, "horizon_stage_steps": 200},
         description="MC-PILCO Scenario 5: the MuJoCo cart-pole stepped by MuJoCo (upright at theta = 0, |u| <= 2.5, "
                     "gear 100), SE+P(2) kernel, 0.05 s, 3 s, 5 trials; transitions at the slider's stops (|x| >= "
                     "4.9 m) left out of the GP data"),
@@ -300,6 +306,8 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         if sc.fast_changes:
             cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, **sc.fast_changes),
                                       first_policy_opt=dataclasses.replace(cfg.first_policy_opt, **sc.fast_changes))
+        if sc.fast_later_changes:
+            cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, **sc.fast_later_changes))
         if sc.fast_gp_changes:
             cfg = dataclasses.replace(cfg, gp=dataclasses.replace(cfg.gp, **sc.fast_gp_changes))
         if sc.fast_policy_changes:
