@@ -7,6 +7,7 @@ what came (STYLE rule 20). One helper per recurring check keeps the messages uni
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -26,6 +27,7 @@ __all__ = [
     "check_int",
     "check_nonnegative",
     "check_positive",
+    "check_state_pairs",
 ]
 
 
@@ -119,6 +121,24 @@ def as_vector(name: str, value: ArrayLike, n: int, *, finite: bool = True, what:
     if np.ndim(arr) == 0 and n == 1:
         arr = np.reshape(arr, (1,))
     return as_array(name, arr, (n,), finite=finite, what=what)
+
+
+def check_state_pairs(name: str, value: Any, what: str) -> tuple[tuple[str, float], ...]:
+    """Require ``((state, v), ...)`` with distinct states and finite ``v > 0`` (``what`` names v).
+
+    JSON's lists of lists are accepted; the tuple form is returned.
+    """
+    try:
+        pairs = tuple((str(n), float(v)) for n, v in value)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{name} must be (name, {what}) pairs, got {value!r}") from e
+    names = [n for n, _ in pairs]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{name} names a state twice: {names}")
+    for n, v in pairs:
+        if not math.isfinite(v) or v <= 0:
+            raise ConfigError(f"{name}[{n!r}] must be a finite positive {what}, got {v}")
+    return pairs
 
 
 def check_positive(name: str, value: float) -> float:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..core.errors import ConfigError, check_int, check_positive, unknown_name
+from ..core.errors import ConfigError, check_int, check_positive, check_state_pairs, unknown_name
 from ..core.signals import SignalSpec
 from ..data.features import AngleFeatures
 
@@ -62,16 +62,7 @@ class RBFPolicyConfig:
         check_positive("lengthscale_init", self.lengthscale_init)
         check_positive("center_range", self.center_range)
         check_positive("error_center_range", self.error_center_range)
-        try:  # JSON gives lists of lists
-            pairs = tuple((str(n), float(v)) for n, v in self.state_scales)
-        except (TypeError, ValueError) as e:
-            raise ConfigError(f"state_scales must be (name, scale) pairs, got {self.state_scales!r}") from e
-        names = [n for n, _ in pairs]
-        if len(set(names)) != len(names):
-            raise ConfigError(f"state_scales names a state twice: {names}")
-        for n, v in pairs:
-            if not math.isfinite(v) or v <= 0:
-                raise ConfigError(f"state_scales[{n!r}] must be a finite positive scale, got {v}")
+        pairs = check_state_pairs("state_scales", self.state_scales, "scale")
         object.__setattr__(self, "state_scales", pairs)
 
 

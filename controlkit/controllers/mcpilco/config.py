@@ -9,7 +9,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ...core.errors import ConfigError, check_int, check_nonnegative, check_positive
+from ...core.errors import ConfigError, check_int, check_nonnegative, check_positive, check_state_pairs
 from ...models.gp import GPConfig
 from ...policies.rbf import RBFPolicyConfig
 
@@ -308,15 +308,7 @@ class MCPilcoConfig:
         pd = tuple(self.exploration_pd)
         if len(pd) != 2 or not all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in pd):
             raise ConfigError(f"exploration_pd must be (kp, kd), two finite numbers >= 0, got {self.exploration_pd!r}")
-        try:  # JSON gives lists
-            limits = tuple((str(n), float(v)) for n, v in self.data_limits)
-        except (TypeError, ValueError) as e:
-            raise ConfigError(f"data_limits must be (state, limit) pairs, got {self.data_limits!r}") from e
-        if len({n for n, _ in limits}) != len(limits):
-            raise ConfigError(f"data_limits names a state twice: {[n for n, _ in limits]}")
-        for n, v in limits:
-            if not (math.isfinite(v) and v > 0):
-                raise ConfigError(f"data_limits[{n!r}] must be a finite positive limit, got {v}")
+        limits = check_state_pairs("data_limits", self.data_limits, "limit")
         object.__setattr__(self, "data_limits", limits)
 
     def policy_opt_for(self, trial: int) -> PolicyOptConfig:

@@ -172,6 +172,8 @@ def load_trials(out: Path, n: int, policy: torch.nn.Module, load_model: Callable
     The last trial's data and model, its policy loaded into ``policy``, and every trial's rollout;
     `RunDirError` names a damaged file and how to recover.
     """
+    if n < 1:
+        raise ValueError(f"load_trials needs n >= 1 finished trials, got {n}")
     last = out / f"trial_{n - 1:02d}"
     try:
         data = TransitionDataset.load(last / "data.npz")

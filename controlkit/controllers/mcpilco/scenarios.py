@@ -335,8 +335,7 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         plant.states.indices([n for n, _ in policy.state_scales])  # an unknown name raises here, before any run
         cfg = dataclasses.replace(cfg, policy=policy)
     if data_limits is not None:
-        cfg = dataclasses.replace(cfg, data_limits=tuple(data_limits))  # pairs checked there
-        plant.states.indices([n for n, _ in cfg.data_limits])  # an unknown name raises here, before any run
+        cfg = dataclasses.replace(cfg, data_limits=tuple(data_limits))  # pairs checked there, names by the trainer
     if compile is not None:
         first = cfg.first_policy_opt
         cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, compile=bool(compile)),
