@@ -21,7 +21,7 @@ from controlkit.controllers.mcpilco import (
     particle_rollout,
 )
 from controlkit.controllers.mcpilco.config import policy_opt_from_dict
-from controlkit.controllers.mcpilco.scenarios import SCENARIOS, build
+from controlkit.controllers.mcpilco.scenarios import SCENARIOS, _changed, build
 from controlkit.controllers.mcpilco.trainer import _ParticleFilter, _ParticleKalman
 from controlkit.core import ConfigError, MeasurementModel, ShapeError, Trajectory, UnknownNameError
 from controlkit.data import TransitionDataset, VelocityTarget
@@ -777,6 +777,11 @@ def test_fast_schedule_keeps_a_scenarios_cap_and_its_changes():
     assert (mj.policy_opt.horizon_stages, mj.policy_opt.horizon_stage_steps) == ((1.0, 1.5, 2.0, 2.5), 200)
     assert mj.first_policy_opt.horizon_stages == () and mj.policy_opt.lr == cp.policy_opt.lr
     assert build("mujoco-cartpole")[2].config.policy_opt.horizon_stages == ()
+    # ...and its later trials' success gate wants half the rule's tolerances; the rest of the stall stop is kept
+    assert mj.policy_opt.stall == dataclasses.replace(cp.policy_opt.stall, gate_tol_scale=0.5)
+    assert mj.first_policy_opt.stall == cp.first_policy_opt.stall and cp.policy_opt.stall.gate_tol_scale == 1.0
+    with pytest.raises(ConfigError, match="without a stall stop"):
+        _changed(dataclasses.replace(mj.policy_opt, stall=None), {"stall": {"gate_tol_scale": 0.5}})
     assert build("cartpole-se-p2", fast_run=True, symmetry="none")[2].config.gp.symmetry == "none"
     with pytest.raises(ConfigError, match="symmetry"):
         build("cartpole-se-p2", symmetry="even")
