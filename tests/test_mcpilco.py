@@ -21,7 +21,7 @@ from controlkit.controllers.mcpilco import (
     particle_rollout,
 )
 from controlkit.controllers.mcpilco.config import policy_opt_from_dict
-from controlkit.controllers.mcpilco.scenarios import SCENARIOS, _changed, build
+from controlkit.controllers.mcpilco.scenarios import SCENARIOS, build
 from controlkit.controllers.mcpilco.trainer import _ParticleFilter, _ParticleKalman
 from controlkit.core import ConfigError, MeasurementModel, ShapeError, Trajectory, UnknownNameError
 from controlkit.data import TransitionDataset, VelocityTarget
@@ -534,7 +534,7 @@ def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_pa
     eps = torch.randn(task.n_steps, 16, res.model.n_outputs, generator=torch.Generator().manual_seed(4),
                       dtype=torch.float64)
     tg, nm = np.arange(task.n_steps + 1) * task.dt, tuple(res.model.states.names)
-    v = trainer._dropout_free_fraction(res.model, pol, task, x0, eps, None, None, tg, nm, trainer.success)
+    v = trainer._dropout_free_fraction(res.model, pol, task, x0, eps, None, None, tg, nm)
     assert pol.training
     pol.eval()
     with torch.no_grad():
@@ -543,30 +543,6 @@ def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_pa
     trainer.success = lambda traj: True
     with pytest.raises(ConfigError, match="fraction"):
         trainer.fit(sim, task, seed=0, progress=False)
-
-
-def test_gate_tol_scale_tightens_the_rule_the_gate_measures(tmp_path):
-    # a rule every particle meets (angle within 181°, cart within 1 km): the dropout-free gate opens at
-    # its first check; tightened a millionfold no particle meets it and the gate stays shut
-    sim, task, trainer = build("cartpole-se-p2", smoke_run=True, n_trials=1)
-    trainer.success = dataclasses.replace(trainer.success, angle_tol_deg=181.0, position_tol=1e3)
-    runs = {}
-    for scale in (1.0, 1e-6):
-        po = dataclasses.replace(trainer.config.policy_opt, min_steps=1, max_steps=8, common_random_numbers=True,
-                                 stall=StallStop(steps=2, gate="dropout-free", min_success=1.0, gate_every=1,
-                                                 gate_tol_scale=scale))
-        trainer.config = dataclasses.replace(trainer.config, policy_opt=po, first_policy_opt=po)
-        _, res = trainer.fit(sim, task, seed=0, run_dir=tmp_path / str(scale), progress=False)
-        runs[scale] = (res.trials[0], np.load(tmp_path / str(scale) / "trial_00" / "optimization.npz")["gate_checks"])
-    (loose, loose_checks), (tight, tight_checks) = runs[1.0], runs[1e-6]
-    assert len(loose_checks) == 1 and loose_checks[0, 1] == 1.0 and loose["schedule_events"][-1].get("stall")
-    assert len(tight_checks) >= 2 and np.all(tight_checks[:, 1] == 0.0)
-    assert not any(e.get("stall") for e in tight["schedule_events"]) and tight["policy_steps"] > loose["policy_steps"]
-    for bad in (0.0, 1.5, -1.0):
-        with pytest.raises(ConfigError, match="gate_tol_scale"):
-            StallStop(steps=5, gate_tol_scale=bad)
-    cfg = dataclasses.replace(trainer.config, policy_opt=po)
-    assert MCPilcoConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
 
 
 @pytest.mark.parametrize("name", ["cartpole-pms", "cartpole-pms-kalman"])
@@ -777,11 +753,6 @@ def test_fast_schedule_keeps_a_scenarios_cap_and_its_changes():
     assert (mj.policy_opt.horizon_stages, mj.policy_opt.horizon_stage_steps) == ((1.0, 1.5, 2.0, 2.5), 200)
     assert mj.first_policy_opt.horizon_stages == () and mj.policy_opt.lr == cp.policy_opt.lr
     assert build("mujoco-cartpole")[2].config.policy_opt.horizon_stages == ()
-    # ...and its later trials' success gate wants half the rule's tolerances; the rest of the stall stop is kept
-    assert mj.policy_opt.stall == dataclasses.replace(cp.policy_opt.stall, gate_tol_scale=0.5)
-    assert mj.first_policy_opt.stall == cp.first_policy_opt.stall and cp.policy_opt.stall.gate_tol_scale == 1.0
-    with pytest.raises(ConfigError, match="without a stall stop"):
-        _changed(dataclasses.replace(mj.policy_opt, stall=None), {"stall": {"gate_tol_scale": 0.5}})
     assert build("cartpole-se-p2", fast_run=True, symmetry="none")[2].config.gp.symmetry == "none"
     with pytest.raises(ConfigError, match="symmetry"):
         build("cartpole-se-p2", symmetry="even")

@@ -89,43 +89,6 @@ def test_success_fraction_on_particles():
     assert rule.fraction(t, X, ("p", "theta", "p_dot", "theta_dot")) == 0.5
 
 
-def test_tightened_rules_scale_every_tolerance():
-    from controlkit.core import ConfigError, RegulationSuccess
-
-    names = ("p", "theta", "p_dot", "theta_dot")
-    t = np.arange(11) * DT
-    X = np.zeros((11, 3, 4))
-    X[:, :, 1] = np.pi
-    X[:, 1, 0] = 0.07  # inside |p| < 0.1, outside 0.05
-    X[:, 2, 1] = np.pi + np.deg2rad(7.0)  # inside 10°, outside 5°
-    rule = SuccessCriterion(angle="theta", position="p", window=0.5)
-    half = rule.tightened(0.5)
-    assert (half.angle_tol_deg, half.position_tol, half.window) == (5.0, 0.05, 0.5)
-    assert rule.fraction(t, X, names) == 1.0 and half.fraction(t, X, names) == pytest.approx(1 / 3)
-    assert rule.tightened(1.0) == rule
-    ref = np.zeros((11, 4))
-    ref[:, 1] = np.pi
-    track = TrackingSuccess(states=("p", "theta"), tol=0.15, window=0.5)  # 0.07 m and 0.122 rad inside
-    assert track.fraction(t, X, names, ref) == 1.0
-    assert track.tightened(0.5).fraction(t, X, names, ref) == pytest.approx(2 / 3)  # 0.122 rad outside 0.075
-    reg = RegulationSuccess(states=("p",), tol=0.1)
-    assert reg.tightened(0.5).tol == 0.05 and reg.tightened(0.5).fraction(t, X, names) == pytest.approx(2 / 3)
-    for bad in (0.0, -0.5, 1.5, math.nan):
-        with pytest.raises(ConfigError, match="tightened"):
-            rule.tightened(bad)
-    # the function form: the rule itself at 1, a clear error for a rule that cannot be tightened
-    from controlkit.core.success import tightened
-
-    assert tightened(rule, 1.0) is rule and tightened(rule, 0.5) == half
-
-    def plain(traj):
-        return True
-
-    assert tightened(plain, 1.0) is plain
-    with pytest.raises(ConfigError, match="tightened.*function"):
-        tightened(plain, 0.5)
-
-
 def test_final_state_error_wraps_angles_and_tracking_rmse():
     theta = np.full(11, 0.0)
     theta[-1] = -np.pi + 0.1  # 0.1 rad past upright the other way round

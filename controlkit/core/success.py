@@ -15,11 +15,10 @@ and gives the time to success (the first time after which the condition holds to
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar, Protocol
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,7 +26,7 @@ from numpy.typing import NDArray
 from .errors import ConfigError, ShapeError, unknown_name
 from .trajectory import Trajectory
 
-__all__ = ["RegulationSuccess", "SuccessCriterion", "SuccessRule", "TrackingSuccess", "tightened"]
+__all__ = ["RegulationSuccess", "SuccessCriterion", "SuccessRule", "TrackingSuccess"]
 
 
 class SuccessRule(Protocol):
@@ -56,7 +55,6 @@ class _WindowRule:
     """Shared logic: success = condition at every sample of the final window."""
 
     window: float
-    _tolerances: ClassVar[tuple[str, ...]] = ()  # the fields that `tightened` scales
 
     def condition(self, t, X, names, reference=None):  # pragma: no cover - overridden
         raise NotImplementedError
@@ -74,12 +72,6 @@ class _WindowRule:
                  reference: NDArray | None = None) -> float:
         """Fraction of the particles X (T+1, P, nx) at times t (T+1,) that meet the rule."""
         return float(self._ok(t, X, state_names, reference).mean())
-
-    def tightened(self, scale: float) -> _WindowRule:
-        """The same rule with every tolerance multiplied by ``scale`` (in (0, 1]: a stricter rule)."""
-        if not 0 < scale <= 1:
-            raise ConfigError(f"a rule is tightened by a scale in (0, 1], got {scale}")
-        return dataclasses.replace(self, **{f: getattr(self, f) * scale for f in self._tolerances})
 
     def time_to_success(self, traj: Trajectory, reference: NDArray[np.float64] | None = None) -> float:
         """First time [s] from which the condition holds to the end; NaN if the run did not succeed."""
@@ -111,7 +103,6 @@ class SuccessCriterion(_WindowRule):
     position: str | None = None
     position_tol: float = 0.1
     window: float = 1.0
-    _tolerances: ClassVar[tuple[str, ...]] = ("angle_tol_deg", "position_tol")
 
     def __post_init__(self) -> None:
         if not (self.angle_tol_deg > 0 and self.position_tol > 0 and self.window >= 0):
@@ -146,7 +137,6 @@ class TrackingSuccess(_WindowRule):
     states: tuple[str, ...]
     tol: float
     window: float = 1.0
-    _tolerances: ClassVar[tuple[str, ...]] = ("tol",)
 
     def __post_init__(self) -> None:
         if not self.states or not self.tol > 0 or self.window < 0:
@@ -184,7 +174,6 @@ class RegulationSuccess(_WindowRule):
     tol: float
     setpoint: tuple[float, ...] | None = None
     window: float = 1.0
-    _tolerances: ClassVar[tuple[str, ...]] = ("tol",)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "states", tuple(self.states))
@@ -208,12 +197,3 @@ class RegulationSuccess(_WindowRule):
         sp = np.zeros(len(idx)) if self.setpoint is None else np.asarray(self.setpoint)
         return np.all(np.abs(X[:, :, idx] - sp) < self.tol, axis=-1)
 
-
-def tightened(rule: SuccessRule, scale: float) -> SuccessRule:
-    """``rule`` with every tolerance multiplied by ``scale`` in (0, 1]; ``rule`` itself at 1."""
-    if scale == 1.0:
-        return rule
-    if not hasattr(rule, "tightened"):
-        raise ConfigError(f"a tolerance scale of {scale} needs a success rule with a tightened(scale) method "
-                          f"(the rules of controlkit.core.success), got {type(rule).__name__}")
-    return rule.tightened(scale)

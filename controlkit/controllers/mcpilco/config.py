@@ -39,9 +39,6 @@ class StallStop:
             ``common_random_numbers``), evaluated without gradients only while the other conditions
             hold, at most every ``gate_every`` steps.
         gate_every: See ``gate``.
-        gate_tol_scale: The success rule's tolerances are multiplied by this for ``min_success``
-            (in (0, 1]; below 1 the model's particles must meet a stricter rule than the plant's,
-            a margin for the model's error).
     """
 
     steps: int
@@ -50,7 +47,6 @@ class StallStop:
     min_success: float | None = None
     gate: Literal["step", "dropout-free"] = "step"
     gate_every: int = 20
-    gate_tol_scale: float = 1.0
 
     def __post_init__(self) -> None:
         check_int("stall.steps", self.steps, low=1)
@@ -61,8 +57,6 @@ class StallStop:
         if self.gate not in ("step", "dropout-free"):
             raise ConfigError(f"stall.gate must be 'step' or 'dropout-free', got {self.gate!r}")
         check_int("stall.gate_every", self.gate_every, low=1)
-        if not 0 < self.gate_tol_scale <= 1:
-            raise ConfigError(f"stall.gate_tol_scale must be in (0, 1], got {self.gate_tol_scale}")
 
 
 @dataclass(frozen=True, kw_only=True)

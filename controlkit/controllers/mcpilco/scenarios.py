@@ -46,8 +46,7 @@ class Scenario:
         prior_changes: Parameter changes of the deliberately wrong nominal plant of ``--prior``.
         fast_changes: `PolicyOptConfig` fields that the `fast` schedule sets otherwise (every trial).
         fast_later_changes: `PolicyOptConfig` fields that the `fast` schedule sets otherwise from the
-            second trial on (after ``fast_changes``); a dict under ``"stall"`` changes those fields of
-            the schedule's `StallStop`.
+            second trial on (after ``fast_changes``).
         fast_gp_changes: `GPConfig` fields that the `fast` schedule sets otherwise.
         fast_policy_changes: `RBFPolicyConfig` fields that the `fast` schedule sets otherwise.
         description: One line.
@@ -188,12 +187,7 @@ SCENARIOS: dict[str, Scenario] = {
         fast_policy_changes={"state_scales": _MUJOCO_SPEED_SCALES},
         # from the second trial on, the Qube's horizon curriculum (200 steps each): it takes the
         # slow-swing-up optimum's seeds to a fast swing-up (BENCHMARKS.md)
-        fast_later_changes={"horizon_stages": _QUBE_STAGES, "horizon_stage_steps": 200,
-                            # ...and a success gate that wants 90 % of the model's particles within half
-                            # the rule's tolerances (5°, 5 cm): with the rule's own, two seeds stopped
-                            # where every particle met it and the plant's cart ended 0.11-0.13 m off
-                            # centre (BENCHMARKS.md)
-                            "stall": {"gate_tol_scale": 0.5}},
+        fast_later_changes={"horizon_stages": _QUBE_STAGES, "horizon_stage_steps": 200},
         description="MC-PILCO Scenario 5: the MuJoCo cart-pole stepped by MuJoCo (upright at theta = 0, |u| <= 2.5, "
                     "gear 100), SE+P(2) kernel, 0.05 s, 3 s, 5 trials; transitions at the slider's stops (|x| >= "
                     "4.9 m) left out of the GP data"),
@@ -231,16 +225,6 @@ def smoke(config: MCPilcoConfig) -> MCPilcoConfig:
 
 def _dropout_free(stall: StallStop | None) -> StallStop | None:
     return None if stall is None else dataclasses.replace(stall, gate="dropout-free")
-
-
-def _changed(po: PolicyOptConfig, changes: dict[str, Any]) -> PolicyOptConfig:
-    """``po`` with ``changes``; a dict under ``"stall"`` changes those fields of the schedule's `StallStop`."""
-    changes = dict(changes)
-    if isinstance(changes.get("stall"), dict):
-        if po.stall is None:
-            raise ConfigError(f"stall changes {changes['stall']} for a schedule without a stall stop")
-        changes["stall"] = dataclasses.replace(po.stall, **changes["stall"])
-    return dataclasses.replace(po, **changes)
 
 
 def fast(config: MCPilcoConfig) -> MCPilcoConfig:
@@ -320,10 +304,10 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
     if fast_run:
         cfg = fast(cfg)
         if sc.fast_changes:
-            cfg = dataclasses.replace(cfg, policy_opt=_changed(cfg.policy_opt, sc.fast_changes),
-                                      first_policy_opt=_changed(cfg.first_policy_opt, sc.fast_changes))
+            cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, **sc.fast_changes),
+                                      first_policy_opt=dataclasses.replace(cfg.first_policy_opt, **sc.fast_changes))
         if sc.fast_later_changes:
-            cfg = dataclasses.replace(cfg, policy_opt=_changed(cfg.policy_opt, sc.fast_later_changes))
+            cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, **sc.fast_later_changes))
         if sc.fast_gp_changes:
             cfg = dataclasses.replace(cfg, gp=dataclasses.replace(cfg.gp, **sc.fast_gp_changes))
         if sc.fast_policy_changes:

@@ -35,7 +35,6 @@ from tqdm import tqdm
 
 from ...core.contracts import LearnReport
 from ...core.errors import ConfigError, NonFiniteError
-from ...core.success import tightened
 from ...core.task import Task
 from ...core.trajectory import Trajectory
 from ...data.dataset import TransitionDataset
@@ -150,8 +149,6 @@ class MCPilco:
         if gate and not hasattr(self.success, "fraction"):
             raise ConfigError("stall.min_success needs a trainer success rule with a fraction(t, X, names) method "
                               "(e.g. a scenario's SuccessCriterion)")
-        # the gate's rule: the trainer's, tightened by stall.gate_tol_scale (a margin for the model's error)
-        gate_rule = tightened(self.success, opt_cfg.stall.gate_tol_scale) if gate else None
         t_grid, names = np.arange(T + 1) * task.dt, tuple(model.states.names)
         quality: list[float] = []
         gate_log: list[tuple[int, float]] = []  # (step, dropout-free fraction) of the "dropout-free" stall gate
@@ -271,11 +268,11 @@ class MCPilco:
             if gate and opt_cfg.stall is not None and opt_cfg.stall.gate == "dropout-free":
                 def q(steps=sched.steps + 1) -> float:  # the deployed policy's fraction, on demand
                     v = self._dropout_free_fraction(dyn_fixed, policy, task, x0_fixed, noise_fixed, pms, pms_noise,
-                                                    t_grid, names, gate_rule)
+                                                    t_grid, names)
                     gate_log.append((steps, v))
                     return v
             else:
-                q = gate_rule.fraction(t_grid, xs.detach().numpy(), names, task.reference) if gate else None
+                q = self.success.fraction(t_grid, xs.detach().numpy(), names, task.reference) if gate else None
                 if q is not None:
                     quality.append(q)
             sched.update(c, s / math.sqrt(P), q)
@@ -360,13 +357,13 @@ class MCPilco:
             return model.draw_paths(P, gen, n_features=opt_cfg.paths.n_features)
         return model
 
-    def _dropout_free_fraction(self, model, policy, task, x0, noise, pms, pms_noise, t_grid, names, rule) -> float:
-        """Fraction of the common-random-number particles that meet ``rule`` under the policy without dropout.
+    def _dropout_free_fraction(self, model, policy, task, x0, noise, pms, pms_noise, t_grid, names) -> float:
+        """Success fraction of the common-random-number particles under the policy without dropout.
 
         No gradients; the policy is left in train mode.
         """
         xs = _dropout_free_rollout(model, policy, task, x0, noise, pms, pms_noise)[0]
-        return rule.fraction(t_grid, xs.numpy(), names, task.reference)
+        return self.success.fraction(t_grid, xs.numpy(), names, task.reference)
 
     # ------------------------------------------------------------------ the loop
     def fit(self, sim: Simulator, task: Task, *, rng: np.random.Generator | None = None, seed: int | None = None,
