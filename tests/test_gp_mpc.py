@@ -76,6 +76,21 @@ def test_gp_mpc_kind_learns_through_the_loop_and_saves_the_gp(tmp_path):
     x = bal.task.initial_state.mean + np.array([0.0, 0.0, 0.1, 0.0])
     u = c(0.0, x)
     assert u.shape == (1,) and np.isfinite(u).all() and c.step_info["iterations"] >= 1 and abs(u[0]) > 0
+    # the NLP predicts with the trained GP's mean (torch and CasADi agree), not with the nominal plant
+    gp = rep.extra["model"]
+    g = np.random.default_rng(1)
+    Xq = bal.task.initial_state.mean + g.normal(scale=[0.2, 0.5, 0.2, 0.5], size=(20, 4))
+    Uq = g.uniform(-5, 5, (20, 1))
+    in_nlp = np.stack([np.asarray(c.ocp.F(x, u)).ravel() for x, u in zip(Xq, Uq)])
+    mean_fn = gp_mean_function(gp)
+    np.testing.assert_allclose(in_nlp, np.stack([np.asarray(mean_fn(x, u)).ravel() for x, u in zip(Xq, Uq)]),
+                               rtol=1e-10, atol=1e-12)
+    with torch.no_grad():
+        mu, _ = gp.predict(torch.as_tensor(Xq), torch.as_tensor(Uq))
+    np.testing.assert_allclose(in_nlp, mu.numpy(), rtol=1e-6, atol=1e-8)
+    nominal = bal.plant.discretize(DiscretizationSpec(dt=bal.task.dt, scheme="rk4"))
+    plant_next = np.stack([np.asarray(nominal(x, u)).ravel() for x, u in zip(Xq, Uq)])
+    assert np.abs(in_nlp - plant_next).max() > 1e-3  # 20 transitions of data: a GP, not the plant
     # resumed: the stored run is complete, the same GP comes back
     c2, rep2 = learner.fit(bal.sim, bal.task, rng=np.random.default_rng(0), run_dir=tmp_path)
     np.testing.assert_allclose(c2(0.0, x), u, rtol=1e-9, atol=1e-12)

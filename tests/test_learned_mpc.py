@@ -122,11 +122,43 @@ def test_learned_mpc_runs_as_a_compare_learner_with_its_learning_curve(tmp_path)
     assert plot_learning(back, tmp_path / "learning.png").is_file()
 
 
+def _held_out_error(balance):
+    """RMSE of a model's next-state mean on held-out transitions near upright (LQR episodes, seeds 100-102)."""
+    from controlkit.rollout import rollout
+
+    lqr = load_controller("lqr").build({})(balance.plant, balance.sim, balance.task, np.random.default_rng(0))
+    held = [rollout(balance.sim, lqr, balance.task, rng=np.random.default_rng(100 + s)) for s in range(3)]
+    X, U, Xn = (np.concatenate(a) for a in zip(*[(t.x[:-1], t.u, t.x[1:]) for t in held]))
+
+    def err(model):
+        with torch.no_grad():
+            mu = model.predict(torch.as_tensor(X), torch.as_tensor(U))[0]
+        return float(np.sqrt(np.mean((mu.numpy() - Xn) ** 2)))
+
+    return err
+
+
+def test_the_models_held_out_error_falls_as_the_loops_episodes_are_added(balance):
+    """The loop refits on its MPC episodes: after two of them the model predicts held-out transitions near
+    upright far better than the model of the random data alone (measured 0.41 -> 0.12)."""
+    err = _held_out_error(balance)
+    cfg = {**SMALL, "episode_steps": 20, "budget": 60, "horizon": 6,
+           "ensemble": EnsembleConfig(n_members=2, hidden=(32,), epochs=20, batch_size=32)}
+    _, first = LearnedMPC(LearnedMPCConfig(iterations=0, **cfg)).fit(balance.sim, balance.task, seed=3)
+    _, last = LearnedMPC(LearnedMPCConfig(iterations=2, **cfg)).fit(balance.sim, balance.task, seed=3)
+    assert last.plant_steps == first.plant_steps + 2 * 20
+    assert err(last.extra["model"]) < 0.5 * err(first.extra["model"])
+
+
 @pytest.mark.slow
 def test_the_loop_also_runs_on_a_gp(balance):
-    _, rep = LearnedMPC(LearnedMPCConfig(model="gp", iterations=2, random_steps=100, budget=100, horizon=10)).fit(
-        balance.sim, balance.task, seed=0)
-    assert rep.plant_steps == 100 + 2 * 60 and rep.trials[-1]["success"] in (0.0, 1.0)
+    err = _held_out_error(balance)
+    cfg = {"model": "gp", "random_steps": 100, "budget": 100, "horizon": 10}
+    _, first = LearnedMPC(LearnedMPCConfig(iterations=0, **cfg)).fit(balance.sim, balance.task, seed=0)
+    _, rep = LearnedMPC(LearnedMPCConfig(iterations=2, **cfg)).fit(balance.sim, balance.task, seed=0)
+    assert rep.plant_steps == 100 + 2 * 60
+    assert all(np.isfinite(t["total_cost"]) for t in rep.trials[1:])
+    assert err(rep.extra["model"]) < err(first.extra["model"])
 
 
 def test_bad_optimiser_options_are_refused_before_any_data_is_collected():

@@ -24,12 +24,14 @@ def _quadratic(c):
 
 
 # tolerances on the final cost: the samplers' accuracy after 3000 evaluations in 4 dimensions
-TOL = {"random": 0.1, "cem": 1e-3, "mppi": 0.05, "abc": 0.02, "cannon": 1e-3}
+TOL = {"random": 0.1, "cem": 1e-3, "mppi": 2e-3, "mppi-best": 5e-3, "abc": 0.02, "cannon": 1e-3}
+# MPPI in 5 rounds: one round's weighted mean moves only about one noise radius from the warm start
+OPTIONS = {"mppi": {"iterations": 5}, "mppi-best": {"iterations": 5, "select": "best"}}
 
 
-@pytest.mark.parametrize("name", sorted(OPTIMIZERS))
+@pytest.mark.parametrize("name", [*sorted(OPTIMIZERS), "mppi-best"])
 def test_optimiser_finds_a_quadratic_minimum_and_a_shifted_one_after_a_warm_start(name):
-    opt = make_optimizer(name, H, [-1.0], [1.0], budget=3000)
+    opt = make_optimizer(name.split("-")[0], H, [-1.0], [1.0], budget=3000, **OPTIONS.get(name, {}))
     g = torch.Generator().manual_seed(0)
     res = opt.minimize(_quadratic(TARGET), None, g)
     assert res.cost < TOL[name]
@@ -39,8 +41,62 @@ def test_optimiser_finds_a_quadratic_minimum_and_a_shifted_one_after_a_warm_star
     init = torch.cat([res.U[1:], res.U[-1:]])
     J_init = float(_quadratic(shifted)(init.unsqueeze(0))[0])
     res2 = opt.minimize(_quadratic(shifted), init, g)
-    assert res2.cost <= J_init  # every method evaluates its warm start: never worse than it
+    if name != "mppi":  # every method but MPPI's mean evaluates its warm start and returns the best: never worse
+        assert res2.cost <= J_init
     assert res2.cost < TOL[name]
+
+
+def test_mppi_applies_the_cost_weighted_mean_of_its_samples():
+    """One round, recomputed in numpy from the samples it scored: w ∝ exp(-(J - J_min) / (λ · spread))."""
+    seen = []
+
+    def recording(U):
+        J = _quadratic(TARGET)(U)
+        seen.append((U.numpy().copy(), J.numpy().copy()))
+        return J
+
+    opt = make_optimizer("mppi", H, [-1.0], [1.0], budget=200, temperature=0.1)
+    res = opt.minimize(recording, None, torch.Generator().manual_seed(4))
+    (U, J), (U_last, J_last) = seen
+    assert U.shape == (199, H, 1) and U_last.shape == (1, H, 1)  # the mean takes the last evaluation
+    w = np.exp(-(J - J.min()) / (0.1 * (J.max() - J.min())))
+    mean = np.clip((w[:, None, None] * U).sum(0) / w.sum(), -1, 1)
+    np.testing.assert_allclose(res.U.numpy(), mean, atol=1e-12)
+    np.testing.assert_allclose(U_last[0], mean, atol=1e-12)
+    assert res.cost == pytest.approx(float(J_last[0]))
+    assert not np.allclose(mean, U[np.argmin(J)])  # here the mean is not the best sample
+
+
+def test_mppi_rounds_and_the_weighted_mean_beat_the_best_sample_in_30_dimensions():
+    """In 30 dimensions averaging cancels noise that the best of 1000 samples keeps: over 5 seeds the
+    weighted mean after 5 rounds is better than after 1 round and than the best sample of 5 rounds."""
+    Hd = 30
+    target = 0.5 * torch.sin(torch.arange(Hd, dtype=torch.float64))[:, None]
+
+    def mean_cost(**kw):
+        opt = make_optimizer("mppi", Hd, [-1.0], [1.0], budget=1000, noise_std=0.1, temperature=0.05, **kw)
+        return np.mean([opt.minimize(_quadratic(target), None, torch.Generator().manual_seed(s)).cost
+                        for s in range(5)])
+
+    J0 = float(_quadratic(target)(torch.zeros(1, Hd, 1, dtype=torch.float64))[0])  # the warm start's cost
+    one, five, best = mean_cost(iterations=1), mean_cost(iterations=5), mean_cost(iterations=5, select="best")
+    assert five < 0.6 * one < 0.6 * J0  # measured 0.46, 2.28 (J0 3.8)
+    assert five < 0.85 * best  # measured 0.46 against 0.62
+
+
+def test_mppi_filtered_noise_is_the_first_order_filter_of_white_noise():
+    opt = make_optimizer("mppi", 6, [-1.0], [1.0], budget=100, beta=0.3)
+    L = opt._filter.numpy()
+    eps = np.random.default_rng(0).standard_normal((6, 2))
+    f = np.zeros_like(eps)
+    f[0] = eps[0]
+    for t in range(1, 6):
+        f[t] = 0.3 * eps[t] + 0.7 * f[t - 1]
+    np.testing.assert_allclose(L @ eps, f, atol=1e-12)
+    assert make_optimizer("mppi", 6, [-1.0], [1.0], beta=1.0)._filter is None
+    for bad in ({"beta": 0.0}, {"beta": 1.5}, {"select": "first"}):
+        with pytest.raises(Exception, match="beta|select"):
+            make_optimizer("mppi", 6, [-1.0], [1.0], **bad)
 
 
 @pytest.mark.parametrize("name", sorted(OPTIMIZERS))

@@ -1,9 +1,9 @@
 """Results of a comparison: a tidy table, the trajectories, summaries with intervals, save and load.
 
 The table is long-form (one row per scenario, controller, seed and metric), the form pandas,
-seaborn and rliable take. `Results.summary` gives mean, std, median and a 95 % bootstrap interval
-of the mean (`scipy.stats.bootstrap`, percentile method, fixed seed) per scenario × controller ×
-metric; `Results.table` one metric as scenario × controller.
+seaborn and rliable take. `Results.summary` gives n, mean, std, median, the interquartile mean and
+95 % bootstrap intervals of the mean and the IQM (`controlkit.compare.stats`: percentile method,
+fixed seed) per scenario × controller × metric; `Results.table` one metric as scenario × controller.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import pandas as pd
 from ..core.io import atomic_write_text
 from ..core.trajectory import Trajectory
 from .cells import CellResult, cell_slug
+from .stats import interval, iqm
 
 __all__ = ["Results"]
 
@@ -32,17 +33,11 @@ COLUMNS = ["scenario", "controller", "seed", "metric", "value"]
 CELL_COLUMNS = ["scenario", "controller", "seed", "status", "error", "wall_s"]
 
 
-def _bootstrap_ci(x: np.ndarray, seed: int = 0) -> tuple[float, float]:
-    """95 % percentile-bootstrap interval of the mean; the value itself when it cannot vary."""
-    if x.size == 0:
-        return math.nan, math.nan
-    if x.size == 1 or np.all(x == x[0]):
-        return float(x[0]), float(x[0])
-    from scipy.stats import bootstrap
-
-    res = bootstrap((x,), np.mean, confidence_level=0.95, n_resamples=2000, method="percentile",
-                    random_state=np.random.default_rng(seed), vectorized=True)
-    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+def _intervals(x: np.ndarray) -> tuple[float, float, float, float, float]:
+    """(iqm, mean's interval, iqm's interval) of the non-NaN values x; NaNs when there are none."""
+    if x.size == 0 or not np.all(np.isfinite(x)):  # none, or an infinite value: no interval
+        return (math.nan,) * 5
+    return (float(iqm(x)), *interval(x, "mean"), *interval(x, "iqm"))
 
 
 @dataclass
@@ -93,20 +88,24 @@ class Results:
         return self.cells[self.cells["status"] != "ok"].reset_index(drop=True)
 
     def summary(self) -> pd.DataFrame:
-        """Per scenario × controller × metric: n (non-NaN values), mean, std, median, ci_low, ci_high."""
+        """Per scenario × controller × metric: n, mean, std, median, intervals and the interquartile mean.
+
+        Columns: n (non-NaN values), mean, std, median, ci_low and ci_high (the mean's 95 % bootstrap
+        interval), iqm, iqm_low and iqm_high (the interquartile mean and its interval).
+        """
         out = []
         for (s, c, m), g in self.frame.groupby(["scenario", "controller", "metric"], sort=False):
             x = g["value"].to_numpy(dtype=np.float64)
             x = x[~np.isnan(x)]
-            lo, hi = _bootstrap_ci(x)
+            q, lo, hi, qlo, qhi = _intervals(x)
             out.append((s, c, m, x.size, float(np.mean(x)) if x.size else math.nan,
                         float(np.std(x, ddof=1)) if x.size > 1 else math.nan,
-                        float(np.median(x)) if x.size else math.nan, lo, hi))
+                        float(np.median(x)) if x.size else math.nan, lo, hi, q, qlo, qhi))
         return pd.DataFrame(out, columns=["scenario", "controller", "metric", "n", "mean", "std", "median",
-                                          "ci_low", "ci_high"])
+                                          "ci_low", "ci_high", "iqm", "iqm_low", "iqm_high"])
 
     def table(self, metric: str, stat: str = "mean") -> pd.DataFrame:
-        """One metric's ``stat`` (mean, median, std, ci_low, ci_high, n) as scenario rows × controller columns."""
+        """One metric's ``stat`` (a `summary` column: mean, iqm, median, ci_low, n ...) as scenario × controller."""
         s = self.summary()
         if metric not in set(s["metric"]):
             from ..core.errors import unknown_name

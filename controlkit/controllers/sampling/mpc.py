@@ -3,7 +3,8 @@
 Every control step the optimiser spends its budget on sequences from the current state (the
 task's stage cost summed over the horizon on the predictor, averaged over ensemble members),
 warm-started with the previous plan shifted by one step (its last input repeated); the first
-input of the best sequence is applied. ``step_info`` records the best predicted cost, the
+input of the optimiser's result is applied (the best sequence found; MPPI's weighted mean).
+``step_info`` records that sequence's predicted cost, the
 evaluations, how many of them were non-finite and the optimiser's wall time.
 """
 
@@ -84,7 +85,7 @@ class SamplingMPC:
         return [cost.at(min(k0 + k, last)) for k in range(self.H + 1)]
 
     def __call__(self, t: float, x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The first input of the best sequence found from x_hat."""
+        """The first input of the optimiser's sequence from x_hat (the best found; MPPI's weighted mean)."""
         x_hat = as_vector("x_hat", x_hat, self.predictor.nx)
         k0 = round(t / self.task.dt)
         stages = self._stages(k0)

@@ -11,8 +11,12 @@ never replaced by a finite number. ``init`` is the warm start (the caller's shif
   the elites, ``iterations`` rounds, the box enforced by clipping.
 * `MPPI`: model-predictive path integral control (Williams, Aldrich, Theodorou, "Model predictive
   path integral control: from theory to parallel computation", JGCD 2017): Gaussian perturbations
-  of the warm start, exponentially weighted by cost at temperature ``temperature`` (relative to the
-  batch's cost spread).
+  of the warm start (optionally low-pass filtered in time, as mbrl-lib's ``beta``), exponentially
+  weighted by cost at temperature ``temperature`` (relative to the batch's cost spread); the
+  applied sequence is the weighted mean (``select="best"``: the best sample instead, a variant).
+
+`OptimResult.U` is the sequence the controller applies: the best sequence evaluated, except for
+MPPI, whose weighted mean is evaluated as the last of its budget and applied whatever its cost.
 * `ABC`: the artificial bee colony (Karaboga, "An idea based on honey bee swarm for numerical
   optimization", 2005): employed, onlooker and scout bees over ``n_sources`` food sources.
 * `Cannon`: the Quanser course report's "cannon" search: per-coordinate bisection, each step
@@ -45,8 +49,8 @@ class OptimResult:
     """What one call found.
 
     Attributes:
-        U: Best sequence (H, nu).
-        cost: Its cost (+inf when every evaluation was non-finite).
+        U: The sequence to apply (H, nu): the best one evaluated, or MPPI's weighted mean.
+        cost: Its cost (+inf when it was non-finite, or nothing finite was found).
         n_evals: Sequences evaluated (= the budget).
         n_nonfinite: Evaluations whose cost was NaN or infinite.
         mean: The method's distribution mean or final iterate (H, nu): the next warm start.
@@ -119,11 +123,14 @@ class SequenceOptimizer(abc.ABC):
         self._evals = self._nonfinite = 0
         self._best_J, self._best_U = math.inf, None
         mean, extra = self._run(objective, self._init(init), generator)
+        U, cost = self._applied(objective, mean)
         if self._evals != self.budget:  # an internal contract: every method spends exactly its budget
             raise AssertionError(f"{self.name} spent {self._evals} evaluations, budget {self.budget}")
-        best = self._best_U if self._best_U is not None else mean
-        return OptimResult(U=best, cost=self._best_J, n_evals=self._evals, n_nonfinite=self._nonfinite,
-                           mean=mean, extra=extra)
+        return OptimResult(U=U, cost=cost, n_evals=self._evals, n_nonfinite=self._nonfinite, mean=mean, extra=extra)
+
+    def _applied(self, objective: Objective, mean: torch.Tensor) -> tuple[torch.Tensor, float]:
+        """The sequence to apply and its cost: the best one evaluated (the mean if none was)."""
+        return (self._best_U if self._best_U is not None else mean), self._best_J
 
     def _track(self, U: torch.Tensor, J: torch.Tensor) -> None:
         i = int(torch.argmin(J))
@@ -193,43 +200,82 @@ class CEM(SequenceOptimizer):
 
 
 class MPPI(SequenceOptimizer):
-    """MPPI: perturb the warm start, weight by exp(-(J - J_min) / (temperature · spread)).
+    """MPPI: perturb the warm start, weight by exp(-(J - J_min) / (temperature · spread)), apply the mean.
+
+    Each round draws Gaussian perturbations ε of the current mean (the mean itself is sample 0),
+    optionally filtered in time (``beta`` < 1: ε_t ← β ε_t + (1 - β) ε_{t-1}, smoother sequences,
+    as mbrl-lib's MPPI), scores them and moves the mean to their cost-weighted average. With
+    ``select="mean"`` (MPPI as Williams et al. define it) the final mean is what is applied: it
+    takes the last evaluation of the budget, so its cost is known and a non-finite one is
+    reported. ``select="best"`` applies the best sample evaluated instead (a variant: with one
+    round it is random shooting around the warm start, and the weighting only moves the warm start).
+
+    The defaults (noise 0.3 of the box width, temperature 0.02) were chosen on tuning seeds 0-4 of
+    the MC-PILCO cart-pole swing-up (5 s), its balance and its wide balance, horizon 15, 1000
+    sequences, among noise 0.1-0.3 and temperature 0.01-0.1 (docs/mpc.md): the earlier 0.1 and
+    0.05 had been chosen for the best-sample rule and, with the mean applied, failed to balance.
 
     Args:
         iterations: Rounds per call (1 is the classic controller).
         noise_std: Perturbation standard deviation as a fraction of the box width.
         temperature: λ relative to the batch's cost spread (robust to the cost's scale).
+        beta: Time filter of the perturbations, in (0, 1] (1: white noise).
+        select: ``"mean"`` (apply the weighted mean) or ``"best"`` (apply the best sample).
     """
 
     name = "mppi"
+    SELECT = ("mean", "best")
 
-    def __init__(self, horizon, low, high, *, budget=1000, iterations: int = 1, noise_std: float = 0.1,
-                 temperature: float = 0.05) -> None:
+    def __init__(self, horizon, low, high, *, budget=1000, iterations: int = 1, noise_std: float = 0.3,
+                 temperature: float = 0.02, beta: float = 1.0, select: str = "mean") -> None:
         super().__init__(horizon, low, high, budget=budget)
         self.iterations = check_int("iterations", iterations, low=1)
-        if self.budget // self.iterations < 2:
+        if select not in self.SELECT:
+            raise ConfigError(f"MPPI select must be one of {list(self.SELECT)}, got {select!r}")
+        self.select = select
+        if (self.budget - (select == "mean")) // self.iterations < 2:
             raise ConfigError(f"budget {self.budget} is too small for {self.iterations} MPPI iterations")
         self.noise_std = check_positive("noise_std", noise_std)
         self.temperature = check_positive("temperature", temperature)
+        if not (isinstance(beta, (int, float)) and 0 < beta <= 1):
+            raise ConfigError(f"MPPI beta must be in (0, 1], got {beta!r}")
+        self.beta = float(beta)
+        # the filter as one matrix over time, ε_f = L ε with ε_f,0 = ε_0: L[t, k] = β (1 - β)^(t - k) for
+        # 1 <= k <= t and L[t, 0] = (1 - β)^t
+        t = torch.arange(self.horizon, dtype=torch.float64)
+        L = self.beta * (1 - self.beta) ** (t[:, None] - t[None, :]).clamp_min(0) * (t[:, None] >= t[None, :])
+        L[:, 0] = (1 - self.beta) ** t
+        self._filter = None if self.beta == 1.0 else L
 
     def _run(self, objective, init, g):
         mean = init
         std = self.noise_std * (self.high - self.low)
-        for n in _split(self.budget, self.iterations):
+        for n in _split(self.budget - (self.select == "mean"), self.iterations):
             eps = torch.randn(n, self.horizon, self.nu, generator=g, dtype=torch.float64)
+            if self._filter is not None:
+                eps = torch.einsum("tk,skn->stn", self._filter, eps)
             U = self._clip(mean + std * eps)
             U[0] = mean
             J = self._eval(objective, U)
             self._track(U, J)
-            finite = torch.isfinite(J)
-            if not bool(finite.any()):
-                continue  # nothing to learn from: keep the mean
-            Jf = torch.where(finite, J, J[finite].max())
-            spread = (Jf.max() - Jf.min()).clamp_min(1e-12)
-            w = torch.exp(-(Jf - Jf.min()) / (self.temperature * spread)) * finite
-            w = w / w.sum()
-            mean = self._clip((w[:, None, None] * U).sum(0))
+            mean = self._clip(self.weights(J) @ U.reshape(n, -1)).reshape(self.horizon, self.nu) \
+                if bool(torch.isfinite(J).any()) else mean  # nothing finite: keep the mean
         return mean, {}
+
+    def weights(self, J: torch.Tensor) -> torch.Tensor:
+        """Normalised weights exp(-(J - J_min) / (temperature · spread)) of costs J (S,); non-finite ones get 0."""
+        finite = torch.isfinite(J)
+        Jf = torch.where(finite, J, J[finite].max())
+        spread = (Jf.max() - Jf.min()).clamp_min(1e-12)
+        w = torch.exp(-(Jf - Jf.min()) / (self.temperature * spread)) * finite
+        return w / w.sum()
+
+    def _applied(self, objective, mean):
+        if self.select == "best":
+            return super()._applied(objective, mean)
+        J = self._eval(objective, mean.unsqueeze(0))
+        self._track(mean.unsqueeze(0), J)
+        return mean, float(J[0])
 
 
 class ABC(SequenceOptimizer):

@@ -1,0 +1,84 @@
+"""The comparison's aggregate statistics against independent answers: coverage, hand counts, SciPy's U test."""
+
+import numpy as np
+import pytest
+from scipy import stats as st
+
+from controlkit.compare.stats import (
+    interval,
+    iqm,
+    performance_profile,
+    probability_of_improvement,
+    stratified_interval,
+)
+
+
+def test_the_mean_interval_covers_the_true_mean_95_percent_of_the_time():
+    """2000 samples of 100 normal values: the 95 % interval holds the true mean in 95 ± 2 % of them.
+
+    (A (min, max) interval would cover every time; a point, never. The percentile bootstrap undercovers
+    small samples: about 92 % at n = 10 and 30, which docs/evaluation.md states.)
+    """
+    g = np.random.default_rng(0)
+    hits = 0
+    for _ in range(2000):
+        lo, hi = interval(g.normal(1.0, 2.0, size=100), n_resamples=1000, seed=int(g.integers(2**31)))
+        hits += lo <= 1.0 <= hi
+    assert 0.93 <= hits / 2000 <= 0.97
+
+
+def test_iqm_is_the_mean_of_the_middle_half():
+    x = np.array([100.0, 1, 2, 3, 4, 5, 6, -50])  # sorted: -50 1 2 3 4 5 6 100; middle half 2 3 4 5
+    assert iqm(x) == pytest.approx(3.5)
+    assert iqm(np.arange(12.0)) == pytest.approx(np.mean(np.arange(3.0, 9.0)))
+    y = np.concatenate([np.arange(1.0, 21.0), [1000.0, -900.0]])  # two outliers among 22 values
+    qlo, qhi = interval(y, "iqm")
+    mlo, mhi = interval(y, "mean")
+    assert qlo <= iqm(y) <= qhi and qhi - qlo < 0.1 * (mhi - mlo)  # robust: the outliers barely move it
+    assert interval([2.0, 2.0, 2.0]) == (2.0, 2.0) and interval([4.0]) == (4.0, 4.0)
+
+
+def test_bad_samples_are_refused():
+    for bad, msg in (([], "empty"), ([1.0, np.nan], "NaN"), (np.ones((2, 2)), "one-dimensional")):
+        with pytest.raises(Exception, match=msg):
+            interval(bad)
+    with pytest.raises(Exception, match="unknown statistic"):
+        interval([1.0, 2.0], "mode")
+    with pytest.raises(Exception, match="confidence"):
+        interval([1.0, 2.0], confidence=95)
+
+
+def test_stratified_bootstrap_resamples_runs_within_each_task():
+    """Tasks of constant, different scores: a resample that mixed tasks would change the IQM; within-task
+    resampling never does, so the interval is the point. With noise, it covers the true IQM."""
+    const = np.tile([0.0, 1.0, 5.0, 9.0], (6, 1))  # 6 runs × 4 tasks
+    point, lo, hi = stratified_interval(const, "iqm")
+    assert point == lo == hi == pytest.approx(iqm(const.ravel()))
+    g = np.random.default_rng(1)
+    hits = 0
+    for _ in range(300):
+        x = g.normal([0.0, 1.0, 2.0], 1.0, size=(40, 3))
+        p, lo, hi = stratified_interval(x, "mean", n_resamples=500, seed=int(g.integers(2**31)))
+        assert p == pytest.approx(x.mean())
+        hits += lo <= 1.0 <= hi
+    assert 0.90 <= hits / 300 <= 0.99
+
+
+def test_performance_profile_counts_runs_above_tau_per_task():
+    s = np.array([[0.1, 0.5], [0.4, 0.9], [0.7, 0.2]])  # 3 runs × 2 tasks
+    prof = performance_profile(s, [0.0, 0.3, 0.6, 1.0])
+    by_hand = [np.mean([np.mean(s[:, j] > t) for j in range(2)]) for t in (0.0, 0.3, 0.6, 1.0)]
+    np.testing.assert_allclose(prof, by_hand)
+    np.testing.assert_allclose(prof, [1.0, (2 / 3 + 2 / 3) / 2, (1 / 3 + 1 / 3) / 2, 0.0])
+
+
+def test_probability_of_improvement_is_the_normalised_mann_whitney_u():
+    g = np.random.default_rng(2)
+    x, y = g.normal(0.5, 1.0, size=(12, 3)), g.normal(0.0, 1.0, size=(9, 3))
+    x[0, 0] = y[0, 0]  # a tie counts one half
+    u = [st.mannwhitneyu(x[:, j], y[:, j]).statistic / (12 * 9) for j in range(3)]
+    assert probability_of_improvement(x, y) == pytest.approx(np.mean(u))
+    assert probability_of_improvement(y, x) == pytest.approx(1 - np.mean(u))
+    assert probability_of_improvement(np.ones((3, 1)), np.ones((4, 1))) == 0.5
+    with pytest.raises(Exception, match="same tasks"):
+        probability_of_improvement(x, y[:, :2])
