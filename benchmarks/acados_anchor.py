@@ -13,9 +13,11 @@ to the same tolerances, and shift the plan by one stage between steps in the sam
 inputs one stage on, the last input repeated, the last state propagated).
 
 The identity check: from the same state and the same initial guess (every state x0, zero inputs)
-one step of each must agree, the first input and the whole new plan, to 1e-6; then the two
-100-step closed loops on the plant (RK4 with 20 sub-steps, no noise) must agree to 1e-4, or the
-script prints the step where they part and by how much.
+one step of each, its QP solved exactly (acados: qpOASES; controlkit: qrqp, both active-set), must
+agree, the first input and the whole new plan, to 1e-6: the two QPs are then the same. The timed
+HPIPMs stop at a tolerance (1e-8 on both sides), so their steps are printed too; then the two
+100-step HPIPM closed loops on the plant (RK4 with 20 sub-steps, no noise) must agree to 1e-4, or
+the script prints the step where they part and by how much.
 
 Timing, the same boundary on both sides: set the current state, solve, read the first input.
 controlkit's call also shifts its warm start (counted against it); acados' shift is a Python loop
@@ -84,12 +86,12 @@ def _acados_subprocess(base: str, steps: int, Q: np.ndarray, R: np.ndarray, wt: 
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def acados_solver(plant, workdir: str, Q: np.ndarray, R: np.ndarray, wt: float):
+def acados_solver(plant, workdir: str, Q: np.ndarray, R: np.ndarray, wt: float, qp: str = "hpipm"):
     from acados_template import AcadosModel, AcadosOcp, AcadosOcpSolver
 
     x, u = ca.SX.sym("x", 4), ca.SX.sym("u", 1)
     model = AcadosModel()
-    model.name = "ck_cartpole"
+    model.name = f"ck_cartpole_{qp}"
     model.x, model.u = x, u
     model.f_expl_expr = plant.xdot(x, u)
     model.xdot = ca.SX.sym("xdot", 4)
@@ -116,13 +118,17 @@ def acados_solver(plant, workdir: str, Q: np.ndarray, R: np.ndarray, wt: float):
     so.sim_method_num_steps = 1
     so.nlp_solver_type = "SQP_RTI"
     so.hessian_approx = "GAUSS_NEWTON"
-    so.qp_solver = "PARTIAL_CONDENSING_HPIPM"
-    so.qp_solver_cond_N = N  # no condensing, as CasADi's HPIPM interface
-    so.hpipm_mode = "SPEED"
-    so.qp_solver_iter_max = 50
-    so.qp_solver_tol_stat = so.qp_solver_tol_eq = so.qp_solver_tol_ineq = so.qp_solver_tol_comp = QP_TOL
-    ocp.code_export_directory = os.path.join(workdir, "c_generated_code")
-    return AcadosOcpSolver(ocp, json_file=os.path.join(workdir, "ocp.json"))
+    if qp == "hpipm":
+        so.qp_solver = "PARTIAL_CONDENSING_HPIPM"
+        so.qp_solver_cond_N = N  # no condensing, as CasADi's HPIPM interface
+        so.hpipm_mode = "SPEED"
+        so.qp_solver_iter_max = 50
+        so.qp_solver_tol_stat = so.qp_solver_tol_eq = so.qp_solver_tol_ineq = so.qp_solver_tol_comp = QP_TOL
+    else:  # the identity step: an active-set solver, exact to rounding (controlkit's side: qrqp)
+        so.qp_solver = "FULL_CONDENSING_QPOASES"
+        so.qp_solver_iter_max = 1000
+    ocp.code_export_directory = os.path.join(workdir, f"c_generated_code_{qp}")
+    return AcadosOcpSolver(ocp, json_file=os.path.join(workdir, f"ocp_{qp}.json"))
 
 
 def _acados_plan(solver) -> tuple[np.ndarray, np.ndarray]:
@@ -147,13 +153,16 @@ def run_acados(plant, F, F_ocp, steps: int, Q, R, wt: float, workdir: str) -> di
     solver = acados_solver(plant, workdir, Q, R, wt)
     build_s = time.perf_counter() - t0
     X_init, U_init = np.tile(X0, (N + 1, 1)), np.zeros((N, 1))
-    # the identity step: from X0 and the initial guess (states X0, inputs 0)
-    _acados_load(solver, X_init, U_init)
-    solver.set(0, "lbx", X0)
-    solver.set(0, "ubx", X0)
-    st = solver.solve()
-    Xp, Up = _acados_plan(solver)
-    first = {"status": int(st), "X": Xp.tolist(), "U": Up.tolist()}
+    first = {}
+    # the identity step: from X0 and the initial guess (states X0, inputs 0), the QP solved exactly (qpOASES)
+    # and by the timed HPIPM
+    for qp, sol in (("exact", acados_solver(plant, workdir, Q, R, wt, qp="qpoases")), ("hpipm", solver)):
+        _acados_load(sol, X_init, U_init)
+        sol.set(0, "lbx", X0)
+        sol.set(0, "ubx", X0)
+        st = sol.solve()
+        Xp, Up = _acados_plan(sol)
+        first[qp] = {"status": int(st), "X": Xp.tolist(), "U": Up.tolist()}
     # the closed loop from the same initial guess
     _acados_load(solver, X_init, U_init)
     x = X0.copy()
@@ -183,10 +192,12 @@ def _task(steps: int, Q, R) -> Task:
                 constraints=Constraints(u_low=np.array([-U_MAX]), u_high=np.array([U_MAX])))
 
 
-def controlkit_nmpc(plant, solver: str, steps: int, Q, R, wt: float, compile: bool = False) -> NMPC:
+def controlkit_nmpc(plant, solver: str, steps: int, Q, R, wt: float, compile: bool = False,
+                    qp_solver: str = "hpipm") -> NMPC:
     opts = {"hpipm": {"mode": "speed", "iter_max": 50, "res_g_max": QP_TOL, "res_b_max": QP_TOL,
-                      "res_d_max": QP_TOL, "res_m_max": QP_TOL}} if solver == "gn-rti" else {}
+                      "res_d_max": QP_TOL, "res_m_max": QP_TOL}} if solver == "gn-rti" and qp_solver == "hpipm" else {}
     return NMPC(plant, _task(steps, Q, R), NMPCConfig(solver=solver, compile=compile, solver_options=opts,
+                                                      qp_solver=qp_solver,
                                                       ocp=OCPConfig(horizon=N, terminal_weight=wt)))
 
 
@@ -205,19 +216,21 @@ def run_controlkit(c: NMPC, F, steps: int) -> dict:
 
 
 def identity(plant, acados: dict, F, steps: int, Q, R, wt: float) -> dict:
-    """Compare one step from the same guess and the two closed loops (gn-rti, plain, the tight QP tolerances)."""
-    c = controlkit_nmpc(plant, "gn-rti", steps, Q, R, wt)
-    c.reset()
-    c(0.0, X0)
-    Xc, Uc = c.plan
-    Xa, Ua = np.array(acados["first"]["X"]), np.array(acados["first"]["U"])
-    step = {"first_input": float(abs(Uc[0, 0] - Ua[0, 0])),
-            "plan": float(max(np.abs(Xc - Xa).max(), np.abs(Uc - Ua).max()))}
+    """One step from the same guess, the QP solved exactly on both sides (acados: qpOASES, controlkit:
+    qrqp) and by both HPIPMs; then the two HPIPM closed loops (the timed settings)."""
+    out: dict = {}
+    for qp in ("exact", "hpipm"):
+        c = controlkit_nmpc(plant, "gn-rti", steps, Q, R, wt, qp_solver="qrqp" if qp == "exact" else "hpipm")
+        c.reset()
+        c(0.0, X0)
+        Xc, Uc = c.plan
+        Xa, Ua = np.array(acados["first"][qp]["X"]), np.array(acados["first"][qp]["U"])
+        out[f"step_{qp}_first_input_diff"] = float(abs(Uc[0, 0] - Ua[0, 0]))
+        out[f"step_{qp}_plan_diff"] = float(max(np.abs(Xc - Xa).max(), np.abs(Uc - Ua).max()))
     loop = run_controlkit(c, F, steps)
     d = np.abs(np.array(loop["X"]) - np.array(acados["X"])).max(axis=1)
     part = np.flatnonzero(d > LOOP_TOL)
-    return {"step_first_input_diff": step["first_input"], "step_plan_diff": step["plan"],
-            "loop_max_state_diff": float(d.max()), "loop_parts_at": int(part[0]) if part.size else None,
+    return {**out, "loop_max_state_diff": float(d.max()), "loop_parts_at": int(part[0]) if part.size else None,
             "loop_diff_at_part": float(d[part[0]]) if part.size else None}
 
 
@@ -284,10 +297,12 @@ def main() -> None:
     base = rows[0]["median_ms"]
     for r in rows:
         r["ratio_to_acados_wall"] = r["median_ms"] / base
-    ok_step = ident["step_plan_diff"] <= STEP_TOL
-    print(f"identity, one step from the same state and guess: first input differs by "
-          f"{ident['step_first_input_diff']:.2e}, the whole plan by {ident['step_plan_diff']:.2e} "
-          f"({'agree' if ok_step else 'DIFFER'} to {STEP_TOL:g})")
+    ok_step = ident["step_exact_plan_diff"] <= STEP_TOL
+    print(f"identity, one step from the same state and guess, the QP solved exactly (acados qpOASES, controlkit "
+          f"qrqp): first input differs by {ident['step_exact_first_input_diff']:.2e}, the whole plan by "
+          f"{ident['step_exact_plan_diff']:.2e} ({'agree' if ok_step else 'DIFFER'} to {STEP_TOL:g}); by the timed "
+          f"HPIPMs (tolerance {QP_TOL:g}): {ident['step_hpipm_first_input_diff']:.2e} and "
+          f"{ident['step_hpipm_plan_diff']:.2e}")
     if ident["loop_parts_at"] is None:
         print(f"identity, {args.steps}-step closed loops: agree to {LOOP_TOL:g} "
               f"(max state difference {ident['loop_max_state_diff']:.2e})")

@@ -41,7 +41,9 @@ COLUMNS = {
                     ("mean cost", "mean_cost", _ms)],
     "acados_anchor": [("solver", "solver", str), ("median ms/step (wall)", "median_ms", _ms),
                       ("p95 ms/step", "p95_ms", _ms),
+                      ("wall / acados' wall", "ratio_to_acados_wall", _ms),
                       ("acados' own solve, median ms", "own_median_ms", lambda v: "–" if v is None else _ms(v)),
+                      ("acados' shift, not counted, ms", "shift_median_ms", lambda v: "–" if v is None else _ms(v)),
                       ("swung up and held", "held", lambda v: "yes" if v else "no"),
                       ("max abs(p) m", "max_abs_p", _ms)],
     "mcpilco_ur5": [("controller", "controller", str), ("joint RMSE rad", "rmse", lambda v: f"{v:.4f}"),
@@ -78,11 +80,27 @@ def _kind(name: str) -> str:
     return name.split("__")[0]
 
 
+def _acados_identity(result: dict) -> list[str]:
+    i = result["settings"]["identity"]
+    loop = ("agree to 1e-4 (max state difference " + f"{i['loop_max_state_diff']:.1e})" if i["loop_parts_at"] is None
+            else f"part at step {i['loop_parts_at']} ({i['loop_diff_at_part']:.1e})")
+    return [f"Identity check: one step from the same state and guess, the QP solved exactly on both sides, differs "
+            f"by {i['step_exact_plan_diff']:.1e} over the whole plan ({i['step_exact_first_input_diff']:.1e} in the "
+            f"first input); by the timed HPIPMs by {i['step_hpipm_plan_diff']:.1e}; the two HPIPM closed loops "
+            f"{loop}.", ""]
+
+
+#: sentences drawn from a result file's settings, above its table
+NOTES = {"acados_anchor": _acados_identity}
+
+
 def render(name: str, result: dict) -> str:
-    settings = ", ".join(f"{k} {v}" for k, v in result["settings"].items())
+    settings = ", ".join(f"{k} {v}" for k, v in result["settings"].items() if not isinstance(v, dict))
     lines = [f"<!-- table: {name} -->",
              f"`{result['command']}` ({result['date']}, {result['machine']}, commit {result['commit']}; "
              f"{settings})", ""]
+    if _kind(name) in NOTES:
+        lines += NOTES[_kind(name)](result)
     if _kind(name) in PIVOTS:
         lines += PIVOTS[_kind(name)](result["rows"])
     else:
