@@ -7,10 +7,10 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
-from tqdm import tqdm
 
 from .core.contracts import Controller, SimulatorProtocol
 from .core.errors import ConfigError, NonFiniteError, ShapeError
+from .core.progress import progress as progress_bar
 from .core.task import Task
 from .core.trajectory import Trajectory
 from .estimators.base import Estimator
@@ -87,7 +87,7 @@ def rollout(
     lo, hi = task.constraints.u_low, task.constraints.u_high
     clock = time.perf_counter
     X[0] = x
-    for k in tqdm(range(T + 1), disable=not progress, desc=f"rollout {task.name}", leave=False):
+    for k in progress_bar(range(T + 1), enabled=progress, desc=f"rollout {task.name}", leave=False):
         y = sim.measure(x, rng)
         Y[k] = y
         x_hat = estimator.update(y, u_prev) if estimator is not None else y

@@ -15,10 +15,9 @@ from concurrent.futures import as_completed as futures_as_completed
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
 from ..core.errors import ConfigError, UnknownNameError
 from ..core.io import atomic_write_text
+from ..core.progress import progress as progress_bar
 from ..core.scenario import Scenario, load_scenario
 from ..core.trajectory import Trajectory
 from ..metrics import LEARNER_METRICS, METRICS
@@ -233,7 +232,7 @@ def compare(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | 
             done[spec.key] = r
         else:
             pending.append(spec)
-    bar = tqdm(total=len(cells), initial=len(done), desc="compare", unit="cell", disable=not progress)
+    bar = progress_bar(total=len(cells), initial=len(done), desc="compare", unit="cell", enabled=progress)
     n_failed = 0
 
     def on_done(spec: CellSpec, r: CellResult) -> None:

@@ -31,10 +31,10 @@ from typing import Any
 import numpy as np
 import torch
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
-from tqdm import tqdm
 
 from ...core.contracts import LearnReport
 from ...core.errors import ConfigError, NonFiniteError
+from ...core.progress import progress as progress_bar
 from ...core.task import Task
 from ...core.trajectory import Trajectory
 from ...data.dataset import TransitionDataset
@@ -162,7 +162,7 @@ class MCPilco:
             pms_noise = (torch.randn(T, P, len(pms.pos_idx), generator=gen, dtype=torch.float64)
                          if pms is not None else None)
             dyn_fixed = self._dynamics(model, P, opt_cfg, gen)
-        bar = tqdm(total=opt_cfg.max_steps, disable=not progress, desc=desc, leave=False)
+        bar = progress_bar(total=opt_cfg.max_steps, enabled=progress, desc=desc, leave=False)
         policy.train()
         if opt_cfg.optimizer == "lbfgs":
             policy.p_dropout = 0.0
@@ -442,7 +442,8 @@ class MCPilco:
             if out is not None:
                 write_start(out, identity, expl_traj, summary, states=sim.plant.states, u_max=u_max,
                             prior=self.prior.describe() if self.prior else None)
-        for trial in tqdm(range(start, cfg.n_trials), disable=not progress, desc=f"{self.name} seed {seed}"):
+        for trial in progress_bar(range(start, cfg.n_trials), enabled=progress, desc=f"{self.name} seed {seed}",
+                                  unit="trial"):
             rng, gen, _ = _trial_seeds(seed, trial)
             t0 = time.perf_counter()
             X, U, Xn = data.arrays()

@@ -250,6 +250,6 @@ class LearnedMPC:
 def _progress(on: bool, total: int, done: int):
     if not on:
         return None
-    from tqdm.auto import tqdm
+    from ...core.progress import progress
 
-    return tqdm(total=total, initial=done, desc="learned MPC", unit="episode")
+    return progress(total=total, initial=done, desc="learned MPC", unit="episode")
