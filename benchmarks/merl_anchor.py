@@ -144,8 +144,8 @@ def merl_side(merl_dir: str, data_path: str, n: int, steps: int, warmup: int) ->
     obj.reinforce_policy(
         T_control=T_STEPS * DT, num_particles=P, trial_index=0,
         particles_initial_state_mean=torch.zeros(4, dtype=dtype, device=device),
-        particles_initial_state_var=torch.full((4,), 1e-4, dtype=dtype, device=device), flg_particles_init_uniform=False,
-        particles_init_up_bound=None, particles_init_low_bound=None, flg_particles_init_multi_gauss=False,
+        particles_initial_state_var=torch.full((4,), 1e-4, dtype=dtype, device=device),
+        flg_particles_init_uniform=False, particles_init_up_bound=None, particles_init_low_bound=None, flg_particles_init_multi_gauss=False,
         opt_steps_list=[steps + warmup + 1], lr_list=[LR], f_optimizer="lambda p, lr : _StampedAdam(p, lr)",
         num_step_print=10**6, policy_reinit_dict={"lenghtscales_par": np.ones(5),
                                                   "centers_par": np.array([np.pi, np.pi, np.pi, 1.0, 1.0]),
@@ -295,8 +295,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['N']} | {r['merl_step_s']:.3f} | {r['compiled_step_s']:.3f} | {r['compiled_ratio']:.2f}× | "
-              f"{r['eager_step_s']:.3f} | {r['eager_ratio']:.2f}× | {r['merl_fit_adam_s']:.1f} | {r['fit_adam_s']:.1f} | "
-              f"{r['fit_lbfgs_s']:.1f} | {r['merl_sod_sizes']} |")
+              f"{r['eager_step_s']:.3f} | {r['eager_ratio']:.2f}× | {r['merl_fit_adam_s']:.1f} | "
+              f"{r['fit_adam_s']:.1f} | {r['fit_lbfgs_s']:.1f} | {r['merl_sod_sizes']} |")
     if args.json:
         import _result
 
