@@ -15,7 +15,9 @@ solution shifted, the last step at the box centre), with actions normalised to [
 environments use them, and its published settings: CEM as in its PETS cart-pole configuration
 (5 iterations × 350, elite ratio 0.1, alpha 0.1, the mean of the elites returned), MPPI as in its
 PETS MPPI configurations (5 iterations × 350, gamma 0.9, sigma 1.0, beta 0.9). controlkit's CEM and
-MPPI run at its default budget (1000 sequences per step) and at mbrl-lib's (1750).
+MPPI run at its default budget (1000 sequences per step) and at mbrl-lib's (1750); MPPI also with
+mbrl-lib's schedule (5 rounds of 350, noise filtered with beta 0.9) and as the best-sample variant.
+Report seeds 100-119 (docs/evaluation.md).
 
 Usage: python benchmarks/mbrl_anchor.py --mbrl-dir DIR [--seeds 20] [--json OUT.json]
 """
@@ -88,7 +90,7 @@ class MbrlPlanner:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--mbrl-dir", required=True, help="folder holding the mbrl package (pip install --target)")
-    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--seeds", type=int, default=20, help="how many report seeds, from 100 (docs/evaluation.md)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     sys.path.insert(0, os.path.abspath(args.mbrl_dir))
@@ -106,7 +108,14 @@ def main() -> None:
     ctls += [ControllerSpec(name=f"controlkit {o} ({b}/step)", kind="sampling-mpc",
                             settings={"optimizer": o, "horizon": HORIZON, "budget": b})
              for o in ("cem", "mppi") for b in (1000, 1750)]
-    res = compare([SCENARIO], ctls, seeds=args.seeds, metrics=["success", "total_cost", "compute_median_s"],
+    # MPPI with mbrl-lib's schedule (5 rounds of 350, time-filtered noise beta 0.9), and the best-sample variant
+    ctls += [ControllerSpec(name="controlkit mppi (1750/step, 5 rounds, beta 0.9)", kind="sampling-mpc",
+                            settings={"optimizer": "mppi", "horizon": HORIZON, "budget": 1750,
+                                      "options": {"iterations": 5, "beta": 0.9}}),
+             ControllerSpec(name="controlkit mppi, best sample (1750/step)", kind="sampling-mpc",
+                            settings={"optimizer": "mppi", "horizon": HORIZON, "budget": 1750,
+                                      "options": {"select": "best"}})]
+    res = compare([SCENARIO], ctls, seeds=list(range(100, 100 + args.seeds)), metrics=["success", "total_cost", "compute_median_s"],
                   progress=True)
     w = res.wide()
     rows = []
@@ -122,7 +131,7 @@ def main() -> None:
         print(f"| {r['optimizer']} | {r['success']} | {r['median_ms']:.2f} | {r['p95_ms']:.2f} "
               f"| {r['mean_cost']:.2f} |")
     if args.json:
-        _result.save(args.json, rows, seeds=args.seeds, horizon=HORIZON, threads=torch.get_num_threads())
+        _result.save(args.json, rows, seeds=f"{args.seeds} report seeds (100-{99 + args.seeds})", horizon=HORIZON, threads=torch.get_num_threads())
 
 
 if __name__ == "__main__":

@@ -46,7 +46,7 @@ OPTIMIZERS = ("random", "cem", "mppi", "abc", "cannon")
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--seeds", type=int, default=20, help="how many report seeds, from 100 (docs/evaluation.md)")
     ap.add_argument("--budget", type=int, default=1000)
     ap.add_argument("--only", choices=sorted(PROBLEMS), default=None)
     ap.add_argument("--optimizers", default=",".join(OPTIMIZERS))
@@ -65,7 +65,7 @@ def main() -> None:
                                settings={"optimizer": o, "horizon": horizon, "budget": args.budget,
                                          "knots": knots[0] if knots else None})
                 for o in args.optimizers.split(",")]
-        res = compare([sc], ctls, seeds=args.seeds, metrics=["success", "total_cost", "compute_median_s"],
+        res = compare([sc], ctls, seeds=list(range(100, 100 + args.seeds)), metrics=["success", "total_cost", "compute_median_s"],
                       progress=True)
         w = res.wide()
         for c in ctls:
@@ -83,7 +83,7 @@ def main() -> None:
         print(f"| {r['problem']} (H = {r['horizon']}) | {r['optimizer']} | {r['success']} | {r['median_ms']:.2f} | "
               f"{r['p95_ms']:.2f} | {r['mean_cost']:.2f} |")
     if args.json:
-        _result.save(args.json, rows, seeds=args.seeds, budget=args.budget, threads=torch.get_num_threads())
+        _result.save(args.json, rows, seeds=f"{args.seeds} report seeds (100-{99 + args.seeds})", budget=args.budget, threads=torch.get_num_threads())
 
 
 if __name__ == "__main__":
