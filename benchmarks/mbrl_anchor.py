@@ -115,7 +115,8 @@ def main() -> None:
              ControllerSpec(name="controlkit mppi, best sample (1750/step)", kind="sampling-mpc",
                             settings={"optimizer": "mppi", "horizon": HORIZON, "budget": 1750,
                                       "options": {"select": "best"}})]
-    res = compare([SCENARIO], ctls, seeds=list(range(100, 100 + args.seeds)), metrics=["success", "total_cost", "compute_median_s"],
+    res = compare([SCENARIO], ctls, seeds=list(range(100, 100 + args.seeds)),
+                      metrics=["success", "total_cost", "compute_median_s"],
                   progress=True)
     w = res.wide()
     rows = []
@@ -131,7 +132,8 @@ def main() -> None:
         print(f"| {r['optimizer']} | {r['success']} | {r['median_ms']:.2f} | {r['p95_ms']:.2f} "
               f"| {r['mean_cost']:.2f} |")
     if args.json:
-        _result.save(args.json, rows, seeds=f"{args.seeds} report seeds (100-{99 + args.seeds})", horizon=HORIZON, threads=torch.get_num_threads())
+        _result.save(args.json, rows, seeds=f"{args.seeds} report seeds (100-{99 + args.seeds})",
+                     horizon=HORIZON, threads=torch.get_num_threads())
 
 
 if __name__ == "__main__":

@@ -65,7 +65,8 @@ def main() -> None:
                                settings={"optimizer": o, "horizon": horizon, "budget": args.budget,
                                          "knots": knots[0] if knots else None})
                 for o in args.optimizers.split(",")]
-        res = compare([sc], ctls, seeds=list(range(100, 100 + args.seeds)), metrics=["success", "total_cost", "compute_median_s"],
+        res = compare([sc], ctls, seeds=list(range(100, 100 + args.seeds)),
+                      metrics=["success", "total_cost", "compute_median_s"],
                       progress=True)
         w = res.wide()
         for c in ctls:
@@ -83,7 +84,8 @@ def main() -> None:
         print(f"| {r['problem']} (H = {r['horizon']}) | {r['optimizer']} | {r['success']} | {r['median_ms']:.2f} | "
               f"{r['p95_ms']:.2f} | {r['mean_cost']:.2f} |")
     if args.json:
-        _result.save(args.json, rows, seeds=f"{args.seeds} report seeds (100-{99 + args.seeds})", budget=args.budget, threads=torch.get_num_threads())
+        _result.save(args.json, rows, seeds=f"{args.seeds} report seeds (100-{99 + args.seeds})",
+                     budget=args.budget, threads=torch.get_num_threads())
 
 
 if __name__ == "__main__":
