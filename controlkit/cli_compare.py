@@ -10,6 +10,7 @@ from typing import Any
 
 from .cli_common import UsageError, check_writable
 from .core.errors import ConfigError, UnknownNameError
+from .core.rundir import LOCK_NAME, RunDirError, RunLock, claim
 
 __all__ = ["add_parsers", "cmd_compare", "cmd_report"]
 
@@ -58,13 +59,12 @@ def _executor(args: argparse.Namespace) -> tuple[Any, Any]:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     """Run a comparison (a TOML config, or the embedded default); write the results and the report."""
-    from .compare import compare
     from .compare.config import load_config
-    from .compare.report import format_table, write_report
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} is a file; give a directory")
+    _check_out(out)
     if (out / "results.csv").exists() and not args.resume:
         raise UsageError(f"{out} already holds a comparison; pass --resume to finish or extend it, or choose "
                          "another --out")
@@ -74,17 +74,50 @@ def cmd_compare(args: argparse.Namespace) -> int:
     except (ConfigError, UnknownNameError) as exc:
         raise UsageError(str(exc)) from None
     created = not out.exists()
-    check_writable(out)
     store = out / "store"
     if store.exists() and not args.resume and any((store / "cells").glob("*.json")):
         raise UsageError(f"{out} holds cells of an interrupted comparison; pass --resume to continue it")
+    check_writable(out)
+    try:
+        lock = RunLock(out, what="comparison").acquire()
+    except RunDirError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        return _run_compare(args, cfg, seeds, out, store, created)
+    finally:
+        lock.release()
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # refused before anything was written: leave no trace
+
+
+def _check_out(out: Path) -> None:
+    """Refuse an --out that holds files other than a comparison's (the user's would be mixed in)."""
+    from .compare.results import RESULTS_FORMAT
+    from .compare.run import STORE_FORMAT, _legacy_store
+
+    try:
+        if (out / "config.json").exists() or not (out / "store").is_dir():
+            claim(out, RESULTS_FORMAT, what="comparison",
+                  legacy=lambda c: {"scenario_names", "controller_names", "seeds"} <= set(c))
+        else:  # an interrupted comparison: only its store so far
+            extra = [p.name for p in out.iterdir() if p.name not in ("store", LOCK_NAME)]
+            if extra:
+                raise RunDirError(f"{out} holds {extra[:3]} beside an interrupted comparison's store; choose "
+                                  "another --out")
+            claim(out / "store", STORE_FORMAT, what="comparison store", legacy=_legacy_store)
+    except RunDirError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _run_compare(args: argparse.Namespace, cfg: Any, seeds: list[int], out: Path, store: Path, created: bool) -> int:
+    from .compare import compare
+    from .compare.report import format_table, write_report
+
     executor, close = _executor(args)
     try:
         res = compare(cfg.scenarios, cfg.controllers, seeds, metrics=cfg.metrics, executor=executor, store=store,
                       progress=not args.quiet)
     except (ConfigError, UnknownNameError) as exc:  # checked before any cell runs (or the store is another's)
-        if created and not any(out.iterdir()):
-            out.rmdir()  # nothing ran: leave no trace
         raise UsageError(str(exc)) from None
     except KeyboardInterrupt:
         n = len(list((store / "cells").glob("*.json"))) if store.exists() else 0
@@ -126,7 +159,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     try:
         res = Results.load(args.dir)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, ConfigError) as exc:  # missing or damaged files: one line naming the file
         raise UsageError(str(exc)) from None
     md, page = write_report(res, args.dir, figures=not args.no_figures)
     print(f"wrote {md} and {page}")

@@ -16,6 +16,7 @@ cell's random numbers.
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 import os
 import time
@@ -197,7 +198,9 @@ def run_cell(spec: CellSpec, *, keep_trajectory: bool = True) -> CellResult:
         learn: LearnReport | None = None
         if _is_learner(obj):
             run_dir = None if spec.learner_dir is None else Path(spec.learner_dir)
-            controller, learn = obj.fit(built.sim, built.task, rng=ctl_rng, run_dir=run_dir, progress=False)
+            resume = {"resume": True} if run_dir is not None and "resume" in inspect.signature(obj.fit).parameters \
+                else {}  # a learner that can resume continues its own interrupted run in the store
+            controller, learn = obj.fit(built.sim, built.task, rng=ctl_rng, run_dir=run_dir, progress=False, **resume)
         else:
             controller = obj
         traj = rollout(built.sim, controller, built.task, rng=ep_rng, seed=reset_seed, estimator=built.estimator())

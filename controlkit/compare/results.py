@@ -20,12 +20,20 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..core.errors import ConfigError
 from ..core.io import atomic_write_text
 from ..core.trajectory import Trajectory
 from .cells import CellResult, cell_slug
 from .stats import interval, iqm
 
-__all__ = ["Results"]
+__all__ = ["RESULTS_FORMAT", "DamagedResultsError", "Results"]
+
+#: The format marker of a saved comparison's config.json.
+RESULTS_FORMAT = "controlkit.compare/1"
+
+
+class DamagedResultsError(ConfigError):
+    """A file of a saved comparison that cannot be read as what it should be; the message names it."""
 
 #: pandas < 3 needs the round-trip float parser for exact floats; pandas 3 parses them exactly by default.
 _EXACT = {"float_precision": "round_trip"} if int(pd.__version__.split(".")[0]) < 3 else {}
@@ -149,8 +157,8 @@ class Results:
         tdir.mkdir(exist_ok=True)
         for key, tr in self.trajectories.items():
             tr.save(tdir / f"{cell_slug(*key)}.npz")
-        atomic_write_text(out / "config.json", json.dumps({**self.config, "metric_info": self.metric_info},
-                                                          indent=2, default=str))
+        atomic_write_text(out / "config.json", json.dumps({"format": RESULTS_FORMAT, **self.config,
+                                                           "metric_info": self.metric_info}, indent=2, default=str))
         learn = [{"scenario": k[0], "controller": k[1], "seed": k[2], **v} for k, v in self.learn.items()]
         atomic_write_text(out / "learn.json", json.dumps(learn, indent=2, default=str))
         atomic_write_text(out / "summary.csv", self.summary().to_csv(index=False))
@@ -164,26 +172,66 @@ class Results:
 
         Raises:
             FileNotFoundError: ``path`` holds no saved results (names the missing file).
+            DamagedResultsError: a file of it cannot be read as what it should be (names the file and
+                what is wrong).
         """
         d = Path(path)
         for f in ("results.csv", "cells.csv", "config.json"):
             if not (d / f).is_file():
                 raise FileNotFoundError(f"{d} holds no saved comparison: {f} is missing")
-        frame = pd.read_csv(d / "results.csv", keep_default_na=True, **_EXACT)
-        frame = frame.astype({"seed": int, "value": float, "scenario": str, "controller": str, "metric": str})
-        cells = pd.read_csv(d / "cells.csv", keep_default_na=False, **_EXACT,
+        frame = _read_table(d / "results.csv", COLUMNS, {"seed": int, "value": float, "scenario": str,
+                                                         "controller": str, "metric": str}, keep_default_na=True)
+        cells = _read_table(d / "cells.csv", CELL_COLUMNS, {"seed": int, "wall_s": float}, keep_default_na=False,
                             dtype={"scenario": str, "controller": str, "status": str, "error": str})
-        cells = cells.astype({"seed": int, "wall_s": float})
-        config = json.loads((d / "config.json").read_text())
+        config = _read_json(d / "config.json", dict)
+        fmt = config.pop("format", RESULTS_FORMAT)
+        if fmt != RESULTS_FORMAT:
+            raise DamagedResultsError(f"{d / 'config.json'} is not a saved comparison's (format {fmt!r})")
         metric_info = config.pop("metric_info", {})
         trajs = {}
         for s, c, n in cells[cells["status"] == "ok"][["scenario", "controller", "seed"]].itertuples(index=False):
             f = d / "trajectories" / f"{cell_slug(s, c, int(n))}.npz"
             if f.is_file():
-                trajs[(s, c, int(n))] = Trajectory.load(f)
+                try:
+                    trajs[(s, c, int(n))] = Trajectory.load(f)
+                except Exception as exc:  # truncated or foreign archives
+                    raise DamagedResultsError(f"{f} is damaged: {_why(exc)}") from None
         learn = {}
         if (d / "learn.json").is_file():
-            for row in json.loads((d / "learn.json").read_text()):
-                key = (row.pop("scenario"), row.pop("controller"), int(row.pop("seed")))
-                learn[key] = row
+            rows = _read_json(d / "learn.json", list)
+            try:
+                for row in rows:
+                    key = (str(row.pop("scenario")), str(row.pop("controller")), int(row.pop("seed")))
+                    learn[key] = row
+            except (AttributeError, KeyError, TypeError, ValueError) as exc:
+                raise DamagedResultsError(f"{d / 'learn.json'} is damaged: a row lacks its key ({_why(exc)})") from None
         return cls(frame, cells, trajs, learn, config, metric_info)
+
+
+def _why(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {str(exc).splitlines()[0][:120]}" if str(exc) else type(exc).__name__
+
+
+def _read_table(f: Path, columns: list[str], types: dict[str, Any], **kw: Any) -> pd.DataFrame:
+    """A saved CSV with its columns and types, or `DamagedResultsError` naming the file and the fault."""
+    try:
+        t = pd.read_csv(f, **_EXACT, **kw)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError) as exc:
+        raise DamagedResultsError(f"{f} is damaged: {_why(exc)}") from None
+    missing = [c for c in columns if c not in t.columns]
+    if missing:
+        raise DamagedResultsError(f"{f} is damaged: columns {missing} are missing (truncated or not a controlkit file)")
+    try:
+        return t.astype(types)
+    except (ValueError, TypeError) as exc:
+        raise DamagedResultsError(f"{f} is damaged: a value does not fit its column ({_why(exc)})") from None
+
+
+def _read_json(f: Path, kind: type) -> Any:
+    try:
+        v = json.loads(f.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DamagedResultsError(f"{f} is damaged: {_why(exc)}") from None
+    if not isinstance(v, kind):
+        raise DamagedResultsError(f"{f} is damaged: expected a JSON {kind.__name__}, got {type(v).__name__}")
+    return v

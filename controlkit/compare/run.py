@@ -18,6 +18,7 @@ from typing import Any
 from ..core.errors import ConfigError, UnknownNameError
 from ..core.io import atomic_write_text
 from ..core.progress import progress as progress_bar
+from ..core.rundir import RunLock, claim
 from ..core.scenario import Scenario, load_scenario
 from ..core.trajectory import Trajectory
 from ..metrics import LEARNER_METRICS, METRICS
@@ -117,15 +118,27 @@ def plan(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | Seq
     return cells
 
 
+#: The format marker of a comparison store's config.json (`controlkit.core.rundir.claim`).
+STORE_FORMAT = "controlkit.compare-store/1"
+
+
+def _legacy_store(cfg: Mapping[str, Any]) -> bool:
+    return {"scenario_names", "controller_names", "seeds"} <= set(cfg)
+
+
 class _Store:
-    """A directory of finished cells: ``cells/<slug>.json`` (+ ``.npz``), the JSON written last."""
+    """A directory of finished cells: ``cells/<slug>.json`` (+ ``.npz``), the JSON written last.
+
+    Its ``config.json`` carries `STORE_FORMAT`: a directory holding anything else is refused
+    untouched, and `compare` holds the store's lock (one writer) while it runs.
+    """
 
     def __init__(self, root: Path, config: Mapping[str, Any]) -> None:
         self.root = root
-        if root.exists() and not root.is_dir():
-            raise ConfigError(f"store {root} is a file, not a directory")
+        claim(root, STORE_FORMAT, what="comparison store", legacy=_legacy_store)
+        self.lock = RunLock(root, what="comparison store").acquire()
         (root / "cells").mkdir(parents=True, exist_ok=True)
-        atomic_write_text(root / "config.json", json.dumps(config, indent=2, default=str))
+        atomic_write_text(root / "config.json", json.dumps({"format": STORE_FORMAT, **config}, indent=2, default=str))
 
     def load(self, spec: CellSpec) -> CellResult | None:
         f = self.root / "cells" / f"{spec.slug}.json"
@@ -224,6 +237,15 @@ def compare(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | 
               "scenario_names": scn_names, "controller_names": ctl_names,
               "seeds": list(dict.fromkeys(c.seed for c in cells)), "metrics": list(cells[0].metrics)}
     st = None if store is None else _Store(Path(store), config)
+    try:
+        return _run_cells(cells, config, st, executor, progress)
+    finally:
+        if st is not None:
+            st.lock.release()
+
+
+def _run_cells(cells: list[CellSpec], config: dict[str, Any], st: _Store | None, executor: Any,
+               progress: bool) -> Results:
     done: dict[tuple[str, str, int], CellResult] = {}
     pending = []
     for spec in cells:

@@ -22,6 +22,7 @@ import torch
 
 from ...core.errors import ConfigError
 from ...core.io import atomic_write, save_npz
+from ...core.rundir import RunDirError, RunLock, claim
 from ...core.signals import SignalSpec, signals_from_json, signals_to_json
 from ...core.trajectory import Trajectory
 from ...data.dataset import TransitionDataset
@@ -29,8 +30,8 @@ from ...policies.rbf import RBFPolicy
 from ..policy import PolicyController
 from .config import MCPilcoConfig
 
-__all__ = ["TRIAL_FILES", "RunDirError", "check_new_run_dir", "check_resume", "intact_trials", "load_policy",
-           "load_trials", "read_summary", "write_start", "write_trial"]
+__all__ = ["FORMAT", "TRIAL_FILES", "RunDirError", "check_new_run_dir", "check_resume", "intact_trials", "load_policy",
+           "load_trials", "read_summary", "run_lock", "write_start", "write_trial"]
 
 #: Settings a resume may change: more (or fewer) trials extend (or stop) the same run.
 RESUMABLE_CHANGES = ("config.n_trials ",)
@@ -39,16 +40,28 @@ RESUMABLE_CHANGES = ("config.n_trials ",)
 TRIAL_FILES = ("data.npz", "rollout.npz", "policy.pt", "gp")
 
 
-class RunDirError(ConfigError):
-    """A run directory that cannot be used as asked (another run, damaged files); says how to recover."""
+#: The format marker of an MC-PILCO run's config.json (`controlkit.core.rundir.claim`).
+FORMAT = "controlkit.MCPilco/1"
+WHAT = "MC-PILCO run"
 
 
-def check_new_run_dir(out: Path) -> None:
-    """Refuse a file, or a non-empty directory that is not a run (the user's files would be mixed in)."""
-    if out.exists() and not out.is_dir():
-        raise RunDirError(f"{out} is a file; give a directory for the run")
-    if out.is_dir() and any(out.iterdir()) and not (out / "config.json").is_file():
-        raise RunDirError(f"{out} is not empty and holds no MC-PILCO run; choose an empty or new directory")
+def _legacy(cfg: dict[str, Any]) -> bool:
+    """A run written before the format marker: its config.json has the identity's keys and the states."""
+    return {"scenario", "seed", "config", "task", "states"} <= set(cfg)
+
+
+def check_new_run_dir(out: Path) -> bool:
+    """Whether ``out`` holds an MC-PILCO run (True) or is new (False); refuse anything else.
+
+    A file, a non-empty directory without a run, or a ``config.json`` that is not an MC-PILCO
+    run's (a user's own, another kind of run's) raise `RunDirError`; nothing is touched.
+    """
+    return claim(out, FORMAT, what=WHAT, legacy=_legacy)
+
+
+def run_lock(out: Path) -> RunLock:
+    """The one-writer lock of the run directory ``out``."""
+    return RunLock(out, what=WHAT)
 
 
 def _diff(a: Any, b: Any, path: str = "") -> list[str]:
@@ -142,8 +155,8 @@ def write_start(out: Path, identity: dict[str, Any], exploration: Trajectory, su
     """
     exploration.save(out / "exploration.npz")
     atomic_write(out / "config.json", lambda p: Path(p).write_text(json.dumps(
-        {**identity, "states": signals_to_json(states), "u_max": np.asarray(u_max).tolist(), "prior": prior},
-        indent=2)))
+        {"format": FORMAT, **identity, "states": signals_to_json(states), "u_max": np.asarray(u_max).tolist(),
+         "prior": prior}, indent=2)))
     _write_summary(out, summary)
 
 

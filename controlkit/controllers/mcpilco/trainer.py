@@ -49,7 +49,17 @@ from ..policy import PolicyController
 from .config import MCPilcoConfig, PolicyOptConfig
 from .particles import _dropout_free_rollout, _ParticleFilter, _ParticleKalman, compiled_particle_step, particle_rollout
 from .plant_data import exploration_policy, online_estimator, transitions
-from .rundir import check_resume, intact_trials, load_trials, read_summary, write_start, write_trial
+from .rundir import (
+    RunDirError,
+    check_new_run_dir,
+    check_resume,
+    intact_trials,
+    load_trials,
+    read_summary,
+    run_lock,
+    write_start,
+    write_trial,
+)
 from .schedule import PlateauSchedule
 
 __all__ = ["MCPilco", "MCPilcoResult", "particle_rollout"]
@@ -390,9 +400,19 @@ class MCPilco:
         if seed is None:
             seed = int(rng.integers(2**31)) if rng is not None else 0
         self._check(sim, task)
+        out = Path(run_dir) if run_dir is not None else None
+        if out is None:
+            return self._run(sim, task, seed, None, resume, progress, wall0)
+        if check_new_run_dir(out) and not resume:
+            raise RunDirError(f"{out} already holds an MC-PILCO run; resume it (resume=True, the CLI's --resume) or "
+                              "choose another directory")
+        with run_lock(out):
+            return self._run(sim, task, seed, out, resume, progress, wall0)
+
+    def _run(self, sim: Simulator, task: Task, seed: int, out: Path | None, resume: bool, progress: bool,
+             wall0: float) -> tuple[PolicyController, MCPilcoResult]:
         cfg = self.config
         u_max = np.asarray(task.constraints.u_high, dtype=np.float64)
-        out = Path(run_dir) if run_dir is not None else None
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
         summary: dict[str, Any] = {"scenario": self.name, "seed": seed, "trials": []}

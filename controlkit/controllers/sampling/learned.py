@@ -26,6 +26,7 @@ import numpy as np
 
 from ...core.contracts import LearnReport
 from ...core.errors import ConfigError, check_int
+from ...core.rundir import RunLock
 from ...models.ensemble import EnsembleConfig, EnsembleDynamicsModel
 from ...policies.exploration import UniformRandom
 from ...rollout import rollout
@@ -183,7 +184,18 @@ class LearnedMPC:
 
     def fit(self, sim, task, *, rng: np.random.Generator | None = None, seed: int | None = None,
             run_dir: str | Path | None = None, progress: bool = False) -> tuple[SamplingMPC, LearnReport]:
-        """Run the loop on ``sim`` for ``task``; return the MPC on the final model and the report."""
+        """Run the loop on ``sim`` for ``task``; return the MPC on the final model and the report.
+
+        With ``run_dir`` the run is kept there (one writer at a time: a second process is refused) and
+        a finished or interrupted run with the same settings continues from its last iteration.
+        """
+        if run_dir is None:
+            return self._fit(sim, task, rng=rng, seed=seed, run_dir=None, progress=progress)
+        with RunLock(run_dir, what="learned-MPC run"):
+            return self._fit(sim, task, rng=rng, seed=seed, run_dir=run_dir, progress=progress)
+
+    def _fit(self, sim, task, *, rng: np.random.Generator | None, seed: int | None, run_dir: str | Path | None,
+             progress: bool) -> tuple[SamplingMPC, LearnReport]:
         cfg = self.config
         t_start = time.perf_counter()
         base = int(rng.integers(2**62)) if rng is not None else (self.seed if seed is None else int(seed))

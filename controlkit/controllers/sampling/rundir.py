@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from ...core.errors import ConfigError
 from ...core.io import atomic_write_text, save_npz
+from ...core.rundir import LOCK_NAME, RunDirError
 from ...models.ensemble import EnsembleDynamicsModel
 from ...models.gp import GPDynamicsModel
 
@@ -26,7 +26,7 @@ __all__ = ["LearnedRunError", "load_state", "save_state", "start_run"]
 FORMAT = "controlkit.LearnedMPC/1"
 
 
-class LearnedRunError(ConfigError):
+class LearnedRunError(RunDirError):
     """A run directory that cannot be used as asked; the message says why and what to do."""
 
 
@@ -37,7 +37,7 @@ def start_run(run: Path, identity: dict[str, Any]) -> None:
     if run.exists() and not run.is_dir():
         raise LearnedRunError(f"{run} is a file; give a directory for the run")
     if not f.is_file():
-        if run.is_dir() and any(run.iterdir()):
+        if run.is_dir() and any(p.name != LOCK_NAME for p in run.iterdir()):
             raise LearnedRunError(f"{run} is not empty and holds no learned-MPC run; choose an empty or new directory")
         run.mkdir(parents=True, exist_ok=True)
         atomic_write_text(f, json.dumps(asked, indent=2))

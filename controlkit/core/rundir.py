@@ -1,0 +1,157 @@
+"""What every run directory shares: an identity marker that foreign files cannot match, and one writer.
+
+A run directory (a comparison's store, an MC-PILCO run, a learned-model MPC run) says what it is
+in its ``config.json``: a ``"format"`` entry such as ``"controlkit.MCPilco/1"``. `claim` tells a
+new directory from one that holds a run of that format, and refuses anything else without touching
+it: a file, a directory with other files in it, a ``config.json`` that is not a run's or is
+another kind of run's. `RunLock` makes one process at a time the directory's writer: it creates
+``.lock`` (holding the writer's pid, host and start time) exclusively, refuses a second writer
+with one line that names the holder, and takes over a lock left by a process of this host that
+no longer runs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError
+
+__all__ = ["LOCK_NAME", "RunDirError", "RunLock", "claim"]
+
+LOCK_NAME = ".lock"
+
+
+class RunDirError(ConfigError):
+    """A run directory that cannot be used as asked (another's, another writer's, damaged); says what to do."""
+
+
+def _read_config(run: Path) -> dict[str, Any] | None:
+    f = run / "config.json"
+    if not f.is_file():
+        return None
+    try:
+        d = json.loads(f.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as exc:
+        raise RunDirError(f"{f} is damaged ({str(exc).splitlines()[0][:80]}); it cannot be read as a run: "
+                          "restore it or choose another directory") from None
+    if not isinstance(d, dict):
+        raise RunDirError(f"{f} is not a run's config.json (no JSON object); choose another directory")
+    return d
+
+
+def claim(run: str | os.PathLike[str], fmt: str, *, what: str,
+          legacy: Callable[[dict[str, Any]], bool] | None = None) -> bool:
+    """Whether ``run`` holds a run of format ``fmt`` (True) or is new (False: missing or empty).
+
+    Args:
+        run: The directory.
+        fmt: The format name written in the run's ``config.json`` (``"format"``).
+        what: What such a run is called in messages ("MC-PILCO run", "comparison").
+        legacy: Recognises a ``config.json`` written before the format marker existed.
+
+    Raises:
+        RunDirError: ``run`` is a file, a non-empty directory without a run, or holds a
+            ``config.json`` that is not a run of this format. Nothing is written or removed.
+    """
+    run = Path(run)
+    if run.exists() and not run.is_dir():
+        raise RunDirError(f"{run} is a file; give a directory for the {what}")
+    if not run.is_dir():
+        return False
+    cfg = _read_config(run)
+    if cfg is None:
+        if any(p.name != LOCK_NAME for p in run.iterdir()):
+            raise RunDirError(f"{run} is not empty and holds no {what}; choose an empty or new directory")
+        return False
+    stored = cfg.get("format")
+    if stored == fmt or (stored is None and legacy is not None and legacy(cfg)):
+        return True
+    kind = f"a {stored!r} run" if isinstance(stored, str) else "files that are not a controlkit run"
+    raise RunDirError(f"{run} holds {kind} (its config.json), not a {what}; nothing was changed: choose another "
+                      "directory")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process: it runs
+        return True
+    return True
+
+
+class RunLock:
+    """The one-writer lock of a run directory (a context manager; re-entrant within a process).
+
+    Args:
+        run: The directory (created if missing).
+        what: What the directory holds, for messages.
+    """
+
+    _held: dict[str, int] = {}
+
+    def __init__(self, run: str | os.PathLike[str], *, what: str = "run") -> None:
+        self.run, self.what = Path(run), what
+        self.path = self.run / LOCK_NAME
+        self._key = str(self.path.resolve())
+
+    def _holder(self) -> dict[str, Any] | None:
+        try:
+            d = json.loads(self.path.read_text())
+            return d if isinstance(d, dict) else {}
+        except FileNotFoundError:
+            return None
+        except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+            return {}  # being written, or damaged: treated as held
+
+    def acquire(self) -> RunLock:
+        """Take the lock, or raise `RunDirError` naming the process that holds it."""
+        if self._held.get(self._key):
+            self._held[self._key] += 1
+            return self
+        self.run.mkdir(parents=True, exist_ok=True)
+        me = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.strftime("%Y-%m-%d %H:%M:%S")}
+        for _ in range(3):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                h = self._holder()
+                if h is None:
+                    continue  # released meanwhile: try again
+                pid, host = h.get("pid"), h.get("host")
+                if host == me["host"] and isinstance(pid, int) and not _alive(pid):
+                    self.path.unlink(missing_ok=True)  # stale: its process is gone
+                    continue
+                who = f"pid {pid} on {host}" if pid is not None else "another process"
+                raise RunDirError(f"{self.run} is in use by {who} (since {h.get('started', '?')}): one writer per "
+                                  f"{self.what}; wait for it to finish, or remove {self.path} if that process is "
+                                  "gone") from None
+            with os.fdopen(fd, "w") as fh:
+                fh.write(json.dumps(me))
+            self._held[self._key] = 1
+            return self
+        raise RunDirError(f"could not take {self.path}: it changes hands repeatedly; try again")
+
+    def release(self) -> None:
+        """Give the lock back (the outermost release removes the file)."""
+        n = self._held.get(self._key, 0)
+        if n > 1:
+            self._held[self._key] = n - 1
+            return
+        self._held.pop(self._key, None)
+        h = self._holder()
+        if h is not None and h.get("pid") == os.getpid():
+            self.path.unlink(missing_ok=True)
+
+    def __enter__(self) -> RunLock:
+        return self.acquire()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.release()
