@@ -5,6 +5,7 @@ import os
 import socket
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -119,7 +120,8 @@ def test_compare_refuses_a_users_directory_a_busy_one_and_an_unreachable_schedul
 
 def test_two_compares_into_one_directory_one_runs_the_other_is_refused(tmp_path):
     cfg = tmp_path / "c.toml"
-    cfg.write_text('seeds = 6\nscenarios = ["qube/balance", "mcpilco-cartpole/balance"]\ncontrollers = ["lqr", "nmpc"]\n')
+    cfg.write_text('seeds = 6\nscenarios = ["qube/balance", "mcpilco-cartpole/balance"]\n'
+                   'controllers = ["lqr", "nmpc"]\n')
     out = tmp_path / "o"
     cmd = [sys.executable, "-m", "controlkit.cli", "compare", str(cfg), "--out", str(out), "--no-figures", "--quiet"]
     a = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -127,7 +129,9 @@ def test_two_compares_into_one_directory_one_runs_the_other_is_refused(tmp_path)
         for _ in range(600):  # until the first holds the lock
             if (out / LOCK_NAME).exists():
                 break
-            a.wait(timeout=0.05) if a.poll() is not None else __import__("time").sleep(0.05)
+            if a.poll() is not None:
+                break
+            time.sleep(0.05)
         b = subprocess.run(cmd + ["--resume"], capture_output=True, text=True)
     finally:
         a_out, a_err = a.communicate(timeout=600)
