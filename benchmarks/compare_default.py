@@ -21,6 +21,7 @@ import numpy as np
 
 from controlkit.compare import compare
 from controlkit.compare.config import load_config
+from controlkit.compare.protocol import held_out
 
 
 def main() -> None:
@@ -45,7 +46,8 @@ def main() -> None:
         print(f"| {r['scenario']} | {r['controller']} | {r['success']} | {r['mean_cost']:.3g} | {r['median_ms']:.2f} |")
     if args.json:
         _result.save(args.json, rows, cells=len(w), wall_s=round(wall, 1), workers=args.workers,
-                     seeds=len(cfg.seeds))
+                     seeds=f"{len(cfg.seeds)} report seeds ({cfg.seeds[0]}-{cfg.seeds[-1]})"
+                     if held_out(cfg.seeds) else f"{len(cfg.seeds)} seeds ({cfg.seeds[0]}-{cfg.seeds[-1]})")
 
 
 if __name__ == "__main__":

@@ -15,6 +15,8 @@ import re
 import sys
 from pathlib import Path
 
+import numpy as np
+
 HERE = Path(__file__).resolve().parent
 DOC = HERE.parent / "BENCHMARKS.md"
 BLOCK = re.compile(r"<!-- table: (?P<name>[\w-]+) -->\n.*?<!-- end table -->", re.S)
@@ -112,6 +114,120 @@ def render(name: str, result: dict) -> str:
     return "\n".join(lines + ["<!-- end table -->"])
 
 
+# ------------------------------------------------------------------------------------------ the headline
+HEADLINE_BLOCK = re.compile(r"<!-- headline -->\n.*?<!-- end headline -->", re.S)
+
+
+def _seeds(result: dict) -> tuple[str, str]:
+    """(n, held out?) from a result's ``seeds`` setting: "N report seeds (A-B)" is held out, anything else not."""
+    s = str(result["settings"].get("seeds", "?"))
+    n = s.split()[0]
+    return n, ("yes" if "report seeds" in s else "no (tuning seeds)")
+
+
+def _ms2(v: float) -> str:
+    return f"{v:.2f}" if v < 10 else f"{v:.0f}"
+
+
+def _h_default(r: dict) -> str:
+    rows = [x for x in r["rows"] if x["scenario"] == "mcpilco-cartpole/swing-up-5s" and x["controller"] != "zero"]
+    return "; ".join(f"{x['controller']} {x['success']} at {_ms2(x['median_ms'])} ms per step" for x in rows)
+
+
+def _h_acados(r: dict) -> str:
+    rows = {x["solver"]: x for x in r["rows"]}
+    a = rows["acados SQP-RTI (GN, HPIPM)"]
+    c, p = rows["controlkit NMPC gn-rti, compiled"], rows["controlkit NMPC gn-rti"]
+    i = r["settings"]["identity"]
+    return (f"the same OCP (exact first steps agree to {i['step_exact_plan_diff']:.0e}): controlkit's compiled "
+            f"`gn-rti` {c['ratio_to_acados_wall']:.2f}× acados' wall per step ({c['median_ms']:.2f} against "
+            f"{a['median_ms']:.2f} ms), uncompiled {p['ratio_to_acados_wall']:.2f}×; both swing up: "
+            f"{'yes' if a['held'] and c['held'] else 'no'}")
+
+
+def _h_mbrl(r: dict) -> str:
+    return "; ".join(f"{x['optimizer']} {x['success']} at {_ms2(x['median_ms'])} ms" for x in r["rows"])
+
+
+def _h_merl(r: dict) -> str:
+    return "; ".join(f"N = {x['N']}: compiled {x['compiled_ratio']:.2f}×, eager {x['eager_ratio']:.2f}× faster "
+                     f"({x['compiled_step_s']:.2f} / {x['eager_step_s']:.2f} against {x['merl_step_s']:.2f} s per step)"
+                     for x in r["rows"]) + "; GP fit, 1501 Adam epochs at N = {}: {:.1f} s against {:.1f} s".format(
+        r["rows"][-1]["N"], r["rows"][-1]["fit_adam_s"], r["rows"][-1]["merl_fit_adam_s"])
+
+
+def _h_sampling(r: dict) -> str:
+    out = []
+    for problem in dict.fromkeys(x["problem"] for x in r["rows"]):
+        rows = [x for x in r["rows"] if x["problem"] == problem and x["optimizer"] in ("cem", "mppi")]
+        out.append(f"{problem}: " + ", ".join(f"{x['optimizer']} {x['success']} ({_ms2(x['median_ms'])} ms)"
+                                              for x in rows))
+    return "; ".join(out)
+
+
+def _h_nmpc(r: dict) -> str:
+    return "; ".join(f"{x['scenario']} {x['solver']} {x['success']} ({_ms2(x['median_ms'])} ms)" for x in r["rows"]
+                     if x["solver"] in ("gn-rti", "ipopt"))
+
+
+def _h_gpmpc(r: dict) -> str:
+    rows = r["rows"]
+    ok = sum(bool(x["success"]) for x in rows)
+    return (f"{ok}/{len(rows)} seeds swing up when deployed after {rows[0]['interaction_s']:.0f} s of interaction; "
+            f"{np.median([x['median_ms'] for x in rows]):.0f} ms per control step (median)")
+
+
+def _h_ur5(r: dict) -> str:
+    last = [x for x in r["rows"] if x["controller"].startswith("MC-PILCO") and x["controller"].endswith("trial 1")]
+    ct = next(x for x in r["rows"] if x["controller"].startswith("computed torque"))
+    return (f"after the second trial ({last[0]['interaction_s']:g} s of interaction) {len(last)} seeds track to "
+            f"{min(x['rmse'] for x in last):.4f}-{max(x['rmse'] for x in last):.4f} rad joint RMSE; computed torque "
+            f"on MuJoCo's exact model {ct['rmse']:.4f} rad")
+
+
+#: (question, result file, answer from it, anchor, section): the headline, every figure from a result file
+HEADLINE = [
+    ("Which controllers swing up the MC-PILCO cart-pole, at what cost per step?", "compare_default", _h_default,
+     "–", "comparisons-the-default-controlkit-compare"),
+    ("How does the NMPC compare with acados on the same problem?", "acados_anchor", _h_acados,
+     "acados, side by side", "nonlinear-mpc-mc-pilco-cart-pole-swing-up"),
+    ("How fast is the MC-PILCO particle step and GP fit against MERL's implementation?", "merl_anchor", _h_merl,
+     "MERL's MC-PILCO, side by side", "mc-pilco-against-merls-implementation"),
+    ("How do controlkit's CEM and MPPI compare with mbrl-lib's?", "mbrl_anchor", _h_mbrl,
+     "mbrl-lib, side by side", "mbrl-libs-cem-and-mppi-side-by-side"),
+    ("Which sampling optimisers swing up the pendulums on the true model?", "sampling_mpc", _h_sampling, "–",
+     "sampling-mpc-on-the-true-model"),
+    ("Does the NMPC swing up the other pendulums and centre the Ball Balancer?", "nmpc_pendulums", _h_nmpc, "–",
+     "nonlinear-mpc-mc-pilco-cart-pole-swing-up"),
+    ("How much data does GP-MPC need for the cart-pole swing-up?", "gp_mpc", _h_gpmpc, "–",
+     "gp-mpc-on-the-mc-pilco-cart-pole-swing-up"),
+    ("Does MC-PILCO learn the UR5 tracking controller (Scenario 6)?", "mcpilco_ur5", _h_ur5, "–",
+     "mc-pilco-on-the-ur5-scenario-6"),
+]
+
+
+def render_headline(results: Path) -> str:
+    lines = ["<!-- headline -->", "| question | answer | n | held-out seeds | anchor | result file, date | section |",
+             "|---|---|---|---|---|---|---|"]
+    for question, name, answer, anchor, section in HEADLINE:
+        path = results / f"{name}.json"
+        if not path.exists():
+            continue  # not measured yet: no row rather than a free-text one
+        r = json.loads(path.read_text())
+        if name == "acados_anchor":
+            n, held = f"{r['settings']['steps'] * r['settings'].get('repeats', 1)} steps", "– (one problem)"
+        elif name == "merl_anchor":
+            n, held = f"{r['rows'][0]['n_steps']} steps per N", "– (the same data)"
+        elif name in ("gp_mpc", "mcpilco_ur5"):
+            k = len({x["seed"] for x in r["rows"]}) if name == "gp_mpc" else r["settings"]["runs"]
+            n, held = str(k), f"no (seeds 0-{k - 1})"
+        else:
+            n, held = _seeds(r)
+        lines.append(f"| {question} | {answer(r)} | {n} | {held} | {anchor} | `{name}.json`, {r['date']} | "
+                     f"[section](#{section}) |")
+    return "\n".join(lines + ["<!-- end headline -->"])
+
+
 def regenerate(text: str, results: Path = HERE / "results") -> str:
     """``text`` with every generated block rebuilt from its result file (a missing file is an error)."""
     def sub(m: re.Match) -> str:
@@ -121,6 +237,7 @@ def regenerate(text: str, results: Path = HERE / "results") -> str:
             raise SystemExit(f"BENCHMARKS.md names table {name!r}, but {path} or its columns are missing")
         return render(name, json.loads(path.read_text()))
 
+    text = HEADLINE_BLOCK.sub(lambda m: render_headline(results), text)
     return BLOCK.sub(sub, text)
 
 
