@@ -16,6 +16,7 @@ import json
 import math
 import os
 import sys
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -242,6 +243,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+class _PresetHelpParser(argparse.ArgumentParser):
+    """The ``mcpilco`` parser: its help names every registered preset (importing them only for the help)."""
+
+    def format_help(self) -> str:
+        from .controllers.mcpilco.scenarios import SCENARIOS
+
+        self.formatter_class = argparse.RawDescriptionHelpFormatter  # no line breaks inside a preset's name
+        self.description = textwrap.fill("Presets: " + ", ".join(SCENARIOS) + ".", width=78, break_on_hyphens=False)
+        return super().format_help()
+
+
 def cmd_mcpilco(args: argparse.Namespace) -> int:
     """Run one MC-PILCO scenario; writes DIR/summary.json, per-trial artefacts and plots."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -360,10 +372,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "(and a frame strip OUT.png)")
     s.set_defaults(func=cmd_simulate)
 
+    base_class = sub._parser_class
+    sub._parser_class = _PresetHelpParser  # its help lists the presets from their registry, read only when asked
     mc = sub.add_parser("mcpilco", help="run an MC-PILCO scenario")
-    mc.add_argument("scenario",
-                    help="cartpole-se-p2, cartpole-se, cartpole-bimodal, cartpole-pms, cartpole-pms-kalman, qube, "
-                         "qube-saturating, quanser-cartpole, quanser-cartpole-saturating, mujoco-cartpole")
+    sub._parser_class = base_class
+    mc.add_argument("scenario", help="the preset (see the list above)")
     mc.add_argument("--seed", type=int, default=0)
     mc.add_argument("--out", required=True)
     mc.add_argument("--trials", type=int, default=None)
@@ -380,7 +393,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="states left out of the GP inputs, e.g. p for the cart-pole (default: none)")
     mc.add_argument("--symmetry", choices=["none", "odd"], default=None,
                     help="odd: the GPs learn functions with f(-x, -u) = -f(x, u), the mirror symmetry of "
-                         "every scenario's plant (default: none, as MC-PILCO)")
+                         "every scenario's plant (default: the preset's: none, as MC-PILCO, except where its "
+                         "--fast schedule sets odd)")
     mc.add_argument("--state-scales", nargs="+", default=None, metavar="STATE=S",
                     help="the policy sees STATE divided by S, e.g. x_dot=1.2 (its bases' centres span ±π); "
                          "'none' for no scaling (default: the preset's)")

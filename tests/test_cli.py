@@ -144,3 +144,11 @@ def test_demo_writes_summary_and_plot(tmp_path, capsys):
     for name in ("mcpilco-cartpole", "qube", "quanser-cartpole"):
         assert summary[name]["final_state_error_norm"] < 0.05
     assert (tmp_path / "lqr_balance.png").stat().st_size > 10000
+
+
+def test_mcpilco_help_lists_every_registered_preset(capsys):
+    from controlkit.controllers.mcpilco.scenarios import SCENARIOS
+
+    assert main(["mcpilco", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert len(SCENARIOS) == 12 and all(name in text for name in SCENARIOS)

@@ -52,7 +52,7 @@ def _gp_mpc_check(plant, sim, task, s) -> str | None:
 _ENSEMBLE = {"hidden": (64, 64), "epochs": 60, "batch_size": 256}
 
 
-# ---------------------------------------------------------------------------------------- PPO / TRPO
+# ---------------------------------------------------------------------------------- PPO / TRPO / SAC
 def _rl_check(plant, sim, task, s) -> str | None:
     from .rl import rl_available
 
