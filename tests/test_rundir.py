@@ -161,3 +161,14 @@ def test_report_on_damaged_results_names_the_file_in_one_line(tmp_path, capsys):
     npz.write_bytes(npz.read_bytes()[:100])
     assert main(["report", str(out), "--no-figures"]) == 2
     assert f"{npz.name} is damaged" in _one_line_error(capsys)
+
+
+def test_a_pickled_array_in_a_saved_trajectory_is_refused_not_executed(tmp_path):
+    import numpy as np
+
+    from controlkit.core.trajectory import Trajectory
+
+    f = tmp_path / "t.npz"
+    np.savez(f, t=np.arange(3.0), x=np.array([object()] * 3, dtype=object), u=np.zeros((2, 1)))
+    with pytest.raises(ValueError, match="allow_pickle"):
+        Trajectory.load(f)

@@ -259,7 +259,7 @@ def plot_mcpilco_run(run_dir: str | os.PathLike[str], out_dir: str | os.PathLike
         return written
     fig, ax = plt.subplots(figsize=(7, 4))
     for k in trials:
-        with np.load(run / f"trial_{k:02d}" / "optimization.npz") as d:
+        with np.load(run / f"trial_{k:02d}" / "optimization.npz", allow_pickle=False) as d:
             ax.plot(d["cost"], label=f"trial {k}")
     ax.set_xlabel("optimisation step")
     ax.set_ylabel("mean particle cost")
@@ -272,7 +272,7 @@ def plot_mcpilco_run(run_dir: str | os.PathLike[str], out_dir: str | os.PathLike
     written.append(out / "cost_per_step.png")
     for k in trials:
         tr = Trajectory.load(run / f"trial_{k:02d}" / "rollout.npz")
-        with np.load(run / f"trial_{k:02d}" / "particles.npz") as d:
+        with np.load(run / f"trial_{k:02d}" / "particles.npz", allow_pickle=False) as d:
             xp, tp = d["x"], d["t"]
         n = tr.x.shape[1]
         fig, axes = plt.subplots(1, n, figsize=(3.5 * n, 3), squeeze=False)

@@ -109,7 +109,7 @@ class Trajectory:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Trajectory:
         """Read a trajectory written by `save`."""
-        with np.load(path) as d:
+        with np.load(path, allow_pickle=False) as d:
             return cls(t=d["t"], x=d["x"], u=d["u"], y=d["y"] if "y" in d else None,
                        x_hat=d["x_hat"] if "x_hat" in d else None,
                        cost=d["cost"] if "cost" in d else None,

@@ -67,7 +67,7 @@ class TransitionDataset:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> TransitionDataset:
         """Read a dataset written by `save`."""
-        with np.load(path) as d:
+        with np.load(path, allow_pickle=False) as d:
             return cls(d["X"], d["U"], d["X_next"], d["trial"])
 
     def arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:

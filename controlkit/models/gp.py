@@ -519,7 +519,7 @@ class GPDynamicsModel:
         states = signals_from_json(cfg["states"])
         model = cls(states, cfg["nu"], make_target(cfg["target"], states), GPConfig.from_dict(cfg["config"]),
                     prior=prior, drop_inputs=tuple(cfg.get("drop_inputs", ())))
-        with np.load(d / "data.npz") as data:
+        with np.load(d / "data.npz", allow_pickle=False) as data:
             X, U, Xn = data["X"], data["U"], data["X_next"]
             idx = [data[f"idx{j}"] for j in range(model.m)]
         state = torch.load(d / "state.pt", weights_only=True)

@@ -79,7 +79,7 @@ def load_state(run: Path) -> tuple[dict[str, np.ndarray], Any, list] | None:
     try:
         log = json.loads(f.read_text())["iterations"]
         d = _iter_dir(run, len(log) - 1)
-        with np.load(d / "data.npz") as z:
+        with np.load(d / "data.npz", allow_pickle=False) as z:
             data = {k: z[k] for k in ("X", "U", "X_next")}
         fmt = json.loads((d / "model" / "config.json").read_text()).get("format", "")
         model = (EnsembleDynamicsModel.load(d / "model") if fmt.startswith("controlkit.EnsembleDynamicsModel")
