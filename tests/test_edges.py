@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 import plants
@@ -271,3 +271,84 @@ def test_fuzz_simulate_exit_codes_and_outputs(tmp_path_factory, plant, x0, u, n_
         assert rc in (1, 2), (rc, err)
         errors = [ln for ln in err.splitlines() if ln.startswith("controlkit: error:")]
         assert len(errors) == 1 and not out.exists(), err
+
+
+# compare configs: TOML within and outside the schema; exit 0 with a valid table, or exit 2 with one line
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v) if v == v and abs(v) != float("inf") else ("nan" if v != v else ("inf" if v > 0 else "-inf"))
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(v)
+
+
+_SCN = st.sampled_from(["qube/balance", "mcpilco-cartpole/balance", "qube/nope", "", 3])
+_CTL_NAME = st.sampled_from(["lqr", "zero", "lqr-cheap", "bogus"])
+_SETTINGS = st.dictionaries(st.sampled_from(["r", "q_floor", "horizon", "solver", "zzz"]),
+                            st.one_of(st.sampled_from([0.5, -1.0, 0, 1e300, "ipopt", "x"]), st.floats(width=32)),
+                            max_size=2)
+_CONTROLLER = st.fixed_dictionaries({"name": _CTL_NAME}, optional={
+    "kind": st.sampled_from(["lqr", "zero", "nmpc", "nokind", 1]), "settings": _SETTINGS,
+    "scenarios": st.lists(_SCN, max_size=2), "extra": st.just(1)})
+_CONFIG = st.fixed_dictionaries({}, optional={
+    "seeds": st.one_of(st.integers(-2, 3), st.sampled_from(["0..1", "2..1", "x", "101..102", [0, 1], [-1], [0.5]])),
+    "scenarios": st.lists(_SCN, max_size=2), "metrics": st.lists(st.sampled_from(["success", "total_cost", "bogus"]),
+                                                                   max_size=2),
+    "title": st.sampled_from(["t", 5]), "seedz": st.just(1)})
+
+
+# configs inside the schema (cheap cells), often with one field replaced from the wide strategies above
+_VALID = st.fixed_dictionaries({"seeds": st.sampled_from([1, 2, "101..102", [0, 3]]),
+                                "scenarios": st.lists(st.sampled_from(["qube/balance", "mcpilco-cartpole/balance"]),
+                                                      min_size=1, max_size=2, unique=True)},
+                               optional={"metrics": st.sampled_from([["success"], ["success", "total_cost"]])})
+_VALID_CTL = st.lists(st.fixed_dictionaries({"name": st.sampled_from(["lqr", "zero"])},
+                                            optional={"settings": st.sampled_from([{}, {"r": 0.5}])}),
+                      min_size=1, max_size=2, unique_by=lambda c: c["name"])
+
+
+@st.composite
+def _configs(draw):
+    if draw(st.booleans()):
+        return draw(_CONFIG), draw(st.lists(_CONTROLLER, max_size=2))
+    cfg, ctls = draw(_VALID), draw(_VALID_CTL)
+    if draw(st.booleans()):  # one field from outside the schema
+        wild = draw(_CONFIG)
+        if wild:
+            k = draw(st.sampled_from(sorted(wild)))
+            cfg = {**cfg, k: wild[k]}
+        else:
+            ctls = ctls + [draw(_CONTROLLER)]
+    return cfg, ctls
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(parts=_configs(), garbage=st.sampled_from(["", "", "", "", "[[", "= 1"]))
+def test_fuzz_compare_configs_exit_0_with_a_table_or_2_with_one_line(tmp_path_factory, parts, garbage):
+    cfg, controllers = parts
+    d = tmp_path_factory.mktemp("cf")
+    text = "\n".join(f"{k} = {_toml_value(v)}" for k, v in cfg.items()) + "\n"
+    for c in controllers:
+        text += "\n[[controller]]\n" + "\n".join(f"{k} = {_toml_value(v)}" for k, v in c.items()) + "\n"
+    (d / "c.toml").write_text(text + garbage + "\n")
+    out, err = d / "out", io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        rc = main(["compare", str(d / "c.toml"), "--out", str(out), "--quiet", "--no-figures"])
+    err = err.getvalue()
+    event(f"rc {rc}")
+    if rc == 0:
+        from controlkit.compare import Results
+
+        res = Results.load(out)
+        assert len(res.frame) > 0 and set(res.frame.columns) == {"scenario", "controller", "seed", "metric", "value"}
+        assert (res.cells["status"].isin(["ok", "failed"])).all()
+    else:
+        assert rc == 2, (rc, err, text)
+        assert err.startswith("controlkit: error:") and err.count("\n") == 1, (err, text)
+        assert not out.exists() or not any(p for p in out.iterdir()), "a refused run left files"
