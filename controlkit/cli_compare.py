@@ -24,15 +24,25 @@ def cli_seeds(text: str) -> list[int]:
     return parse_seeds(text)
 
 
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # no affinity on this platform
+        return os.cpu_count() or 1
+
+
 def _executor(args: argparse.Namespace) -> tuple[Any, Any]:
     """(executor, closer) for --executor serial|process|dask."""
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")
     if args.scheduler and args.executor != "dask":
         raise UsageError("--scheduler needs --executor dask")
-    workers = args.workers or os.cpu_count() or 1
-    if args.executor == "serial":
+    workers = args.workers or available_cores()
+    if args.executor == "serial" or (args.executor == "auto" and workers < 2):
         return None, None
+    if args.executor == "auto":
+        args.executor = "process"
     if args.executor == "process":
         from concurrent.futures import ProcessPoolExecutor
 
@@ -176,8 +186,11 @@ def add_parsers(sub: Any) -> None:
     c.add_argument("--seeds", default=None,
                    help="override the config's seeds: a count (5 runs 0..4) or 'A..B' (inclusive; '3..3' runs seed 3 "
                         "alone)")
-    c.add_argument("--executor", choices=["serial", "process", "dask"], default="serial")
-    c.add_argument("--workers", type=int, default=None, help="process or local Dask workers (default: the CPU count)")
+    c.add_argument("--executor", choices=["auto", "serial", "process", "dask"], default="auto",
+                   help="auto (default): a process pool with one worker per core this process may use (one BLAS "
+                        "and torch thread each), serial on one core; serial: in this process")
+    c.add_argument("--workers", type=int, default=None,
+                   help="process or local Dask workers (default: the cores this process may use)")
     c.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (with --executor dask)")
     c.add_argument("--resume", action="store_true", help="skip the cells already finished in --out")
     c.add_argument("--no-figures", action="store_true", help="tables only")

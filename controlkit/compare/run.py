@@ -76,6 +76,8 @@ def plan(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | Seq
     _unique([c.name for c in ctls], "controller")
     seed_list = seeds_from(seeds)
     mlist = tuple(METRICS) if metrics is None else tuple(metrics)
+    if not mlist:
+        raise ConfigError("metrics is empty: name at least one metric, or leave it out for every registered one")
     for m in mlist:
         if m in LEARNER_METRICS:
             raise ConfigError(f"{m!r} is recorded for every learner; leave it out of metrics")
