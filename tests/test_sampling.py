@@ -46,21 +46,24 @@ def test_optimiser_finds_a_quadratic_minimum_and_a_shifted_one_after_a_warm_star
     assert res2.cost < TOL[name]
 
 
-def test_mppi_applies_the_cost_weighted_mean_of_its_samples():
+@pytest.mark.parametrize("nu", [1, 2])
+def test_mppi_applies_the_cost_weighted_mean_of_its_samples(nu):
     """One round, recomputed in numpy from the samples it scored: w ∝ exp(-(J - J_min) / (λ · spread))."""
     seen = []
+    target = TARGET.repeat(1, nu) * torch.tensor([1.0, -0.5][:nu], dtype=torch.float64)
 
     def recording(U):
-        J = _quadratic(TARGET)(U)
+        J = _quadratic(target)(U)
         seen.append((U.numpy().copy(), J.numpy().copy()))
         return J
 
-    opt = make_optimizer("mppi", H, [-1.0], [1.0], budget=200, temperature=0.1)
+    lo, hi = [-1.0, -2.0][:nu], [1.0, 0.5][:nu]
+    opt = make_optimizer("mppi", H, lo, hi, budget=200, temperature=0.1)
     res = opt.minimize(recording, None, torch.Generator().manual_seed(4))
     (U, J), (U_last, J_last) = seen
-    assert U.shape == (199, H, 1) and U_last.shape == (1, H, 1)  # the mean takes the last evaluation
+    assert U.shape == (199, H, nu) and U_last.shape == (1, H, nu)  # the mean takes the last evaluation
     w = np.exp(-(J - J.min()) / (0.1 * (J.max() - J.min())))
-    mean = np.clip((w[:, None, None] * U).sum(0) / w.sum(), -1, 1)
+    mean = np.clip((w[:, None, None] * U).sum(0) / w.sum(), lo, hi)
     np.testing.assert_allclose(res.U.numpy(), mean, atol=1e-12)
     np.testing.assert_allclose(U_last[0], mean, atol=1e-12)
     assert res.cost == pytest.approx(float(J_last[0]))

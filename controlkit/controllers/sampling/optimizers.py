@@ -258,8 +258,8 @@ class MPPI(SequenceOptimizer):
             U[0] = mean
             J = self._eval(objective, U)
             self._track(U, J)
-            mean = self._clip(self.weights(J) @ U.reshape(n, -1)).reshape(self.horizon, self.nu) \
-                if bool(torch.isfinite(J).any()) else mean  # nothing finite: keep the mean
+            if bool(torch.isfinite(J).any()):  # else nothing finite: keep the mean
+                mean = self._clip((self.weights(J) @ U.reshape(n, -1)).reshape(self.horizon, self.nu))
         return mean, {}
 
     def weights(self, J: torch.Tensor) -> torch.Tensor:
