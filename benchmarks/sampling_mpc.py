@@ -42,6 +42,8 @@ PROBLEMS = {
     "ball-balancer": (load_scenario("ball-balancer/stabilize-50hz"), 50, 10),
 }
 OPTIMIZERS = ("random", "cem", "mppi", "abc", "cannon")
+#: Run without --only; the Ball Balancer's long horizon is slow, so it runs alone (--only ball-balancer, 5 seeds).
+DEFAULT_PROBLEMS = ("cartpole", "qube", "quanser")
 
 
 def main() -> None:
@@ -56,7 +58,7 @@ def main() -> None:
     args = ap.parse_args()
     rows = []
     for key, (sc, horizon, *knots) in PROBLEMS.items():
-        if args.only and key != args.only:
+        if (args.only and key != args.only) or (not args.only and key not in DEFAULT_PROBLEMS):
             continue
         horizon = args.horizon or horizon
         if args.knots is not None:
