@@ -54,6 +54,11 @@ def _slug(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "+" for c in name)
 
 
+def trajectories_figure_name(scenario: str) -> str:
+    """The file name of a scenario's trajectory figure in `plot_comparison`'s folder."""
+    return f"trajectories_{_slug(scenario)}.png"
+
+
 def plot_scenario_trajectories(results: Results, scenario: str, path: str | os.PathLike[str], *,
                                max_states: int = 4) -> Path:
     """One scenario's position states (up to ``max_states``) and first input against time.
@@ -198,7 +203,7 @@ def plot_comparison(results: Results, out_dir: str | os.PathLike[str],
     written = []
     for s in dict.fromkeys(results.cells["scenario"]):
         if any(k[0] == s for k in results.trajectories):
-            written.append(plot_scenario_trajectories(results, s, out / f"trajectories_{_slug(s)}.png"))
+            written.append(plot_scenario_trajectories(results, s, out / trajectories_figure_name(s)))
     have = set(results.frame.loc[results.frame["value"].notna(), "metric"])
     for m in metrics:
         if m in have:

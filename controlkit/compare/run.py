@@ -23,6 +23,7 @@ from ..core.scenario import Scenario, load_scenario
 from ..core.trajectory import Trajectory
 from ..metrics import LEARNER_METRICS, METRICS
 from .cells import CellResult, CellSpec, ControllerSpec, check_cell, run_cell, seeds_from
+from .provenance import provenance
 from .results import Results
 
 __all__ = ["compare", "plan"]
@@ -237,7 +238,8 @@ def compare(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | 
     config = {"scenarios": [s.to_dict() for s in dict((c.scenario.name, c.scenario) for c in cells).values()],
               "controllers": [c.to_dict() for c in dict((c.controller.name, c.controller) for c in cells).values()],
               "scenario_names": scn_names, "controller_names": ctl_names,
-              "seeds": list(dict.fromkeys(c.seed for c in cells)), "metrics": list(cells[0].metrics)}
+              "seeds": list(dict.fromkeys(c.seed for c in cells)), "metrics": list(cells[0].metrics),
+              "provenance": provenance()}
     st = None if store is None else _Store(Path(store), config)
     try:
         return _run_cells(cells, config, st, executor, progress)
