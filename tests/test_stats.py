@@ -82,3 +82,67 @@ def test_probability_of_improvement_is_the_normalised_mann_whitney_u():
     assert probability_of_improvement(np.ones((3, 1)), np.ones((4, 1))) == 0.5
     with pytest.raises(Exception, match="same tasks"):
         probability_of_improvement(x, y[:, :2])
+
+
+def test_the_stratified_interval_equals_its_definition_recomputed():
+    """The percentile interval of the statistic over resamples that draw each task's runs with replacement:
+    recomputed here with the same generator draws."""
+    g = np.random.default_rng(5)
+    x = g.normal(size=(7, 3)) + np.arange(3)
+    point, lo, hi = stratified_interval(x, "mean", n_resamples=400, seed=11)
+    idx = np.random.default_rng(11).integers(0, 7, size=(400, 7, 3))
+    means = x[idx, np.arange(3)[None, None, :]].reshape(400, -1).mean(axis=1)
+    assert point == pytest.approx(x.mean())
+    assert (lo, hi) == pytest.approx(tuple(np.quantile(means, [0.025, 0.975])))
+    two = np.array([[0.0, 0.0], [1.0, 1.0]])  # every resample's rows come from both runs
+    p2, lo2, hi2 = stratified_interval(two, "mean", n_resamples=400)
+    assert lo2 <= p2 <= hi2 and lo2 < 0.5 < hi2
+    assert stratified_interval(np.ones((1, 3)), "mean") == (1.0, 1.0, 1.0)  # one run per task is a matrix too
+
+
+def test_intervals_are_reproducible_by_seed_and_their_defaults_are_the_documented_ones():
+    x = np.random.default_rng(3).normal(size=30)
+    assert interval(x) == interval(x, "mean", confidence=0.95, n_resamples=2000, seed=0) == interval(x)
+    assert interval(x, seed=1) != interval(x, seed=2)
+    m = np.random.default_rng(4).normal(size=(9, 2))
+    assert stratified_interval(m) == stratified_interval(m, "iqm", confidence=0.95, n_resamples=2000, seed=0)
+    assert stratified_interval(m, seed=1) != stratified_interval(m, seed=2)
+
+
+def test_argument_checks_at_their_boundaries():
+    x = [1.0, 2.0, 3.0]
+    for bad in ({"confidence": 0.0}, {"confidence": 1.0}, {"confidence": 1.5}, {"n_resamples": 99},
+                {"n_resamples": 100.0}):
+        with pytest.raises(Exception, match="confidence|n_resamples"):
+            interval(x, **bad)
+        with pytest.raises(Exception, match="confidence|n_resamples"):
+            stratified_interval(np.ones((2, 2)) + np.eye(2), **bad)
+    assert interval(x, n_resamples=100)[0] <= 2.0
+    for bad, msg in ((np.zeros((0, 3)), "scores must be a non-empty"), (np.zeros((3, 0)), "scores must be a non-empty"),
+                     (np.zeros((2, 2, 2)), "scores must be"), ([[1.0, np.inf]], "scores holds NaN")):
+        with pytest.raises(Exception, match=msg):
+            stratified_interval(bad)
+    with pytest.raises(Exception, match="unknown statistic 'mode'; expected one of \\['iqm', 'mean'\\]"):
+        stratified_interval(np.ones((2, 2)), "mode")
+    with pytest.raises(Exception, match="^x holds NaN"):
+        probability_of_improvement([[np.nan, 1.0]], [[1.0, 1.0]])
+    with pytest.raises(Exception, match="^y holds NaN"):
+        probability_of_improvement([[1.0, 1.0]], [[np.nan, 1.0]])
+    with pytest.raises(Exception, match="^x must be one-dimensional"):
+        interval(np.ones((2, 2)))
+
+
+def test_a_score_equal_to_tau_does_not_count_as_above_it():
+    s = np.array([[0.1, 0.5], [0.4, 0.9], [0.7, 0.2]])
+    np.testing.assert_allclose(performance_profile(s, [0.4, 0.5]), [(1 / 3 + 2 / 3) / 2, (1 / 3 + 1 / 3) / 2])
+
+
+def test_the_interval_is_scipys_percentile_bootstrap_and_a_vector_is_a_one_task_matrix():
+    x = np.random.default_rng(6).exponential(size=25)
+    ref = st.bootstrap((x,), np.mean, confidence_level=0.9, n_resamples=500, method="percentile",
+                       rng=np.random.default_rng(2), vectorized=True).confidence_interval
+    assert interval(x, confidence=0.9, n_resamples=500, seed=2) == pytest.approx((ref.low, ref.high))
+    bca = st.bootstrap((x,), np.mean, confidence_level=0.9, n_resamples=500, rng=np.random.default_rng(2)
+                       ).confidence_interval  # scipy's default method, BCa, gives another interval here
+    assert interval(x, confidence=0.9, n_resamples=500, seed=2) != pytest.approx((bca.low, bca.high))
+    assert stratified_interval(x, "mean", seed=3) == stratified_interval(x[:, None], "mean", seed=3)
