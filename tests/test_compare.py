@@ -309,3 +309,13 @@ def test_cli_seeds_is_a_count_or_a_range_as_in_a_config(tmp_path, capsys):
         assert main(["compare", str(cfg), "--out", str(tmp_path / f"b{bad}"), "--seeds", bad, "--quiet"]) == 2, bad
         err = capsys.readouterr().err
         assert err.startswith("controlkit: error:") and "seed" in err and err.count("\n") == 1, err
+
+
+def test_the_summary_is_computed_once_and_anew_for_a_changed_table():
+    res = compare(["qube/balance"], ["lqr"], seeds=3, metrics=["total_cost"], progress=False)
+    a = res.summary()
+    a.loc[0, "mean"] = -1.0  # a copy: the caller may change it
+    b = res.summary()
+    assert b.loc[0, "mean"] == pytest.approx(res.frame["value"].mean())
+    res.frame = res.frame.assign(value=2 * res.frame["value"])
+    assert res.summary().loc[0, "mean"] == pytest.approx(2 * b.loc[0, "mean"])

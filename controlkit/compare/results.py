@@ -67,6 +67,7 @@ class Results:
     learn: dict[tuple[str, str, int], dict[str, Any]] = field(default_factory=dict)
     config: dict[str, Any] = field(default_factory=dict)
     metric_info: dict[str, dict[str, str]] = field(default_factory=dict)
+    _summary: Any = field(default=None, init=False, repr=False, compare=False)
 
     # ------------------------------------------------------------------ building
     @classmethod
@@ -100,7 +101,16 @@ class Results:
 
         Columns: n (non-NaN values), mean, std, median, ci_low and ci_high (the mean's 95 % bootstrap
         interval), iqm, iqm_low and iqm_high (the interquartile mean and its interval).
+
+        Computed once per table (the bootstrap intervals cost milliseconds per group) and returned as
+        a copy; a changed ``frame`` is summarised anew.
         """
+        key = (id(self.frame), len(self.frame), float(np.nansum(self.frame["value"].to_numpy(dtype=np.float64))))
+        if self._summary is None or self._summary[0] != key:
+            self._summary = (key, self._summarise())
+        return self._summary[1].copy()
+
+    def _summarise(self) -> pd.DataFrame:
         out = []
         for (s, c, m), g in self.frame.groupby(["scenario", "controller", "metric"], sort=False):
             x = g["value"].to_numpy(dtype=np.float64)
