@@ -53,7 +53,7 @@ def scale(seeds: int, workers: int) -> dict:
     return {"part": "scale", "cells": n, "ok": int((res.cells["status"] == "ok").sum()), "wall_s": wall,
             "cells_per_s": n / wall, "peak_rss_mb": _rss_mb(resource.RUSAGE_SELF),
             "worker_peak_rss_mb": _rss_mb(resource.RUSAGE_CHILDREN), "trajectories_mb": traj_mb,
-            "table_mb": res.frame.memory_usage(deep=True).sum() / 2**20}
+            "table_mb": float(res.frame.memory_usage(deep=True).sum()) / 2**20}
 
 
 def overhead(n_cells: int) -> dict:
@@ -72,9 +72,19 @@ def overhead(n_cells: int) -> dict:
             "compare_ms_per_cell": 1e3 * full / len(cells)}
 
 
+THROUGHPUT_CTL = [ControllerSpec(name="nmpc", settings={"solver": "gn-rti", "horizon": 50})]
+
+
+def _warm_up() -> None:
+    """One cell of the throughput's kind in this worker (imports, plugin loading, first builds)."""
+    from controlkit.compare.cells import run_cell
+
+    run_cell(plan(["qube/balance"], THROUGHPUT_CTL, seeds=[9999], metrics=METRICS)[0])
+
+
 def throughput(n_cells: int, workers: int) -> list[dict]:
-    ctl = [ControllerSpec(name="nmpc", settings={"solver": "gn-rti", "horizon": 50})]
-    scn = ["qube/balance"]
+    ctl, scn = THROUGHPUT_CTL, ["qube/balance"]
+    _warm_up()  # the serial run warm too, as the pool's forked workers are
     kw = {"seeds": n_cells, "metrics": METRICS, "progress": False}
     rows = []
     t0 = time.perf_counter()
@@ -94,7 +104,8 @@ def throughput(n_cells: int, workers: int) -> list[dict]:
         return rows
     with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cl, distributed.Client(cl) as client:
-        client.run(lambda: None)  # workers up before the clock starts
+        client.run(_warm_up)  # workers up, with controlkit imported, before the clock starts (a forked pool
+        # inherits the imports; Dask's workers are fresh interpreters)
         t0 = time.perf_counter()
         compare(scn, ctl, executor=client, **kw)
         w = time.perf_counter() - t0
@@ -109,10 +120,13 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--overhead-cells", type=int, default=200)
     ap.add_argument("--throughput-cells", type=int, default=40)
+    ap.add_argument("--parts", default="overhead,throughput,scale", help="which parts to run (comma-separated)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    rows = [overhead(args.overhead_cells), *throughput(args.throughput_cells, args.workers),
-            scale(args.seeds, args.workers)]
+    parts = set(args.parts.split(","))
+    rows = ([overhead(args.overhead_cells)] if "overhead" in parts else []) + \
+        (throughput(args.throughput_cells, args.workers) if "throughput" in parts else []) + \
+        ([scale(args.seeds, args.workers)] if "scale" in parts else [])
     for r in rows:
         print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()}, file=sys.stderr)
     if args.json:

@@ -85,8 +85,26 @@ def _pivot(rows: list[dict]) -> list[str]:
     return lines
 
 
+def _scale(rows: list[dict]) -> list[str]:
+    """compare_scale: the overhead, the executors' throughput and the 10,000-cell run, one line each."""
+    out = ["| measurement | figure |", "|---|---|"]
+    for r in rows:
+        if r["part"] == "overhead":
+            out.append(f"| per cell, {r['cells']} cheap cells serially | bare rollout {r['bare_ms_per_cell']:.1f} ms, "
+                       f"through compare() {r['compare_ms_per_cell']:.1f} ms |")
+        elif r["part"] == "throughput":
+            out.append(f"| {r['cells']} NMPC cells, {r['executor']} | {r['wall_s']:.1f} s, "
+                       f"{r['speedup']:.2f}× serial |")
+        else:
+            out.append(f"| {r['cells']} cells ({r['ok']} ok), process pool, with a store | {r['wall_s']:.0f} s, "
+                       f"{r['cells_per_s']:.0f} cells/s; peak memory {r['peak_rss_mb']:.0f} MB (largest worker "
+                       f"{r['worker_peak_rss_mb']:.0f} MB); trajectories {r['trajectories_mb']:.0f} MB, table "
+                       f"{r['table_mb']:.0f} MB in memory |")
+    return out
+
+
 #: results drawn as a pivot table instead of one row per result row
-PIVOTS = {"compare_default": _pivot}
+PIVOTS = {"compare_default": _pivot, "compare_scale": _scale}
 
 
 def _kind(name: str) -> str:
