@@ -190,6 +190,14 @@ register_metric("compute_p95_s", _compute(0.95), unit="s", description="95th per
 register_metric("compute_max_s", _compute(1.0), unit="s", description="slowest controller call")
 
 
+@_metric("deadline_misses", description="controller calls that took longer than the control period (task.dt)")
+def deadline_misses(traj: Trajectory, task: Task) -> float:
+    """Calls whose measured compute time exceeds ``task.dt``: on a real loop at that rate they would be late."""
+    if traj.compute_s is None or traj.compute_s.size == 0:
+        return math.nan
+    return float(np.sum(traj.compute_s > task.dt))
+
+
 @_metric("failed_steps", description="steps whose controller reported a failed solve (info['failed'])")
 def failed_steps(traj: Trajectory, task: Task) -> float:
     """Number of steps with ``info["failed"]`` true; 0 when the controller reports no failures."""

@@ -142,6 +142,14 @@ def test_compute_time_quantiles_and_failed_steps():
     assert math.isnan(METRICS["compute_median_s"](_traj(np.zeros(5)), task))
 
 
+def test_deadline_misses_count_the_calls_longer_than_the_control_period():
+    task = _task(4)
+    tr = _traj(np.zeros(5), compute_s=np.array([0.5, 1.0, 1.0001, 3.0]) * task.dt)
+    assert METRICS["deadline_misses"](tr, task) == 2.0  # exactly one period is on time
+    assert METRICS["deadline_misses"].better == "lower"
+    assert math.isnan(METRICS["deadline_misses"](_traj(np.zeros(5)), task))
+
+
 def test_evaluate_and_registry():
     tr = _traj(np.zeros(3))
     with pytest.raises(UnknownNameError, match="total_cost"):

@@ -31,7 +31,8 @@ HEADLINE = ("success", "total_cost", "task_reward", "tracking_rmse", "final_stat
 #: The per-scenario table's columns: (metric, header, scale to the shown unit).
 KEY_METRICS = (("success", "success", 1.0), ("total_cost", "cost", 1.0), ("task_reward", "reward", 1.0),
                ("tracking_rmse", "tracking RMSE", 1.0), ("time_to_success", "time to success [s]", 1.0),
-               ("compute_median_s", "compute per call [ms]", 1e3), ("interaction_s", "interaction [s]", 1.0))
+               ("compute_median_s", "compute per call [ms]", 1e3), ("deadline_misses", "late calls", 1.0),
+               ("interaction_s", "interaction [s]", 1.0))
 
 
 def _fmt(v: float | None) -> str:
