@@ -241,3 +241,37 @@ def test_finite_input_box():
     assert Constraints(u_low=np.array([-np.inf]), u_high=np.array([1.0])).finite_input_box() is None
     lo, hi = Constraints(u_low=np.array([-2.0]), u_high=np.array([1.0])).finite_input_box()
     assert lo[0] == -2.0 and hi[0] == 1.0
+
+
+@pytest.mark.parametrize(("name", "bad", "msg"), [
+    ("random", {"budget": 1}, "budget"), ("cem", {"iterations": 0}, "iterations"),
+    ("cem", {"elite_frac": 0.0}, "elite_frac"), ("cem", {"elite_frac": 1.5}, "elite_frac"),
+    ("cem", {"budget": 9, "iterations": 5}, "too small"), ("cem", {"init_std": 0.0}, "init_std"),
+    ("mppi", {"iterations": 0}, "iterations"), ("mppi", {"budget": 10, "iterations": 5}, "too small"),
+    ("mppi", {"noise_std": 0.0}, "noise_std"), ("mppi", {"temperature": -1.0}, "temperature"),
+    ("abc", {"n_sources": 1}, "n_sources"), ("abc", {"budget": 50, "n_sources": 60}, "smaller than n_sources"),
+    ("abc", {"limit": 0}, "limit"), ("cannon", {"restarts": 0}, "restarts"),
+    ("cannon", {"budget": 20, "restarts": 10}, "too small"), ("cannon", {"tol": 0.0}, "tol")])
+def test_each_optimisers_settings_are_checked_at_their_boundaries(name, bad, msg):
+    kw = {"budget": 200, **bad}
+    with pytest.raises(Exception, match=msg):
+        make_optimizer(name, H, [-1.0], [1.0], **kw)
+
+
+def test_the_documented_defaults_and_the_box_checks():
+    cem, mppi = make_optimizer("cem", H, [-1.0], [1.0]), make_optimizer("mppi", H, [-1.0], [1.0])
+    abc, can = make_optimizer("abc", H, [-1.0], [1.0]), make_optimizer("cannon", H, [-1.0], [1.0])
+    assert (cem.budget, cem.iterations, cem.elite_frac, cem.init_std, cem.alpha) == (1000, 5, 0.1, 0.2, 0.0)
+    assert (mppi.iterations, mppi.noise_std, mppi.temperature, mppi.beta, mppi.select) == (1, 0.3, 0.02, 1.0, "mean")
+    assert (abc.n_sources, abc.limit) == (100, min(20, 100 * H // 2)) and (can.restarts, can.tol) == (10, 0.1)
+    assert make_optimizer("abc", 1, [-1.0], [1.0], n_sources=4).limit == 2  # Karaboga's SN · D / 2
+    opt = make_optimizer("random", 3, [-1.0, 0.0], [1.0, 2.0], budget=10)
+    assert opt.horizon == 3 and opt.nu == 2 and opt.budget == 10
+    for lo, hi, msg in (([-1.0, 0.0], [1.0], "equal-length"), ([[-1.0]], [[1.0]], "equal-length"),
+                        ([1.0], [1.0], "low < high"), ([0.0], [np.nan], "finite")):
+        with pytest.raises(Exception, match=msg):
+            make_optimizer("random", 3, lo, hi)
+    with pytest.raises(Exception, match="horizon"):
+        make_optimizer("random", 0, [-1.0], [1.0])
+    with pytest.raises(Exception, match="budget"):
+        make_optimizer("mppi", 3, [-1.0], [1.0], budget=1)
