@@ -7,7 +7,7 @@ Through `compare()` (every solver sees the same initial states and noise), N = 5
 * the Quanser cart-pole swing-up with the saturating cost (0.02 s, 3 s);
 * the Ball Balancer at 50 Hz (the ball to the centre in 4 s).
 
-Usage: python benchmarks/nmpc_pendulums.py [--seeds 10] [--json OUT.json]
+Usage: python benchmarks/nmpc_pendulums.py [--seeds 10] [--workers 2] [--json OUT.json]   (report seeds 100-109)
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ import argparse
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+from concurrent.futures import ProcessPoolExecutor
 
 import _result  # the sibling module (this folder is on sys.path when a script runs)
 import numpy as np
@@ -26,7 +28,8 @@ from controlkit.controllers.mpc import NMPCConfig
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--seeds", type=int, default=10, help="how many report seeds, from 100 (docs/evaluation.md)")
+    ap.add_argument("--workers", type=int, default=2, help="process-pool workers, one thread each")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     scenarios = ["qube/swing-up", "quanser-cartpole/swing-up-saturating", "ball-balancer/stabilize-50hz"]
@@ -38,7 +41,9 @@ def main() -> None:
             for n, s, m, f in (("rti", "rti", margin, floor), ("rti (margin 1e-3)", "rti", 1e-3, floor),
                                ("gn-rti", "gn-rti", margin, floor), ("gn-rti (floor 1e-5)", "gn-rti", margin, 1e-5),
                                ("ipopt", "ipopt", margin, floor))]
-    res = compare(scenarios, ctls, seeds=args.seeds, metrics=["success", "total_cost", "failed_steps"], progress=True)
+    with ProcessPoolExecutor(args.workers) as ex:
+        res = compare(scenarios, ctls, seeds=list(range(100, 100 + args.seeds)),
+                      metrics=["success", "total_cost", "failed_steps"], executor=ex, progress=True)
     w = res.wide()
     rows = []
     for (sc, ctl), g in w.groupby(["scenario", "controller"], sort=False):
@@ -49,7 +54,8 @@ def main() -> None:
     for r in rows:
         print(r)
     if args.json:
-        _result.save(args.json, rows, seeds=args.seeds, horizon=50)
+        _result.save(args.json, rows, seeds=f"{args.seeds} report seeds (100-{99 + args.seeds})", horizon=50,
+                     workers=args.workers)
 
 
 if __name__ == "__main__":
