@@ -5,7 +5,8 @@ left out of the inputs) fitted on it, then ``--iterations`` episodes of NMPC (IP
 GP's posterior mean written in CasADi, the GP refitted after each; the deployed controller's episode
 is the comparison's own (the scenario's initial state and noise for that seed).
 
-Usage: python benchmarks/gp_mpc.py [--seeds 5] [--iterations 4] [--solver ipopt] [--json OUT.json]
+Usage: python benchmarks/gp_mpc.py [--seeds 5] [--iterations 4] [--solver ipopt] [--workers 2] [--json OUT.json]
+(report seeds 100-104)
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ import argparse
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+from concurrent.futures import ProcessPoolExecutor
 
 import _result  # the sibling module (this folder is on sys.path when a script runs)
 import numpy as np
@@ -26,7 +29,8 @@ torch.set_num_threads(1)
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--seeds", type=int, default=5, help="how many report seeds, from 100 (docs/evaluation.md)")
+    ap.add_argument("--workers", type=int, default=2, help="process-pool workers, one thread each")
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--horizon", type=int, default=30)
     ap.add_argument("--solver", default="ipopt", help="the NMPC solver on the GP mean (ipopt, gn-rti, ...)")
@@ -35,8 +39,10 @@ def main() -> None:
     spec = ControllerSpec(name="gp-mpc", kind="gp-mpc",
                           settings={"iterations": args.iterations, "horizon": args.horizon, "gp_drop_inputs": ["p"],
                                     "nmpc": {"solver": args.solver}})
-    res = compare(["mcpilco-cartpole/swing-up"], [spec], seeds=args.seeds,
-                  metrics=["success", "total_cost", "failed_steps", "compute_median_s"], progress=True)
+    with ProcessPoolExecutor(args.workers) as ex:
+        res = compare(["mcpilco-cartpole/swing-up"], [spec], seeds=list(range(100, 100 + args.seeds)),
+                      metrics=["success", "total_cost", "failed_steps", "compute_median_s"], executor=ex,
+                      progress=True)
     w = res.wide()
     print("| seed | rollouts (3 s each) | interaction s | learning wall s | training-episode success | "
           "deployed success | median ms/step |")
@@ -54,8 +60,8 @@ def main() -> None:
     med = np.median([r["median_ms"] for r in rows])
     print(f"deployed: {int(w['success'].sum())}/{len(w)}; median ms/step {med:.0f}")
     if args.json:
-        _result.save(args.json, rows, seeds=args.seeds, iterations=args.iterations, horizon=args.horizon,
-                     solver=args.solver)
+        _result.save(args.json, rows, seeds=f"{args.seeds} report seeds (100-{99 + args.seeds})",
+                     iterations=args.iterations, horizon=args.horizon, solver=args.solver, workers=args.workers)
 
 
 if __name__ == "__main__":

@@ -248,7 +248,7 @@ def render_headline(results: Path) -> str:
             n, held = f"{r['settings']['steps'] * r['settings'].get('repeats', 1)} steps", "– (one problem)"
         elif name == "merl_anchor":
             n, held = f"{r['rows'][0]['n_steps']} steps per N", "– (the same data)"
-        elif name in ("gp_mpc", "mcpilco_ur5"):
+        elif name in ("gp_mpc", "mcpilco_ur5") and "report seeds" not in str(r["settings"].get("seeds")):
             k = len({x["seed"] for x in r["rows"]}) if name == "gp_mpc" else r["settings"]["runs"]
             n, held = str(k), f"no (seeds 0-{k - 1})"
         else:
