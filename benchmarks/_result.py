@@ -9,25 +9,13 @@ from __future__ import annotations
 import datetime
 import json
 import os
-import platform
 import subprocess
 import sys
 from pathlib import Path
 
+from controlkit.compare.provenance import machine  # the comparison records its machine the same way
+
 RESULTS = Path(__file__).resolve().parent / "results"
-
-
-def machine() -> str:
-    """CPU model, the cores this process may use, and the OS, e.g. ``AMD EPYC, 2 cores, Linux``."""
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{model}, {len(os.sched_getaffinity(0))} cores, {platform.system()}"
 
 
 def _commit() -> str:
