@@ -107,8 +107,7 @@ def _check_out(out: Path) -> None:
 
     try:
         if (out / "config.json").exists() or not (out / "store").is_dir():
-            claim(out, RESULTS_FORMAT, what="comparison",
-                  legacy=lambda c: {"scenario_names", "controller_names", "seeds"} <= set(c))
+            claim(out, RESULTS_FORMAT, what="comparison", legacy=_legacy_store)  # a saved config has the same keys
         else:  # an interrupted comparison: only its store so far
             extra = [p.name for p in out.iterdir() if p.name not in ("store", LOCK_NAME)]
             if extra:

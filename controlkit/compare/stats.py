@@ -20,7 +20,6 @@ Every function takes NaN-free arrays (drop missing runs first) and refuses empty
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
@@ -132,4 +131,4 @@ def probability_of_improvement(x: ArrayLike, y: ArrayLike) -> float:
         raise ShapeError(f"x and y must have the same tasks, got {a.shape[1]} and {b.shape[1]}")
     d = a[:, None, :] - b[None, :, :]
     per_task = ((d > 0).mean(axis=(0, 1)) + 0.5 * (d == 0).mean(axis=(0, 1)))
-    return float(per_task.mean()) if math.isfinite(per_task.mean()) else math.nan
+    return float(per_task.mean())  # finite: the inputs were checked
