@@ -29,7 +29,9 @@ torch.set_num_threads(1)
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seeds", type=int, default=5, help="how many report seeds, from 100 (docs/evaluation.md)")
+    ap.add_argument("--seeds", type=int, default=5, help="how many seeds, from --first-seed")
+    ap.add_argument("--first-seed", type=int, default=100,
+                    help="100: the report seeds; 0: the tuning seeds (docs/evaluation.md)")
     ap.add_argument("--workers", type=int, default=2, help="process-pool workers, one thread each")
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--horizon", type=int, default=30)
@@ -40,7 +42,7 @@ def main() -> None:
                           settings={"iterations": args.iterations, "horizon": args.horizon, "gp_drop_inputs": ["p"],
                                     "nmpc": {"solver": args.solver}})
     with ProcessPoolExecutor(args.workers) as ex:
-        res = compare(["mcpilco-cartpole/swing-up"], [spec], seeds=list(range(100, 100 + args.seeds)),
+        res = compare(["mcpilco-cartpole/swing-up"], [spec], seeds=list(range(args.first_seed, args.first_seed + args.seeds)),
                       metrics=["success", "total_cost", "failed_steps", "compute_median_s"], executor=ex,
                       progress=True)
     w = res.wide()
@@ -60,7 +62,7 @@ def main() -> None:
     med = np.median([r["median_ms"] for r in rows])
     print(f"deployed: {int(w['success'].sum())}/{len(w)}; median ms/step {med:.0f}")
     if args.json:
-        _result.save(args.json, rows, seeds=f"{args.seeds} report seeds (100-{99 + args.seeds})",
+        _result.save(args.json, rows, seeds=f"{args.seeds} seeds ({args.first_seed}-{args.first_seed + args.seeds - 1})",
                      iterations=args.iterations, horizon=args.horizon, solver=args.solver, workers=args.workers)
 
 

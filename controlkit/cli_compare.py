@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 from pathlib import Path
@@ -81,6 +82,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     try:  # every problem of the config is bad input: exit 2, before a cell runs
         cfg = load_config(args.config)
         seeds = cli_seeds(args.seeds) if args.seeds is not None else cfg.seeds
+        if args.seeds is not None:  # --seeds stands for every controller, those with seeds of their own too
+            cfg = dataclasses.replace(cfg, controllers=[dataclasses.replace(c, seeds=None) for c in cfg.controllers])
     except (ConfigError, UnknownNameError) as exc:
         raise UsageError(str(exc)) from None
     created = not out.exists()
@@ -125,7 +128,7 @@ def _run_compare(args: argparse.Namespace, cfg: Any, seeds: list[int], out: Path
     executor, close = _executor(args)
     try:
         res = compare(cfg.scenarios, cfg.controllers, seeds, metrics=cfg.metrics, executor=executor, store=store,
-                      progress=not args.quiet)
+                      progress=not args.quiet, order=cfg.order)
     except (ConfigError, UnknownNameError) as exc:  # checked before any cell runs (or the store is another's)
         raise UsageError(str(exc)) from None
     except KeyboardInterrupt:
@@ -153,6 +156,10 @@ def _run_compare(args: argparse.Namespace, cfg: Any, seeds: list[int], out: Path
             print("\nmedian milliseconds per controller call (mean over seeds):")
             ms = (1e3 * res.table("compute_median_s")).dropna(how="all").dropna(axis=1, how="all")
             print(ms.map(lambda v: "–" if v != v else f"{v:.3g}").to_string())
+    if len(res.timed_out):
+        print(f"\n{len(res.timed_out)} cells stopped at their wall budget (their controller then was evaluated):")
+        for r in res.timed_out.itertuples(index=False):
+            print(f"  {r.scenario} · {r.controller} · seed {r.seed}: after {r.wall_s:.0f} s")
     if len(res.failed):
         print(f"\n{len(res.failed)} cells failed:")
         for r in res.failed.itertuples(index=False):

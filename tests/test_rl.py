@@ -145,3 +145,25 @@ def test_the_best_evaluated_policy_is_kept_with_its_scaling(balance, tmp_path):
     assert ret == pytest.approx(best["return"], rel=1e-9)
     _, rep2 = learner.fit(balance.sim, balance.task, seed=0, run_dir=tmp_path)
     assert rep2.extra["loaded"] and rep2.extra["evaluations"] == json.loads(json.dumps(ev))
+
+
+def test_keep_best_false_deploys_the_final_policy_and_a_budget_stops_training(balance, tmp_path):
+    if rl_available() is not None:
+        pytest.skip(rl_available())
+    from controlkit.controllers.rl import SB3Learner
+    from controlkit.controllers.rl.learner import ObsNormalizer, deterministic_return
+    from controlkit.core.budget import wall_budget
+
+    learner = SB3Learner("ppo", total_steps=256, n_envs=2, normalize=True, eval_every=64, eval_episodes=2,
+                         keep_best=False, algo_kwargs={"n_steps": 32, "batch_size": 32, "learning_rate": 3e-3})
+    c, rep = learner.fit(balance.sim, balance.task, seed=0)
+    ev = rep.evaluations
+    assert ev[-1]["chosen_steps"] == 256 and rep.stopped is None
+    assert ev[0]["interaction_s"] == pytest.approx(64 * balance.task.dt)
+    env = ScenarioEnv(balance.sim, balance.task)
+    ret, _ = deterministic_return(c.model, env, 2, seed=7919, norm=ObsNormalizer(**vars(c._norm)))
+    assert ret == pytest.approx(ev[-1]["return"], rel=1e-9)  # the final policy, not the best one
+    with wall_budget(1e-3):
+        c2, rep2 = learner.fit(balance.sim, balance.task, seed=0, run_dir=tmp_path / "cut")
+    assert rep2.stopped == "wall budget" and rep2.plant_steps < 256
+    assert not (tmp_path / "cut" / "log.json").exists()  # a cut run is not saved as a finished one

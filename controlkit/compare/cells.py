@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from ..core.budget import wall_budget
 from ..core.contracts import LearnReport
 from ..core.errors import ConfigError
 from ..core.scenario import Scenario
@@ -62,6 +63,10 @@ class ControllerSpec:
         factory: Instead of a kind: ``(plant, sim, task, rng) -> Controller | Learner``. It may
             carry ``check(plant, sim, task) -> reason | None`` and ``learner = True``.
         scenarios: Only these scenarios (default: every scenario of the comparison).
+        seeds: Only these seeds (default: the comparison's seeds), e.g. fewer for an expensive learner.
+        wall_budget_s: A learner's wall-clock budget per cell: once spent, the learner stops at its
+            next checkpoint (between trials, episodes or environment steps), the controller it has
+            then is evaluated, and the cell's status is ``timed-out`` with its learning curve so far.
     """
 
     name: str
@@ -69,6 +74,8 @@ class ControllerSpec:
     settings: Mapping[str, Any] = field(default_factory=dict)
     factory: Callable[..., Any] | None = None
     scenarios: tuple[str, ...] | None = None
+    seeds: tuple[int, ...] | None = None
+    wall_budget_s: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -79,6 +86,11 @@ class ControllerSpec:
             object.__setattr__(self, "kind", self.name)
         if self.scenarios is not None:
             object.__setattr__(self, "scenarios", tuple(self.scenarios))
+        if self.seeds is not None:
+            object.__setattr__(self, "seeds", tuple(seeds_from(list(self.seeds))))
+        b = self.wall_budget_s
+        if b is not None and (isinstance(b, bool) or not isinstance(b, (int, float)) or not np.isfinite(b) or b <= 0):
+            raise ConfigError(f"controller {self.name!r}: wall_budget_s must be a positive number of seconds, got {b!r}")
 
     def make_factory(self) -> Callable[..., Any]:
         """The factory ``(plant, sim, task, rng) -> Controller | Learner``."""
@@ -100,7 +112,9 @@ class ControllerSpec:
         f = self.factory
         return {"name": self.name, "kind": self.kind, "settings": dict(self.settings),
                 "factory": None if f is None else f"{getattr(f, '__module__', '?')}.{getattr(f, '__qualname__', '?')}",
-                "scenarios": None if self.scenarios is None else list(self.scenarios)}
+                "scenarios": None if self.scenarios is None else list(self.scenarios),
+                **({} if self.seeds is None else {"seeds": list(self.seeds)}),
+                **({} if self.wall_budget_s is None else {"wall_budget_s": float(self.wall_budget_s)})}
 
 
 @dataclass(frozen=True)
@@ -143,7 +157,8 @@ class CellResult:
 
     Attributes:
         key: (scenario, controller, seed).
-        status: ``"ok"`` or ``"failed"``.
+        status: ``"ok"``, ``"timed-out"`` (a learner stopped by its wall budget; its controller at
+            that moment was evaluated) or ``"failed"``.
         values: Metric values (learners add ``interaction_s`` and ``train_wall_s``).
         error: ``"ExceptionType: message"`` of a failed cell.
         traceback: The formatted traceback of a failed cell.
@@ -200,7 +215,9 @@ def run_cell(spec: CellSpec, *, keep_trajectory: bool = True) -> CellResult:
             run_dir = None if spec.learner_dir is None else Path(spec.learner_dir)
             resume = {"resume": True} if run_dir is not None and "resume" in inspect.signature(obj.fit).parameters \
                 else {}  # a learner that can resume continues its own interrupted run in the store
-            controller, learn = obj.fit(built.sim, built.task, rng=ctl_rng, run_dir=run_dir, progress=False, **resume)
+            with wall_budget(ctl.wall_budget_s):
+                controller, learn = obj.fit(built.sim, built.task, rng=ctl_rng, run_dir=run_dir, progress=False,
+                                            **resume)
         else:
             controller = obj
         traj = rollout(built.sim, controller, built.task, rng=ep_rng, seed=reset_seed, estimator=built.estimator())
@@ -208,7 +225,8 @@ def run_cell(spec: CellSpec, *, keep_trajectory: bool = True) -> CellResult:
         if learn is not None:
             values["interaction_s"] = float(learn.interaction_s)
             values["train_wall_s"] = float(learn.wall_s)
-        return CellResult(spec.key, "ok", values, wall_s=time.perf_counter() - t0,
+        status = "timed-out" if learn is not None and learn.stopped == "wall budget" else "ok"
+        return CellResult(spec.key, status, values, wall_s=time.perf_counter() - t0,
                           trajectory=traj if keep_trajectory else None,
                           learn=None if learn is None else learn.to_dict(), fingerprint=spec.fingerprint())
     except Exception as exc:  # a cell that raises fails alone; the comparison goes on

@@ -4,6 +4,7 @@
 
     seeds = "0..4"                       # a count (5), a list ([0, 3, 7]) or a range "A..B" (inclusive)
     metrics = ["success", "total_cost"]  # optional; default: every registered metric
+    order = "controllers"                # optional: the cells of the first controller run first
 
     scenarios = ["qube/balance"]         # registered names ...
 
@@ -16,6 +17,8 @@
     name = "lqr"                         # label; kind defaults to the name
     scenarios = ["qube/balance"]         # optional: only these scenarios
     settings = { r = 0.5 }
+    seeds = "100..104"                   # optional: only these seeds (default: the comparison's)
+    wall_budget_s = 1800                 # optional, learners: stop at the next checkpoint after 30 min
 
 Everything is checked (unknown keys and names are listed with the valid ones) before a cell runs.
 """
@@ -37,8 +40,8 @@ from .cells import ControllerSpec, seeds_from
 
 __all__ = ["CompareConfig", "default_config_text", "load_config", "parse_config", "parse_seeds"]
 
-_TOP = {"seeds", "metrics", "scenarios", "scenario", "controller", "controllers", "title"}
-_CONTROLLER_KEYS = {"name", "kind", "settings", "scenarios"}
+_TOP = {"seeds", "metrics", "scenarios", "scenario", "controller", "controllers", "title", "order"}
+_CONTROLLER_KEYS = {"name", "kind", "settings", "scenarios", "seeds", "wall_budget_s"}
 
 
 @dataclass(frozen=True)
@@ -50,6 +53,7 @@ class CompareConfig:
     seeds: list[int]
     metrics: list[str] | None
     title: str = "controlkit comparison"
+    order: str = "scenarios"
 
 
 def parse_seeds(value: Any) -> list[int]:
@@ -104,8 +108,13 @@ def _controller(entry: Any, where: str) -> ControllerSpec:
     kind = entry.get("kind")
     if kind is not None and not isinstance(kind, str):
         raise ConfigError(f"{where}: kind must be a string")
+    seeds = parse_seeds(entry["seeds"]) if "seeds" in entry else None
+    budget = entry.get("wall_budget_s")
+    if budget is not None and (isinstance(budget, bool) or not isinstance(budget, (int, float))):
+        raise ConfigError(f"{where}: wall_budget_s must be a number of seconds, got {budget!r}")
     spec = ControllerSpec(name=entry["name"], kind=kind, settings=dict(settings),
-                          scenarios=tuple(scn) if scn is not None else None)
+                          scenarios=tuple(scn) if scn is not None else None,
+                          seeds=tuple(seeds) if seeds is not None else None, wall_budget_s=budget)
     spec.check_settings()
     return spec
 
@@ -134,7 +143,11 @@ def parse_config(data: Mapping[str, Any], *, source: str = "config") -> CompareC
     title = data.get("title", "controlkit comparison")
     if not isinstance(title, str):
         raise ConfigError(f"{source}: title must be a string")
-    return CompareConfig(scenarios, controllers, seeds, metrics, title)
+    order = data.get("order", "scenarios")
+    if order not in ("scenarios", "controllers"):
+        raise ConfigError(f"{source}: order must be 'scenarios' or 'controllers' (the order cells run in), "
+                          f"got {order!r}")
+    return CompareConfig(scenarios, controllers, seeds, metrics, title, order)
 
 
 def load_config(path: str | os.PathLike[str] | None = None) -> CompareConfig:

@@ -155,9 +155,11 @@ def write_report(results: Results, out_dir: str | os.PathLike[str], *, title: st
         figs = plot_comparison(results, out / "figures")
     have = set(results.frame.loc[results.frame["value"].notna(), "metric"])
     order = [m for m in HEADLINE if m in have] + [m for m in results.metric_info if m in have and m not in HEADLINE]
-    n_ok = int((results.cells["status"] == "ok").sum())
+    n_ok = int((results.cells["status"] != "failed").sum())
+    n_late = len(results.timed_out)
     intro = (f"{results.cells['scenario'].nunique()} scenarios × {results.cells['controller'].nunique()} controllers: "
-             f"{n_ok}/{len(results.cells)} cells ran. Each entry: the mean over the seeds [its 95 % bootstrap "
+             f"{n_ok}/{len(results.cells)} cells ran" + (f" ({n_late} stopped at their wall budget)" if n_late else "")
+             + ". Each entry: the mean over the seeds [its 95 % bootstrap "
              "interval]; bold: the best in its column; – : not run or not defined.")
     prov = _provenance(results)
     md = [f"# {title}", "", *[f"- {p}" for p in prov], "", intro, ""]
@@ -187,6 +189,15 @@ def write_report(results: Results, out_dir: str | os.PathLike[str], *, title: st
         md += ["## Across scenarios", ""] + [f"![{p.stem}](figures/{p.name})" for p in rest] + [""]
         hb += ["<h2>Across scenarios</h2>"] + [f"<figure><img src='figures/{html.escape(p.name)}' "
                                                f"alt='{html.escape(p.stem)}'></figure>" for p in rest]
+    late = results.timed_out
+    if len(late):
+        md += ["## Cells stopped at their wall budget", "", "Their learner's controller at that moment was evaluated; "
+               "its learning curve so far is in learn.json.", "",
+               _markdown(late.set_index("scenario")[["controller", "seed", "wall_s"]]), ""]
+        hb += ["<h2>Cells stopped at their wall budget</h2>", "<p>Their learner's controller at that moment was "
+               "evaluated; its learning curve so far is in learn.json.</p>",
+               late[["scenario", "controller", "seed", "wall_s"]].to_html(index=False, escape=True, border=0,
+                                                                           classes="tbl")]
     failed = results.failed
     if len(failed):
         md += ["## Failed cells", "", _markdown(failed.set_index("scenario")[["controller", "seed", "error"]]), ""]

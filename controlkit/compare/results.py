@@ -54,7 +54,8 @@ class Results:
 
     Attributes:
         frame: Tidy table, columns scenario, controller, seed, metric, value.
-        cells: One row per cell: scenario, controller, seed, status (``ok``/``failed``), error, wall_s.
+        cells: One row per cell: scenario, controller, seed, status (``ok``, ``timed-out`` or
+            ``failed``), error, wall_s.
         trajectories: ``{(scenario, controller, seed): Trajectory}`` of the evaluation episodes.
         learn: ``{(scenario, controller, seed): LearnReport dict}`` of the learners.
         config: The settings that produced it (scenarios, controllers, seeds, metrics).
@@ -94,7 +95,12 @@ class Results:
     @property
     def failed(self) -> pd.DataFrame:
         """The failed cells with their errors."""
-        return self.cells[self.cells["status"] != "ok"].reset_index(drop=True)
+        return self.cells[self.cells["status"] == "failed"].reset_index(drop=True)
+
+    @property
+    def timed_out(self) -> pd.DataFrame:
+        """The cells whose learner was stopped by its wall budget (their metrics are of that controller)."""
+        return self.cells[self.cells["status"] == "timed-out"].reset_index(drop=True)
 
     def summary(self) -> pd.DataFrame:
         """Per scenario × controller × metric: n, mean, std, median, intervals and the interquartile mean.
@@ -199,7 +205,7 @@ class Results:
             raise DamagedResultsError(f"{d / 'config.json'} is not a saved comparison's (format {fmt!r})")
         metric_info = config.pop("metric_info", {})
         trajs = {}
-        for s, c, n in cells[cells["status"] == "ok"][["scenario", "controller", "seed"]].itertuples(index=False):
+        for s, c, n in cells[cells["status"] != "failed"][["scenario", "controller", "seed"]].itertuples(index=False):
             f = d / "trajectories" / f"{cell_slug(s, c, int(n))}.npz"
             if f.is_file():
                 try:

@@ -60,9 +60,25 @@ def _unique(names: Sequence[str], what: str) -> None:
         raise ConfigError(f"{what} names must be unique; repeated: {dup}")
 
 
+def _unique_controllers(ctls: list[ControllerSpec], scenario_names: list[str]) -> None:
+    """A name may repeat only for entries limited to disjoint scenarios (one column, settings per scenario)."""
+    seen: dict[str, set[str]] = {}
+    for c in ctls:
+        scn = set(scenario_names if c.scenarios is None else c.scenarios)
+        if c.name in seen and (c.scenarios is None or seen[c.name] & scn):
+            raise ConfigError(f"controller names must be unique, or each entry of a repeated name limited to "
+                              f"scenarios of its own; {c.name!r} repeats on {sorted(seen[c.name] & scn)}")
+        seen.setdefault(c.name, set()).update(scn)
+
+
 def plan(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | Sequence[int], *,
-         metrics: Sequence[str] | None = None, store: str | os.PathLike[str] | None = None) -> list[CellSpec]:
+         metrics: Sequence[str] | None = None, store: str | os.PathLike[str] | None = None,
+         order: str = "scenarios") -> list[CellSpec]:
     """Check everything and list the cells, before anything runs.
+
+    ``order``: ``"scenarios"`` (every controller of the first scenario, then the next) or
+    ``"controllers"`` (the first controller on every scenario, then the next: list cheap
+    controllers first and their cells finish first).
 
     Raises:
         ConfigError / UnknownNameError: an unknown scenario, controller kind, setting or metric, a
@@ -73,8 +89,10 @@ def plan(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | Seq
     ctls = _as_controllers(controllers)
     if not scns or not ctls:
         raise ConfigError("a comparison needs at least one scenario and one controller")
+    if order not in ("scenarios", "controllers"):
+        raise ConfigError(f"order must be 'scenarios' or 'controllers', got {order!r}")
     _unique([s.name for s in scns], "scenario")
-    _unique([c.name for c in ctls], "controller")
+    _unique_controllers(ctls, [s.name for s in scns])
     seed_list = seeds_from(seeds)
     mlist = tuple(METRICS) if metrics is None else tuple(metrics)
     if not mlist:
@@ -110,10 +128,12 @@ def plan(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | Seq
     if refusals:
         raise ConfigError("controllers that do not fit their scenarios (limit them with ControllerSpec(scenarios=...) "
                           "or the config's 'scenarios' key): " + "; ".join(refusals))
+    if order == "controllers":
+        pairs.sort(key=lambda p: ctls.index(p[1]))  # stable: scenarios keep their order within a controller
     root = None if store is None else Path(store)
     cells = []
     for s, c in pairs:
-        for n in seed_list:
+        for n in (seed_list if c.seeds is None else list(c.seeds)):
             spec = CellSpec(s, c, n, mlist)
             if root is not None:
                 spec = CellSpec(s, c, n, mlist, learner_dir=str(root / "learners" / spec.slug))
@@ -161,8 +181,8 @@ class _Store:
                           fingerprint=d["fingerprint"])
 
     def save(self, r: CellResult, spec: CellSpec) -> None:
-        if r.status != "ok":
-            return  # failed cells are retried on the next run
+        if r.status == "failed":
+            return  # failed cells are retried on the next run; a timed-out one is a result
         if r.trajectory is not None:
             r.trajectory.save(self.root / "cells" / f"{spec.slug}.npz")
         atomic_write_text(self.root / "cells" / f"{spec.slug}.json", json.dumps(
@@ -209,7 +229,8 @@ def _execute(pending: list[CellSpec], executor: Any, on_done: Callable[[CellSpec
 
 def compare(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | Sequence[int], *,
             metrics: Sequence[str] | None = None, executor: Any = None,
-            store: str | os.PathLike[str] | None = None, progress: bool = True) -> Results:
+            store: str | os.PathLike[str] | None = None, progress: bool = True, order: str = "scenarios",
+            on_result: Callable[[CellResult], None] | None = None) -> Results:
     """Run every controller on every scenario for every seed and collect the metrics.
 
     Args:
@@ -224,6 +245,9 @@ def compare(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | 
         store: A directory where every finished cell is kept; a rerun with the same store skips the
             finished cells (a resumed run gives the same table as an uninterrupted one).
         progress: A progress bar over the cells.
+        order: The order the cells run in (`plan`).
+        on_result: Called with each cell's result as it finishes (in this process), e.g. to copy
+            it elsewhere; a cell read back from the store is not passed again.
 
     Returns:
         `Results`: the tidy table, per-cell status (a cell that raised is ``failed`` with its error;
@@ -232,24 +256,24 @@ def compare(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | 
     Raises:
         ConfigError / UnknownNameError: before any cell runs (see `plan`).
     """
-    cells = plan(scenarios, controllers, seeds, metrics=metrics, store=store)
+    cells = plan(scenarios, controllers, seeds, metrics=metrics, store=store, order=order)
     scn_names = list(dict.fromkeys(c.scenario.name for c in cells))
     ctl_names = list(dict.fromkeys(c.controller.name for c in cells))
     config = {"scenarios": [s.to_dict() for s in dict((c.scenario.name, c.scenario) for c in cells).values()],
-              "controllers": [c.to_dict() for c in dict((c.controller.name, c.controller) for c in cells).values()],
+              "controllers": [c.to_dict() for c in dict((id(c.controller), c.controller) for c in cells).values()],
               "scenario_names": scn_names, "controller_names": ctl_names,
               "seeds": list(dict.fromkeys(c.seed for c in cells)), "metrics": list(cells[0].metrics),
               "provenance": provenance()}
     st = None if store is None else _Store(Path(store), config)
     try:
-        return _run_cells(cells, config, st, executor, progress)
+        return _run_cells(cells, config, st, executor, progress, on_result)
     finally:
         if st is not None:
             st.lock.release()
 
 
 def _run_cells(cells: list[CellSpec], config: dict[str, Any], st: _Store | None, executor: Any,
-               progress: bool) -> Results:
+               progress: bool, on_result: Callable[[CellResult], None] | None = None) -> Results:
     done: dict[tuple[str, str, int], CellResult] = {}
     pending = []
     for spec in cells:
@@ -266,6 +290,8 @@ def _run_cells(cells: list[CellSpec], config: dict[str, Any], st: _Store | None,
         done[spec.key] = r
         if st is not None:
             st.save(r, spec)
+        if on_result is not None:
+            on_result(r)
         n_failed += r.status != "ok"
         bar.set_postfix_str(f"{spec.scenario.name} · {spec.controller.name}" + (f" · {n_failed} failed"
                                                                                  if n_failed else ""))

@@ -75,7 +75,7 @@ def _rl(algorithm: str):
 
 
 _RL_DEFAULTS = {"total_steps": 200_000, "n_envs": 4, "reward": "cost", "policy_kwargs": {}, "algo_kwargs": {},
-                "normalize": False, "eval_every": None, "eval_episodes": 5}
+                "normalize": False, "eval_every": None, "eval_episodes": 5, "keep_best": True}
 #: SAC learns off-policy from one environment (a gradient step per environment step), as sb3 runs it
 _SAC_DEFAULTS = {**_RL_DEFAULTS, "n_envs": 1}
 

@@ -128,6 +128,9 @@ class LearnReport:
         wall_s: Wall-clock seconds of ``fit``.
         trials: Per-trial (or per-iteration) records, JSON-ready dicts.
         extra: Anything else a learner wants to hand back (its model, its run directory).
+        evaluations: Periodic evaluations during learning (``plant_steps``, ``return`` ...), JSON-ready.
+        stopped: Why learning stopped before its schedule ended (``"wall budget"``: the
+            `controlkit.core.budget` budget was spent); None when it ran to the end.
     """
 
     interaction_s: float
@@ -135,11 +138,14 @@ class LearnReport:
     wall_s: float
     trials: list[dict[str, Any]] = field(default_factory=list)
     extra: dict[str, Any] = field(default_factory=dict)
+    evaluations: list[dict[str, Any]] = field(default_factory=list)
+    stopped: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (``extra`` is left out: it may hold models)."""
         return {"interaction_s": float(self.interaction_s), "plant_steps": int(self.plant_steps),
-                "wall_s": float(self.wall_s), "trials": list(self.trials)}
+                "wall_s": float(self.wall_s), "trials": list(self.trials),
+                "evaluations": list(self.evaluations), "stopped": self.stopped}
 
 
 @runtime_checkable

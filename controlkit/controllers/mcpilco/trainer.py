@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
+from ...core.budget import budget_spent
 from ...core.contracts import LearnReport
 from ...core.errors import ConfigError, NonFiniteError
 from ...core.progress import progress as progress_bar
@@ -462,8 +463,13 @@ class MCPilco:
             if out is not None:
                 write_start(out, identity, expl_traj, summary, states=sim.plant.states, u_max=u_max,
                             prior=self.prior.describe() if self.prior else None)
+        stopped = None
         for trial in progress_bar(range(start, cfg.n_trials), enabled=progress, desc=f"{self.name} seed {seed}",
                                   unit="trial"):
+            if trial > 0 and budget_spent():  # the policy of the last finished trial is the deployed one
+                stopped = "wall budget"
+                log.info("%s: the wall budget is spent; stopping after trial %d", self.name, trial - 1)
+                break
             rng, gen, _ = _trial_seeds(seed, trial)
             t0 = time.perf_counter()
             X, U, Xn = data.arrays()
@@ -507,5 +513,5 @@ class MCPilco:
         interaction_s = float(trials[-1]["interaction_s"]) if trials else float(cfg.exploration_duration)
         report = MCPilcoResult(interaction_s=interaction_s, plant_steps=round(interaction_s / task.dt),
                                wall_s=time.perf_counter() - wall0, trials=trials, controller=controller,
-                               policy=policy, model=model, rollouts=rollouts, run_dir=out)
+                               policy=policy, model=model, rollouts=rollouts, run_dir=out, stopped=stopped)
         return controller, report

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ...core.budget import budget_spent
 from ...core.contracts import LearnReport
 from ...core.errors import ConfigError, check_int
 from ...core.io import atomic_write_text
@@ -158,12 +159,17 @@ class SB3Learner:
             policy is evaluated too). None: the final policy. The evaluation episodes' steps are
             counted apart (`evaluations`).
         eval_episodes: Episodes per evaluation.
+        keep_best: With ``eval_every``, deploy the best policy evaluated (True, the RL zoo's rule)
+            or the final one (False: the evaluations are only the learning curve).
+
+    Training stops early, keeping the policy it has, when a `controlkit.core.budget` wall budget
+    is spent (the report's ``stopped`` says so).
     """
 
     def __init__(self, algorithm: str = "ppo", *, total_steps: int = 100_000, n_envs: int = 4,
                  reward: str = "cost", policy_kwargs: dict[str, Any] | None = None,
                  algo_kwargs: dict[str, Any] | None = None, normalize: bool = False,
-                 eval_every: int | None = None, eval_episodes: int = 5) -> None:
+                 eval_every: int | None = None, eval_episodes: int = 5, keep_best: bool = True) -> None:
         if algorithm not in ALGORITHMS:
             raise ConfigError(f"algorithm must be one of {list(ALGORITHMS)}, got {algorithm!r}")
         self.algorithm = algorithm
@@ -177,6 +183,11 @@ class SB3Learner:
         self.normalize = bool(normalize)
         self.eval_every = None if eval_every is None else check_int("eval_every", eval_every, low=1)
         self.eval_episodes = check_int("eval_episodes", eval_episodes, low=1)
+        if not isinstance(keep_best, bool):
+            raise ConfigError(f"keep_best must be true or false, got {keep_best!r}")
+        self.keep_best = keep_best
+        #: why the last training stopped early (``"wall budget"``), None when it ran to the end
+        self.stopped: str | None = None
         #: the last training's evaluations: environment steps, mean return, steps spent evaluating
         self.evaluations: list[dict[str, Any]] = []
 
@@ -187,6 +198,8 @@ class SB3Learner:
                "normalize": self.normalize}
         if self.eval_every is not None:  # absent otherwise, so runs saved before the option still load
             out |= {"eval_every": self.eval_every, "eval_episodes": self.eval_episodes}
+            if not self.keep_best:
+                out["keep_best"] = False
         return out
 
     def learn_env(self, make_env: Any, *, seed: int, progress: bool = False,
@@ -233,7 +246,8 @@ class SB3Learner:
             norm = ObsNormalizer.from_vec_normalize(vec) if self.normalize else None
             ret, n = deterministic_return(model, eval_env, self.eval_episodes, seed=seed + 7919,
                                           norm=None if norm is None else ObsNormalizer(**norm))
-            self.evaluations.append({"plant_steps": steps, "return": ret, "eval_steps": n})
+            self.evaluations.append({"plant_steps": steps, "interaction_s": None if dt is None else steps * dt,
+                                     "return": ret, "eval_steps": n})
             if not best or ret > best["return"]:
                 best.update({"return": ret, "plant_steps": steps, "norm": norm,
                              "params": copy.deepcopy(model.policy.state_dict())})
@@ -249,15 +263,27 @@ class SB3Learner:
                     evaluate_now(int(self.num_timesteps))
                 return True
 
-        callbacks = [_Log()] + ([_Best()] if eval_env is not None else [])
+        learner = self
+        learner.stopped = None
+
+        class _Budget(BaseCallback):
+            def _on_step(self) -> bool:
+                if budget_spent():
+                    learner.stopped = "wall budget"
+                    return False  # sb3 ends learn() here; the policy so far is kept
+                return True
+
+        callbacks = [_Log()] + ([_Best()] if eval_env is not None else []) + [_Budget()]
         with _float32():
             model.learn(total_timesteps=self.total_steps, callback=callbacks, progress_bar=progress)
             norm = ObsNormalizer.from_vec_normalize(vec) if self.normalize else None
             if eval_env is not None:
                 evaluate_now(int(model.num_timesteps))  # the final policy competes too
-                model.policy.load_state_dict(best["params"])
-                norm = best["norm"]
-                self.evaluations[-1]["chosen_steps"] = best["plant_steps"]
+                if self.keep_best:
+                    model.policy.load_state_dict(best["params"])
+                    norm = best["norm"]
+                self.evaluations[-1]["chosen_steps"] = best["plant_steps"] if self.keep_best \
+                    else int(model.num_timesteps)
         return model, log, norm
 
     def fit(self, sim: Any, task: Any, *, rng: np.random.Generator | None = None, seed: int | None = None,
@@ -286,15 +312,17 @@ class SB3Learner:
                 interaction_s=steps * task.dt, plant_steps=steps,
                                                       wall_s=time.perf_counter() - t0, trials=stored["episodes"],
                                                       extra={"model": model, "loaded": True,
-                                                             "evaluations": stored.get("evaluations", [])})
+                                                             "evaluations": stored.get("evaluations", [])},
+                                                      evaluations=list(stored.get("evaluations", [])))
         model, log, norm = self.learn_env(lambda: ScenarioEnv(sim, task, reward=self.reward), seed=seed,
                                           progress=progress, dt=task.dt)
         steps = int(model.num_timesteps)
-        if run is not None:
+        if run is not None and self.stopped is None:  # a run cut by its budget is not one to reload
             run.mkdir(parents=True, exist_ok=True)
             model.save(run / "policy.zip")
             atomic_write_text(run / "log.json", json.dumps({"identity": ident, "plant_steps": steps, "obs_norm": norm,
                                                             "episodes": log, "evaluations": self.evaluations}))
         return SB3Policy(model, env, norm), LearnReport(interaction_s=steps * task.dt, plant_steps=steps,
                                                         wall_s=time.perf_counter() - t0, trials=log,
-                                                        extra={"model": model, "evaluations": self.evaluations})
+                                                        extra={"model": model, "evaluations": self.evaluations},
+                                                        evaluations=list(self.evaluations), stopped=self.stopped)

@@ -24,6 +24,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from ...core.budget import budget_spent
 from ...core.contracts import LearnReport
 from ...core.errors import ConfigError, check_int
 from ...core.rundir import RunLock
@@ -232,7 +233,11 @@ class LearnedMPC:
             if run is not None:
                 save_state(run, data, model, log)
         bar = _progress(progress, cfg.iterations, len(log) - 1)
+        stopped = None
         for it in range(len(log), cfg.iterations + 1):
+            if it > 1 and budget_spent():  # the MPC on the model fitted so far is the deployed one
+                stopped = "wall budget"
+                break
             g = np.random.default_rng([base, it])
             mpc = self.controller(model, task, seed=int(g.integers(2**31)), plant=sim.plant)
             t0 = time.perf_counter()
@@ -254,7 +259,8 @@ class LearnedMPC:
             bar.close()
         steps = int(data["X"].shape[0])
         report = LearnReport(interaction_s=steps * task.dt, plant_steps=steps, wall_s=time.perf_counter() - t_start,
-                             trials=log, extra={"model": model, "run_dir": str(run) if run else None})
+                             trials=log, extra={"model": model, "run_dir": str(run) if run else None},
+                             stopped=stopped)
         return self.controller(model, task, seed=int(np.random.default_rng([base, 2**31]).integers(2**31)),
                                plant=sim.plant), report
 

@@ -1,0 +1,106 @@
+"""Wall budgets: the context, and learners stopped by them in a comparison (status timed-out, kept)."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+
+from controlkit.compare import ControllerSpec, Results, compare
+from controlkit.core.budget import budget_left, budget_spent, wall_budget
+from controlkit.core.errors import ConfigError
+
+SMALL = {"random_steps": 40, "episode_steps": 10, "budget": 40, "horizon": 4, "iterations": 4,
+         "ensemble": {"n_members": 2, "hidden": [16], "epochs": 3, "batch_size": 32}}
+
+
+def test_budgets_nest_and_the_tightest_counts():
+    assert budget_left() == math.inf and not budget_spent()
+    with wall_budget(60.0):
+        assert 59.0 < budget_left() <= 60.0 and not budget_spent()
+        with wall_budget(0.01):
+            time.sleep(0.02)
+            assert budget_spent() and budget_left() < 0
+        assert not budget_spent()  # the outer budget is not spent
+        with wall_budget(None):
+            assert 58.0 < budget_left() <= 60.0
+    assert budget_left() == math.inf
+
+
+@pytest.mark.parametrize("bad", [0, -1.0, math.nan, math.inf, True, "60"])
+def test_a_bad_budget_is_refused(bad):
+    with pytest.raises(ConfigError, match="positive number of seconds"):
+        with wall_budget(bad):
+            pass
+    with pytest.raises(ConfigError, match="wall_budget_s"):
+        ControllerSpec(name="x", kind="learned-mpc", wall_budget_s=bad)
+
+
+def test_a_learner_past_its_budget_is_timed_out_with_its_curve_and_kept_in_the_store(tmp_path):
+    full = ControllerSpec(name="full", kind="learned-mpc", settings=SMALL)
+    cut = ControllerSpec(name="cut", kind="learned-mpc", settings=SMALL, wall_budget_s=1e-3, seeds=[3])
+    store = tmp_path / "store"
+    res = compare(["mcpilco-cartpole/balance"], [full, cut], seeds=[3], metrics=["success", "total_cost"],
+                  store=store, progress=False)
+    status = dict(zip(res.cells["controller"], res.cells["status"]))
+    assert status == {"full": "ok", "cut": "timed-out"}
+    learn = {k[1]: v for k, v in res.learn.items()}
+    assert len(learn["full"]["trials"]) == 5 and learn["full"]["stopped"] is None
+    # stopped at the first checkpoint after the first MPC episode: the curve so far, not the schedule
+    assert len(learn["cut"]["trials"]) == 2 and learn["cut"]["stopped"] == "wall budget"
+    w = res.wide().set_index("controller")
+    assert w.loc["cut", "interaction_s"] == pytest.approx(50 * 0.05)  # its controller was evaluated
+    assert np.isfinite(w.loc["cut", "total_cost"])
+    assert len(res.timed_out) == 1 and len(res.failed) == 0
+    rec = json.loads((store / "cells" / "mcpilco-cartpole+balance__cut__s3.json").read_text())
+    assert rec["status"] == "timed-out"
+    again = compare(["mcpilco-cartpole/balance"], [full, cut], seeds=[3], metrics=["success", "total_cost"],
+                    store=store, progress=False)  # nothing reruns: both cells are results
+    assert again.learn == res.learn and list(again.cells["status"]) == list(res.cells["status"])
+    res.save(tmp_path / "r")
+    back = Results.load(tmp_path / "r")
+    assert list(back.timed_out["controller"]) == ["cut"]
+    assert ("mcpilco-cartpole/balance", "cut", 3) in back.trajectories
+
+
+def test_controller_seeds_replace_the_comparisons_own():
+    from controlkit.compare.run import plan
+
+    cells = plan(["mcpilco-cartpole/balance"], [ControllerSpec(name="lqr"), ControllerSpec(name="zero", seeds=[7, 8])],
+                 seeds=[1, 2, 3], metrics=["success"])
+    assert sorted((c.controller.name, c.seed) for c in cells) == [("lqr", 1), ("lqr", 2), ("lqr", 3), ("zero", 7),
+                                                                ("zero", 8)]
+
+
+def test_a_name_repeats_only_on_disjoint_scenarios_and_order_controllers_runs_them_first():
+    from controlkit.compare.run import plan
+
+    a = ControllerSpec(name="mpc", kind="lqr", scenarios=("mcpilco-cartpole/balance",))
+    b = ControllerSpec(name="mpc", kind="zero", scenarios=("qube/balance",))
+    z = ControllerSpec(name="zero")
+    scns = ["mcpilco-cartpole/balance", "qube/balance"]
+    cells = plan(scns, [a, b, z], seeds=[1], metrics=["success"], order="controllers")
+    assert [(c.scenario.name, c.controller.name, c.controller.kind) for c in cells] == [
+        ("mcpilco-cartpole/balance", "mpc", "lqr"), ("qube/balance", "mpc", "zero"),
+        ("mcpilco-cartpole/balance", "zero", "zero"), ("qube/balance", "zero", "zero")]
+    by_scenario = plan(scns, [a, b, z], seeds=[1], metrics=["success"])
+    assert [c.controller.name for c in by_scenario] == ["mpc", "zero", "mpc", "zero"]
+    with pytest.raises(ConfigError, match="repeats on"):
+        plan(scns, [a, ControllerSpec(name="mpc", kind="zero")], seeds=[1], metrics=["success"])
+    with pytest.raises(ConfigError, match="order must be"):
+        plan(scns, [z], seeds=[1], metrics=["success"], order="random")
+
+
+def test_the_shipped_learners_config_parses():
+    from pathlib import Path
+
+    from controlkit.compare.config import load_config
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "learners.toml")
+    assert cfg.order == "controllers" and cfg.seeds == list(range(100, 110))
+    budgets = {c.name: c.wall_budget_s for c in cfg.controllers}
+    assert budgets["nmpc-ipopt"] is None and budgets["mcpilco"] == 3600
+    assert {c.seeds for c in cfg.controllers if c.name == "mcpilco"} == {None, tuple(range(100, 105))}
