@@ -116,13 +116,37 @@ def test_benchmarks_tables_are_generated_from_the_result_files(tmp_path):
     import tables
 
     text = tables.DOC.read_text()
-    names = tables.BLOCK.findall(text)
+    names = [n for n in tables.BLOCK.findall(text) if n != "learners"]  # the learners' store: the test below
     assert names and {tables._kind(n) for n in names} <= set(tables.COLUMNS) | set(tables.PIVOTS)
     assert tables.regenerate(text) == text, "run python benchmarks/tables.py"
+    assert tables.LEARNERS_DOC.read_text() == tables.learners_doc(), "run python benchmarks/tables.py"
     res = tmp_path / "results"
     res.mkdir()
     for n in names:
         r = json.loads((tables.HERE / "results" / f"{n}.json").read_text())
         r["rows"][0] = {**r["rows"][0], **{k: 0.0 for k, v in r["rows"][0].items() if isinstance(v, float)}}
         (res / f"{n}.json").write_text(json.dumps(r))
+    (res / "learners" / "cells").mkdir(parents=True)
     assert tables.regenerate(text, res) != text
+
+
+def test_the_learners_tables_count_what_the_cell_records_say(tmp_path):
+    """Success k/n, timed-out cells, the IQM and the first success come from the records alone."""
+    import learners_table
+
+    cells = tmp_path / "cells"
+    cells.mkdir()
+    rec = [("qube/swing-up-saturating", "ppo", s, st, {"success": float(s % 2), "task_reward": float(s),
+                                                       "total_cost": 1.0, "interaction_s": 100.0,
+                                                       "train_wall_s": 60.0 * s, "compute_median_s": 1e-3})
+           for s, st in zip(range(100, 106), ["ok"] * 5 + ["timed-out"])]
+    for scn, ctl, s, st, v in rec:
+        trials = [{"interaction_s": 10.0, "success": False}, {"interaction_s": 20.0 + s, "success": True}]
+        (cells / f"{s}.json").write_text(json.dumps({"key": [scn, ctl, s], "status": st, "values": v, "wall_s": 1.0,
+                                                     "learn": {"trials": trials}, "fingerprint": "x"}))
+    table = learners_table.render(tmp_path)
+    assert "| ppo | 3/6 (1 t/o) |" in table
+    row = next(r for r in learners_table.detail(tmp_path) if "| ppo |" in r).split(" | ")
+    assert row[2] == "6" and row[3] == "3/6 (1 t/o)"
+    assert row[4].startswith("102 [")  # the IQM of 100..105 is the mean of 101.5..103.5
+    assert row[6] == "122 (6 seeds)" and row[7] == "102.5"  # first success at 20 + s; s minutes of training

@@ -25,15 +25,9 @@ import casadi as ca
 import numpy as np
 import torch
 
+from ..core.ccompiler import c_compiler
+
 __all__ = ["CasadiTorch", "c_compiler", "compiled"]
-
-
-def c_compiler() -> str | None:
-    """The C compiler ``compile=True`` uses: ``$CC`` if set, else ``cc`` or ``gcc`` on the PATH (None if none)."""
-    cc = os.environ.get("CC")
-    if cc:
-        return shutil.which(cc)
-    return shutil.which("cc") or shutil.which("gcc")
 
 
 _BATCH_C = """

@@ -23,7 +23,7 @@ from ...core.registry import make_plant
 from ...core.scenario import Scenario as GenericScenario
 from ...core.scenario import load_scenario
 from ...core.success import SuccessCriterion
-from ...models.casadi_torch import c_compiler
+from ...core.ccompiler import c_compiler
 from ...models.gp import GPConfig, PhysicsPrior, SODConfig
 from ...models.kernels import KernelConfig
 from ...policies.rbf import RBFPolicyConfig

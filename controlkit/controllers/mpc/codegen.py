@@ -24,7 +24,7 @@ from typing import Any
 import casadi as ca
 
 from ...core.errors import ConfigError
-from ...models.casadi_torch import c_compiler
+from ...core.ccompiler import c_compiler
 
 __all__ = ["CFLAGS", "cache_dir", "compiled_function", "compiled_nlpsol", "problem_key"]
 

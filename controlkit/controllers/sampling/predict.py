@@ -22,7 +22,8 @@ import torch
 from ...core.costs import StageFunction
 from ...core.plant import DiscretizationSpec, SymbolicPlant
 from ...models.base import DynamicsModel
-from ...models.casadi_torch import CasadiTorch, c_compiler, compiled
+from ...core.ccompiler import c_compiler
+from ...models.casadi_torch import CasadiTorch, compiled
 from ...models.ensemble import EnsembleDynamicsModel
 
 __all__ = ["EnsemblePredictor", "FusedSequenceCost", "MeanPredictor", "PlantPredictor", "Predictor", "make_predictor",

@@ -1,0 +1,121 @@
+"""The learners' comparison's tables, from the cell records of its store (benchmarks/results/learners).
+
+`benchmarks/tables.py` puts `render` (success per scenario and controller) into BENCHMARKS.md and
+writes `detail` (every figure per cell group) to docs/learners.md. Only finished cells are counted;
+a group states its n, and the cells planned but not yet run are counted apart.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from controlkit.compare.stats import interval, iqm
+
+STORE = Path(__file__).resolve().parent / "results" / "learners"
+SHORT = {"mcpilco-cartpole/swing-up": "MC-PILCO cart-pole", "qube/swing-up-saturating": "Qube",
+         "quanser-cartpole/swing-up-saturating": "Quanser cart-pole", "ball-balancer/stabilize-50hz": "Ball Balancer",
+         "mujoco-cartpole/swing-up": "MuJoCo cart-pole"}
+
+
+def records(store: Path = STORE) -> list[dict]:
+    """The finished cells' records, in a stable order."""
+    return [json.loads(p.read_text()) for p in sorted((store / "cells").glob("*.json"))]
+
+
+def _groups(recs: list[dict]) -> dict[tuple[str, str], list[dict]]:
+    out: dict[tuple[str, str], list[dict]] = {}
+    for r in recs:
+        out.setdefault((r["key"][0], r["key"][1]), []).append(r)
+    return out
+
+
+def _order(recs: list[dict]) -> tuple[list[str], list[str]]:
+    scn = [s for s in SHORT if any(r["key"][0] == s for r in recs)]
+    scn += sorted({r["key"][0] for r in recs} - set(scn))
+    cfg = STORE / "config.json"
+    names = json.loads(cfg.read_text()).get("controller_names", []) if cfg.is_file() else []
+    ctl = [c for c in names if any(r["key"][1] == c for r in recs)]
+    ctl += sorted({r["key"][1] for r in recs} - set(ctl))
+    return scn, ctl
+
+
+def _success(g: list[dict]) -> str:
+    k = sum(r["values"].get("success", 0.0) == 1.0 for r in g)
+    late = sum(r["status"] == "timed-out" for r in g)
+    return f"{k}/{len(g)}" + (f" ({late} t/o)" if late else "")
+
+
+def render(store: Path = STORE) -> list[str]:
+    """Success k/n per controller (rows) and scenario (columns); ``t/o``: cells stopped at their wall budget."""
+    recs = records(store)
+    if not recs:
+        return ["No cell has finished yet."]
+    scn, ctl = _order(recs)
+    g = _groups(recs)
+    lines = ["| controller | " + " | ".join(SHORT.get(s, s) for s in scn) + " |", "|---|" + "---|" * len(scn)]
+    for c in ctl:
+        lines.append(f"| {c} | " + " | ".join(_success(g[(s, c)]) if (s, c) in g else "–" for s in scn) + " |")
+    n = len(recs)
+    lines += ["", f"{n} cells finished of the config's planned ones; per-cell figures (return with its IQM and 95 % "
+                  "bootstrap interval, interaction, training time, compute per step): docs/learners.md."]
+    return lines
+
+
+def _finite(v: list) -> np.ndarray:
+    a = np.array([math.nan if x is None else x for x in v], dtype=np.float64)
+    return a[np.isfinite(a)]
+
+
+def _fmt_ci(x: np.ndarray) -> str:
+    if x.size == 0:
+        return "–"
+    if x.size < 2:
+        return f"{x[0]:.3g}"
+    lo, hi = interval(x, "iqm")
+    return f"{float(iqm(x)):.3g} [{lo:.3g}, {hi:.3g}]"
+
+
+def _first_success(r: dict) -> float:
+    """Interaction seconds at the learner's first successful episode (trial or evaluation); NaN: none."""
+    learn = r.get("learn") or {}
+    for t in learn.get("trials", []):
+        if t.get("success") in (True, 1.0) and t.get("interaction_s") is not None:
+            return float(t["interaction_s"])
+    return math.nan
+
+
+def _med(v: list[float], fmt: str) -> str:
+    a = np.array([x for x in v if x is not None and np.isfinite(x)], dtype=np.float64)
+    return format(float(np.median(a)), fmt) if a.size else "–"
+
+
+def detail(store: Path = STORE) -> list[str]:
+    """One row per scenario and controller: every figure of the comparison's table."""
+    recs = records(store)
+    scn, ctl = _order(recs)
+    g = _groups(recs)
+    lines = ["| scenario | controller | n | success | return IQM [95 % CI] | interaction s | first success at s | "
+             "training min | ms per step | late calls |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for s in scn:
+        for c in ctl:
+            if (s, c) not in g:
+                continue
+            rows = g[(s, c)]
+            ret = _finite([r["values"].get("task_reward") for r in rows])
+            if ret.size == 0:  # no reference reward on this plant: minus the cost
+                ret = _finite([-r["values"].get("total_cost", math.nan) for r in rows])
+            learner = any("interaction_s" in r["values"] for r in rows)
+            first = [_first_success(r) for r in rows]
+            lines.append("| " + " | ".join([
+                SHORT.get(s, s), c, str(len(rows)), _success(rows), _fmt_ci(ret),
+                _med([r["values"].get("interaction_s") for r in rows], ".0f") if learner else "–",
+                (_med(first, ".0f") + f" ({sum(np.isfinite(first))} seeds)") if learner and any(np.isfinite(first))
+                else "–",
+                _med([r["values"].get("train_wall_s", math.nan) / 60 for r in rows], ".1f") if learner else "–",
+                _med([1e3 * r["values"].get("compute_median_s", math.nan) for r in rows], ".2f"),
+                _med([r["values"].get("deadline_misses", math.nan) for r in rows], ".0f")]) + " |")
+    return lines
