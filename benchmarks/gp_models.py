@@ -134,7 +134,7 @@ def bench_approximations(n=300, repeats=3):
         step_s = median_time(lambda: particle_step(m), repeats)
         c, _ = particle_cost(m)
         rows.append({"predictor": kind + (f" M={kw['n_inducing']}" if kw else ""), "step_s": step_s,
-                     "mean_err_over_sd": float(((mm - m0).abs() / exact._cache["sd"]).max()),
+                     "mean_err_over_sd": float(((mm - m0).abs() / exact.posterior.sd).max()),
                      "var_err_over_max_var": float((vv - v0).abs().max() / v0.max()),
                      "cost_change": float(c - c0), "cost_mc_sem": sem})
     return rows

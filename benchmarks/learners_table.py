@@ -60,8 +60,8 @@ def render(store: Path = STORE) -> list[str]:
     for c in ctl:
         lines.append(f"| {c} | " + " | ".join(_success(g[(s, c)]) if (s, c) in g else "–" for s in scn) + " |")
     n = len(recs)
-    lines += ["", f"{n} cells finished of the config's planned ones; per-cell figures (return with its IQM and 95 % "
-                  "bootstrap interval, interaction, training time, compute per step): docs/learners.md."]
+    lines += ["", f"{n} cells finished; return (IQM, 95 % interval), interaction, training time and compute per "
+                  "step: docs/learners.md."]
     return lines
 
 

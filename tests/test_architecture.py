@@ -78,8 +78,116 @@ def test_plants_import_only_core_from_controlkit():
                 assert m.startswith("controlkit.core"), (f, m, ln)
 
 
+#: The layers above core, lowest first: a unit imports only from its own layer's units' lower layers.
+#: A unit is a subpackage (``controllers``) or a top-level module (``rollout``) of controlkit.
+LAYERS = [
+    {"core"},
+    {"sim", "data", "estimators", "metrics", "testing"},
+    {"rollout", "scenarios", "models", "policies"},
+    {"controllers"},
+    {"compare", "__init__"},
+    {"cli_common"},
+    {"cli_compare"},
+    {"cli"},
+]
+LAYER = {u: i for i, units in enumerate(LAYERS) for u in units}
+
+
+def _unit(module):
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else "__init__"
+
+
+def _module(path):
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def test_every_unit_has_a_layer_and_imports_only_below_it():
+    units = {_unit(_module(f)) for f in _files("controlkit")}
+    assert units <= set(LAYER), f"give {sorted(units - set(LAYER))} a layer in LAYERS (and in docs/architecture.md)"
+    bad = []
+    for f in _files("controlkit"):
+        src = _unit(_module(f))
+        for m, ln in _imports(f):
+            if m.split(".")[0] == "controlkit" and m != "controlkit":
+                dst = _unit(m)
+                if dst != src and LAYER[dst] >= LAYER[src]:
+                    bad.append(f"{f.relative_to(ROOT)}:{ln} ({src}, layer {LAYER[src]}) imports {m} (layer {LAYER[dst]})")
+    assert not bad, "\n".join(bad)
+
+
+def _module_graph():
+    """module -> the controlkit modules it imports (any import statement, TYPE_CHECKING and lazy ones too)."""
+    files = {_module(f): f for f in _files("controlkit")}
+    graph = {}
+    for name, f in files.items():
+        out = set()
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.Import):
+                out |= {a.name for a in node.names if a.name in files}
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    pkg = name.split(".") if f.name == "__init__.py" else name.split(".")[:-1]
+                    base = ".".join(pkg[: len(pkg) - node.level + 1] + ([node.module] if node.module else []))
+                else:
+                    base = node.module or ""
+                for a in node.names:  # ``from pkg import sub`` names a module; ``from mod import x`` the module
+                    out |= {f"{base}.{a.name}"} & set(files) or ({base} & set(files))
+        graph[name] = out - {name}
+    return graph
+
+
+def test_no_import_cycles_between_modules():
+    graph = _module_graph()
+    state, cycle = {}, []
+
+    def visit(v, path):
+        state[v] = "open"
+        for w in sorted(graph[v]):
+            if state.get(w) == "open":
+                cycle.append(path[path.index(w):] + [w])
+            elif w not in state:
+                visit(w, path + [w])
+        state[v] = "done"
+
+    for v in sorted(graph):
+        if v not in state:
+            visit(v, [v])
+    assert not cycle, "import cycles: " + "; ".join(" -> ".join(c) for c in cycle)
+
+
+def test_the_cycle_check_finds_a_cycle(tmp_path, monkeypatch):
+    """The check above is not vacuous: two modules importing each other are reported."""
+    pkg = tmp_path / "controlkit" / "x"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from . import b\n")
+    (pkg / "b.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .a import A\n")
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    import pytest
+
+    with pytest.raises(AssertionError, match="controlkit.x.a -> controlkit.x.b -> controlkit.x.a"):
+        test_no_import_cycles_between_modules()
+
+
+#: public modules that must import without torch / gpytorch (they are used where torch is not wanted)
+TORCH_FREE = ["controlkit.core", "controlkit.sim", "controlkit.rollout", "controlkit.metrics", "controlkit.estimators",
+              "controlkit.scenarios", "controlkit.data", "controlkit.controllers", "controlkit.controllers.registry",
+              "controlkit.controllers.mpc", "controlkit.controllers.lqr", "controlkit.controllers.energy",
+              "controlkit.compare", "controlkit.cli"]
+#: public modules built on torch that must not pull gpytorch in (the GP is optional to them)
+GPYTORCH_FREE = ["controlkit.controllers.sampling", "controlkit.policies", "controlkit.models.casadi_torch",
+                 "controlkit.models.ensemble"]
+
+
 def test_importing_core_loads_neither_torch_nor_matplotlib():
-    code = "import sys, controlkit.core, controlkit.sim, controlkit.rollout, controlkit.controllers; " \
-           "print(sorted(m for m in ('torch', 'matplotlib', 'plants', 'gpytorch') if m in sys.modules))"
+    code = ("import importlib, subprocess, sys\n"
+            "for mod, banned in [(m, ('torch', 'gpytorch', 'matplotlib', 'plants')) for m in %r] + "
+            "[(m, ('gpytorch', 'matplotlib', 'plants')) for m in %r]:\n"
+            "    out = subprocess.run([sys.executable, '-c', f'import sys, {mod}; print(sorted(m for m in {banned!r} "
+            "if m in sys.modules))'], capture_output=True, text=True, check=True).stdout.strip()\n"
+            "    print(mod, out)\n") % (TORCH_FREE, GPYTORCH_FREE)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "[]"
+    loaded = [line for line in out.splitlines() if not line.endswith("[]")]
+    assert not loaded, loaded

@@ -88,9 +88,9 @@ def test_marginal_likelihood_equals_gpytorch_exact_mll():
     model.fit(X, U, Xn)
     ours = model.marginal_log_likelihood()
     Z = torch.tensor(np.hstack([X, U]))
-    c = model._cache
+    c = model.posterior
     for j in range(2):
-        y = c["Y"][j]
+        y = c.Y[j]
         lik = gpytorch.likelihoods.GaussianLikelihood(noise_constraint=gpytorch.constraints.GreaterThan(1e-12))
         lik.noise = model.noise_var[j].detach()
 
@@ -426,7 +426,7 @@ def test_sparse_predictor_with_all_points_is_exact_and_float32_is_close_when_wel
     m3, v3 = f32.predict_outputs(xq, uq)
     assert m3.dtype == torch.float64 and torch.all(v3 >= 0)
     torch.testing.assert_close(m3, m0, rtol=1e-3, atol=1e-4)
-    assert model._approx is None  # the original is untouched
+    assert model.approximation == "exact" and few.approximation == "sparse"  # the original is untouched
     with pytest.raises(ValueError, match="approximation kind"):
         model.approximate("magic")
 
@@ -474,11 +474,11 @@ def test_velocity_target_round_trip_and_trapezoid_in_numpy_and_torch():
 
 def _posterior_cov_numpy(model, j, za, zb):
     """Latent posterior covariance of output j between feature rows za and zb, target units (numpy)."""
-    c = model._cache
-    Z = c["Z"][j].numpy()
-    Ky = _np_kernel(model, j, Z, Z) + float(c["noise"][j]) * np.eye(Z.shape[0])
+    c = model.posterior
+    Z = c.Z[j].numpy()
+    Ky = _np_kernel(model, j, Z, Z) + float(c.noise[j]) * np.eye(Z.shape[0])
     cov = _np_kernel(model, j, za, zb) - _np_kernel(model, j, za, Z) @ np.linalg.solve(Ky, _np_kernel(model, j, Z, zb))
-    return cov * float(c["sd"][j]) ** 2
+    return cov * float(c.sd[j]) ** 2
 
 
 @pytest.mark.parametrize("kind", ["se", "poly", "se+poly"])
@@ -534,7 +534,7 @@ def test_function_samples_gradients_noise_and_errors():
     noisy.fit(X, U, Xn)
     p = noisy.draw_paths(3, torch.Generator().manual_seed(1), n_features=16)
     step = p.sample(x, u, eps) - p.sample(x, u, torch.zeros(3, 2))
-    noise_sd = noisy._cache["noise"].sqrt() * noisy._cache["sd"]
+    noise_sd = noisy.posterior.noise.sqrt() * noisy.posterior.sd
     torch.testing.assert_close(step[:, [1, 3]], noise_sd * eps)
     with pytest.raises(ShapeError, match="one row per function sample"):
         paths.predict_outputs(x[:2], u[:2])
@@ -581,7 +581,7 @@ def test_odd_gp_posterior_equals_direct_numpy_gp_and_is_odd(kind):
     Y = model.target.targets(X, Xn)
     for j in range(2):
         sd = np.sqrt(np.mean(Y[:, j] ** 2))
-        assert float(model._cache["mu"][j]) == 0.0 and float(model._cache["sd"][j]) == pytest.approx(sd, rel=1e-12)
+        assert float(model.posterior.mu[j]) == 0.0 and float(model.posterior.sd[j]) == pytest.approx(sd, rel=1e-12)
         K = _odd_np_kernel(model, j, Z, Z) + float(model.noise_var[j]) * np.eye(len(Z))
         Ks = _odd_np_kernel(model, j, Zq, Z)
         kss = np.diag(_odd_np_kernel(model, j, Zq, Zq))

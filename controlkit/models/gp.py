@@ -43,8 +43,9 @@ from ..core.signals import SignalSpec, signals_from_json, signals_to_json
 from ..data.features import AngleFeatures, Target, make_target
 from .gp_approx import build_approximation, predict_approx
 from .gp_config import GPConfig, SODConfig
-from .gp_cross import FastCross, QuadForm, dense_kernel
+from .gp_cross import FastCross, QuadForm
 from .gp_paths import GPFunctionSamples
+from .gp_posterior import GPPosterior, symmetric_kernel
 from .gp_prior import PhysicsPrior
 from .gp_sod import greedy_subset
 from .kernels import PolynomialKernel, make_kernel
@@ -87,7 +88,8 @@ class GPDynamicsModel:
         self._noise_constraint = GreaterThan(self.config.noise_min**2)
         self._floor = torch.zeros(self.m, dtype=torch.float64)
         self.fit_log: dict[str, Any] = {}
-        self._cache: dict[str, torch.Tensor] | None = None
+        self._posterior: GPPosterior | None = None
+        self._approx: dict[str, Any] | None = None
         self._data: dict[str, NDArray[np.float64]] | None = None
 
     # ------------------------------------------------------------------ parameters
@@ -202,7 +204,7 @@ class GPDynamicsModel:
         if warm and self.config.fresh_restart:
             losses, start = self._fresh_restart(Z, Zb, Yb, mask, losses)
         self._set_trainable(False)
-        self._build_cache(Zb, Yb, mask, mu, sd)
+        self._build_posterior(Zb, Yb, mask, mu, sd)
         self._data = {"X": X, "U": U, "X_next": X_next}
         self._sod_idx = idx
         self.fit_log = {"n_points": N, "n_kept": [len(i) for i in idx], "losses": losses,
@@ -227,10 +229,7 @@ class GPDynamicsModel:
 
     def _k(self, x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
         """Dense kernel matrix of the model's GPs (the odd part with ``symmetry="odd"``)."""
-        K = dense_kernel(self.kernel, x1, x2)
-        if self._flip is not None:
-            K = 0.5 * (K - dense_kernel(self.kernel, x1, x2 * self._flip))
-        return K
+        return symmetric_kernel(self.kernel, self._flip, x1, x2)
 
     def _kmat(self, Zb: torch.Tensor, mask: torch.Tensor, jitter: float = 0.0) -> torch.Tensor:
         K = self._k(Zb, Zb)
@@ -293,9 +292,9 @@ class GPDynamicsModel:
 
     def marginal_log_likelihood(self) -> NDArray[np.float64]:
         """Exact log marginal likelihood of each output's GP on its (SOD) training set (m,)."""
-        c = self._cache
+        c = self._check_fitted()
         with torch.no_grad():
-            return self._mll(c["Z"], c["Y"], c["mask"]).numpy()
+            return self._mll(c.Z, c.Y, c.mask).numpy()
 
     def _snapshot(self) -> list[torch.Tensor]:
         return [p.detach().clone() for p in self.parameters()]
@@ -358,15 +357,25 @@ class GPDynamicsModel:
         self._restore(best[1])
         return losses
 
-    def _build_cache(self, Zb, Yb, mask, mu, sd) -> None:
+    def _build_posterior(self, Zb, Yb, mask, mu, sd) -> None:
         with torch.no_grad():
             L = self._chol(Zb, mask)
             alpha = torch.cholesky_solve(Yb.unsqueeze(-1), L).squeeze(-1) * mask
             Kinv = torch.cholesky_inverse(L) * (mask.unsqueeze(-1) & mask.unsqueeze(-2))
-        self._cache = {"Z": Zb, "Y": Yb, "mask": mask, "L": L, "alpha": alpha, "Kinv": Kinv, "mu": mu, "sd": sd,
-                       "noise": self.noise_var.detach().clone(), "full": bool(mask.all())}
-        self._fast = FastCross(self.kernel, Zb, flip=self._flip)
-        self._approx: dict[str, Any] | None = None
+        self._posterior = GPPosterior(Z=Zb, Y=Yb, mask=mask, L=L, alpha=alpha, Kinv=Kinv, mu=mu, sd=sd,
+                                      noise=self.noise_var.detach().clone(), kernel=self.kernel, flip=self._flip,
+                                      fast=FastCross(self.kernel, Zb, flip=self._flip), full=bool(mask.all()))
+        self._approx = None
+
+    @property
+    def posterior(self) -> GPPosterior | None:
+        """The fitted posterior (None before ``fit``); what every predictor of this model reads."""
+        return self._posterior
+
+    @property
+    def approximation(self) -> str:
+        """``"exact"``, or the kind of `approximate` this copy predicts with."""
+        return "exact" if self._approx is None else self._approx["kind"]
 
     # ------------------------------------------------------------------ approximate predictors
     def approximate(self, kind: Literal["exact", "float32", "sparse"], *, n_inducing: int = 50) -> GPDynamicsModel:
@@ -388,7 +397,7 @@ class GPDynamicsModel:
             regression", JMLR 6, 2005 (DTC / projected process).
         """
         new = copy.copy(self)
-        new._approx = build_approximation(self, kind, n_inducing=n_inducing)
+        new._approx = build_approximation(self._check_fitted(), kind, n_inducing=n_inducing)
         return new
 
     # ------------------------------------------------------------------ SOD
@@ -409,10 +418,10 @@ class GPDynamicsModel:
         return [greedy_subset(K[j], noise[j], thresholds[j], order) for j in range(self.m)]
 
     # ------------------------------------------------------------------ prediction
-    def _check_fitted(self) -> dict[str, torch.Tensor]:
-        if self._cache is None:
+    def _check_fitted(self) -> GPPosterior:
+        if self._posterior is None:
             raise RuntimeError("the model is not fitted; call fit(X, U, X_next) first")
-        return self._cache
+        return self._posterior
 
     def _inputs(self, x: Any, u: Any) -> tuple[torch.Tensor, torch.Tensor]:
         """x, u as float64 tensors (numpy arrays and float32 tensors are converted, gradients kept)."""
@@ -436,31 +445,31 @@ class GPDynamicsModel:
         P = z.shape[0]
         zb = z.unsqueeze(0).expand(self.m, P, self.dim)
         if self._approx is not None:
-            return self._to_target_units(*predict_approx(self, zb, x.dtype), x, u)
-        Ks = self._fast.cross(zb)  # (m, P, n)
-        mean = (Ks @ c["alpha"].unsqueeze(-1)).squeeze(-1)
-        kss = self._fast.diag(zb)
+            return self._to_target_units(*predict_approx(self._approx, c, zb, x.dtype), x, u)
+        Ks = c.fast.cross(zb)  # (m, P, n)
+        mean = (Ks @ c.alpha.unsqueeze(-1)).squeeze(-1)
+        kss = c.fast.diag(zb)
         if self.config.variance == "inverse":
-            quad = QuadForm.apply(Ks, c["Kinv"])
+            quad = QuadForm.apply(Ks, c.Kinv)
         else:
-            v = torch.linalg.solve_triangular(c["L"], Ks.transpose(-2, -1), upper=False)  # (m, n, P)
-            if not c["full"]:  # padded (SOD) rows of v carry the padding, not data
-                v = v * c["mask"].unsqueeze(-1)
+            v = torch.linalg.solve_triangular(c.L, Ks.transpose(-2, -1), upper=False)  # (m, n, P)
+            if not c.full:  # padded (SOD) rows of v carry the padding, not data
+                v = v * c.mask.unsqueeze(-1)
             quad = (v * v).sum(-2)
         var = (kss - quad).clamp_min(0.0)
         return self._to_target_units(mean, var, x, u)
 
     def _to_target_units(self, mean, var, x, u) -> tuple[torch.Tensor, torch.Tensor]:
         """Standardised (m, P) latent moments -> (P, m) target moments: noise, scaling, prior mean."""
-        c = self._cache
+        c = self._check_fitted()
         if self.config.include_noise:
-            var = var + c["noise"].unsqueeze(-1)
-        return self._mean_to_target_units(mean, x, u), var.T * c["sd"] ** 2
+            var = var + c.noise.unsqueeze(-1)
+        return self.latent_to_targets(mean, x, u), var.T * c.sd ** 2
 
-    def _mean_to_target_units(self, mean, x, u) -> torch.Tensor:
-        """Standardised (m, P) latent values -> (P, m) targets: scaling and prior mean."""
-        c = self._cache
-        mean = mean.T * c["sd"] + c["mu"]
+    def latent_to_targets(self, latent: torch.Tensor, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Standardised latent values (m, P) at (x, u) -> targets (P, m): scaling and the prior mean."""
+        c = self._check_fitted()
+        mean = latent.T * c.sd + c.mu
         if self.prior is not None:
             mean = mean + self._prior_targets(x, u)
         return mean
@@ -498,9 +507,8 @@ class GPDynamicsModel:
                    k: v for k, v in self.fit_log.items() if k != "losses"}}
         state = {f"kernel.{k}": v for k, v in self.kernel.state_dict().items()}
         state["raw_noise"] = self.raw_noise.detach()
-        c = self._cache
-        for k in ("mu", "sd"):
-            state[k] = c[k]
+        c = self._check_fitted()
+        state["mu"], state["sd"] = c.mu, c.sd
         save_npz(d / "data.npz", **self._data, **{f"idx{j}": i for j, i in enumerate(self._sod_idx)})
         atomic_write(d / "state.pt", lambda p: torch.save(state, p))
         atomic_write_text(d / "config.json", json.dumps(cfg, indent=2))
@@ -537,7 +545,7 @@ class GPDynamicsModel:
         Ys = (Y - state["mu"]) / state["sd"]
         model._set_floor(state["sd"])
         Zb, Yb, mask = model._pad(Z, Ys, idx)
-        model._build_cache(Zb, Yb, mask, state["mu"], state["sd"])
+        model._build_posterior(Zb, Yb, mask, state["mu"], state["sd"])
         model._data, model._sod_idx = {"X": X, "U": U, "X_next": Xn}, idx
         model.fit_log = cfg["fit_log"]
         return model

@@ -10,7 +10,7 @@ References:
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
@@ -18,9 +18,7 @@ from numpy.typing import NDArray
 
 from ..core.errors import ConfigError, ShapeError, SolverError, as_array, check_int
 from .gp_cross import FastCross, QuadForm
-
-if TYPE_CHECKING:
-    from .gp import GPDynamicsModel
+from .gp_posterior import GPPosterior
 
 __all__ = ["build_approximation", "pivoted_cholesky_pivots", "predict_approx"]
 
@@ -50,31 +48,29 @@ def pivoted_cholesky_pivots(K: NDArray[np.float64], m: int) -> list[int]:
     return piv
 
 
-def build_approximation(model: GPDynamicsModel, kind: str, *, n_inducing: int = 50) -> dict[str, Any] | None:
-    """What a copy of ``model`` predicts with under ``kind`` (None: exact); see `GPDynamicsModel.approximate`."""
-    c = model._check_fitted()
+def build_approximation(post: GPPosterior, kind: str, *, n_inducing: int = 50) -> dict[str, Any] | None:
+    """What a predictor of the posterior ``post`` uses under ``kind`` (None: exact); see `GPDynamicsModel.approximate`."""
+    c = post
     if kind == "exact":
         return None
     if kind == "float32":
-        f32 = {k: (v.to(torch.float32) if torch.is_tensor(v) and v.is_floating_point() else v)
-               for k, v in c.items()}
-        return {"kind": "float32", "cache": f32,
-                "fast": FastCross(model.kernel, c["Z"], torch.float32, flip=model._flip)}
+        f32 = {k: getattr(c, k).to(torch.float32) for k in ("alpha", "L")} | {"mask": c.mask}
+        return {"kind": "float32", "cache": f32, "fast": FastCross(c.kernel, c.Z, torch.float32, flip=c.flip)}
     if kind != "sparse":
         raise ConfigError(f"approximation kind must be 'exact', 'float32' or 'sparse', got {kind!r}")
     check_int("n_inducing", n_inducing, low=1)
     with torch.no_grad():
-        Z, Y, mask = c["Z"], c["Y"], c["mask"]
-        K = model._k(Z, Z)
-        noise = c["noise"]
+        Z, Y, mask = c.Z, c.Y, c.mask
+        K = c.k(Z, Z)
+        noise = c.noise
         M = min(n_inducing, int(mask.sum(-1).min()))
-        Zm = torch.empty(model.m, M, model.dim, dtype=Z.dtype)
-        for j in range(model.m):
+        Zm = torch.empty(c.m, M, c.dim, dtype=Z.dtype)
+        for j in range(c.m):
             valid = torch.nonzero(mask[j]).squeeze(-1)
             Kj = K[j][valid][:, valid].numpy()
             Zm[j] = Z[j, valid[torch.as_tensor(pivoted_cholesky_pivots(Kj, M))]]
-        Kmm = model._k(Zm, Zm)
-        Kmn = model._k(Zm, Z) * mask.unsqueeze(-2)
+        Kmm = c.k(Zm, Zm)
+        Kmn = c.k(Zm, Z) * mask.unsqueeze(-2)
         jit = 1e-8 * Kmm.diagonal(dim1=-2, dim2=-1).mean(-1).view(-1, 1, 1) * torch.eye(M, dtype=Z.dtype)
         Lm = torch.linalg.cholesky(Kmm + jit)
         A = Kmm + (Kmn @ Kmn.transpose(-2, -1)) / noise.view(-1, 1, 1)
@@ -90,24 +86,23 @@ def build_approximation(model: GPDynamicsModel, kind: str, *, n_inducing: int = 
         w = torch.cholesky_solve((Kmn @ Y.unsqueeze(-1)) / noise.view(-1, 1, 1), La).squeeze(-1)
         S = torch.cholesky_inverse(Lm) - torch.cholesky_inverse(La)
     return {"kind": "sparse", "w": w, "S": (S + S.transpose(-2, -1)) / 2,
-            "fast": FastCross(model.kernel, Zm, flip=model._flip), "n_inducing": M}
+            "fast": FastCross(c.kernel, Zm, flip=c.flip), "n_inducing": M}
 
 
-def predict_approx(model: GPDynamicsModel, zb: torch.Tensor, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
-    """Latent mean and variance (m, P), standardised, of ``model``'s approximate predictor at features ``zb``."""
-    a = model._approx
-    c = model._cache
+def predict_approx(a: dict[str, Any], c: GPPosterior, zb: torch.Tensor,
+                   dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """Latent mean and variance (m, P), standardised, of the approximation ``a`` of ``c`` at features ``zb``."""
     if a["kind"] == "float32":
         c32 = a["cache"]
         z32 = zb.to(torch.float32)
         Ks = a["fast"].cross(z32)
         mean = (Ks @ c32["alpha"].unsqueeze(-1)).squeeze(-1)
         v = torch.linalg.solve_triangular(c32["L"], Ks.transpose(-2, -1), upper=False)
-        if not c["full"]:
+        if not c.full:
             v = v * c32["mask"].unsqueeze(-1)
         var = (a["fast"].diag(z32) - (v * v).sum(-2)).clamp_min(0.0)  # clamped: float32 cancellation
         return mean.to(dtype), var.to(dtype)
     Km = a["fast"].cross(zb)  # (m, P, M)
     mean = (Km @ a["w"].unsqueeze(-1)).squeeze(-1)
-    var = (model._fast.diag(zb) - QuadForm.apply(Km, a["S"])).clamp_min(0.0)
+    var = (c.fast.diag(zb) - QuadForm.apply(Km, a["S"])).clamp_min(0.0)
     return mean, var

@@ -78,16 +78,18 @@ def gp_mean_function(model: GPDynamicsModel, *, name: str = "gp_mean") -> ca.Fun
     Raises:
         RuntimeError: the model is not fitted.
     """
-    c = model._check_fitted()
-    fast = model._fast
+    c = model.posterior
+    if c is None:
+        raise RuntimeError("the model is not fitted; call fit(X, U, X_next) first")
+    fast = c.fast
     x, u = ca.MX.sym("x", model.nx), ca.MX.sym("u", model.nu)
     z = _features(model, x, u)
     flip = None if fast.flip is None else _dm(fast.flip.reshape(-1))
     means = []
     for j in range(model.m):
         k = _cross(fast, j, z) if flip is None else 0.5 * (_cross(fast, j, z) - _cross(fast, j, z * flip))
-        means.append(ca.mtimes(k, _dm(c["alpha"][j])))
-    y = ca.vertcat(*means) * _dm(c["sd"].reshape(-1)) + _dm(c["mu"].reshape(-1))
+        means.append(ca.mtimes(k, _dm(c.alpha[j])))
+    y = ca.vertcat(*means) * _dm(c.sd.reshape(-1)) + _dm(c.mu.reshape(-1))
     if model.prior is not None:
         F0 = model.prior.plant.discretize(model.prior.spec)
         y = y + _targets(model.target, x, F0(x, u))

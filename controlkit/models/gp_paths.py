@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import torch
 
 from ..core.errors import ConfigError, ShapeError, check_int
-
-if TYPE_CHECKING:
-    from .gp import GPDynamicsModel
+from .gp_posterior import PosteriorModel
 
 __all__ = ["GPFunctionSamples"]
 
@@ -45,17 +42,20 @@ class GPFunctionSamples:
         n_features: Random Fourier features of the SE prior.
     """
 
-    def __init__(self, model: GPDynamicsModel, n: int, generator: torch.Generator | None = None,
+    def __init__(self, model: PosteriorModel, n: int, generator: torch.Generator | None = None,
                  n_features: int = 256) -> None:
-        c = model._check_fitted()
-        if model._approx is not None:
+        c = model.posterior
+        if c is None:
+            raise RuntimeError("the model is not fitted; call fit(X, U, X_next) first")
+        if model.approximation != "exact":
             raise ConfigError("function samples need the exact predictor; draw them before approximate()")
         self.n = check_int("n", n, low=1)
         n_features = check_int("n_features", n_features, low=1)
         self.model = model
         self.states, self.n_outputs = model.states, model.m
-        fast, m, dim = model._fast, model.m, model.dim
-        Z, Y, mask = c["Z"], c["Y"], c["mask"]
+        self.posterior = c
+        fast, m, dim = c.fast, model.m, model.dim
+        Z, Y, mask = c.Z, c.Y, c.mask
         N = Z.shape[1]
         dt = Z.dtype
 
@@ -76,9 +76,9 @@ class GPFunctionSamples:
                 n_poly = (1 + dim) ** len(factors)
                 self._poly = (factors, randn(m, n, n_poly))
             prior_Z = self._prior(Z, train=True)  # (m, N, n)
-            eps = randn(m, N, n) * c["noise"].sqrt().view(m, 1, 1)
+            eps = randn(m, N, n) * c.noise.sqrt().view(m, 1, 1)
             resid = (Y.unsqueeze(-1) - prior_Z - eps) * mask.unsqueeze(-1)
-            v = torch.cholesky_solve(resid, c["L"]) * mask.unsqueeze(-1)
+            v = torch.cholesky_solve(resid, c.L) * mask.unsqueeze(-1)
             self._vT = v.transpose(-2, -1).contiguous()  # (m, n, N)
 
     def _features_poly(self, z: torch.Tensor) -> torch.Tensor:
@@ -95,7 +95,7 @@ class GPFunctionSamples:
         With ``symmetry="odd"`` the odd part ½[g(z) - g(Rz)] of a sample g of the base kernel's prior,
         which is a sample of the odd kernel's prior.
         """
-        flip = self.model._flip
+        flip = self.posterior.flip
         if flip is None:
             return self._prior_base(z, train)
         return 0.5 * (self._prior_base(z, train) - self._prior_base(z * flip, train))
@@ -117,8 +117,8 @@ class GPFunctionSamples:
             raise ShapeError(f"x {tuple(x.shape)}, u {tuple(u.shape)}: expected ({self.n}, {self.model.nx}) and "
                              f"({self.n}, {self.model.nu}), one row per function sample")
         zb = self.model.features(x, u).unsqueeze(0).expand(self.n_outputs, self.n, self.model.dim)
-        f = (self.model._fast.cross(zb) * self._vT).sum(-1) + self._prior(zb)  # (m, n)
-        return self.model._mean_to_target_units(f, x, u)
+        f = (self.posterior.fast.cross(zb) * self._vT).sum(-1) + self._prior(zb)  # (m, n)
+        return self.model.latent_to_targets(f, x, u)
 
     def sample(self, x: torch.Tensor, u: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
         """Next state (n, nx) of every particle under its own function.
@@ -129,7 +129,7 @@ class GPFunctionSamples:
         out = self.predict_outputs(x, u)
         if eps.shape != out.shape:
             raise ShapeError(f"eps has shape {tuple(eps.shape)}, expected {tuple(out.shape)}")
-        c = self.model._cache
+        c = self.posterior
         if self.model.config.include_noise:
-            out = out + (c["noise"].sqrt() * c["sd"]) * eps
+            out = out + (c.noise.sqrt() * c.sd) * eps
         return self.model.target.assemble(x, out)
