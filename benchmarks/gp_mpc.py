@@ -42,7 +42,8 @@ def main() -> None:
                           settings={"iterations": args.iterations, "horizon": args.horizon, "gp_drop_inputs": ["p"],
                                     "nmpc": {"solver": args.solver}})
     with ProcessPoolExecutor(args.workers) as ex:
-        res = compare(["mcpilco-cartpole/swing-up"], [spec], seeds=list(range(args.first_seed, args.first_seed + args.seeds)),
+        seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+        res = compare(["mcpilco-cartpole/swing-up"], [spec], seeds=seeds,
                       metrics=["success", "total_cost", "failed_steps", "compute_median_s"], executor=ex,
                       progress=True)
     w = res.wide()
@@ -62,7 +63,9 @@ def main() -> None:
     med = np.median([r["median_ms"] for r in rows])
     print(f"deployed: {int(w['success'].sum())}/{len(w)}; median ms/step {med:.0f}")
     if args.json:
-        _result.save(args.json, rows, seeds=f"{args.seeds} seeds ({args.first_seed}-{args.first_seed + args.seeds - 1})",
+        what = "report seeds" if args.first_seed >= 100 else "tuning seeds"
+        last = args.first_seed + args.seeds - 1
+        _result.save(args.json, rows, seeds=f"{args.seeds} {what} ({args.first_seed}-{last})",
                      iterations=args.iterations, horizon=args.horizon, solver=args.solver, workers=args.workers)
 
 

@@ -113,7 +113,8 @@ def test_every_unit_has_a_layer_and_imports_only_below_it():
             if m.split(".")[0] == "controlkit" and m != "controlkit":
                 dst = _unit(m)
                 if dst != src and LAYER[dst] >= LAYER[src]:
-                    bad.append(f"{f.relative_to(ROOT)}:{ln} ({src}, layer {LAYER[src]}) imports {m} (layer {LAYER[dst]})")
+                    bad.append(f"{f.relative_to(ROOT)}:{ln} ({src}, layer {LAYER[src]}) imports {m} "
+                               f"(layer {LAYER[dst]})")
     assert not bad, "\n".join(bad)
 
 
@@ -181,13 +182,17 @@ GPYTORCH_FREE = ["controlkit.controllers.sampling", "controlkit.policies", "cont
                  "controlkit.models.ensemble"]
 
 
+def _loaded(module, banned):
+    code = f"import sys, {module}; print(sorted(m for m in {banned!r} if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    return None if out == "[]" else f"{module} loads {out}"
+
+
 def test_importing_core_loads_neither_torch_nor_matplotlib():
-    code = ("import importlib, subprocess, sys\n"
-            "for mod, banned in [(m, ('torch', 'gpytorch', 'matplotlib', 'plants')) for m in %r] + "
-            "[(m, ('gpytorch', 'matplotlib', 'plants')) for m in %r]:\n"
-            "    out = subprocess.run([sys.executable, '-c', f'import sys, {mod}; print(sorted(m for m in {banned!r} "
-            "if m in sys.modules))'], capture_output=True, text=True, check=True).stdout.strip()\n"
-            "    print(mod, out)\n") % (TORCH_FREE, GPYTORCH_FREE)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    loaded = [line for line in out.splitlines() if not line.endswith("[]")]
+    from concurrent.futures import ThreadPoolExecutor
+
+    jobs = [(m, ("torch", "gpytorch", "matplotlib", "plants")) for m in TORCH_FREE] + \
+        [(m, ("gpytorch", "matplotlib", "plants")) for m in GPYTORCH_FREE]
+    with ThreadPoolExecutor(4) as ex:
+        loaded = [r for r in ex.map(lambda j: _loaded(*j), jobs) if r]
     assert not loaded, loaded

@@ -64,3 +64,33 @@ def test_ball_balancer_lqr_needs_a_state_floor_and_then_centres_the_ball():
     lqr = kind.build({**kind.defaults, "q_floor": 1e-3})(b.plant, b.sim, b.task, np.random.default_rng(0))
     tr = rollout(b.sim, lqr, b.task, rng=np.random.default_rng(0))
     assert b.task.success(tr) and np.all(np.abs(tr.x[-1, 2:4]) < 0.01)
+
+
+def test_every_builtin_kind_is_declared_beside_its_controller_and_loads():
+    from controlkit.controllers.registry import BUILTIN, CONTROLLERS
+
+    assert set(BUILTIN) <= set(CONTROLLERS)
+    for name in BUILTIN:
+        kind = CONTROLLERS[name]
+        assert kind.name == name and kind.make.__module__ == BUILTIN[name].split(":")[0]
+
+
+def test_a_kinds_defaults_are_its_controllers_own():
+    """One default per setting: the kinds take their controllers' config defaults, nothing of their own."""
+    import inspect
+
+    from controlkit.controllers.mpc import NMPC, NMPCConfig
+    from controlkit.controllers.rl.learner import SB3Learner
+    from controlkit.controllers.sampling.learned import LearnedMPCConfig
+
+    b = build("mcpilco-cartpole/balance")
+    nmpc = load_controller("nmpc").build({})(b.plant, b.sim, b.task, np.random.default_rng(0))
+    assert isinstance(nmpc, NMPC) and nmpc.config == NMPCConfig()
+    sig = {k: p.default for k, p in inspect.signature(SB3Learner).parameters.items() if k != "algorithm"}
+    for name in ("ppo", "trpo"):
+        assert load_controller(name).defaults == {k: ({} if v is None and k.endswith("kwargs") else v)
+                                                   for k, v in sig.items()}
+    assert load_controller("sac").defaults["n_envs"] == 1  # SAC's one documented difference
+    learned = load_controller("learned-mpc").defaults
+    cfg = LearnedMPCConfig()
+    assert all(learned[k] == getattr(cfg, k) for k in learned if k != "ensemble")

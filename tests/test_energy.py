@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from controlkit.controllers.energy import EnergySwingUp
-from controlkit.controllers.kinds_model import _pendulum_indices
+from controlkit.controllers.energy import EnergySwingUp, pendulum_indices
 from controlkit.controllers.registry import load_controller
 from controlkit.core import DiscretizationSpec, load_scenario
 from controlkit.metrics import evaluate
@@ -59,8 +58,8 @@ def test_energy_lqr_swings_up_and_holds_the_cartpole(swing):
 
 
 def test_indices_come_from_the_equilibria_and_the_kind_refuses_other_plants():
-    assert _pendulum_indices(build("qube/swing-up").plant) == (0, 2, 1)
-    assert _pendulum_indices(build("quanser-cartpole/swing-up").plant) == (0, 2, 1)
+    assert pendulum_indices(build("qube/swing-up").plant) == (0, 2, 1)
+    assert pendulum_indices(build("quanser-cartpole/swing-up").plant) == (0, 2, 1)
     bb = build("ball-balancer/stabilize")
     assert "one input" in load_controller("energy-lqr").build({}).check(bb.plant, bb.sim, bb.task)
     ur5 = build("ur5/tracking")

@@ -175,3 +175,15 @@ def test_rti_with_a_convexification_margin_keeps_the_swing_up():
                  rng=np.random.default_rng(5))
     assert bare.info["failed"].sum() > 20 and not task.success(bare)
     assert tr.info["failed"].sum() == 0 and task.success(tr)
+
+
+def test_nested_solver_options_change_only_their_keys():
+    from controlkit.controllers.mpc.nmpc import NMPCConfig, _merge, _solver_options
+
+    cfg = NMPCConfig(solver="ipopt", max_iter=7, solver_options={"ipopt": {"hessian_approximation": "limited-memory"},
+                                                                 "print_time": True})
+    _, base = _solver_options(cfg)
+    opts = _merge(base, cfg.solver_options)
+    assert opts["ipopt"]["hessian_approximation"] == "limited-memory"
+    assert opts["ipopt"]["max_iter"] == 7 and opts["ipopt"]["print_level"] == 0  # kept, not replaced
+    assert opts["print_time"] is True and base["print_time"] is False  # the defaults are not mutated

@@ -172,3 +172,19 @@ def test_a_pickled_array_in_a_saved_trajectory_is_refused_not_executed(tmp_path)
     np.savez(f, t=np.arange(3.0), x=np.array([object()] * 3, dtype=object), u=np.zeros((2, 1)))
     with pytest.raises(ValueError, match="allow_pickle"):
         Trajectory.load(f)
+
+
+def test_check_identity_names_each_difference_and_lets_resumable_ones_pass(tmp_path):
+    import json
+
+    from controlkit.core.rundir import RunDirError, check_identity
+
+    check_identity(tmp_path / "new", {"seed": 1}, what="x run")  # nothing stored: nothing to compare
+    (tmp_path / "config.json").write_text(json.dumps({"format": "f/1", "seed": 1, "config": {"a": 1, "n": 3}}))
+    check_identity(tmp_path, {"seed": 1, "config": {"a": 1, "n": 3}}, what="x run")
+    check_identity(tmp_path, {"seed": 1, "config": {"a": 1, "n": 5}}, what="x run", ignore=("config.n ",))
+    with pytest.raises(RunDirError, match=r"another x run; differing: config\.a \(stored 1, asked 2\); seed"):
+        check_identity(tmp_path, {"seed": 2, "config": {"a": 2, "n": 3}}, what="x run")
+    (tmp_path / "config.json").write_text("{oops")
+    with pytest.raises(RunDirError, match="config.json is damaged"):
+        check_identity(tmp_path, {"seed": 1}, what="x run")

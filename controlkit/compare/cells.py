@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..core.budget import wall_budget
-from ..core.contracts import LearnReport
+from ..core.contracts import Controller, Learner, LearnReport
 from ..core.errors import ConfigError
 from ..core.scenario import Scenario
 from ..core.trajectory import Trajectory
@@ -90,7 +90,8 @@ class ControllerSpec:
             object.__setattr__(self, "seeds", tuple(seeds_from(list(self.seeds))))
         b = self.wall_budget_s
         if b is not None and (isinstance(b, bool) or not isinstance(b, (int, float)) or not np.isfinite(b) or b <= 0):
-            raise ConfigError(f"controller {self.name!r}: wall_budget_s must be a positive number of seconds, got {b!r}")
+            raise ConfigError(f"controller {self.name!r}: wall_budget_s must be a positive number of seconds, "
+                              f"got {b!r}")
 
     def make_factory(self) -> Callable[..., Any]:
         """The factory ``(plant, sim, task, rng) -> Controller | Learner``."""
@@ -239,7 +240,8 @@ def run_cell(spec: CellSpec, *, keep_trajectory: bool = True) -> CellResult:
 
 
 def _is_learner(obj: Any) -> bool:
-    return callable(getattr(obj, "fit", None)) and not callable(getattr(obj, "reset", None))
+    """A `Learner` (it has ``fit``) that is not itself a `Controller`."""
+    return isinstance(obj, Learner) and not isinstance(obj, Controller)
 
 
 def check_cell(scenario: Scenario, controller: ControllerSpec, built: Any) -> str | None:

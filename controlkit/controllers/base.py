@@ -6,8 +6,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..core.errors import as_array
+from .kind import ControllerKind
 
-__all__ = ["OpenLoop", "ZeroInput"]
+__all__ = ["ZERO", "OpenLoop", "ZeroInput"]
 
 
 class ZeroInput:
@@ -40,3 +41,11 @@ class OpenLoop:
         if not 0 <= k < self.U.shape[0]:
             raise IndexError(f"open-loop sequence has {self.U.shape[0]} steps, asked for step {k}")
         return self.U[k].copy()
+
+
+def _zero(plant, sim, task, rng):
+    return ZeroInput(sim.nu)
+
+
+#: The ``zero`` kind: u = 0, the do-nothing baseline.
+ZERO = ControllerKind("zero", _zero, description="u = 0: the do-nothing baseline")

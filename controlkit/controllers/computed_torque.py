@@ -14,8 +14,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..core.errors import as_array
+from .kind import ControllerKind
 
-__all__ = ["ComputedTorque", "JointPD"]
+__all__ = ["COMPUTED_TORQUE", "PD", "ComputedTorque", "JointPD"]
 
 
 class ComputedTorque:
@@ -80,3 +81,40 @@ class JointPD:
         e = self.ref[k, : self.nq] - x_hat[: self.nq]
         de = self.ref[k, self.nq :] - x_hat[self.nq :]
         return np.clip(self.kp * e + self.kd * de, self.u_low, self.u_high)
+
+
+# ---------------------------------------------------------------------------------------- the kinds
+_RIGID = ("mass_matrix", "bias", "passive", "actuator_moment")
+
+
+def _tracking_check(needs_model: bool):
+    def check(plant, sim, task, s) -> str | None:
+        if task.reference is None:
+            return "needs a tracking task (Task.reference)"
+        if task.reference.shape[1] % 2 or task.reference.shape[1] // 2 != sim.nu:
+            return f"needs one actuator per joint: reference has {task.reference.shape[1]} states, {sim.nu} inputs"
+        if needs_model and not all(hasattr(plant, a) for a in _RIGID):
+            return f"needs a rigid-body model ({', '.join(_RIGID)}); {type(plant).__name__} has none"
+        return None
+    return check
+
+
+def _computed_torque(plant, sim, task, rng, *, kp, kd):
+    lo, hi = task.constraints.u_low, task.constraints.u_high
+    return ComputedTorque(plant, task.reference, task.dt, kp, kd,
+                          u_low=lo if lo is not None else plant.inputs.low,
+                          u_high=hi if hi is not None else plant.inputs.high)
+
+
+def _pd(plant, sim, task, rng, *, kp, kd):
+    lo = task.constraints.u_low if task.constraints.u_low is not None else plant.inputs.low
+    hi = task.constraints.u_high if task.constraints.u_high is not None else plant.inputs.high
+    return JointPD(task.reference, task.dt, kp, kd, u_low=lo, u_high=hi)
+
+
+#: The ``computed-torque`` kind: inverse dynamics of the plant's own model + PD on the reference.
+COMPUTED_TORQUE = ControllerKind("computed-torque", _computed_torque, {"kp": 900.0, "kd": 60.0}, _tracking_check(True),
+                                 description="inverse dynamics of the plant's own model + PD on the reference")
+#: The ``pd`` kind: joint PD on the reference.
+PD = ControllerKind("pd", _pd, {"kp": 1.0, "kd": 0.01}, _tracking_check(False),
+                    description="joint PD on the reference (MC-PILCO's poorly tuned exploration PD)")

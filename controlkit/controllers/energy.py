@@ -29,8 +29,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..core.errors import ConfigError, as_vector, check_int, check_positive
+from .kind import ControllerKind
+from .lqr import lqr_check, lqr_for_task
 
-__all__ = ["EnergySwingUp"]
+__all__ = ["KIND", "EnergySwingUp"]
 
 
 class EnergySwingUp:
@@ -112,3 +114,66 @@ class EnergySwingUp:
         pump = self.k_energy * e * np.sign(s) if abs(s) > 1e-9 else self.kick
         v = pump - self.k_base * x[self.base] - self.k_base_velocity * x[self.base_velocity]
         return np.array([self.u_max * np.clip(v, -1.0, 1.0)])
+
+
+# ---------------------------------------------------------------------------------------- the energy-lqr kind
+def pendulum_indices(plant) -> tuple[int, int, int] | str:
+    """(base, base velocity, pendulum angle) from the equilibria and the velocity pairs, or why not."""
+    eqs = getattr(plant, "equilibria", lambda: {})() or {}
+    if not {"down", "up"} <= set(eqs):
+        return f"needs 'down' and 'up' equilibria; {plant.name} has {sorted(eqs)}"
+    differ = np.flatnonzero(~np.isclose(np.asarray(eqs["up"][0], float), np.asarray(eqs["down"][0], float)))
+    pairs = dict(plant.states.velocity_pairs())
+    if differ.size != 1 or int(differ[0]) not in pairs or len(pairs) != 2:
+        return "needs one pendulum angle (the only state where 'up' and 'down' differ) and one actuated base"
+    angle = int(differ[0])
+    base = next(i for i in pairs if i != angle)
+    return base, pairs[base], angle
+
+
+def _energy_check(plant, sim, task, s) -> str | None:
+    from ..core.plant import SymbolicPlant
+
+    if not isinstance(plant, SymbolicPlant) or not hasattr(plant, "energy_expr"):
+        return f"energy-lqr needs a CasADi plant with its mechanical energy; {type(plant).__name__} is not one"
+    if plant.nu != 1:
+        return f"energy-lqr takes one input; {plant.name} has {plant.nu}"
+    idx = pendulum_indices(plant)
+    if isinstance(idx, str):
+        return "energy-lqr " + idx
+    if task.constraints.u_high is None or not np.all(np.isfinite(task.constraints.u_high)):
+        return "energy-lqr pumps at the input bound; the task gives none"
+    up = dict(plant.equilibria())["up"][0]
+    # the LQR is weighted by Bryson's rule, not by the cost: only the upright equilibrium is checked
+    return lqr_check(plant, sim, _upright_task(task, up), {"q": 1.0, "r": 1.0})
+
+
+def _upright_task(task, up):
+    import dataclasses
+
+    return dataclasses.replace(task, target=np.asarray(up, float))
+
+
+def _energy(plant, sim, task, rng, *, k_energy, k_base, k_base_velocity, catch_angle, release_angle, kick, q, r):
+    base, base_velocity, angle = pendulum_indices(plant)
+    up = dict(plant.equilibria())["up"][0]
+    u_max = float(np.min(np.abs(task.constraints.u_high)))
+    if q is None:  # Bryson's rule: 0.3 (m or rad) on positions and angles, 1 per second on velocities
+        vel = {v for _, v in plant.states.velocity_pairs()}
+        q = [1.0 if i in vel else 1 / 0.3**2 for i in range(plant.nx)]
+    if r is None:  # ... and half the input bound
+        r = 1 / (0.5 * u_max) ** 2
+    lqr = lqr_for_task(plant, sim, _upright_task(task, up), rng, q=q, r=r, q_floor=1e-6, design_scheme="rk4",
+               design_substeps=4)
+    return EnergySwingUp(plant, lqr, base=base, base_velocity=base_velocity, angle=angle,
+                         u_max=u_max, k_energy=k_energy, k_base=k_base,
+                         k_base_velocity=k_base_velocity, catch_angle=catch_angle, release_angle=release_angle,
+                         kick=kick)
+
+
+#: The ``energy-lqr`` kind: energy pumping handing over to an LQR (Bryson's rule) near upright.
+KIND = ControllerKind(
+    "energy-lqr", _energy,
+    {"k_energy": 6.0, "k_base": 0.2, "k_base_velocity": 0.2, "catch_angle": 0.5, "release_angle": 1.2,
+     "kick": 0.5, "q": None, "r": None}, _energy_check,
+    description="energy-pumping swing-up (Åström-Furuta) handing over to LQR near upright")

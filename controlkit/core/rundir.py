@@ -22,7 +22,7 @@ from typing import Any
 
 from .errors import ConfigError
 
-__all__ = ["LOCK_NAME", "RunDirError", "RunLock", "claim"]
+__all__ = ["LOCK_NAME", "RunDirError", "RunLock", "check_identity", "claim", "identity_diff"]
 
 LOCK_NAME = ".lock"
 
@@ -75,6 +75,45 @@ def claim(run: str | os.PathLike[str], fmt: str, *, what: str,
     kind = f"a {stored!r} run" if isinstance(stored, str) else "files that are not a controlkit run"
     raise RunDirError(f"{run} holds {kind} (its config.json), not a {what}; nothing was changed: choose another "
                       "directory")
+
+
+def identity_diff(stored: Any, asked: Any, path: str = "") -> list[str]:
+    """The differences between two JSON-ready identities, one line each: ``key.sub (stored ..., asked ...)``."""
+    if isinstance(stored, dict) and isinstance(asked, dict):
+        out = []
+        for k in sorted(set(stored) | set(asked)):
+            out += identity_diff(stored.get(k), asked.get(k), f"{path}.{k}" if path else str(k))
+        return out
+    if stored == asked:
+        return []
+    return [f"{path} (stored {json.dumps(stored, default=str)[:60]}, asked {json.dumps(asked, default=str)[:60]})"]
+
+
+def check_identity(run: str | os.PathLike[str], identity: dict[str, Any], *, what: str,
+                   ignore: tuple[str, ...] = (),
+                   normalize: Callable[[dict[str, Any]], dict[str, Any]] | None = None) -> None:
+    """Raise `RunDirError` if the run in ``run`` is not the one ``identity`` describes (nothing stored: no error).
+
+    Args:
+        run: The run directory (its ``config.json`` holds the identity's keys).
+        identity: The keys of ``config.json`` that define the run.
+        what: The run's name in messages.
+        ignore: Differences that a resumed run may have (prefixes of `identity_diff` lines, e.g.
+            ``"config.n_trials "``: more trials continue the same run).
+        normalize: Brings the stored identity to the current form first (a run saved by an earlier release).
+    """
+    cfg = _read_config(Path(run))
+    if cfg is None:
+        return
+    stored = {k: cfg.get(k) for k in identity}
+    if normalize is not None:
+        stored = normalize(stored)
+    asked = json.loads(json.dumps(identity, default=str))
+    diffs = [d for d in identity_diff(stored, asked) if not d.startswith(ignore)]
+    if diffs:
+        raise RunDirError(f"{run} holds another {what}; differing: {'; '.join(diffs[:6])}"
+                    + (f" and {len(diffs) - 6} more" if len(diffs) > 6 else "")
+                    + "; resume it with its own settings or choose another directory")
 
 
 def _alive(pid: int) -> bool:

@@ -6,8 +6,7 @@ torch-only `casadi_torch`, say) does not import gpytorch.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from ..core.lazy import lazy_getattr
 
 _WHERE = {
     "CasadiTorch": "casadi_torch",
@@ -21,13 +20,4 @@ _WHERE = {
 __all__ = sorted(_WHERE)
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _WHERE:
-        raise AttributeError(f"module 'controlkit.models' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_WHERE))
+__getattr__ = lazy_getattr(__name__, _WHERE, globals())

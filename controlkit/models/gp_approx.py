@@ -49,7 +49,7 @@ def pivoted_cholesky_pivots(K: NDArray[np.float64], m: int) -> list[int]:
 
 
 def build_approximation(post: GPPosterior, kind: str, *, n_inducing: int = 50) -> dict[str, Any] | None:
-    """What a predictor of the posterior ``post`` uses under ``kind`` (None: exact); see `GPDynamicsModel.approximate`."""
+    """What a predictor of ``post`` uses under ``kind`` (None: exact); see `GPDynamicsModel.approximate`."""
     c = post
     if kind == "exact":
         return None

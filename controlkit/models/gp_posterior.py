@@ -88,11 +88,15 @@ class PosteriorModel(Protocol):
     config: Any
 
     @property
-    def posterior(self) -> GPPosterior | None: ...
+    def posterior(self) -> GPPosterior | None:
+        """The fitted posterior (None before fitting)."""
 
     @property
-    def approximation(self) -> str: ...
+    def approximation(self) -> str:
+        """``"exact"`` or the approximate predictor's kind."""
 
-    def features(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor: ...
+    def features(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """GP input features of states and inputs."""
 
-    def latent_to_targets(self, latent: torch.Tensor, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor: ...
+    def latent_to_targets(self, latent: torch.Tensor, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Standardised latent values (m, P) -> targets (P, m)."""

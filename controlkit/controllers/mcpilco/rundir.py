@@ -22,7 +22,7 @@ import torch
 
 from ...core.errors import ConfigError
 from ...core.io import atomic_write, save_npz
-from ...core.rundir import RunDirError, RunLock, claim
+from ...core.rundir import RunDirError, RunLock, check_identity, claim
 from ...core.signals import SignalSpec, signals_from_json, signals_to_json
 from ...core.trajectory import Trajectory
 from ...data.dataset import TransitionDataset
@@ -64,43 +64,24 @@ def run_lock(out: Path) -> RunLock:
     return RunLock(out, what=WHAT)
 
 
-def _diff(a: Any, b: Any, path: str = "") -> list[str]:
-    if isinstance(a, dict) and isinstance(b, dict):
-        out = []
-        for k in sorted(set(a) | set(b)):
-            out += _diff(a.get(k), b.get(k), f"{path}.{k}" if path else str(k))
-        return out
-    if a == b:
-        return []
-    return [f"{path} (stored {json.dumps(a, default=str)[:60]}, asked {json.dumps(b, default=str)[:60]})"]
+def _current_form(stored: dict[str, Any]) -> dict[str, Any]:
+    """A stored identity with its MC-PILCO config in the current form (a run saved by an earlier release)."""
+    if isinstance(stored.get("config"), dict):
+        try:
+            stored = {**stored, "config": json.loads(json.dumps(MCPilcoConfig.from_dict(stored["config"]).to_dict(),
+                                                                default=str))}
+        except (ConfigError, TypeError, KeyError):
+            pass  # compared as stored: the difference is reported
+    return stored
 
 
 def check_resume(out: Path, identity: dict[str, Any]) -> None:
     """Raise `RunDirError` if the run in ``out`` is not the one described by ``identity``.
 
     ``identity`` holds the keys of ``config.json`` that define a run: ``scenario``, ``seed``,
-    ``config`` (the MC-PILCO configuration as a dict) and ``task``.
+    ``config`` (the MC-PILCO configuration as a dict) and ``task``; more trials continue a run.
     """
-    f = out / "config.json"
-    if not f.is_file():
-        return
-    try:
-        stored = json.loads(f.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise RunDirError(f"{f} is damaged ({exc}); the run cannot be resumed, start it in a new directory") from None
-    stored_id = {k: stored.get(k) for k in identity}
-    if isinstance(stored_id.get("config"), dict):  # in the current form (a run saved by an earlier release)
-        try:
-            stored_id["config"] = json.loads(json.dumps(MCPilcoConfig.from_dict(stored_id["config"]).to_dict(),
-                                                        default=str))
-        except (ConfigError, TypeError, KeyError):
-            pass  # compared as stored: the difference is reported below
-    asked = json.loads(json.dumps(identity, default=str))
-    diffs = [d for d in _diff(stored_id, asked) if not d.startswith(RESUMABLE_CHANGES)]
-    if diffs:
-        raise RunDirError(f"{out} holds another run; differing: {'; '.join(diffs[:6])}"
-                          + (f" and {len(diffs) - 6} more" if len(diffs) > 6 else "")
-                          + "; resume with the run's own settings or choose another --out")
+    check_identity(out, identity, what=WHAT, ignore=RESUMABLE_CHANGES, normalize=_current_form)
 
 
 def read_summary(out: Path) -> dict[str, Any]:

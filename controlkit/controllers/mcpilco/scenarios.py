@@ -17,13 +17,13 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from ...core.ccompiler import c_compiler
 from ...core.errors import ConfigError, unknown_name
 from ...core.plant import DiscretizationSpec
 from ...core.registry import make_plant
 from ...core.scenario import Scenario as GenericScenario
 from ...core.scenario import load_scenario
 from ...core.success import SuccessCriterion
-from ...core.ccompiler import c_compiler
 from ...models.gp import GPConfig, PhysicsPrior, SODConfig
 from ...models.kernels import KernelConfig
 from ...policies.rbf import RBFPolicyConfig

@@ -23,8 +23,8 @@ from typing import Any
 
 import casadi as ca
 
-from ...core.errors import ConfigError
 from ...core.ccompiler import c_compiler
+from ...core.errors import ConfigError
 
 __all__ = ["CFLAGS", "cache_dir", "compiled_function", "compiled_nlpsol", "problem_key"]
 

@@ -18,6 +18,7 @@ IPOPT's finite but unconverged iterate is kept as the next warm start.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -30,11 +31,12 @@ from numpy.typing import NDArray
 from ...core.errors import ConfigError, SolverError, as_vector, check_int
 from ...core.plant import SymbolicPlant
 from ...core.task import Task
+from ..kind import ControllerKind, config_defaults
 from .codegen import compiled_nlpsol
 from .ocp import OCP, OCPConfig
 from .rti import QP_SOLVERS, StageQP
 
-__all__ = ["NMPC", "SOLVERS", "NMPCConfig"]
+__all__ = ["KIND", "NMPC", "SOLVERS", "NMPCConfig"]
 
 SOLVERS = ("ipopt", "sqp", "rti", "gn-rti")
 
@@ -49,7 +51,9 @@ class NMPCConfig:
         max_iter: Iteration cap per control step (``rti``: 1).
         tol: Convergence tolerance (IPOPT; the SQP's primal and dual infeasibility).
         raise_on_fail: Raise `SolverError` on a failed solve instead of falling back.
-        solver_options: Extra options handed to ``casadi.nlpsol``.
+        solver_options: Extra options handed to ``casadi.nlpsol``, merged into controlkit's (a nested
+            table such as ``{"ipopt": {"hessian_approximation": "limited-memory"}}`` changes those
+            keys and keeps the others).
         convexify_margin: SQP / RTI: the Hessian's eigenvalues are clipped to at least this (default
             CasADi's 1e-7). Near 0 the QP is almost semi-definite, and qrqp then returned non-finite
             steps at 18-29 % of the real-time iterations of the cart-pole swing-up (10/20 seeds);
@@ -67,7 +71,7 @@ class NMPCConfig:
     """
 
     ocp: OCPConfig = field(default_factory=OCPConfig)
-    solver: str = "ipopt"
+    solver: str = "gn-rti"
     max_iter: int = 100
     tol: float = 1e-4
     raise_on_fail: bool = False
@@ -90,6 +94,14 @@ class NMPCConfig:
         if not (isinstance(self.hessian_floor, (int, float)) and math.isfinite(self.hessian_floor)
                 and self.hessian_floor > 0):
             raise ConfigError(f"hessian_floor must be a finite number > 0, got {self.hessian_floor!r}")
+
+
+def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    """``base`` updated by ``extra``, nested option tables (``{"ipopt": {...}}``) merged key by key."""
+    out = dict(base)
+    for k, v in extra.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
 
 
 def _solver_options(cfg: NMPCConfig) -> tuple[str, dict[str, Any]]:
@@ -137,7 +149,7 @@ class NMPC:
             self.library = self.rti.library
             return
         plugin, opts = _solver_options(cfg)
-        opts = {**opts, **cfg.solver_options}
+        opts = _merge(opts, cfg.solver_options)
         nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.J, "g": ocp.g}
         if cfg.compile:
             self.solver, self.library = compiled_nlpsol("nmpc", plugin, nlp, opts)
@@ -225,3 +237,27 @@ class NMPC:
         if self.config.raise_on_fail:
             raise SolverError(f"NMPC (gn-rti) failed at t={t:g} s: {self.step_info['status']}")
         return self._shift_plan()
+
+
+# ---------------------------------------------------------------------------------------- the nmpc kind
+def _nmpc_check(plant, sim, task, s) -> str | None:
+    if not isinstance(plant, SymbolicPlant):
+        return f"nmpc needs a CasADi plant as its prediction model; {type(plant).__name__} is not one"
+    if task.cost is None:
+        return "nmpc minimises the task's cost; the task has none"
+    if getattr(task.cost, "time_varying", False):
+        return "nmpc here takes regulation tasks (a time-invariant cost)"
+    return None
+
+
+_OCP_FIELDS = tuple(f.name for f in dataclasses.fields(OCPConfig))
+
+
+def _nmpc(plant, sim, task, rng, **s):
+    ocp = OCPConfig(**{k: s.pop(k) for k in _OCP_FIELDS})
+    return NMPC(plant, task, NMPCConfig(ocp=ocp, **s))
+
+
+#: The ``nmpc`` kind: its settings are `NMPCConfig`'s and `OCPConfig`'s fields, with their defaults.
+KIND = ControllerKind("nmpc", _nmpc, config_defaults(NMPCConfig, flatten=("ocp",)), _nmpc_check,
+                      description="nonlinear MPC on the nominal plant (multiple shooting; gn-rti, ipopt, sqp or rti)")

@@ -26,21 +26,11 @@ from ...core.budget import budget_spent
 from ...core.contracts import LearnReport
 from ...core.errors import ConfigError, check_int
 from ...core.io import atomic_write_text
+from .available import ALGORITHMS, rl_available
 from .env import ScenarioEnv, observation
 
 __all__ = ["ALGORITHMS", "SB3Learner", "SB3Policy", "deterministic_return", "rl_available"]
 
-ALGORITHMS = ("ppo", "trpo", "sac")
-
-
-def rl_available() -> str | None:
-    """None when the ``rl`` extra is installed, else why not (a one-line reason)."""
-    try:
-        import sb3_contrib  # noqa: F401
-        import stable_baselines3  # noqa: F401
-    except ImportError as e:
-        return f"needs the rl extra (pip install -e \".[rl]\"): {e.name} is not installed"
-    return None
 
 
 @contextlib.contextmanager
@@ -166,7 +156,7 @@ class SB3Learner:
     is spent (the report's ``stopped`` says so).
     """
 
-    def __init__(self, algorithm: str = "ppo", *, total_steps: int = 100_000, n_envs: int = 4,
+    def __init__(self, algorithm: str = "ppo", *, total_steps: int = 200_000, n_envs: int = 4,
                  reward: str = "cost", policy_kwargs: dict[str, Any] | None = None,
                  algo_kwargs: dict[str, Any] | None = None, normalize: bool = False,
                  eval_every: int | None = None, eval_episodes: int = 5, keep_best: bool = True) -> None:

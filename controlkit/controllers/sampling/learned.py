@@ -31,12 +31,13 @@ from ...core.rundir import RunLock
 from ...models.ensemble import EnsembleConfig, EnsembleDynamicsModel
 from ...policies.exploration import UniformRandom
 from ...rollout import rollout
+from ..kind import ControllerKind, config_defaults
 from .mpc import SamplingMPC
 from .optimizers import OPTIMIZERS, make_optimizer
 from .predict import EnsemblePredictor, MeanPredictor
 from .rundir import load_state, save_state, start_run
 
-__all__ = ["LearnedMPC", "LearnedMPCConfig"]
+__all__ = ["GP_MPC", "LEARNED", "LearnedMPC", "LearnedMPCConfig"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -271,3 +272,59 @@ def _progress(on: bool, total: int, done: int):
     from ...core.progress import progress
 
     return progress(total=total, initial=done, desc="learned MPC", unit="episode")
+
+
+# ---------------------------------------------------------------------------------------- the kinds
+def _learned_check(plant, sim, task, s) -> str | None:
+    if task.cost is None:
+        return "learned-mpc minimises the task's cost; the task has none"
+    if task.constraints.finite_input_box() is None:
+        return "learned-mpc samples inside the task's input box; the task gives no finite bounds"
+    if sim.measurement.ny != sim.nx:
+        return f"learned-mpc learns on measured states; the scenario measures {sim.measurement.ny} of {sim.nx}"
+    if s["optimizer"] not in OPTIMIZERS:
+        return f"unknown optimizer {s['optimizer']!r}; expected one of {sorted(OPTIMIZERS)}"
+    return None
+
+
+def _learned(plant, sim, task, rng, **s):
+    ens = dict(s.pop("ensemble", None) or {})
+    if "hidden" in ens:
+        ens["hidden"] = tuple(ens["hidden"])
+    if "gp_drop_inputs" in s:
+        s["gp_drop_inputs"] = tuple(s["gp_drop_inputs"])
+    cfg = LearnedMPCConfig(**s, **({"ensemble": EnsembleConfig(**{**_ENSEMBLE, **ens})}))
+    return LearnedMPC(cfg)
+
+
+def _gp_mpc(plant, sim, task, rng, **s):
+    return _learned(plant, sim, task, rng, model="gp", controller="nmpc", **s)
+
+
+def _gp_mpc_check(plant, sim, task, s) -> str | None:
+    from ...core.plant import SymbolicPlant
+
+    if not hasattr(sim, "plant") or not isinstance(sim.plant, SymbolicPlant):
+        return "gp-mpc takes its sizes and input bounds from a CasADi plant; the simulator has none"
+    return _learned_check(plant, sim, task, {"optimizer": "mppi"})
+
+
+_ENSEMBLE = {"hidden": (64, 64), "epochs": 60, "batch_size": 256}
+
+
+#: settings of the learned-model loop that are not fixed by the kind (the model and the controller are)
+_LEARNED_SETTINGS = config_defaults(LearnedMPCConfig, exclude=("model", "controller", "nmpc", "gp_target",
+                                                                "gp_drop_inputs", "ensemble"))
+
+#: The ``learned-mpc`` kind: sampling MPC on an NN ensemble learned in a loop; `LearnedMPCConfig`'s defaults.
+LEARNED = ControllerKind("learned-mpc", _learned, {**_LEARNED_SETTINGS, "ensemble": {}}, _learned_check,
+                         learner=True,
+                         description="sampling MPC on an NN ensemble learned in a loop (random data, MPC episodes, "
+                                     "refits)")
+
+#: The ``gp-mpc`` kind: NMPC (IPOPT) on a GP's posterior mean, one random episode then four GP-MPC episodes.
+GP_MPC = ControllerKind(
+    "gp-mpc", _gp_mpc,
+    {"horizon": 30, "random_steps": None, "iterations": 4, "episode_steps": None, "nmpc": {"solver": "ipopt"},
+     "gp_target": "velocity", "gp_drop_inputs": []}, _gp_mpc_check, learner=True,
+    description="GP-MPC: NMPC (IPOPT) on a GP's posterior mean in CasADi, learned in a loop from one random episode")

@@ -19,10 +19,11 @@ from numpy.typing import NDArray
 
 from ...core.errors import ConfigError, as_vector, check_int
 from ...core.task import Task
+from ..kind import ControllerKind
 from .optimizers import SequenceOptimizer
 from .predict import Predictor, sequence_costs
 
-__all__ = ["SamplingMPC"]
+__all__ = ["KIND", "SamplingMPC"]
 
 
 class SamplingMPC:
@@ -142,3 +143,47 @@ def _interpolation(H: int, K: int, offset: float) -> torch.Tensor:
     W[torch.arange(H), seg] = 1 - a
     W[torch.arange(H), seg + 1] = a
     return W
+
+
+# ---------------------------------------------------------------------------------------- the sampling-mpc kind
+def _box(plant, task):
+    lo = task.constraints.u_low if task.constraints.u_low is not None else getattr(plant.inputs, "low", None)
+    hi = task.constraints.u_high if task.constraints.u_high is not None else getattr(plant.inputs, "high", None)
+    return lo, hi
+
+
+def _sampling_check(plant, sim, task, s) -> str | None:
+    from ...core.plant import SymbolicPlant
+    from .optimizers import OPTIMIZERS
+
+    if not isinstance(plant, SymbolicPlant):
+        return f"sampling-mpc predicts with a CasADi plant; {type(plant).__name__} is not one"
+    if task.cost is None:
+        return "sampling-mpc minimises the task's cost; the task has none"
+    lo, hi = _box(plant, task)
+    if lo is None or hi is None or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        return "sampling-mpc samples inside the input box; the task and the plant give no finite bounds"
+    if s["optimizer"] not in OPTIMIZERS:
+        return f"unknown optimizer {s['optimizer']!r}; expected one of {sorted(OPTIMIZERS)}"
+    return None
+
+
+def _sampling(plant, sim, task, rng, *, optimizer, horizon, knots, budget, options, predict_scheme,
+              predict_substeps, terminal_weight):
+    from ...core.plant import DiscretizationSpec
+    from .optimizers import make_optimizer
+    from .predict import PlantPredictor
+
+    lo, hi = _box(plant, task)
+    pred = PlantPredictor(plant, DiscretizationSpec(dt=task.dt, scheme=predict_scheme, substeps=predict_substeps))
+    opt = make_optimizer(optimizer, knots or horizon, lo, hi, budget=budget, **dict(options or {}))
+    return SamplingMPC(pred, task, opt, horizon=horizon, terminal_weight=terminal_weight,
+                       seed=int(rng.integers(2**31)))
+
+
+#: The ``sampling-mpc`` kind: a sequence optimiser on the nominal plant's RK4 map.
+KIND = ControllerKind(
+    "sampling-mpc", _sampling,
+    {"optimizer": "mppi", "horizon": 15, "knots": None, "budget": 1000, "options": {}, "predict_scheme": "rk4",
+     "predict_substeps": 1, "terminal_weight": 1.0}, _sampling_check,
+    description="sampling MPC (random, cem, mppi, abc, cannon) on the nominal CasADi plant")

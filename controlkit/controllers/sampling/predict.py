@@ -19,10 +19,10 @@ import casadi as ca
 import numpy as np
 import torch
 
+from ...core.ccompiler import c_compiler
 from ...core.costs import StageFunction
 from ...core.plant import DiscretizationSpec, SymbolicPlant
 from ...models.base import DynamicsModel
-from ...core.ccompiler import c_compiler
 from ...models.casadi_torch import CasadiTorch, compiled
 from ...models.ensemble import EnsembleDynamicsModel
 

@@ -17,13 +17,14 @@ from typing import Any
 import numpy as np
 
 from ...core.io import atomic_write_text, save_npz
-from ...core.rundir import LOCK_NAME, RunDirError
+from ...core.rundir import RunDirError, check_identity, claim
 from ...models.ensemble import EnsembleDynamicsModel
 from ...models.gp import GPDynamicsModel
 
 __all__ = ["LearnedRunError", "load_state", "save_state", "start_run"]
 
 FORMAT = "controlkit.LearnedMPC/1"
+WHAT = "learned-MPC run"
 
 
 class LearnedRunError(RunDirError):
@@ -31,31 +32,19 @@ class LearnedRunError(RunDirError):
 
 
 def start_run(run: Path, identity: dict[str, Any]) -> None:
-    """Write ``config.json`` in a new run, or check that an existing one is the same run."""
-    asked = json.loads(json.dumps({"format": FORMAT, **identity}, default=str))
-    f = run / "config.json"
-    if run.exists() and not run.is_dir():
-        raise LearnedRunError(f"{run} is a file; give a directory for the run")
-    if not f.is_file():
-        if run.is_dir() and any(p.name != LOCK_NAME for p in run.iterdir()):
-            raise LearnedRunError(f"{run} is not empty and holds no learned-MPC run; choose an empty or new directory")
-        run.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(f, json.dumps(asked, indent=2))
-        return
+    """Write ``config.json`` in a new run, or check that an existing one is the same run.
+
+    More iterations continue a run; any other difference is refused.
+    """
     try:
-        stored = json.loads(f.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise LearnedRunError(f"{f} is damaged ({exc}); start the run in a new directory") from None
-    a = {**asked, "config": {k: v for k, v in asked.get("config", {}).items() if k != "iterations"}}
-    s = {**stored, "config": {k: v for k, v in stored.get("config", {}).items() if k != "iterations"}}
-    if a != s:
-        keys = sorted(k for k in set(a) | set(s) if a.get(k) != s.get(k))
-        if "config" in keys:
-            keys += [f"config.{k}" for k in sorted(set(a["config"]) | set(s["config"]))
-                     if a["config"].get(k) != s["config"].get(k)]
-            keys.remove("config")
-        raise LearnedRunError(f"{run} holds another run (differing: {', '.join(keys)}); resume it with its own "
-                              "settings or choose another directory")
+        if claim(run, FORMAT, what=WHAT):
+            check_identity(run, identity, what=WHAT, ignore=("config.iterations ",))
+            return
+    except RunDirError as exc:
+        raise LearnedRunError(str(exc)) from None
+    run.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(run / "config.json", json.dumps(json.loads(json.dumps({"format": FORMAT, **identity},
+                                                                            default=str)), indent=2))
 
 
 def _iter_dir(run: Path, i: int) -> Path:
