@@ -179,9 +179,10 @@ def max_abs_u(traj: Trajectory, task: Task) -> float:
 
 def _compute(q: float) -> Callable[[Trajectory, Task], float]:
     def fn(traj: Trajectory, task: Task) -> float:
-        if traj.compute_s is None or traj.compute_s.size == 0:
+        c = None if traj.compute_s is None else traj.compute_s[np.isfinite(traj.compute_s)]
+        if c is None or c.size == 0:  # no call timed (NaN: a sample the controller was still busy on)
             return math.nan
-        return float(np.quantile(traj.compute_s, q))
+        return float(np.quantile(c, q))
     return fn
 
 

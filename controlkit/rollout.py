@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -29,6 +30,7 @@ def rollout(
     estimator: Estimator | None = None,
     clip_inputs: bool = True,
     progress: bool = False,
+    latency: str | float | None = None,
 ) -> Trajectory:
     """Run one closed-loop episode of ``task`` on ``sim`` with ``controller``.
 
@@ -52,6 +54,16 @@ def rollout(
         estimator: Optional state estimator; required when not every state is measured.
         clip_inputs: Clip u to ``task.constraints`` (u_low, u_high).
         progress: Show a progress bar.
+        latency: Account for the controller's compute time, resolved to control periods (the
+            applied inputs are ``Trajectory.u``; ``meta["latency"]`` says which model ran):
+
+            * None: every input acts at once (the controller is free);
+            * ``"measured"``: a call that fits in its control period acts at once; a call that
+              takes c > dt overruns: the previous input is held for ceil(c / dt) - 1 more periods,
+              its input acts after them, and the controller is not called on the samples it was
+              busy (their ``compute_s`` is NaN) — a single-threaded real-time loop;
+            * a number d ≥ 0 (seconds, a multiple of dt): every input acts d later, the previous
+              one held meanwhile (the inputs before the first are zero) — a fixed input delay.
 
     Returns:
         A `Trajectory` with t (T+1,), x (T+1, nx), u (T, nu), y, x_hat, compute_s (T,), the
@@ -69,6 +81,7 @@ def rollout(
                          f"(states {list(sim.state_names)})")
     if estimator is None and not sim.measurement.is_full_state:
         raise ConfigError(f"only {sim.measurement.measured} are measured; pass an estimator")
+    delay = _delay_steps(latency, task.dt)
     rng_note = "default_rng(0): no generator was given" if rng is None else "given"
     rng = np.random.default_rng(0) if rng is None else rng
     T, nx, nu = task.n_steps, sim.nx, sim.nu
@@ -86,6 +99,8 @@ def rollout(
     u_prev = np.zeros(nu)
     lo, hi = task.constraints.u_low, task.constraints.u_high
     clock = time.perf_counter
+    pending: dict[int, np.ndarray] = {}  # step -> the input that starts acting then
+    busy_until = 0  # "measured": the first step the controller is free again
     X[0] = x
     for k in progress_bar(range(T + 1), enabled=progress, desc=f"rollout {task.name}", leave=False):
         y = sim.measure(x, rng)
@@ -94,19 +109,32 @@ def rollout(
         Xh[k] = x_hat
         if k == T:
             break
-        t0 = clock()
-        u = controller(k * task.dt, np.array(x_hat))
-        compute_s[k] = clock() - t0
-        info = getattr(controller, "step_info", None)
-        if info is not None:
-            infos.append(dict(info))
-        u = np.asarray(u, dtype=np.float64).reshape(-1)
-        if u.shape != (nu,):
-            raise ShapeError(f"controller returned shape {u.shape} at step {k}, expected ({nu},)")
-        if not np.all(np.isfinite(u)):
-            raise NonFiniteError(f"controller returned non-finite input {u.tolist()} at step {k} (t={k * task.dt:g} s)")
-        if clip_inputs and lo is not None:
-            u = np.clip(u, lo, hi)
+        if k < busy_until:  # still computing the call of an earlier sample
+            compute_s[k] = np.nan
+            if infos:
+                infos.append({})
+        else:
+            t0 = clock()
+            u = controller(k * task.dt, np.array(x_hat))
+            compute_s[k] = clock() - t0
+            info = getattr(controller, "step_info", None)
+            if info is not None:
+                infos.append(dict(info))
+            u = np.asarray(u, dtype=np.float64).reshape(-1)
+            if u.shape != (nu,):
+                raise ShapeError(f"controller returned shape {u.shape} at step {k}, expected ({nu},)")
+            if not np.all(np.isfinite(u)):
+                raise NonFiniteError(f"controller returned non-finite input {u.tolist()} at step {k} "
+                                     f"(t={k * task.dt:g} s)")
+            if clip_inputs and lo is not None:
+                u = np.clip(u, lo, hi)
+            if delay == "measured":
+                extra = max(0, math.ceil(compute_s[k] / task.dt - 1e-12) - 1)
+                busy_until = k + 1 + extra
+                pending[k + extra] = u
+            else:
+                pending[k + delay] = u
+        u = pending.pop(k, u_prev)  # the input acting from this sample on (held until the next one)
         U[k] = u
         if cost is not None:
             cost[k] = float(task.cost.at(k).numpy(x, u))
@@ -115,7 +143,26 @@ def rollout(
         u_prev = u
     return Trajectory(t=np.arange(T + 1) * task.dt, x=X, u=U, y=Y, x_hat=Xh, cost=cost, compute_s=compute_s,
                       info=_stack_info(infos, T), state_names=tuple(sim.state_names),
-                      input_names=tuple(sim.input_names), meta={**_meta(sim, task), "rng": rng_note})
+                      input_names=tuple(sim.input_names),
+                      meta={**_meta(sim, task), "rng": rng_note,
+                            **({} if latency is None else {"latency": latency if delay == "measured"
+                                                           else f"{delay} control periods"})})
+
+
+def _delay_steps(latency: str | float | None, dt: float) -> int | str:
+    """The ``latency`` argument of `rollout` as a whole number of periods, or ``"measured"``."""
+    if latency is None:
+        return 0
+    if latency == "measured":
+        return "measured"
+    if isinstance(latency, bool) or not isinstance(latency, (int, float)) or not math.isfinite(latency) \
+            or latency < 0:
+        raise ConfigError(f"latency must be None, 'measured' or a delay in seconds >= 0, got {latency!r}")
+    n = round(latency / dt)
+    if abs(n * dt - latency) > 1e-9 * max(1.0, latency):
+        raise ConfigError(f"a fixed latency is a whole number of control periods: {latency} s is not a multiple "
+                          f"of dt = {dt} s")
+    return n
 
 
 def _meta(sim: SimulatorProtocol, task: Task) -> dict[str, Any]:

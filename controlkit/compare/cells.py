@@ -221,7 +221,8 @@ def run_cell(spec: CellSpec, *, keep_trajectory: bool = True) -> CellResult:
                                             **resume)
         else:
             controller = obj
-        traj = rollout(built.sim, controller, built.task, rng=ep_rng, seed=reset_seed, estimator=built.estimator())
+        traj = rollout(built.sim, controller, built.task, rng=ep_rng, seed=reset_seed, estimator=built.estimator(),
+                       latency=scn.latency)
         values = evaluate(traj, built.task, spec.metrics)
         if learn is not None:
             values["interaction_s"] = float(learn.interaction_s)

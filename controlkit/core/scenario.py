@@ -53,6 +53,8 @@ class Scenario:
         estimator_settings: Settings of the estimator (``cutoff_hz``; ``accel_std``).
         success: The success rule; None keeps the task's own.
         description: One line.
+        latency: How the closed loop accounts for the controller's compute time (`rollout`'s
+            ``latency``: None, ``"measured"`` or a fixed delay in seconds).
     """
 
     name: str
@@ -70,6 +72,7 @@ class Scenario:
     estimator_settings: Mapping[str, Any] = field(default_factory=dict)
     success: SuccessRule | None = None
     description: str = ""
+    latency: str | float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -80,6 +83,11 @@ class Scenario:
             raise ConfigError(f"scenario {self.name!r}: dt must be a number > 0, got {self.dt!r}")
         if self.substeps is not None and (not isinstance(self.substeps, int) or self.substeps < 1):
             raise ConfigError(f"scenario {self.name!r}: substeps must be an integer >= 1, got {self.substeps!r}")
+        lat = self.latency
+        if lat is not None and lat != "measured" and (isinstance(lat, bool) or not isinstance(lat, (int, float))
+                                                      or not math.isfinite(lat) or lat < 0):
+            raise ConfigError(f"scenario {self.name!r}: latency must be 'measured' or a delay in seconds >= 0, "
+                              f"got {lat!r}")
         if self.measured is not None:
             object.__setattr__(self, "measured", tuple(self.measured))
         if isinstance(self.noise_std, list):
@@ -94,6 +102,8 @@ class Scenario:
         d: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
+            if f.name == "latency" and v is None:
+                continue  # absent unless set, so the settings of scenarios without it read as before
             if callable(v) and f.name in ("plant", "task"):
                 v = f"<{getattr(v, '__module__', '?')}.{getattr(v, '__qualname__', repr(v))}>"
             elif f.name == "success" and v is not None:
