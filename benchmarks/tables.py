@@ -289,7 +289,8 @@ def learners_doc(results: Path = HERE / "results") -> str:
         "the interaction seconds at a learner's first successful learning episode, median over the seeds that had "
         "one. Late calls: controller calls longer than the control period. t/o: cells stopped at their wall "
         "budget (their controller at that moment is the one evaluated).", "",
-        *learners_table.detail(results / "learners"), ""])
+        *learners_table.detail(results / "learners"), "",
+        "![success against interaction, per scenario](figures/learners_data_efficiency.png)", ""])
 
 
 def main() -> int:
@@ -307,6 +308,7 @@ def main() -> int:
         return 0
     DOC.write_text(new)
     LEARNERS_DOC.write_text(doc)
+    learners_table.figure(HERE.parent / "docs" / "figures" / "learners_data_efficiency.png")
     return 0
 
 
