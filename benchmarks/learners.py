@@ -3,7 +3,7 @@
 The store is ``benchmarks/results/learners``: each finished cell's record (metrics, status, the
 learner's per-trial and per-evaluation log) lands in ``cells/`` as it finishes and is committed;
 the trajectories and the learners' run directories beside them are not (.gitignore). A rerun
-skips the finished cells, so the matrix spans as many work periods as it needs; ``--only`` runs
+skips the finished cells, so the matrix can be run in as many parts as it needs; ``--only`` runs
 some controllers (cheap ones first). ``python benchmarks/tables.py`` builds BENCHMARKS' tables and
 figures from the records.
 

@@ -63,8 +63,8 @@ def step_timing(repeats: int = 5, variances: tuple[str, ...] = ("cholesky", "inv
 
     torch.set_num_threads(1)
     from controlkit.controllers.mcpilco import particle_rollout
+    from controlkit.controllers.mcpilco.particles import compiled_particle_step
     from controlkit.controllers.mcpilco.scenarios import build
-    from controlkit.controllers.mcpilco.trainer import compiled_particle_step
     from controlkit.policies import RBFPolicy
 
     sim, task, trainer = build("cartpole-se-p2")

@@ -534,7 +534,12 @@ def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_pa
     eps = torch.randn(task.n_steps, 16, res.model.n_outputs, generator=torch.Generator().manual_seed(4),
                       dtype=torch.float64)
     tg, nm = np.arange(task.n_steps + 1) * task.dt, tuple(res.model.states.names)
-    v = trainer._dropout_free_fraction(res.model, pol, task, x0, eps, None, None, tg, nm)
+    from controlkit.controllers.mcpilco.optimize import ParticleObjective, SuccessGate
+
+    obj = ParticleObjective(res.model, pol, task, dataclasses.replace(po, n_particles=16), np.random.default_rng(3),
+                            torch.Generator().manual_seed(4))
+    obj.x0, obj.noise, obj.dyn = x0, eps, res.model  # the draw below, whatever the settings' own
+    v = SuccessGate(trainer.success, obj, mode="dropout-free").value(None, 0)()
     assert pol.training
     pol.eval()
     with torch.no_grad():
@@ -650,12 +655,12 @@ def test_lbfgs_option_needs_a_deterministic_objective_and_runs():
 
 def test_a_model_non_finite_for_every_policy_stops_the_optimisation_by_name(monkeypatch, caplog):
     """A model whose predictions are NaN whatever the policy (a fitted GP's cross-kernel once
-    overflowed so) used to re-initialise the policy forever; _MAX_REINITS re-initialisations at one
+    overflowed so) used to re-initialise the policy forever; MAX_REINITS re-initialisations at one
     step (3 here) now end the optimisation with a NonFiniteError that says so."""
-    from controlkit.controllers.mcpilco import trainer as trainer_module
+    from controlkit.controllers.mcpilco import optimize
     from controlkit.core import NonFiniteError
 
-    monkeypatch.setattr(trainer_module, "_MAX_REINITS", 3)
+    monkeypatch.setattr(optimize, "MAX_REINITS", 3)
 
     p, model = _tiny_model()
     task = plants.mcpilco_cartpole.swing_up_task(duration=0.3)
@@ -762,7 +767,7 @@ class _CompileCase:
     """A short dropout rollout of a 5-basis policy through ``model``, eager and compiled."""
 
     def __init__(self, model):
-        from controlkit.controllers.mcpilco.trainer import compiled_particle_step
+        from controlkit.controllers.mcpilco.particles import compiled_particle_step
 
         self.model = model
         self.task = task = plants.mcpilco_cartpole.swing_up_task(duration=0.25)
@@ -813,7 +818,7 @@ def test_compiled_particle_step_equals_the_eager_rollout_after_refits_and_update
 
 
 def test_compile_option_in_the_trainer_and_where_it_does_not_apply():
-    from controlkit.controllers.mcpilco.trainer import compiled_particle_step
+    from controlkit.controllers.mcpilco.particles import compiled_particle_step
     from controlkit.core import SaturatingTrackingCost
 
     p, model = _tiny_model()

@@ -30,11 +30,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 from ...core.budget import budget_spent
 from ...core.contracts import LearnReport
-from ...core.errors import ConfigError, NonFiniteError
+from ...core.errors import ConfigError
 from ...core.progress import progress as progress_bar
 from ...core.task import Task
 from ...core.trajectory import Trajectory
@@ -42,13 +41,23 @@ from ...data.dataset import TransitionDataset
 from ...data.features import VelocityTarget
 from ...estimators.kinematic import KinematicKalmanFilter
 from ...estimators.lowpass import DifferentiatingFilter
-from ...models.gp import GPDynamicsModel, GPFunctionSamples, PhysicsPrior
+from ...models.gp import GPDynamicsModel, PhysicsPrior
 from ...policies.rbf import RBFPolicy
 from ...rollout import rollout
 from ...sim.simulator import Simulator
 from ..policy import PolicyController
 from .config import MCPilcoConfig, PolicyOptConfig
-from .particles import _dropout_free_rollout, _ParticleFilter, _ParticleKalman, compiled_particle_step, particle_rollout
+from .optimize import (
+    OptimLog,
+    ParticleObjective,
+    SuccessGate,
+    SuccessRule,
+    adam_plateau,
+    lbfgs,
+    particle_dynamics,
+    staged,
+)
+from .particles import _ParticleFilter, _ParticleKalman, particle_rollout
 from .plant_data import exploration_policy, online_estimator, transitions
 from .rundir import (
     RunDirError,
@@ -61,19 +70,11 @@ from .rundir import (
     write_start,
     write_trial,
 )
-from .schedule import PlateauSchedule
 
 __all__ = ["MCPilco", "MCPilcoResult", "particle_rollout"]
 
 log = logging.getLogger(__name__)
 
-SuccessFn = Callable[[Trajectory], bool]
-
-
-#: Re-initialisations of the policy at one optimisation step, with no finite cost in between, after
-#: which the policy optimisation stops with `NonFiniteError` (a model that is non-finite for every
-#: policy would otherwise re-initialise forever; a recovering run needed 8 at one step).
-_MAX_REINITS = 25
 
 
 def _trial_seeds(seed: int, trial: int) -> tuple[np.random.Generator, torch.Generator, int]:
@@ -99,7 +100,8 @@ class MCPilco:
     Args:
         config: `MCPilcoConfig`.
         prior: Optional physics prior for the GP.
-        success: ``success(trajectory) -> bool`` on the true states of a plant rollout.
+        success: The plant rollout's success rule (`SuccessRule`: ``success(trajectory, reference) -> bool``,
+            and ``fraction`` on particles for the success gate).
         name: Scenario name written into the summary.
         model: Instead of the GP of ``config.gp``: ``model(sim) -> DynamicsModel``, a factory of any
             model with ``fit(X, U, X_next)``, ``sample(x, u, eps)``, ``n_outputs``, ``save(dir)`` and
@@ -108,7 +110,7 @@ class MCPilco:
     """
 
     def __init__(self, config: MCPilcoConfig, *, prior: PhysicsPrior | None = None,
-                 success: SuccessFn | None = None, name: str = "mcpilco",
+                 success: SuccessRule | None = None, name: str = "mcpilco",
                  model: Callable[[Any], Any] | None = None) -> None:
         self.config, self.prior, self.success, self.name = config, prior, success, name
         self.model_factory = model
@@ -150,166 +152,31 @@ class MCPilco:
     # ------------------------------------------------------------------ policy optimisation
     def optimize_policy(self, model: GPDynamicsModel, policy: RBFPolicy, task: Task, opt_cfg: PolicyOptConfig,
                         rng: np.random.Generator, gen: torch.Generator, *, pms: _ParticleFilter | None = None,
-                        progress: bool = False, desc: str = "policy") -> dict[str, Any]:
-        """Adam on the mean particle cost with the plateau schedule. Returns the optimisation log."""
+                        progress: bool = False, desc: str = "policy") -> OptimLog:
+        """Minimise the mean particle cost of ``policy`` (`controlkit.controllers.mcpilco.optimize`).
+
+        Adam under the plateau schedule (L-BFGS with ``optimizer="lbfgs"``), over the horizon
+        curriculum of ``horizon_stages`` first where there is one. Returns the `OptimLog`.
+        """
         if opt_cfg.horizon_stages:
             return self._optimize_staged(model, policy, task, opt_cfg, rng, gen, pms=pms, progress=progress, desc=desc)
-        P, T = opt_cfg.n_particles, task.n_steps
-        sched = PlateauSchedule(opt_cfg)
-        gate = opt_cfg.stall is not None and opt_cfg.stall.min_success is not None
-        if gate and not hasattr(self.success, "fraction"):
+        gated = opt_cfg.stall is not None and opt_cfg.stall.min_success is not None
+        if gated and not hasattr(self.success, "fraction"):
             raise ConfigError("stall.min_success needs a trainer success rule with a fraction(t, X, names) method "
                               "(e.g. a scenario's SuccessCriterion)")
-        t_grid, names = np.arange(T + 1) * task.dt, tuple(model.states.names)
-        quality: list[float] = []
-        gate_log: list[tuple[int, float]] = []  # (step, dropout-free fraction) of the "dropout-free" stall gate
-        opt = torch.optim.Adam(policy.parameters(), lr=sched.lr)
-        costs, stds, lrs, pds = [], [], [], []
-        nan_resamples, reinits = 0, []
-        crn = opt_cfg.common_random_numbers
-        if crn:
-            x0_fixed = torch.as_tensor(task.initial_state.sample(rng, P))
-            noise_fixed = torch.randn(T, P, model.n_outputs, generator=gen, dtype=torch.float64)
-            pms_noise = (torch.randn(T, P, len(pms.pos_idx), generator=gen, dtype=torch.float64)
-                         if pms is not None else None)
-            dyn_fixed = self._dynamics(model, P, opt_cfg, gen)
+        obj = ParticleObjective(model, policy, task, opt_cfg, rng, gen, pms=pms)
         bar = progress_bar(total=opt_cfg.max_steps, enabled=progress, desc=desc, leave=False)
         policy.train()
-        if opt_cfg.optimizer == "lbfgs":
-            policy.p_dropout = 0.0
-            lbfgs = torch.optim.LBFGS(policy.parameters(), lr=1.0, max_iter=opt_cfg.max_steps,
-                                      max_eval=opt_cfg.max_steps, line_search_fn="strong_wolfe",
-                                      tolerance_grad=1e-9, tolerance_change=1e-9, history_size=20)
-
-            def closure():
-                lbfgs.zero_grad()
-                _, _, per = particle_rollout(dyn_fixed, policy, task, x0_fixed, gen, noise=noise_fixed, pms=pms,
-                                             pms_noise=pms_noise)
-                J = per.mean()
-                if not torch.isfinite(J):
-                    raise FloatingPointError("non-finite particle cost")
-                J.backward()
-                costs.append(float(J.detach()))
-                stds.append(float(per.detach().std()))
-                lrs.append(float("nan"))
-                pds.append(0.0)
-                bar.update(1)
-                return J
-
-            best = parameters_to_vector(policy.parameters()).detach().clone()
-            try:
-                lbfgs.step(closure)
-            except FloatingPointError:
-                nan_resamples += 1
-                vector_to_parameters(best, policy.parameters())
-                log.warning("%s: L-BFGS reached a non-finite cost; kept the last good parameters", desc)
+        try:
+            if opt_cfg.optimizer == "lbfgs":
+                return lbfgs(obj, bar, desc)
+            gate = SuccessGate(self.success, obj, mode=opt_cfg.stall.gate) if gated else None
+            return adam_plateau(obj, bar, desc, gate)
+        finally:
             bar.close()
             policy.eval()
-            return {"cost": np.array(costs), "cost_std": np.array(stds), "lr": np.array(lrs),
-                    "p_dropout": np.array(pds), "events": [], "nan_resamples": nan_resamples,
-                    "reinitialised_at": reinits, "steps": len(costs), "compiled": False,
-                    "compile_note": "the L-BFGS path runs eager steps" if opt_cfg.compile else ""}
-        step_fn, compile_note = None, ""
-        if opt_cfg.compile:
-            if not crn and opt_cfg.paths is not None:  # no one model object to refer to
-                compile_note = "function samples are redrawn every step without common random numbers"
-            else:
-                step_fn, compile_note = compiled_particle_step(dyn_fixed if crn else model, policy, task, pms=pms)
-            if compile_note:
-                log.info("%s: compile=True not applied (eager steps): %s", desc, compile_note)
-        # With common random numbers and no dropout the objective is deterministic: keep its best iterate.
-        keep_best = crn and opt_cfg.keep_best
-        best_cost, best_params = math.inf, None
-        while not sched.stop:
-            policy.p_dropout = sched.p_dropout
-            for g in opt.param_groups:
-                g["lr"] = sched.lr
-            for attempt in range(opt_cfg.max_nan_resamples + 1):
-                if crn:
-                    x0, noise, pn, dyn = x0_fixed, noise_fixed, pms_noise, dyn_fixed
-                else:
-                    x0, noise, pn = torch.as_tensor(task.initial_state.sample(rng, P)), None, None
-                    dyn = self._dynamics(model, P, opt_cfg, gen)
-                masks = None
-                if sched.p_dropout > 0:
-                    keep = torch.rand(T, P, policy.config.n_basis, generator=gen, dtype=torch.float64)
-                    masks = (keep >= sched.p_dropout).to(torch.float64) / (1 - sched.p_dropout)
-                if step_fn is not None:
-                    try:
-                        xs, _, per = particle_rollout(dyn, policy, task, x0, gen, noise=noise, dropout_masks=masks,
-                                                      step=step_fn)
-                    except Exception as e:
-                        # inductor needs a working C++ toolchain (and compiles again on a new graph):
-                        # say so, record it and redo the step eagerly, which raises if the error is ours
-                        step_fn = None
-                        msg = (str(e).strip().splitlines() or [""])[0][:200]
-                        compile_note = (f"the compiled step failed at step {sched.steps} ({type(e).__name__}: {msg}); "
-                                        "eager steps from there")
-                        log.warning("%s: %s", desc, compile_note)
-                if step_fn is None:
-                    xs, _, per = particle_rollout(dyn, policy, task, x0, gen, noise=noise, pms=pms, pms_noise=pn,
-                                                  dropout_masks=masks)
-                if torch.all(torch.isfinite(per)):
-                    break
-                nan_resamples += 1
-                log.warning("%s: non-finite particle cost at step %d, resampling (%d)", desc, sched.steps, attempt + 1)
-            else:
-                reinits.append(sched.steps)
-                if len(reinits) > _MAX_REINITS and reinits[-_MAX_REINITS - 1] == sched.steps:
-                    raise NonFiniteError(
-                        f"{desc}: the particle cost stayed non-finite at step {sched.steps} through "
-                        f"{_MAX_REINITS} policy re-initialisations of {opt_cfg.max_nan_resamples + 1} draws each: "
-                        "the model's predictions are non-finite there, whatever the policy")
-                log.warning("%s: cost stayed non-finite after %d resamples; re-initialising the policy",
-                            desc, opt_cfg.max_nan_resamples)
-                policy.reinitialize(gen)
-                opt = torch.optim.Adam(policy.parameters(), lr=sched.lr)
-                continue
-            J = per.mean()
-            c, s = float(J.detach()), float(per.detach().std())
-            if keep_best and c < best_cost:
-                best_cost, best_params = c, parameters_to_vector(policy.parameters()).detach().clone()
-            opt.zero_grad()
-            J.backward()
-            opt.step()
-            costs.append(c)
-            stds.append(s)
-            lrs.append(sched.lr)
-            pds.append(sched.p_dropout)
-            if gate and opt_cfg.stall is not None and opt_cfg.stall.gate == "dropout-free":
-                def q(steps=sched.steps + 1) -> float:  # the deployed policy's fraction, on demand
-                    v = self._dropout_free_fraction(dyn_fixed, policy, task, x0_fixed, noise_fixed, pms, pms_noise,
-                                                    t_grid, names)
-                    gate_log.append((steps, v))
-                    return v
-            else:
-                q = self.success.fraction(t_grid, xs.detach().numpy(), names, task.reference) if gate else None
-                if q is not None:
-                    quality.append(q)
-            sched.update(c, s / math.sqrt(P), q)
-            bar.update(1)
-            bar.set_postfix(cost=f"{c:.3f}", lr=f"{sched.lr:.4f}", p=f"{sched.p_dropout:.3f}")
-        bar.close()
-        if best_params is not None:
-            # The best cost may have been seen with dropout on: compare it with the last iterate on
-            # the same common random numbers, dropout off, and keep the better of the two.
-            def dropout_free_cost() -> float:
-                per = _dropout_free_rollout(dyn_fixed, policy, task, x0_fixed, noise_fixed, pms, pms_noise)[1]
-                return float(per.mean())
 
-            last = parameters_to_vector(policy.parameters()).detach().clone()
-            c_last = dropout_free_cost()
-            vector_to_parameters(best_params, policy.parameters())
-            if dropout_free_cost() > c_last:
-                vector_to_parameters(last, policy.parameters())
-        policy.eval()
-        return {"cost": np.array(costs), "cost_std": np.array(stds), "lr": np.array(lrs), "p_dropout": np.array(pds),
-                "model_success": np.array(quality), "gate_checks": np.array(gate_log, dtype=np.float64).reshape(-1, 2),
-                "events": sched.events, "nan_resamples": nan_resamples,
-                "reinitialised_at": reinits,
-                "steps": sched.steps, "compiled": step_fn is not None, "compile_note": compile_note}
-
-    def _optimize_staged(self, model, policy, task, opt_cfg, rng, gen, *, pms, progress, desc) -> dict[str, Any]:
+    def _optimize_staged(self, model, policy, task, opt_cfg, rng, gen, *, pms, progress, desc) -> OptimLog:
         """`optimize_policy` over ``opt_cfg.horizon_stages``, then the full horizon; one merged log.
 
         Each stage is a plain run of ``horizon_stage_steps`` steps (no early stop, no success gate:
@@ -322,7 +189,7 @@ class MCPilco:
                 raise ConfigError(f"horizon stage {h} s is not shorter than the task's {task.duration} s horizon")
         stage_cfg = dataclasses.replace(full, max_steps=opt_cfg.horizon_stage_steps, stall=None,
                                         min_steps=opt_cfg.horizon_stage_steps)
-        runs: list[tuple[int, dict[str, Any]]] = []
+        runs: list[tuple[int, OptimLog]] = []
         for h in opt_cfg.horizon_stages:
             stage_task = dataclasses.replace(task, duration=h)
             runs.append((stage_task.n_steps, self.optimize_policy(model, policy, stage_task, stage_cfg, rng, gen,
@@ -330,24 +197,7 @@ class MCPilco:
                                                                   desc=f"{desc} ({h:g} s)")))
         runs.append((task.n_steps, self.optimize_policy(model, policy, task, full, rng, gen, pms=pms,
                                                         progress=progress, desc=desc)))
-        last = runs[-1][1]
-        out = {k: np.concatenate([r[k] for _, r in runs]) for k in ("cost", "cost_std", "lr", "p_dropout")}
-        out["horizon_steps"] = np.concatenate([np.full(r["steps"], n) for n, r in runs])
-        out["stages"] = np.cumsum([0] + [r["steps"] for _, r in runs[:-1]])
-        out["model_success"] = last["model_success"]
-        gc = np.array(last["gate_checks"], dtype=np.float64).reshape(-1, 2)
-        gc[:, 0] += out["stages"][-1]  # the full-horizon run's first step
-        out["gate_checks"] = gc
-        events, start = [], 0
-        for n, r in runs:
-            events.append({"step": start, "horizon_steps": int(n), "stage": True})
-            events += [{**e, "step": e["step"] + start} for e in r["events"]]
-            start += r["steps"]
-        out["compiled"] = all(r.get("compiled", False) for _, r in runs)
-        out["compile_note"] = "; ".join(dict.fromkeys(r["compile_note"] for _, r in runs if r.get("compile_note")))
-        out.update(events=events, steps=start, nan_resamples=sum(r["nan_resamples"] for _, r in runs),
-                   reinitialised_at=[s0 + i for s0, (_, r) in zip(out["stages"], runs) for i in r["reinitialised_at"]])
-        return out
+        return staged(runs)
 
     @staticmethod
     def _fit(model: Any, X: np.ndarray, U: np.ndarray, Xn: np.ndarray, gen: torch.Generator, trial: int) -> None:
@@ -357,24 +207,6 @@ class MCPilco:
             model.fit(X, U, Xn, warm_start=True)
         else:
             model.fit(X, U, Xn)
-
-    @staticmethod
-    def _dynamics(model: GPDynamicsModel, P: int, opt_cfg: PolicyOptConfig,
-                  gen: torch.Generator) -> GPDynamicsModel | GPFunctionSamples:
-        """What the particles step through: the model (per-step draws) or P function samples of it."""
-        if opt_cfg.paths is not None:
-            if not hasattr(model, "draw_paths"):
-                raise ConfigError(f"paths draws GP function samples; {type(model).__name__} has none")
-            return model.draw_paths(P, gen, n_features=opt_cfg.paths.n_features)
-        return model
-
-    def _dropout_free_fraction(self, model, policy, task, x0, noise, pms, pms_noise, t_grid, names) -> float:
-        """Success fraction of the common-random-number particles under the policy without dropout.
-
-        No gradients; the policy is left in train mode.
-        """
-        xs = _dropout_free_rollout(model, policy, task, x0, noise, pms, pms_noise)[0]
-        return self.success.fraction(t_grid, xs.numpy(), names, task.reference)
 
     # ------------------------------------------------------------------ the loop
     def fit(self, sim: Simulator, task: Task, *, rng: np.random.Generator | None = None, seed: int | None = None,
@@ -483,7 +315,7 @@ class MCPilco:
                 policy.eval()
                 P_eval = cfg.policy_opt_for(trial).n_particles
                 x0_eval = torch.as_tensor(task.initial_state.sample(rng, P_eval))
-                dyn = self._dynamics(model, P_eval, cfg.policy_opt_for(trial), gen)
+                dyn = particle_dynamics(model, P_eval, cfg.policy_opt_for(trial), gen)
                 xs, _, per = particle_rollout(dyn, policy, task, x0_eval, gen, pms=pms)
             controller = PolicyController(policy, task.dt)
             traj = self._plant_rollout(sim, controller, task, rng)
