@@ -36,11 +36,17 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--horizon", type=int, default=30)
     ap.add_argument("--solver", default="ipopt", help="the NMPC solver on the GP mean (ipopt, gn-rti, ...)")
+    ap.add_argument("--rti-iterations", type=int, default=None, help="gn-rti: Gauss-Newton iterations per step")
+    ap.add_argument("--rti-first", type=int, default=None, help="gn-rti: iterations of each episode's first step")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     spec = ControllerSpec(name="gp-mpc", kind="gp-mpc",
                           settings={"iterations": args.iterations, "horizon": args.horizon, "gp_drop_inputs": ["p"],
-                                    "nmpc": {"solver": args.solver}})
+                                    "nmpc": {"solver": args.solver,
+                                             **({} if args.rti_iterations is None
+                                                else {"rti_iterations": args.rti_iterations}),
+                                             **({} if args.rti_first is None
+                                                else {"rti_first_iterations": args.rti_first})}})
     with ProcessPoolExecutor(args.workers) as ex:
         seeds = list(range(args.first_seed, args.first_seed + args.seeds))
         res = compare(["mcpilco-cartpole/swing-up"], [spec], seeds=seeds,
@@ -66,7 +72,9 @@ def main() -> None:
         what = "report seeds" if args.first_seed >= 100 else "tuning seeds"
         last = args.first_seed + args.seeds - 1
         _result.save(args.json, rows, seeds=f"{args.seeds} {what} ({args.first_seed}-{last})",
-                     iterations=args.iterations, horizon=args.horizon, solver=args.solver, workers=args.workers)
+                     iterations=args.iterations, horizon=args.horizon, solver=args.solver, workers=args.workers,
+                     **({} if args.rti_iterations is None else {"rti_iterations": args.rti_iterations}),
+                     **({} if args.rti_first is None else {"rti_first": args.rti_first}))
 
 
 if __name__ == "__main__":

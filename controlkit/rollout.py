@@ -81,7 +81,7 @@ def rollout(
                          f"(states {list(sim.state_names)})")
     if estimator is None and not sim.measurement.is_full_state:
         raise ConfigError(f"only {sim.measurement.measured} are measured; pass an estimator")
-    delay = _delay_steps(latency, task.dt)
+    timing = _Latency(latency, task.dt)
     rng_note = "default_rng(0): no generator was given" if rng is None else "given"
     rng = np.random.default_rng(0) if rng is None else rng
     T, nx, nu = task.n_steps, sim.nx, sim.nu
@@ -99,8 +99,6 @@ def rollout(
     u_prev = np.zeros(nu)
     lo, hi = task.constraints.u_low, task.constraints.u_high
     clock = time.perf_counter
-    pending: dict[int, np.ndarray] = {}  # step -> the input that starts acting then
-    busy_until = 0  # "measured": the first step the controller is free again
     X[0] = x
     for k in progress_bar(range(T + 1), enabled=progress, desc=f"rollout {task.name}", leave=False):
         y = sim.measure(x, rng)
@@ -109,7 +107,7 @@ def rollout(
         Xh[k] = x_hat
         if k == T:
             break
-        if k < busy_until:  # still computing the call of an earlier sample
+        if timing.busy(k):  # still computing the call of an earlier sample
             compute_s[k] = np.nan
             if infos:
                 infos.append({})
@@ -120,21 +118,9 @@ def rollout(
             info = getattr(controller, "step_info", None)
             if info is not None:
                 infos.append(dict(info))
-            u = np.asarray(u, dtype=np.float64).reshape(-1)
-            if u.shape != (nu,):
-                raise ShapeError(f"controller returned shape {u.shape} at step {k}, expected ({nu},)")
-            if not np.all(np.isfinite(u)):
-                raise NonFiniteError(f"controller returned non-finite input {u.tolist()} at step {k} "
-                                     f"(t={k * task.dt:g} s)")
-            if clip_inputs and lo is not None:
-                u = np.clip(u, lo, hi)
-            if delay == "measured":
-                extra = max(0, math.ceil(compute_s[k] / task.dt - 1e-12) - 1)
-                busy_until = k + 1 + extra
-                pending[k + extra] = u
-            else:
-                pending[k + delay] = u
-        u = pending.pop(k, u_prev)  # the input acting from this sample on (held until the next one)
+            u = _checked_input(u, nu, k, task.dt)
+            timing.schedule(k, np.clip(u, lo, hi) if clip_inputs and lo is not None else u, compute_s[k])
+        u = timing.acting(k, u_prev)  # the input acting from this sample on (held until the next one)
         U[k] = u
         if cost is not None:
             cost[k] = float(task.cost.at(k).numpy(x, u))
@@ -144,25 +130,59 @@ def rollout(
     return Trajectory(t=np.arange(T + 1) * task.dt, x=X, u=U, y=Y, x_hat=Xh, cost=cost, compute_s=compute_s,
                       info=_stack_info(infos, T), state_names=tuple(sim.state_names),
                       input_names=tuple(sim.input_names),
-                      meta={**_meta(sim, task), "rng": rng_note,
-                            **({} if latency is None else {"latency": latency if delay == "measured"
-                                                           else f"{delay} control periods"})})
+                      meta={**_meta(sim, task), "rng": rng_note, **timing.meta()})
 
 
-def _delay_steps(latency: str | float | None, dt: float) -> int | str:
-    """The ``latency`` argument of `rollout` as a whole number of periods, or ``"measured"``."""
-    if latency is None:
-        return 0
-    if latency == "measured":
-        return "measured"
-    if isinstance(latency, bool) or not isinstance(latency, (int, float)) or not math.isfinite(latency) \
-            or latency < 0:
-        raise ConfigError(f"latency must be None, 'measured' or a delay in seconds >= 0, got {latency!r}")
-    n = round(latency / dt)
-    if abs(n * dt - latency) > 1e-9 * max(1.0, latency):
-        raise ConfigError(f"a fixed latency is a whole number of control periods: {latency} s is not a multiple "
-                          f"of dt = {dt} s")
-    return n
+def _checked_input(u: Any, nu: int, k: int, dt: float) -> np.ndarray:
+    """The controller's output as a finite (nu,) vector, or the error that names the step."""
+    u = np.asarray(u, dtype=np.float64).reshape(-1)
+    if u.shape != (nu,):
+        raise ShapeError(f"controller returned shape {u.shape} at step {k}, expected ({nu},)")
+    if not np.all(np.isfinite(u)):
+        raise NonFiniteError(f"controller returned non-finite input {u.tolist()} at step {k} (t={k * dt:g} s)")
+    return u
+
+
+class _Latency:
+    """When each computed input starts acting (`rollout`'s ``latency``), resolved to control periods."""
+
+    def __init__(self, latency: str | float | None, dt: float) -> None:
+        self.latency, self.dt = latency, dt
+        self.pending: dict[int, np.ndarray] = {}  # step -> the input that starts acting then
+        self.busy_until = 0  # "measured": the first step the controller is free again
+        if latency is None or latency == "measured":
+            self.delay = 0
+            return
+        if isinstance(latency, bool) or not isinstance(latency, (int, float)) or not math.isfinite(latency) \
+                or latency < 0:
+            raise ConfigError(f"latency must be None, 'measured' or a delay in seconds >= 0, got {latency!r}")
+        self.delay = round(latency / dt)
+        if abs(self.delay * dt - latency) > 1e-9 * max(1.0, latency):
+            raise ConfigError(f"a fixed latency is a whole number of control periods: {latency} s is not a "
+                              f"multiple of dt = {dt} s")
+
+    def busy(self, k: int) -> bool:
+        """Whether the controller is still computing at sample k (``"measured"`` overruns)."""
+        return k < self.busy_until
+
+    def schedule(self, k: int, u: np.ndarray, compute_s: float) -> None:
+        """The input computed at sample k, which took ``compute_s``: when it starts acting."""
+        if self.latency == "measured":
+            extra = max(0, math.ceil(compute_s / self.dt - 1e-12) - 1)
+            self.busy_until = k + 1 + extra
+            self.pending[k + extra] = u
+        else:
+            self.pending[k + self.delay] = u
+
+    def acting(self, k: int, held: np.ndarray) -> np.ndarray:
+        """The input that acts from sample k on: a newly due one, else ``held``."""
+        return self.pending.pop(k, held)
+
+    def meta(self) -> dict[str, Any]:
+        """What the trajectory records of the model (nothing without one)."""
+        if self.latency is None:
+            return {}
+        return {"latency": "measured" if self.latency == "measured" else f"{self.delay} control periods"}
 
 
 def _meta(sim: SimulatorProtocol, task: Task) -> dict[str, Any]:

@@ -125,3 +125,24 @@ def test_gn_rti_settings_are_checked():
         NMPCConfig(solver="gn-rti", hessian_floor=0.0)
     with pytest.raises(ConfigError, match="hessian_floor"):
         NMPCConfig(solver="gn-rti", hessian_floor=float("nan"))
+
+
+def test_more_gauss_newton_iterations_per_step_converge_the_first_solve_to_ipopts():
+    """rti_first_iterations from the constant guess reaches IPOPT's local solution; the later calls
+    run rti_iterations each (counted in step_info)."""
+    plant, task = plants.MCPilcoCartPole(), _boxed_cartpole_task(p_max=0.15)
+    cfg = OCPConfig(horizon=20)
+    x0 = np.array([0.0, 0.0, np.pi - 0.4, 0.0])
+    ref = NMPC(plant, task, NMPCConfig(solver="ipopt", tol=1e-10, max_iter=500, ocp=cfg))
+    u_ref = ref(0.0, x0)
+    one = NMPC(plant, task, NMPCConfig(solver="gn-rti", ocp=cfg))
+    many = NMPC(plant, task, NMPCConfig(solver="gn-rti", ocp=cfg, rti_iterations=2, rti_first_iterations=40))
+    u_one, u_many = one(0.0, x0), many(0.0, x0)
+    assert not many.step_info["failed"] and many.step_info["iterations"] >= 40
+    np.testing.assert_allclose(u_many, u_ref, atol=1e-4)
+    np.testing.assert_allclose(many._w, ref._w, atol=1e-4)  # the whole plan
+    assert np.abs(one._w - ref._w).max() > 1e-1  # one iteration from the constant guess is far from it
+    many(task.dt, x0)
+    assert 2 <= many.step_info["iterations"] < 40  # later calls: rti_iterations QPs
+    with pytest.raises(ConfigError, match="rti_iterations"):
+        NMPCConfig(rti_iterations=0)

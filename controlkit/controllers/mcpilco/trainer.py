@@ -24,7 +24,7 @@ import math
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -92,6 +92,24 @@ class MCPilcoResult(LearnReport):
     model: GPDynamicsModel
     rollouts: list[Trajectory]
     run_dir: Path | None
+
+
+@dataclass
+class _Run:
+    """The state of one `MCPilco.fit`: what the trials read and extend."""
+
+    seed: int
+    out: Path | None
+    u_max: np.ndarray
+    pms: Any
+    policy: RBFPolicy
+    model: Any
+    identity: dict[str, Any]
+    summary: dict[str, Any]
+    start: int = 0
+    data: TransitionDataset | None = None
+    rollouts: list[Trajectory] = field(default_factory=list)
+    interaction: float = 0.0
 
 
 class MCPilco:
@@ -242,108 +260,120 @@ class MCPilco:
         with run_lock(out):
             return self._run(sim, task, seed, out, resume, progress, wall0)
 
+    def _particle_filter(self, sim: Simulator, task: Task) -> _ParticleFilter | _ParticleKalman | None:
+        """MC-PILCO4PMS: the particles' copy of the online estimator (None when every state is measured)."""
+        if self.config.pms is None:
+            return None
+        st = sim.plant.states
+        pos = [p for p, v in st.velocity_pairs() if st.names[p] in sim.measurement.measured]
+        vel = [v for p, v in st.velocity_pairs() if st.names[p] in sim.measurement.measured]
+        est = self._estimator(sim)
+        return (_ParticleKalman(est, task.n_steps) if isinstance(est, KinematicKalmanFilter)
+                else _ParticleFilter(est, pos, vel, sim.measurement.noise_std))
+
+    def _start(self, run: _Run, sim: Simulator, task: Task, resume: bool) -> None:
+        """Resume ``run`` after its last intact trial, or explore the plant and write the run's start."""
+        cfg, out = self.config, run.out
+        if out is not None and resume:
+            check_resume(out, run.identity)
+        if resume and out is not None and (out / "summary.json").exists():
+            run.summary = read_summary(out)
+            run.start = intact_trials(out, run.summary)
+            if run.start < len(run.summary["trials"]):
+                log.warning("%s: trials %d..%d have no directory; they are run again", out, run.start,
+                            len(run.summary["trials"]) - 1)
+                run.summary["trials"] = run.summary["trials"][:run.start]
+            if run.start:
+                load_model = ((lambda d: GPDynamicsModel.load(d, prior=self.prior)) if self.model_factory is None
+                              else type(run.model).load)
+                run.data, run.model, run.rollouts = load_trials(out, run.start, run.policy, load_model,
+                                                                self._model_dir)
+                run.interaction = run.summary["trials"][-1]["interaction_s"]
+                log.info("resuming %s after trial %d", out, run.start - 1)
+                return
+        rng_e, _, seed_e = _trial_seeds(run.seed, -1)
+        expl = exploration_policy(cfg, task, run.u_max, seed_e)
+        expl_task = dataclasses.replace(task, duration=cfg.exploration_duration, name=task.name + "/exploration")
+        expl_traj = self._plant_rollout(sim, expl, expl_task, rng_e)
+        run.data, left_out = self._transitions(expl_traj, sim)
+        if not len(run.data):
+            raise ConfigError(f"data_limits {cfg.data_limits} leave out every transition of the exploration; "
+                              "raise the limits")
+        if left_out:
+            log.info("exploration: %d transitions reach data_limits and are left out", left_out)
+            run.summary["exploration_left_out"] = left_out
+        run.interaction = cfg.exploration_duration
+        if out is not None:
+            write_start(out, run.identity, expl_traj, run.summary, states=sim.plant.states, u_max=run.u_max,
+                        prior=self.prior.describe() if self.prior else None)
+
+    def _trial(self, run: _Run, trial: int, sim: Simulator, task: Task, progress: bool) -> None:
+        """One trial: fit the model on the data so far, optimise the policy, roll it out on the plant, record."""
+        cfg, model, policy = self.config, run.model, run.policy
+        opt_cfg = cfg.policy_opt_for(trial)
+        rng, gen, _ = _trial_seeds(run.seed, trial)
+        t0 = time.perf_counter()
+        X, U, Xn = run.data.arrays()
+        self._fit(model, X, U, Xn, gen, trial)
+        fit_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        opt_log = self.optimize_policy(model, policy, task, opt_cfg, rng, gen, pms=run.pms, progress=progress,
+                                       desc=f"trial {trial}")
+        policy_s = time.perf_counter() - t0
+        with torch.no_grad():
+            policy.eval()
+            x0_eval = torch.as_tensor(task.initial_state.sample(rng, opt_cfg.n_particles))
+            dyn = particle_dynamics(model, opt_cfg.n_particles, opt_cfg, gen)
+            xs, _, per = particle_rollout(dyn, policy, task, x0_eval, gen, pms=run.pms)
+        traj = self._plant_rollout(sim, PolicyController(policy, task.dt), task, rng)
+        run.rollouts.append(traj)
+        new, left_out = self._transitions(traj, sim)
+        run.data = run.data.append(new)
+        run.interaction += task.duration
+        ok = bool(self.success(traj, task.reference)) if self.success is not None else None
+        row = {"trial": trial, "particle_cost": float(per.mean()), "particle_cost_std": float(per.std()),
+               "rollout_cost": traj.total_cost, "success": ok, "interaction_s": run.interaction, "fit_s": fit_s,
+               "policy_s": policy_s, "policy_steps": opt_log.steps,
+               "n_kept": model.fit_log.get("n_kept", len(X)), "left_out": left_out,
+               "nan_resamples": opt_log.nan_resamples, "reinitialised_at": opt_log.reinitialised_at,
+               "schedule_events": opt_log.events, "compiled": opt_log.compiled, "compile_note": opt_log.compile_note,
+               "final_lr": float(opt_log.lr[-1]) if opt_log.steps else None}
+        run.summary["trials"].append(row)
+        log.info("trial %d: particle cost %.3f, rollout cost %.3f, success %s", trial, row["particle_cost"],
+                 row["rollout_cost"], ok)
+        if run.out is not None:
+            n_snap = min(opt_cfg.n_snapshot_particles, xs.shape[1])
+            write_trial(run.out, trial, run.summary, data=run.data, rollout=traj, model=model,
+                        model_dir=self._model_dir, policy=policy, opt_log=opt_log,
+                        particles=xs[:, :n_snap].numpy(), dt=task.dt)
+
     def _run(self, sim: Simulator, task: Task, seed: int, out: Path | None, resume: bool, progress: bool,
              wall0: float) -> tuple[PolicyController, MCPilcoResult]:
         cfg = self.config
         u_max = np.asarray(task.constraints.u_high, dtype=np.float64)
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
-        summary: dict[str, Any] = {"scenario": self.name, "seed": seed, "trials": []}
-        rollouts: list[Trajectory] = []
-        pms = None
-        if cfg.pms is not None:
-            st = sim.plant.states
-            pos = [p for p, v in st.velocity_pairs() if st.names[p] in sim.measurement.measured]
-            vel = [v for p, v in st.velocity_pairs() if st.names[p] in sim.measurement.measured]
-            est = self._estimator(sim)
-            pms = (_ParticleKalman(est, task.n_steps) if isinstance(est, KinematicKalmanFilter)
-                   else _ParticleFilter(est, pos, vel, sim.measurement.noise_std))
+        pms = self._particle_filter(sim, task)
         _, gen0, _ = _trial_seeds(seed, -1)
         policy = RBFPolicy(sim.plant.states, u_max, cfg.policy, generator=gen0,
                            reference=task.reference if cfg.policy.tracking else None)
-        model = self._new_model(sim)
-        start = 0
-        identity = {"scenario": self.name, "seed": seed, "config": cfg.to_dict(), "task": task.name}
-        if out is not None and resume:
-            check_resume(out, identity)
-        if resume and out is not None and (out / "summary.json").exists():
-            summary = read_summary(out)
-            start = intact_trials(out, summary)
-            if start < len(summary["trials"]):
-                log.warning("%s: trials %d..%d have no directory; they are run again", out, start,
-                            len(summary["trials"]) - 1)
-                summary["trials"] = summary["trials"][:start]
-            if start:
-                load_model = ((lambda d: GPDynamicsModel.load(d, prior=self.prior)) if self.model_factory is None
-                              else type(model).load)
-                data, model, rollouts = load_trials(out, start, policy, load_model, self._model_dir)
-                interaction = summary["trials"][-1]["interaction_s"]
-                log.info("resuming %s after trial %d", out, start - 1)
-        if start == 0:
-            rng_e, _, seed_e = _trial_seeds(seed, -1)
-            expl = exploration_policy(cfg, task, u_max, seed_e)
-            expl_task = dataclasses.replace(task, duration=cfg.exploration_duration, name=task.name + "/exploration")
-            expl_traj = self._plant_rollout(sim, expl, expl_task, rng_e)
-            data, left_out = self._transitions(expl_traj, sim)
-            if not len(data):
-                raise ConfigError(f"data_limits {cfg.data_limits} leave out every transition of the exploration; "
-                                  "raise the limits")
-            if left_out:
-                log.info("exploration: %d transitions reach data_limits and are left out", left_out)
-                summary["exploration_left_out"] = left_out
-            interaction = cfg.exploration_duration
-            if out is not None:
-                write_start(out, identity, expl_traj, summary, states=sim.plant.states, u_max=u_max,
-                            prior=self.prior.describe() if self.prior else None)
+        run = _Run(seed=seed, out=out, u_max=u_max, pms=pms, policy=policy, model=self._new_model(sim),
+                   identity={"scenario": self.name, "seed": seed, "config": cfg.to_dict(), "task": task.name},
+                   summary={"scenario": self.name, "seed": seed, "trials": []})
+        self._start(run, sim, task, resume)
         stopped = None
-        for trial in progress_bar(range(start, cfg.n_trials), enabled=progress, desc=f"{self.name} seed {seed}",
-                                  unit="trial"):
+        for trial in progress_bar(range(run.start, cfg.n_trials), enabled=progress,
+                                  desc=f"{self.name} seed {seed}", unit="trial"):
             if trial > 0 and budget_spent():  # the policy of the last finished trial is the deployed one
                 stopped = "wall budget"
                 log.info("%s: the wall budget is spent; stopping after trial %d", self.name, trial - 1)
                 break
-            rng, gen, _ = _trial_seeds(seed, trial)
-            t0 = time.perf_counter()
-            X, U, Xn = data.arrays()
-            self._fit(model, X, U, Xn, gen, trial)
-            fit_s = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            opt_log = self.optimize_policy(model, policy, task, cfg.policy_opt_for(trial), rng, gen, pms=pms,
-                                           progress=progress, desc=f"trial {trial}")
-            policy_s = time.perf_counter() - t0
-            with torch.no_grad():
-                policy.eval()
-                P_eval = cfg.policy_opt_for(trial).n_particles
-                x0_eval = torch.as_tensor(task.initial_state.sample(rng, P_eval))
-                dyn = particle_dynamics(model, P_eval, cfg.policy_opt_for(trial), gen)
-                xs, _, per = particle_rollout(dyn, policy, task, x0_eval, gen, pms=pms)
-            controller = PolicyController(policy, task.dt)
-            traj = self._plant_rollout(sim, controller, task, rng)
-            rollouts.append(traj)
-            new, left_out = self._transitions(traj, sim)
-            data = data.append(new)
-            interaction += task.duration
-            ok = bool(self.success(traj, task.reference)) if self.success is not None else None
-            row = {"trial": trial, "particle_cost": float(per.mean()), "particle_cost_std": float(per.std()),
-                   "rollout_cost": traj.total_cost, "success": ok, "interaction_s": interaction, "fit_s": fit_s,
-                   "policy_s": policy_s, "policy_steps": opt_log["steps"],
-                   "n_kept": model.fit_log.get("n_kept", len(X)), "left_out": left_out,
-                   "nan_resamples": opt_log["nan_resamples"], "reinitialised_at": opt_log["reinitialised_at"],
-                   "schedule_events": opt_log["events"],
-                   "compiled": opt_log.get("compiled", False), "compile_note": opt_log.get("compile_note", ""),
-                   "final_lr": float(opt_log["lr"][-1]) if opt_log["steps"] else None}
-            summary["trials"].append(row)
-            log.info("trial %d: particle cost %.3f, rollout cost %.3f, success %s", trial, row["particle_cost"],
-                     row["rollout_cost"], ok)
-            if out is not None:
-                n_snap = min(cfg.policy_opt_for(trial).n_snapshot_particles, xs.shape[1])
-                write_trial(out, trial, summary, data=data, rollout=traj, model=model, model_dir=self._model_dir,
-                            policy=policy, opt_log=opt_log, particles=xs[:, :n_snap].numpy(), dt=task.dt)
+            self._trial(run, trial, sim, task, progress)
         policy.eval()
         controller = PolicyController(policy, task.dt)
-        trials = summary["trials"]
+        trials = run.summary["trials"]
         interaction_s = float(trials[-1]["interaction_s"]) if trials else float(cfg.exploration_duration)
         report = MCPilcoResult(interaction_s=interaction_s, plant_steps=round(interaction_s / task.dt),
                                wall_s=time.perf_counter() - wall0, trials=trials, controller=controller,
-                               policy=policy, model=model, rollouts=rollouts, run_dir=out, stopped=stopped)
+                               policy=policy, model=run.model, rollouts=run.rollouts, run_dir=out, stopped=stopped)
         return controller, report

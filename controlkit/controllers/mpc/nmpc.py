@@ -64,6 +64,10 @@ class NMPCConfig:
             the first build of a problem compiles (seconds), later builds load the cached library.
             Needs a C compiler.
         qp_solver: ``gn-rti``: the QP solver, one of ``QP_SOLVERS`` (HPIPM exploits the stages).
+        rti_iterations: ``gn-rti``: Gauss-Newton iterations (one structured QP each, relinearised)
+            per control step; 1 is the real-time iteration, more converge further (a multiple of its time).
+        rti_first_iterations: ``gn-rti``: iterations of the first call after ``reset``, which starts
+            from a constant guess (None: ``rti_iterations``).
         hessian_floor: ``gn-rti``: the Gauss-Newton Hessian's smallest eigenvalue (a Gershgorin
             margin on every row). 1e-2 swung the cart-pole up every time; 1e-3 and below let the
             plan diverge there, 1e-1 damped the steps so much that the pole was not caught
@@ -80,11 +84,16 @@ class NMPCConfig:
     compile: bool = False
     qp_solver: str = "hpipm"
     hessian_floor: float = 1e-2
+    rti_iterations: int = 1
+    rti_first_iterations: int | None = None
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
             raise ConfigError(f"solver must be one of {list(SOLVERS)}, got {self.solver!r}")
         check_int("max_iter", self.max_iter, low=1)
+        check_int("rti_iterations", self.rti_iterations, low=1)
+        if self.rti_first_iterations is not None:
+            check_int("rti_first_iterations", self.rti_first_iterations, low=1)
         if not (isinstance(self.convexify_margin, (int, float)) and self.convexify_margin >= 0):
             raise ConfigError(f"convexify_margin must be a number >= 0, got {self.convexify_margin!r}")
         if not isinstance(self.compile, bool):
@@ -228,8 +237,16 @@ class NMPC:
 
     def _gn_rti(self, t: float, t0: float, w0: NDArray[np.float64], x_hat: NDArray[np.float64]) -> NDArray[np.float64]:
         assert self.rti is not None
-        w, st = self.rti.step(w0, x_hat)
-        self.step_info = {"status": st["return_status"], "iterations": st["iter_count"],
+        cfg = self.config
+        first = self._w is None
+        n = cfg.rti_first_iterations if first and cfg.rti_first_iterations is not None else cfg.rti_iterations
+        w, iters = w0, 0
+        for _ in range(n):  # Gauss-Newton iterations, each QP relinearised at the last iterate
+            w, st = self.rti.step(w, x_hat)
+            iters += st["iter_count"]
+            if not st["success"]:
+                break
+        self.step_info = {"status": st["return_status"], "iterations": iters,
                           "solve_s": time.perf_counter() - t0, "failed": not st["success"]}
         if st["success"]:
             self._w = w  # (no multipliers: the Gauss-Newton QP needs none)
