@@ -25,7 +25,7 @@ from .core.errors import ConfigError, unknown_name
 from .core.task import Task
 from .core.trajectory import Trajectory
 
-__all__ = ["LEARNER_METRICS", "METRICS", "Metric", "evaluate", "register_metric"]
+__all__ = ["LEARNER_METRICS", "METRICS", "WALL_CLOCK", "Metric", "evaluate", "register_metric"]
 
 
 @dataclass(frozen=True)
@@ -215,3 +215,7 @@ def evaluate(traj: Trajectory, task: Task, names: Iterable[str] | None = None) -
             raise unknown_name("metric", n, sorted(METRICS))
         out[n] = METRICS[n](traj, task)
     return out
+
+
+#: The metrics that measure wall-clock time (they differ from run to run and machine to machine).
+WALL_CLOCK = ("compute_median_s", "compute_p95_s", "compute_max_s", "deadline_misses")

@@ -104,3 +104,37 @@ def test_the_shipped_learners_config_parses():
     budgets = {c.name: c.wall_budget_s for c in cfg.controllers}
     assert budgets["nmpc-ipopt"] is None and budgets["mcpilco"] == 3600
     assert {c.seeds for c in cfg.controllers if c.name == "mcpilco"} == {None, tuple(range(100, 105))}
+
+
+def test_the_fingerprint_resolves_kind_defaults_and_ignores_the_controllers_limits(tmp_path, monkeypatch):
+    """A changed kind default changes the cell; limiting the controller to scenarios or seeds does not; a
+    record written with the earlier fingerprint is read and stored with today's."""
+    import json
+
+    from controlkit.compare.cells import CellSpec
+    from controlkit.controllers import registry
+    from controlkit.core.scenario import load_scenario
+
+    scn = load_scenario("mcpilco-cartpole/balance")
+    a = CellSpec(scn, ControllerSpec(name="lqr"), 3, ("success",))
+    b = CellSpec(scn, ControllerSpec(name="lqr", scenarios=("mcpilco-cartpole/balance",), seeds=(3,)), 3,
+                 ("success",))
+    assert a.fingerprint() == b.fingerprint() and a.legacy_fingerprint() != b.legacy_fingerprint()
+    before = a.fingerprint()
+    kind = registry.load_controller("lqr")
+    import dataclasses
+
+    monkeypatch.setitem(registry._REGISTERED, "lqr", dataclasses.replace(kind, defaults={**kind.defaults,
+                                                                                        "q_floor": 1e-3}))
+    assert a.fingerprint() != before  # a changed default changes the cell
+    monkeypatch.undo()
+    store = tmp_path / "store"
+    compare([scn], [ControllerSpec(name="lqr")], seeds=[3], metrics=["success"], store=store, progress=False)
+    f = store / "cells" / f"{a.slug}.json"
+    rec = json.loads(f.read_text())
+    f.write_text(json.dumps({**rec, "fingerprint": a.legacy_fingerprint()}))
+    again = compare([scn], [ControllerSpec(name="lqr")], seeds=[3], metrics=["success"], store=store, progress=False)
+    assert json.loads(f.read_text())["fingerprint"] == a.fingerprint() and len(again.cells) == 1
+    f.write_text(json.dumps({**rec, "fingerprint": "0" * 16}))
+    with pytest.raises(ConfigError, match="computed with other settings"):
+        compare([scn], [ControllerSpec(name="lqr")], seeds=[3], metrics=["success"], store=store, progress=False)

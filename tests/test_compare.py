@@ -33,7 +33,9 @@ LQR_ZERO = ["lqr", "zero"]
 
 def _values(res: Results) -> pd.DataFrame:
     """The table without the wall-clock metrics (which differ from run to run)."""
-    f = res.frame[~res.frame["metric"].str.startswith("compute_")]
+    from controlkit.metrics import WALL_CLOCK
+
+    f = res.frame[~res.frame["metric"].isin(WALL_CLOCK)]
     return f.sort_values(["scenario", "controller", "seed", "metric"]).reset_index(drop=True)
 
 

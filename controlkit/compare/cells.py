@@ -101,6 +101,14 @@ class ControllerSpec:
 
         return load_controller(self.kind).build(self.settings)
 
+    def resolved_settings(self) -> dict[str, Any]:
+        """The kind's defaults updated with ``settings`` (what the controller is built with); {} for a factory."""
+        if self.factory is not None:
+            return {}
+        from ..controllers.registry import load_controller
+
+        return load_controller(self.kind).settings(self.settings)
+
     def check_settings(self) -> None:
         """Raise `ConfigError` / `UnknownNameError` for an unknown kind or setting."""
         if self.factory is None:
@@ -139,7 +147,21 @@ class CellSpec:
         return cell_slug(*self.key)
 
     def fingerprint(self) -> str:
-        """Hash of the settings that determine the cell's numbers (a changed cell is not reused)."""
+        """Hash of what determines the cell's numbers (a changed cell is not reused).
+
+        The scenario's settings, the controller's kind with its settings resolved against the kind's
+        defaults (so a changed default changes the cell), its factory and wall budget, the seed and
+        the metrics; not which other scenarios or seeds the controller is limited to.
+        """
+        c = self.controller
+        ctl = {"name": c.name, "kind": c.kind, "settings": c.resolved_settings(), "factory": c.to_dict()["factory"],
+               "wall_budget_s": c.wall_budget_s}
+        d = {"scenario": self.scenario.to_dict(), "controller": ctl, "seed": self.seed, "metrics": list(self.metrics),
+             "fingerprint": 2}
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+    def legacy_fingerprint(self) -> str:
+        """The fingerprint of earlier releases (the controller as given, its scenario and seed limits included)."""
         d = {"scenario": self.scenario.to_dict(), "controller": self.controller.to_dict(), "seed": self.seed,
              "metrics": list(self.metrics)}
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]

@@ -171,6 +171,11 @@ class _Store:
             d = json.loads(f.read_text())
         except (json.JSONDecodeError, OSError):
             return None  # a damaged record: the cell runs again
+        if d.get("fingerprint") == spec.legacy_fingerprint() != spec.fingerprint():
+            # written by an earlier release, whose fingerprint did not resolve the kinds' defaults: the
+            # record is taken as it is (those defaults are assumed unchanged) and stored with today's
+            d["fingerprint"] = spec.fingerprint()
+            atomic_write_text(f, json.dumps(d, default=str))
         if d.get("fingerprint") != spec.fingerprint():
             raise ConfigError(f"store {self.root} holds cell {spec.slug} computed with other settings "
                               f"(scenario, controller, seed or metrics changed); use another store directory")
