@@ -137,7 +137,8 @@ def test_more_gauss_newton_iterations_per_step_converge_the_first_solve_to_ipopt
     u_ref = ref(0.0, x0)
     one = NMPC(plant, task, NMPCConfig(solver="gn-rti", ocp=cfg))
     many = NMPC(plant, task, NMPCConfig(solver="gn-rti", ocp=cfg, rti_iterations=2, rti_first_iterations=40))
-    u_one, u_many = one(0.0, x0), many(0.0, x0)
+    one(0.0, x0)
+    u_many = many(0.0, x0)
     assert not many.step_info["failed"] and many.step_info["iterations"] >= 40
     np.testing.assert_allclose(u_many, u_ref, atol=1e-4)
     np.testing.assert_allclose(many._w, ref._w, atol=1e-4)  # the whole plan
