@@ -65,7 +65,8 @@ COLUMNS = {
                     ("tracking cost (sum of 201)", "cost", _ms),
                     ("interaction s", "interaction_s", lambda v: "–" if v is None else f"{v:g}"),
                     ("learning s", "learning_s", lambda v: "–" if v is None else f"{v:.0f}")],
-    "gp_mpc": [("seed", "seed", str), ("rollouts", "rollouts", str),
+    "gp_mpc": [("NMPC on the GP mean", lambda r: r.get("solver", "ipopt"), str), ("seed", "seed", str),
+               ("rollouts", "rollouts", str),
                ("interaction s", "interaction_s", lambda v: f"{v:.0f}"),
                ("learning wall s", "wall_s", lambda v: f"{v:.0f}"),
                ("training episodes that succeeded", "episode_success",
@@ -202,10 +203,13 @@ def _h_nmpc(r: dict) -> str:
 
 
 def _h_gpmpc(r: dict) -> str:
-    rows = r["rows"]
-    ok = sum(bool(x["success"]) for x in rows)
-    return (f"{ok}/{len(rows)} seeds swing up when deployed after {rows[0]['interaction_s']:.0f} s of interaction; "
-            f"{np.median([x['median_ms'] for x in rows]):.0f} ms per control step (median)")
+    out = []
+    for solver in dict.fromkeys(x.get("solver", "ipopt") for x in r["rows"]):
+        rows = [x for x in r["rows"] if x.get("solver", "ipopt") == solver]
+        ok = sum(bool(x["success"]) for x in rows)
+        out.append(f"{solver}: {ok}/{len(rows)} seeds swing up when deployed after {rows[0]['interaction_s']:.0f} s "
+                   f"of interaction, {np.median([x['median_ms'] for x in rows]):.0f} ms per control step (median)")
+    return "; ".join(out)
 
 
 def _h_ur5(r: dict) -> str:
