@@ -121,73 +121,12 @@ def detail(store: Path = STORE) -> list[str]:
     return lines
 
 
-REFERENCES = ("nmpc-ipopt", "nmpc-gn-rti", "mppi-true-model", "energy-lqr")
-
-
-def _curve(rows: list[dict]) -> tuple[np.ndarray, np.ndarray] | None:
-    """Mean success of the learning episodes against median interaction, over the seeds (per trial index)."""
-    per = [[(t.get("interaction_s"), t.get("success")) for t in (r.get("learn") or {}).get("trials", [])
-            if t.get("success") is not None and t.get("interaction_s") is not None] for r in rows]
-    n = min((len(p) for p in per), default=0)
-    if n < 2:
-        return None
-    xs = np.median([[p[i][0] for p in per] for i in range(n)], axis=1)
-    ys = np.mean([[float(p[i][1]) for p in per] for i in range(n)], axis=1)
-    return xs, ys
-
-
 def figure(path: Path, store: Path = STORE) -> Path | None:
-    """Success against interaction seconds (log axis), one panel per scenario, every learner on one axis.
+    """The success-against-interaction figure of the store's cells (`controlkit.compare.plots.plot_data_efficiency`)."""
+    from controlkit.compare import load_store
+    from controlkit.compare.plots import plot_data_efficiency
 
-    A learner's deployed success (its final controller on the comparison's own episode) is a point at
-    its median interaction with a 95 % bootstrap interval over seeds; its learning episodes' success
-    per trial is a thin line; the true-model references are dashed levels.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    recs = records(store)
-    if not recs:
+    if not records(store):
         return None
-    scn, ctl = _order(recs)
-    g = _groups(recs)
-    ncol = min(3, len(scn))
-    nrow = -(-len(scn) // ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 3.8 * nrow), squeeze=False, sharey=True)
-    colors = {c: plt.cm.tab10(i % 10) for i, c in enumerate(c for c in ctl if c not in REFERENCES)}
-    dashes = {c: d for c, d in zip(REFERENCES, ("--", ":", "-.", (0, (5, 1, 1, 1))))}
-    flat = axes.ravel()
-    for ax in flat[len(scn):]:
-        ax.set_visible(False)
-    for ax, s in zip(flat, scn):
-        for c in ctl:
-            rows = g.get((s, c))
-            if not rows:
-                continue
-            succ = np.array([r["values"].get("success", 0.0) for r in rows], dtype=np.float64)
-            if c in REFERENCES:
-                ax.axhline(succ.mean(), ls=dashes[c], lw=0.9, color="0.45", label=f"{c}, true model (n={len(rows)})")
-                continue
-            x = float(np.median([r["values"]["interaction_s"] for r in rows]))
-            lo, hi = interval(succ, "mean") if succ.size > 1 and np.ptp(succ) > 0 else (succ.mean(), succ.mean())
-            ax.errorbar([x], [succ.mean()], yerr=[[succ.mean() - lo], [hi - succ.mean()]], fmt="o", ms=5,
-                        color=colors[c], capsize=3, label=f"{c} (n={len(rows)})")
-            curve = _curve(rows)
-            if curve is not None:
-                ax.plot(*curve, lw=0.8, alpha=0.6, color=colors[c])
-        ax.set_xscale("log")
-        ax.set_title(SHORT.get(s, s), fontsize=9)
-        ax.set_xlabel("interaction [s] (log)")
-        ax.set_ylim(-0.05, 1.05)
-        ax.legend(fontsize=6, loc="lower right")
-    for row in axes:
-        row[0].set_ylabel("success rate")
-    fig.suptitle("deployed success (points, 95 % bootstrap interval over seeds) and learning-episode success "
-                 "(lines) against interaction", fontsize=9)
-    fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return plot_data_efficiency(load_store(store), path)

@@ -138,3 +138,25 @@ def test_the_fingerprint_resolves_kind_defaults_and_ignores_the_controllers_limi
     f.write_text(json.dumps({**rec, "fingerprint": "0" * 16}))
     with pytest.raises(ConfigError, match="computed with other settings"):
         compare([scn], [ControllerSpec(name="lqr")], seeds=[3], metrics=["success"], store=store, progress=False)
+
+
+def test_a_store_reads_back_as_results_and_draws_the_data_efficiency_figure(tmp_path):
+    from controlkit.compare import load_store
+    from controlkit.compare.plots import plot_data_efficiency
+    from controlkit.core.rundir import RunDirError
+
+    store = tmp_path / "store"
+    res = compare(["mcpilco-cartpole/balance"], [ControllerSpec(name="learned", kind="learned-mpc", settings=SMALL),
+                                                  ControllerSpec(name="lqr")],
+                  seeds=[3, 4], metrics=["success", "total_cost"], store=store, progress=False)
+    back = load_store(store)
+    cols = ["scenario", "controller", "seed", "metric", "value"]
+    key = ["scenario", "controller", "seed", "metric"]
+    assert back.frame[cols].sort_values(key).reset_index(drop=True).equals(
+        res.frame[cols].sort_values(key).reset_index(drop=True))
+    assert back.learn == res.learn and set(back.trajectories) == set(res.trajectories)
+    assert plot_data_efficiency(back, tmp_path / "eff.png").stat().st_size > 10_000
+    assert plot_data_efficiency(compare(["mcpilco-cartpole/balance"], ["lqr"], seeds=1, metrics=["success"],
+                                        progress=False), tmp_path / "none.png") is None  # no learner
+    with pytest.raises(RunDirError, match="no comparison store"):
+        load_store(tmp_path / "empty")

@@ -9,6 +9,7 @@ Plots (`controlkit.compare.plots`) import matplotlib lazily.
 
 from .cells import CellResult, CellSpec, ControllerSpec, cell_rngs, run_cell
 from .results import Results
-from .run import compare, plan
+from .run import compare, load_store, plan
 
-__all__ = ["CellResult", "CellSpec", "ControllerSpec", "Results", "cell_rngs", "compare", "plan", "run_cell"]
+__all__ = ["CellResult", "CellSpec", "ControllerSpec", "Results", "cell_rngs", "compare", "load_store", "plan",
+           "run_cell"]

@@ -15,6 +15,7 @@ if TYPE_CHECKING:
 __all__ = [
     "plot_comparison",
     "plot_compute_times",
+    "plot_data_efficiency",
     "plot_learning",
     "plot_mcpilco_run",
     "plot_metric_boxes",
@@ -195,6 +196,81 @@ def plot_learning(results: Results, path: str | os.PathLike[str]) -> Path | None
     return _save(fig, path)
 
 
+def _learning_curve(reps: list[dict]) -> tuple[list[float], list[float]] | None:
+    """Mean success of the learning episodes against median interaction, over the seeds (per trial index)."""
+    import numpy as np
+
+    per = [[(t["interaction_s"], float(bool(t["success"]))) for t in rep.get("trials", [])
+            if t.get("success") is not None and t.get("interaction_s") is not None] for rep in reps]
+    n = min((len(p) for p in per), default=0)
+    if n < 2:
+        return None
+    return ([float(np.median([p[i][0] for p in per])) for i in range(n)],
+            [float(np.mean([p[i][1] for p in per])) for i in range(n)])
+
+
+def plot_data_efficiency(results: Results, path: str | os.PathLike[str]) -> Path | None:
+    """Success against interaction seconds (log axis), one panel per scenario, every learner on one axis.
+
+    A learner's deployed success (its final controller on the comparison's own episode) is a point at
+    its median interaction, with the 95 % bootstrap interval of the mean over seeds; the success of
+    its learning episodes per trial is a thin line; the controllers that learn nothing (true-model
+    references) are dashed levels. None without learners.
+    """
+    import numpy as np
+
+    from .stats import interval
+
+    if not results.learn:
+        return None
+    plt = _plt()
+    w = results.wide()
+    if "success" not in w:
+        return None
+    scns = list(dict.fromkeys(results.cells["scenario"]))
+    learners = {k[1] for k in results.learn}
+    ctls = list(dict.fromkeys(results.cells["controller"]))
+    colors = _colors([c for c in ctls if c in learners])
+    dashes = ["--", ":", "-.", (0, (5, 1, 1, 1)), (0, (1, 3))]
+    ncol = min(3, len(scns))
+    nrow = -(-len(scns) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 3.8 * nrow), squeeze=False, sharey=True)
+    flat = axes.ravel()
+    for ax in flat[len(scns):]:
+        ax.set_visible(False)
+    for ax, s in zip(flat, scns):
+        refs = 0
+        for c in ctls:
+            g = w[(w["scenario"] == s) & (w["controller"] == c)]
+            succ = g["success"].dropna().to_numpy(dtype=np.float64)
+            if not succ.size:
+                continue
+            if c not in learners:
+                ax.axhline(succ.mean(), ls=dashes[refs % len(dashes)], lw=0.9, color="0.45",
+                           label=f"{c} (n={succ.size})")
+                refs += 1
+                continue
+            x = float(np.median(g["interaction_s"]))
+            lo, hi = interval(succ, "mean") if succ.size > 1 and np.ptp(succ) > 0 else (succ.mean(), succ.mean())
+            ax.errorbar([x], [succ.mean()], yerr=[[succ.mean() - lo], [hi - succ.mean()]], fmt="o", ms=5,
+                        color=colors[c], capsize=3, label=f"{c} (n={succ.size})")
+            curve = _learning_curve([rep for k, rep in results.learn.items() if k[0] == s and k[1] == c])
+            if curve is not None:
+                ax.plot(*curve, lw=0.8, alpha=0.6, color=colors[c])
+        ax.set_xscale("log")
+        ax.set_title(s, fontsize=9)
+        ax.set_xlabel("interaction [s] (log)")
+        ax.set_ylim(-0.05, 1.05)
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=6, loc="lower right")
+    for row in axes:
+        row[0].set_ylabel("success rate")
+    fig.suptitle("deployed success (points, 95 % bootstrap interval over seeds), learning-episode success (lines) "
+                 "and controllers that learn nothing (dashed) against interaction", fontsize=9)
+    return _save(fig, path, dpi=110)
+
+
 def plot_comparison(results: Results, out_dir: str | os.PathLike[str],
                     metrics: tuple[str, ...] = ("total_cost", "success", "tracking_rmse")) -> list[Path]:
     """Every comparison figure into ``out_dir``: trajectories per scenario, metric boxes, compute times, learning."""
@@ -210,9 +286,10 @@ def plot_comparison(results: Results, out_dir: str | os.PathLike[str],
             written.append(plot_metric_boxes(results, m, out / f"box_{m}.png"))
     if results.trajectories:
         written.append(plot_compute_times(results, out / "compute_times.png"))
-    p = plot_learning(results, out / "learning.png")
-    if p is not None:
-        written.append(p)
+    for p in (plot_learning(results, out / "learning.png"),
+              plot_data_efficiency(results, out / "data_efficiency.png")):
+        if p is not None:
+            written.append(p)
     return written
 
 

@@ -18,7 +18,7 @@ from typing import Any
 from ..core.errors import ConfigError, UnknownNameError
 from ..core.io import atomic_write_text
 from ..core.progress import progress as progress_bar
-from ..core.rundir import RunLock, claim
+from ..core.rundir import RunDirError, RunLock, claim
 from ..core.scenario import Scenario, load_scenario
 from ..core.trajectory import Trajectory
 from ..metrics import LEARNER_METRICS, METRICS
@@ -26,7 +26,7 @@ from .cells import CellResult, CellSpec, ControllerSpec, check_cell, run_cell, s
 from .provenance import provenance
 from .results import Results
 
-__all__ = ["compare", "plan"]
+__all__ = ["compare", "load_store", "plan"]
 
 
 def _as_scenario(s: Scenario | str) -> Scenario:
@@ -310,3 +310,34 @@ def _run_cells(cells: list[CellSpec], config: dict[str, Any], st: _Store | None,
             for m in config["metrics"]}
     info.update({m: {"unit": u, "better": b, "description": d} for m, (u, b, d) in LEARNER_METRICS.items()})
     return Results.from_cells(list(done.values()), config, info)
+
+
+def load_store(path: str | os.PathLike[str]) -> Results:
+    """The finished cells of a comparison store as `Results`, read as they are (no planning).
+
+    ``controlkit compare``'s ``DIR/store``, an interrupted or partial run's too.
+
+    Raises:
+        RunDirError: ``path`` is not a comparison store (or its config.json is damaged).
+    """
+    root = Path(path)
+    if not claim(root, STORE_FORMAT, what="comparison store", legacy=_legacy_store):
+        raise RunDirError(f"{root} holds no comparison store")
+    config = json.loads((root / "config.json").read_text())
+    cells = []
+    for f in sorted((root / "cells").glob("*.json")):
+        try:
+            d = json.loads(f.read_text())
+            key = (str(d["key"][0]), str(d["key"][1]), int(d["key"][2]))
+            values = {k: float(v) for k, v in d["values"].items()}
+        except (json.JSONDecodeError, OSError, KeyError, TypeError, ValueError, IndexError):
+            continue  # a damaged record is not a result (a resumed run computes it again)
+        npz = f.with_suffix(".npz")
+        cells.append(CellResult(key, d["status"], values, wall_s=float(d.get("wall_s", 0.0)),
+                                trajectory=Trajectory.load(npz) if npz.is_file() else None, learn=d.get("learn"),
+                                fingerprint=d.get("fingerprint", "")))
+    names = {m for c in cells for m in c.values}
+    info = {m: {"unit": METRICS[m].unit, "better": METRICS[m].better, "description": METRICS[m].description}
+            for m in names if m in METRICS}
+    info.update({m: {"unit": u, "better": b, "description": d} for m, (u, b, d) in LEARNER_METRICS.items()})
+    return Results.from_cells(cells, config, info)
