@@ -886,3 +886,22 @@ def test_a_failing_compiled_step_falls_back_to_eager_and_says_so(monkeypatch, ca
     assert not log["compiled"] and "failed at step 0 (RuntimeError: InvalidCxxCompiler" in log["compile_note"]
     assert "eager steps from there" in caplog.text
     np.testing.assert_array_equal(log["cost"], eager["cost"])
+
+
+def test_presets_are_data_whose_schedule_layer_changes_only_what_it_names():
+    from controlkit.controllers.mcpilco.presets import apply_schedule_changes, parse_presets
+
+    base = {"base": {"b": {"n_trials": 3, "policy": {"n_basis": 20}, "policy_opt": {"max_steps": 50}}}}
+    p = parse_presets({**base, "preset": {"x": {"scenario": "qube/swing-up", "base": "b", "n_trials": 4,
+                                                "fast": {"gp": {"symmetry": "odd"},
+                                                         "later_policy_opt": {"lr": 0.03}}}}})["x"]
+    assert p.config.n_trials == 4 and p.config.policy.n_basis == 20 and p.config.policy_opt.max_steps == 50
+    changed = apply_schedule_changes(p.config, p.fast)
+    assert changed.gp.symmetry == "odd" and changed.policy_opt.lr == 0.03
+    assert changed.first_policy_opt == p.config.first_policy_opt  # "later" leaves trial 0 alone
+    assert dataclasses.replace(changed, gp=p.config.gp, policy_opt=p.config.policy_opt) == p.config
+    with pytest.raises(ConfigError, match="unknown base"):
+        parse_presets({"preset": {"y": {"scenario": "qube/swing-up", "base": "nope"}}})
+    with pytest.raises(ConfigError, match="unknown fast section"):
+        parse_presets({"preset": {"y": {"scenario": "qube/swing-up", "fast": {"gps": {}}}}})
+    assert list(SCENARIOS)[:2] == ["cartpole-se-p2", "cartpole-se"]  # the shipped file's order
