@@ -75,6 +75,50 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
     return dataclasses.replace(config, policy_opt=later, first_policy_opt=first)
 
 
+def _overrides(cfg: MCPilcoConfig, plant: Any, *, n_trials, exploration, drop_inputs, symmetry, state_scales,
+               data_limits, compile) -> MCPilcoConfig:
+    """`build`'s overrides of a preset's settings, each name checked against the plant before any run."""
+    if n_trials is not None:
+        cfg = dataclasses.replace(cfg, n_trials=n_trials)
+    if exploration is not None:
+        cfg = dataclasses.replace(cfg, exploration=exploration)
+    if drop_inputs is not None:
+        names = tuple(drop_inputs)
+        plant.states.indices(names)  # an unknown name raises here, listing the states, before any run
+        cfg = dataclasses.replace(cfg, drop_inputs=names)
+    if symmetry is not None:
+        cfg = dataclasses.replace(cfg, gp=dataclasses.replace(cfg.gp, symmetry=symmetry))  # checked there
+    if state_scales is not None:
+        policy = dataclasses.replace(cfg.policy, state_scales=tuple(state_scales))  # pairs checked there
+        plant.states.indices([n for n, _ in policy.state_scales])  # an unknown name raises here, before any run
+        cfg = dataclasses.replace(cfg, policy=policy)
+    if data_limits is not None:
+        cfg = dataclasses.replace(cfg, data_limits=tuple(data_limits))  # pairs checked there, names by the trainer
+    if compile is not None:
+        first = cfg.first_policy_opt
+        cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, compile=bool(compile)),
+                                  first_policy_opt=dataclasses.replace(first, compile=bool(compile)) if first else None)
+    return cfg
+
+
+def _prior(sc: MCPilcoPreset, gsc: Any, sim: Simulator) -> PhysicsPrior:
+    """The GP's physics prior of ``--prior``: the preset's deliberately wrong nominal plant."""
+    if sc.prior_changes is None:
+        raise ConfigError(f"preset {sc.name!r} defines no nominal (wrong) model for --prior")
+    changes = sc.prior_changes
+    nominal = make_plant(gsc.plant, gsc.variant, **changes)
+    # RK4 for the prior: it is evaluated (and differentiated) for every particle at every step,
+    # where adaptive CVODES with sensitivities would cost more than the GP itself. One RK4 step
+    # per sample: 60 forward + backward calls on 100 particles take 27 ms against 48 ms with four
+    # substeps, and the two differ by at most 0.013 on state increments of up to 3 (random states,
+    # |u| up to 15 N): far below the prior's deliberate error (pole 20 % light), which the GP learns.
+    # Compiled C when a compiler is there (the same function; recorded in the saved config).
+    spec = sim.spec
+    return PhysicsPrior(nominal, DiscretizationSpec(dt=spec.dt, scheme="rk4", substeps=1, input_map=spec.input_map,
+                                                    input_map_name=spec.input_map_name),
+                        compile=c_compiler() is not None)
+
+
 def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trials: int | None = None,
           prior: bool = False, exploration: str | None = None,
           compile: bool | None = None, drop_inputs: tuple[str, ...] | None = None,
@@ -130,42 +174,9 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
                                                                                 stall=_dropout_free(first.stall)))
     if smoke_run:
         cfg = smoke(cfg)
-    if n_trials is not None:
-        cfg = dataclasses.replace(cfg, n_trials=n_trials)
-    if exploration is not None:
-        cfg = dataclasses.replace(cfg, exploration=exploration)
-    if drop_inputs is not None:
-        names = tuple(drop_inputs)
-        plant.states.indices(names)  # an unknown name raises here, listing the states, before any run
-        cfg = dataclasses.replace(cfg, drop_inputs=names)
-    if symmetry is not None:
-        cfg = dataclasses.replace(cfg, gp=dataclasses.replace(cfg.gp, symmetry=symmetry))  # checked there
-    if state_scales is not None:
-        policy = dataclasses.replace(cfg.policy, state_scales=tuple(state_scales))  # pairs checked there
-        plant.states.indices([n for n, _ in policy.state_scales])  # an unknown name raises here, before any run
-        cfg = dataclasses.replace(cfg, policy=policy)
-    if data_limits is not None:
-        cfg = dataclasses.replace(cfg, data_limits=tuple(data_limits))  # pairs checked there, names by the trainer
-    if compile is not None:
-        first = cfg.first_policy_opt
-        cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, compile=bool(compile)),
-                                  first_policy_opt=dataclasses.replace(first, compile=bool(compile)) if first else None)
-    pr = None
-    if prior:
-        if sc.prior_changes is None:
-            raise ConfigError(f"scenario {name!r} defines no nominal (wrong) model for --prior")
-        changes = sc.prior_changes
-        nominal = make_plant(gsc.plant, gsc.variant, **changes)
-        # RK4 for the prior: it is evaluated (and differentiated) for every particle at every step,
-        # where adaptive CVODES with sensitivities would cost more than the GP itself. One RK4 step
-        # per sample: 60 forward + backward calls on 100 particles take 27 ms against 48 ms with four
-        # substeps, and the two differ by at most 0.013 on state increments of up to 3 (random states,
-        # |u| up to 15 N): far below the prior's deliberate error (pole 20 % light), which the GP learns.
-        # Compiled C when a compiler is there (the same function; recorded in the saved config).
-        spec = sim.spec
-        pr = PhysicsPrior(nominal, DiscretizationSpec(dt=spec.dt, scheme="rk4", substeps=1,
-                                                      input_map=spec.input_map, input_map_name=spec.input_map_name),
-                          compile=c_compiler() is not None)
+    cfg = _overrides(cfg, plant, n_trials=n_trials, exploration=exploration, drop_inputs=drop_inputs,
+                     symmetry=symmetry, state_scales=state_scales, data_limits=data_limits, compile=compile)
+    pr = _prior(sc, gsc, sim) if prior else None
     success = task.success
     if smoke_run:
         success = dataclasses.replace(success, window=0.5)
