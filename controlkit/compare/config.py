@@ -108,7 +108,10 @@ def _controller(entry: Any, where: str) -> ControllerSpec:
     kind = entry.get("kind")
     if kind is not None and not isinstance(kind, str):
         raise ConfigError(f"{where}: kind must be a string")
-    seeds = parse_seeds(entry["seeds"]) if "seeds" in entry else None
+    try:
+        seeds = parse_seeds(entry["seeds"]) if "seeds" in entry else None
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
     budget = entry.get("wall_budget_s")
     if budget is not None and (isinstance(budget, bool) or not isinstance(budget, (int, float))):
         raise ConfigError(f"{where}: wall_budget_s must be a number of seconds, got {budget!r}")
