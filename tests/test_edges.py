@@ -295,12 +295,15 @@ _SETTINGS = st.dictionaries(st.sampled_from(["r", "q_floor", "horizon", "solver"
                             max_size=2)
 _CONTROLLER = st.fixed_dictionaries({"name": _CTL_NAME}, optional={
     "kind": st.sampled_from(["lqr", "zero", "nmpc", "nokind", 1]), "settings": _SETTINGS,
-    "scenarios": st.lists(_SCN, max_size=2), "extra": st.just(1)})
+    "scenarios": st.lists(_SCN, max_size=2), "extra": st.just(1),
+    "seeds": st.sampled_from(["0..1", "2..1", [0], [-1], "x", 3]),
+    "wall_budget_s": st.sampled_from([60, 0, -1.0, "x", 1e300, True])})
 _CONFIG = st.fixed_dictionaries({}, optional={
     "seeds": st.one_of(st.integers(-2, 3), st.sampled_from(["0..1", "2..1", "x", "101..102", [0, 1], [-1], [0.5]])),
     "scenarios": st.lists(_SCN, max_size=2), "metrics": st.lists(st.sampled_from(["success", "total_cost", "bogus"]),
                                                                    max_size=2),
-    "title": st.sampled_from(["t", 5]), "seedz": st.just(1)})
+    "title": st.sampled_from(["t", 5]), "seedz": st.just(1),
+    "order": st.sampled_from(["controllers", "scenarios", "random", 3])})
 
 
 # configs inside the schema (cheap cells), often with one field replaced from the wide strategies above
