@@ -65,14 +65,6 @@ COLUMNS = {
                     ("tracking cost (sum of 201)", "cost", _ms),
                     ("interaction s", "interaction_s", lambda v: "–" if v is None else f"{v:g}"),
                     ("learning s", "learning_s", lambda v: "–" if v is None else f"{v:.0f}")],
-    "gp_mpc": [("NMPC on the GP mean", lambda r: r.get("solver", "ipopt"), str), ("seed", "seed", str),
-               ("rollouts", "rollouts", str),
-               ("interaction s", "interaction_s", lambda v: f"{v:.0f}"),
-               ("learning wall s", "wall_s", lambda v: f"{v:.0f}"),
-               ("training episodes that succeeded", "episode_success",
-                lambda v: f"{int(sum(v))} of {len(v)}"),
-               ("deployed success", "success", lambda v: "yes" if v else "no"),
-               ("median ms/step", "median_ms", lambda v: f"{v:.0f}")],
 }
 
 
@@ -105,8 +97,23 @@ def _scale(rows: list[dict]) -> list[str]:
     return out
 
 
+def _gp_mpc(rows: list[dict]) -> list[str]:
+    """One row per NMPC variant: deployed success, training episodes, learning time and time per step over seeds."""
+    out = ["| NMPC on the GP mean | seeds | deployed success | training episodes that succeeded | interaction s | "
+           "learning wall s (median) | median ms/step (median, range) |", "|---|---|---|---|---|---|---|"]
+    for solver in dict.fromkeys(r.get("solver", "ipopt") for r in rows):
+        g = [r for r in rows if r.get("solver", "ipopt") == solver]
+        ms = [r["median_ms"] for r in g]
+        seeds = ", ".join(str(r["seed"]) for r in g)
+        out.append(f"| {solver} | {seeds} | {sum(bool(r['success']) for r in g)}/{len(g)} | "
+                   f"{sum(int(sum(r['episode_success'])) for r in g)} of {sum(len(r['episode_success']) for r in g)} | "
+                   f"{g[0]['interaction_s']:.0f} | {np.median([r['wall_s'] for r in g]):.0f} | "
+                   f"{np.median(ms):.0f} ({min(ms):.0f}-{max(ms):.0f}) |")
+    return out
+
+
 #: results drawn as a pivot table instead of one row per result row
-PIVOTS = {"compare_default": _pivot, "compare_scale": _scale}
+PIVOTS = {"compare_default": _pivot, "compare_scale": _scale, "gp_mpc": _gp_mpc}
 
 
 def _kind(name: str) -> str:

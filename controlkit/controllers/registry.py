@@ -21,9 +21,9 @@ controllers are derived from the task, so nobody re-derives an equilibrium or we
   (`controlkit.controllers.energy`);
 * ``ppo`` / ``trpo``: model-free learners (stable-baselines3 / sb3-contrib, the ``rl`` extra)
   on the scenario as a gymnasium environment (`controlkit.controllers.rl`);
-* ``gp-mpc``: the same loop with a GP (speed integration) as the model and NMPC on its posterior
-  mean written in CasADi (`controlkit.models.gp_mean_function`); by default one random episode,
-  then four GP-MPC episodes;
+* ``gp-mpc``: the same loop with a GP (speed integration) as the model and NMPC (Gauss-Newton
+  iterations on HPIPM by default) on its posterior mean written in CasADi
+  (`controlkit.models.gp_mean_function`); by default one random episode, then four GP-MPC episodes;
 * ``mcpilco``: the MC-PILCO learner with the settings of one of its presets.
 
 More kinds come from the ``controlkit.controllers`` entry point group or `register_controller`.

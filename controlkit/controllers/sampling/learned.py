@@ -322,9 +322,13 @@ LEARNED = ControllerKind("learned-mpc", _learned, {**_LEARNED_SETTINGS, "ensembl
                          description="sampling MPC on an NN ensemble learned in a loop (random data, MPC episodes, "
                                      "refits)")
 
-#: The ``gp-mpc`` kind: NMPC (IPOPT) on a GP's posterior mean, one random episode then four GP-MPC episodes.
+#: The ``gp-mpc`` kind: NMPC on a GP's posterior mean, one random episode then four GP-MPC episodes. The
+#: NMPC is the Gauss-Newton iteration on HPIPM, two QPs per control step and 30 on an episode's first
+#: (``nmpc = {solver = "ipopt"}`` for IPOPT; both measured side by side in benchmarks/gp_mpc.py).
 GP_MPC = ControllerKind(
     "gp-mpc", _gp_mpc,
-    {"horizon": 30, "random_steps": None, "iterations": 4, "episode_steps": None, "nmpc": {"solver": "ipopt"},
+    {"horizon": 30, "random_steps": None, "iterations": 4, "episode_steps": None,
+     "nmpc": {"solver": "gn-rti", "rti_iterations": 2, "rti_first_iterations": 30},
      "gp_target": "velocity", "gp_drop_inputs": []}, _gp_mpc_check, learner=True,
-    description="GP-MPC: NMPC (IPOPT) on a GP's posterior mean in CasADi, learned in a loop from one random episode")
+    description="GP-MPC: NMPC (Gauss-Newton iterations on HPIPM) on a GP's posterior mean in CasADi, learned in a "
+                "loop from one random episode")
