@@ -186,7 +186,7 @@ class CellResult:
         error: ``"ExceptionType: message"`` of a failed cell.
         traceback: The formatted traceback of a failed cell.
         wall_s: Seconds the cell took (build, fit, episode, metrics).
-        trajectory: The evaluation episode.
+        trajectory: The evaluation episode (None when it is kept in a file only: ``trajectory_file``).
         learn: The learner's report (JSON-ready), if any.
         fingerprint: `CellSpec.fingerprint`.
     """
@@ -200,6 +200,7 @@ class CellResult:
     trajectory: Trajectory | None = None
     learn: dict[str, Any] | None = None
     fingerprint: str = ""
+    trajectory_file: str | None = None
 
 
 def _limit_threads() -> Any:

@@ -12,7 +12,7 @@ import json
 import math
 import os
 import shutil
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,6 +48,34 @@ def _intervals(x: np.ndarray) -> tuple[float, float, float, float, float]:
     return (float(iqm(x)), *interval(x, "mean"), *interval(x, "iqm"))
 
 
+class TrajectoryStore(Mapping[tuple[str, str, int], Trajectory]):
+    """``{(scenario, controller, seed): Trajectory}``, each held in memory or read from its file when asked.
+
+    A comparison with a store keeps its finished cells' trajectories on disk only, so its memory does
+    not grow with the number of cells; a trajectory is read (and not kept) on every lookup.
+    """
+
+    def __init__(self, items: Mapping[tuple[str, str, int], Trajectory | Path] | None = None) -> None:
+        self._items: dict[tuple[str, str, int], Trajectory | Path] = dict(items or {})
+
+    def __getitem__(self, key: tuple[str, str, int]) -> Trajectory:
+        v = self._items[key]
+        return Trajectory.load(v) if isinstance(v, Path) else v
+
+    def __setitem__(self, key: tuple[str, str, int], value: Trajectory | Path) -> None:
+        self._items[key] = value
+
+    def __iter__(self) -> Iterator[tuple[str, str, int]]:
+        return iter(self._items)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def in_memory(self) -> int:
+        """How many of the trajectories are held in memory (the others are files)."""
+        return sum(not isinstance(v, Path) for v in self._items.values())
+
+
 @dataclass
 class Results:
     """What `compare` returns.
@@ -56,7 +84,8 @@ class Results:
         frame: Tidy table, columns scenario, controller, seed, metric, value.
         cells: One row per cell: scenario, controller, seed, status (``ok``, ``timed-out`` or
             ``failed``), error, wall_s.
-        trajectories: ``{(scenario, controller, seed): Trajectory}`` of the evaluation episodes.
+        trajectories: ``{(scenario, controller, seed): Trajectory}`` of the evaluation episodes (a
+            `TrajectoryStore`: those of a comparison with a store are read from it when asked).
         learn: ``{(scenario, controller, seed): LearnReport dict}`` of the learners.
         config: The settings that produced it (scenarios, controllers, seeds, metrics).
         metric_info: ``{metric: {"unit", "better", "description"}}``.
@@ -64,7 +93,7 @@ class Results:
 
     frame: pd.DataFrame
     cells: pd.DataFrame
-    trajectories: dict[tuple[str, str, int], Trajectory] = field(default_factory=dict)
+    trajectories: TrajectoryStore = field(default_factory=TrajectoryStore)
     learn: dict[tuple[str, str, int], dict[str, Any]] = field(default_factory=dict)
     config: dict[str, Any] = field(default_factory=dict)
     metric_info: dict[str, dict[str, str]] = field(default_factory=dict)
@@ -87,7 +116,8 @@ class Results:
                 rows.append((s, c, n, m, float(v)))
         frame = pd.DataFrame(rows, columns=COLUMNS).astype({"seed": int, "value": float})
         cells_df = pd.DataFrame(crow, columns=CELL_COLUMNS).astype({"seed": int, "wall_s": float})
-        trajs = {r.key: r.trajectory for r in cells if r.trajectory is not None}
+        trajs = TrajectoryStore({r.key: r.trajectory if r.trajectory is not None else Path(r.trajectory_file)
+                                 for r in cells if r.trajectory is not None or r.trajectory_file})
         learn = {r.key: r.learn for r in cells if r.learn is not None}
         return cls(frame, cells_df, trajs, learn, dict(config), {k: dict(v) for k, v in metric_info.items()})
 
@@ -221,7 +251,7 @@ class Results:
                     learn[key] = row
             except (AttributeError, KeyError, TypeError, ValueError) as exc:
                 raise DamagedResultsError(f"{d / 'learn.json'} is damaged: a row lacks its key ({_why(exc)})") from None
-        return cls(frame, cells, trajs, learn, config, metric_info)
+        return cls(frame, cells, TrajectoryStore(trajs), learn, config, metric_info)
 
 
 def _why(exc: BaseException) -> str:

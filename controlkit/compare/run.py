@@ -20,7 +20,6 @@ from ..core.io import atomic_write_text
 from ..core.progress import progress as progress_bar
 from ..core.rundir import RunDirError, RunLock, claim
 from ..core.scenario import Scenario, load_scenario
-from ..core.trajectory import Trajectory
 from ..metrics import LEARNER_METRICS, METRICS
 from .cells import CellResult, CellSpec, ControllerSpec, check_cell, run_cell, seeds_from
 from .provenance import provenance
@@ -180,16 +179,18 @@ class _Store:
             raise ConfigError(f"store {self.root} holds cell {spec.slug} computed with other settings "
                               f"(scenario, controller, seed or metrics changed); use another store directory")
         npz = self.root / "cells" / f"{spec.slug}.npz"
-        traj = Trajectory.load(npz) if npz.is_file() else None
         return CellResult(tuple(d["key"]), d["status"], {k: float(v) for k, v in d["values"].items()},
-                          wall_s=float(d["wall_s"]), trajectory=traj, learn=d.get("learn"),
+                          wall_s=float(d["wall_s"]), trajectory_file=str(npz) if npz.is_file() else None,
+                          learn=d.get("learn"),
                           fingerprint=d["fingerprint"])
 
     def save(self, r: CellResult, spec: CellSpec) -> None:
         if r.status == "failed":
             return  # failed cells are retried on the next run; a timed-out one is a result
         if r.trajectory is not None:
-            r.trajectory.save(self.root / "cells" / f"{spec.slug}.npz")
+            npz = self.root / "cells" / f"{spec.slug}.npz"
+            r.trajectory.save(npz)
+            r.trajectory, r.trajectory_file = None, str(npz)  # from here on read from the file, not held
         atomic_write_text(self.root / "cells" / f"{spec.slug}.json", json.dumps(
             {"key": list(r.key), "status": r.status, "values": r.values, "wall_s": r.wall_s, "learn": r.learn,
              "fingerprint": r.fingerprint}, default=str))
@@ -334,7 +335,7 @@ def load_store(path: str | os.PathLike[str]) -> Results:
             continue  # a damaged record is not a result (a resumed run computes it again)
         npz = f.with_suffix(".npz")
         cells.append(CellResult(key, d["status"], values, wall_s=float(d.get("wall_s", 0.0)),
-                                trajectory=Trajectory.load(npz) if npz.is_file() else None, learn=d.get("learn"),
+                                trajectory_file=str(npz) if npz.is_file() else None, learn=d.get("learn"),
                                 fingerprint=d.get("fingerprint", "")))
     names = {m for c in cells for m in c.values}
     info = {m: {"unit": METRICS[m].unit, "better": METRICS[m].better, "description": METRICS[m].description}

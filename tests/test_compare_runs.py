@@ -1,4 +1,4 @@
-"""Wall budgets: the context, and learners stopped by them in a comparison (status timed-out, kept)."""
+"""Long comparisons: wall budgets, per-controller seeds, run order, repeated names, fingerprints, stores."""
 
 from __future__ import annotations
 
@@ -160,3 +160,15 @@ def test_a_store_reads_back_as_results_and_draws_the_data_efficiency_figure(tmp_
                                         progress=False), tmp_path / "none.png") is None  # no learner
     with pytest.raises(RunDirError, match="no comparison store"):
         load_store(tmp_path / "empty")
+
+
+def test_a_comparison_with_a_store_keeps_its_trajectories_on_disk_not_in_memory(tmp_path):
+    kw = dict(seeds=[0, 1], metrics=["total_cost"], progress=False)
+    held = compare(["mcpilco-cartpole/balance"], ["lqr", "zero"], **kw)
+    stored = compare(["mcpilco-cartpole/balance"], ["lqr", "zero"], store=tmp_path / "s", **kw)
+    assert held.trajectories.in_memory() == 4 and stored.trajectories.in_memory() == 0
+    assert set(held.trajectories) == set(stored.trajectories)
+    for k in held.trajectories:
+        np.testing.assert_array_equal(held.trajectories[k].x, stored.trajectories[k].x)
+    stored.save(tmp_path / "out")  # written one trajectory at a time, from the store's files
+    assert len(list((tmp_path / "out" / "trajectories").glob("*.npz"))) == 4
