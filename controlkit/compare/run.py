@@ -70,6 +70,42 @@ def _unique_controllers(ctls: list[ControllerSpec], scenario_names: list[str]) -
         seen.setdefault(c.name, set()).update(scn)
 
 
+def _metrics(metrics: Sequence[str] | None) -> tuple[str, ...]:
+    """The metric names to evaluate (default: every registered one), each checked."""
+    mlist = tuple(METRICS) if metrics is None else tuple(metrics)
+    if not mlist:
+        raise ConfigError("metrics is empty: name at least one metric, or leave it out for every registered one")
+    for m in mlist:
+        if m in LEARNER_METRICS:
+            raise ConfigError(f"{m!r} is recorded for every learner; leave it out of metrics")
+        if m not in METRICS:
+            raise UnknownNameError(f"unknown metric {m!r}; expected one of {sorted(METRICS)}")
+    return mlist
+
+
+def _fitting_pairs(scns: list[Scenario], ctls: list[ControllerSpec]) -> list[tuple[Scenario, ControllerSpec]]:
+    """The (scenario, controller) pairs to run; every controller that does not fit its scenario refused at once."""
+    from ..scenarios import build
+
+    refusals, pairs = [], []
+    for s in scns:
+        try:
+            built = build(s)
+        except (ConfigError, UnknownNameError, TypeError, ValueError) as exc:
+            raise ConfigError(f"scenario {s.name!r} cannot be built: {exc}") from None
+        for c in ctls:
+            if c.scenarios is not None and s.name not in c.scenarios:
+                continue
+            reason = check_cell(s, c, built)
+            if reason:
+                refusals.append(f"{c.name} on {s.name}: {reason}")
+            pairs.append((s, c))
+    if refusals:
+        raise ConfigError("controllers that do not fit their scenarios (limit them with ControllerSpec(scenarios=...) "
+                          "or the config's 'scenarios' key): " + "; ".join(refusals))
+    return pairs
+
+
 def plan(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | Sequence[int], *,
          metrics: Sequence[str] | None = None, store: str | os.PathLike[str] | None = None,
          order: str = "scenarios") -> list[CellSpec]:
@@ -93,14 +129,7 @@ def plan(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | Seq
     _unique([s.name for s in scns], "scenario")
     _unique_controllers(ctls, [s.name for s in scns])
     seed_list = seeds_from(seeds)
-    mlist = tuple(METRICS) if metrics is None else tuple(metrics)
-    if not mlist:
-        raise ConfigError("metrics is empty: name at least one metric, or leave it out for every registered one")
-    for m in mlist:
-        if m in LEARNER_METRICS:
-            raise ConfigError(f"{m!r} is recorded for every learner; leave it out of metrics")
-        if m not in METRICS:
-            raise UnknownNameError(f"unknown metric {m!r}; expected one of {sorted(METRICS)}")
+    mlist = _metrics(metrics)
     names = {s.name for s in scns}
     for c in ctls:
         c.check_settings()
@@ -109,24 +138,7 @@ def plan(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | Seq
             if bad:
                 raise ConfigError(f"controller {c.name!r} is limited to scenarios {bad} that are not in the comparison "
                                   f"{sorted(names)}")
-    from ..scenarios import build
-
-    refusals, pairs = [], []
-    for s in scns:
-        try:
-            built = build(s)
-        except (ConfigError, UnknownNameError, TypeError, ValueError) as exc:
-            raise ConfigError(f"scenario {s.name!r} cannot be built: {exc}") from None
-        for c in ctls:
-            if c.scenarios is not None and s.name not in c.scenarios:
-                continue
-            reason = check_cell(s, c, built)
-            if reason:
-                refusals.append(f"{c.name} on {s.name}: {reason}")
-            pairs.append((s, c))
-    if refusals:
-        raise ConfigError("controllers that do not fit their scenarios (limit them with ControllerSpec(scenarios=...) "
-                          "or the config's 'scenarios' key): " + "; ".join(refusals))
+    pairs = _fitting_pairs(scns, ctls)
     if order == "controllers":
         pairs.sort(key=lambda p: ctls.index(p[1]))  # stable: scenarios keep their order within a controller
     root = None if store is None else Path(store)

@@ -196,6 +196,26 @@ class LearnedMPC:
         with RunLock(run_dir, what="learned-MPC run"):
             return self._fit(sim, task, rng=rng, seed=seed, run_dir=run_dir, progress=progress)
 
+    def _random_start(self, sim, ep_task, base: int, lo, hi) -> tuple[dict[str, np.ndarray], Any, list[dict]]:
+        """Iteration 0: random-input episodes of the task's length (the last one cut), the first fit."""
+        cfg = self.config
+        data = {"X": np.zeros((0, sim.nx)), "U": np.zeros((0, sim.nu)), "X_next": np.zeros((0, sim.nx))}
+        model = self._new_model(sim, base)
+        steps, k = 0, 0
+        n_random = cfg.random_steps if cfg.random_steps is not None else ep_task.n_steps
+        while steps < n_random:
+            g = np.random.default_rng([base, 0, k])
+            n = min(ep_task.n_steps, n_random - steps)
+            tr = rollout(sim, UniformRandom(hi, u_min=lo, seed=int(g.integers(2**31))),
+                         dataclasses.replace(ep_task, duration=n * ep_task.dt), rng=g)
+            for key, v in zip(("X", "U", "X_next"), _transitions(tr)):
+                data[key] = np.concatenate([data[key], v])
+            steps, k = steps + n, k + 1
+        fit_s = self._fit_model(model, data, warm=False)
+        return data, model, [{"iteration": 0, "plant_steps": steps, "interaction_s": steps * ep_task.dt,
+                              "return": None, "total_cost": None, "success": None, "fit_s": fit_s,
+                              "episode_s": 0.0, "random_episodes": k}]
+
     def _fit(self, sim, task, *, rng: np.random.Generator | None, seed: int | None, run_dir: str | Path | None,
              progress: bool) -> tuple[SamplingMPC, LearnReport]:
         cfg = self.config
@@ -215,22 +235,7 @@ class LearnedMPC:
         if state is not None:
             data, model, log = state
         else:
-            data = {"X": np.zeros((0, sim.nx)), "U": np.zeros((0, sim.nu)), "X_next": np.zeros((0, sim.nx))}
-            model, log = self._new_model(sim, base), []
-            steps, k = 0, 0
-            n_random = cfg.random_steps if cfg.random_steps is not None else ep_task.n_steps
-            while steps < n_random:  # random-input episodes of the task's length, the last one cut
-                g = np.random.default_rng([base, 0, k])
-                n = min(ep_task.n_steps, n_random - steps)
-                tr = rollout(sim, UniformRandom(hi, u_min=lo, seed=int(g.integers(2**31))),
-                             dataclasses.replace(ep_task, duration=n * task.dt), rng=g)
-                for key, v in zip(("X", "U", "X_next"), _transitions(tr)):
-                    data[key] = np.concatenate([data[key], v])
-                steps, k = steps + n, k + 1
-            fit_s = self._fit_model(model, data, warm=False)
-            log.append({"iteration": 0, "plant_steps": steps, "interaction_s": steps * task.dt,
-                        "return": None, "total_cost": None,
-                        "success": None, "fit_s": fit_s, "episode_s": 0.0, "random_episodes": k})
+            data, model, log = self._random_start(sim, ep_task, base, lo, hi)
             if run is not None:
                 save_state(run, data, model, log)
         bar = _progress(progress, cfg.iterations, len(log) - 1)
