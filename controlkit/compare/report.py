@@ -142,6 +142,62 @@ def _provenance(results: Results) -> list[str]:
     return [f"{k}: {v}" for k, v in items]
 
 
+def _scenario_sections(results: Results, figs: list[Path], md: list[str], hb: list[str]) -> None:
+    """Per scenario: its key table (best in bold) beside its trajectory figure."""
+    by_name = {p.name: p for p in figs}
+    for sc in dict.fromkeys(results.cells["scenario"]):
+        text, best = key_table(results, sc)
+        text = text.loc[(text != "").any(axis=1), (text != "").any(axis=0)] if not text.empty else text
+        best = best.loc[text.index, text.columns] if not text.empty else best
+        fig = by_name.get(trajectories_figure_name(sc))
+        md += [f"## {sc}", ""]
+        hb.append(f"<section><h2>{html.escape(sc)}</h2><div class='row'>")
+        if text.empty or not len(text.columns):
+            md += ["No metric has a value here.", ""]
+            hb.append("<p>No metric has a value here.</p>")
+        else:
+            md += [_markdown(text, best), ""]
+            hb.append(f"<div class='key'>{_html_table(text, best)}</div>")
+        if fig is not None:
+            md += [f"![{sc}: trajectories](figures/{fig.name})", ""]
+            hb.append(f"<figure><img src='figures/{html.escape(fig.name)}' alt='{html.escape(sc)}: trajectories'>"
+                      "</figure>")
+        hb.append("</div></section>")
+
+
+def _cell_sections(results: Results, md: list[str], hb: list[str]) -> None:
+    """The cells stopped at their wall budget, and the failed ones with their errors."""
+    late = results.timed_out
+    if len(late):
+        md += ["## Cells stopped at their wall budget", "", "Their learner's controller at that moment was evaluated; "
+               "its learning curve so far is in learn.json.", "",
+               _markdown(late.set_index("scenario")[["controller", "seed", "wall_s"]]), ""]
+        hb += ["<h2>Cells stopped at their wall budget</h2>", "<p>Their learner's controller at that moment was "
+               "evaluated; its learning curve so far is in learn.json.</p>",
+               late[["scenario", "controller", "seed", "wall_s"]].to_html(index=False, escape=True, border=0,
+                                                                           classes="tbl")]
+    failed = results.failed
+    if len(failed):
+        md += ["## Failed cells", "", _markdown(failed.set_index("scenario")[["controller", "seed", "error"]]), ""]
+        hb += ["<h2>Failed cells</h2>", failed.to_html(index=False, escape=True, border=0, classes="tbl")]
+
+
+def _metric_sections(results: Results, order: list[str], md: list[str], hb: list[str]) -> None:
+    """Every metric's full table, folded away in the page."""
+    md += ["## Every metric", ""]
+    hb += ["<h2>Every metric</h2><details><summary>the full tables, one per metric</summary>"]
+    for m in order:
+        info = results.metric_info.get(m, {})
+        head = f"{m}" + (f" [{info['unit']}]" if info.get("unit") else "") + \
+            (f" — {info['better']} is better" if info.get("better") else "")
+        df = format_table(results, m)
+        df = df.loc[(df != "").any(axis=1), (df != "").any(axis=0)]
+        md += [f"### {head}", "", info.get("description", ""), "", _markdown(df), ""]
+        hb += [f"<h3>{html.escape(head)}</h3>", f"<p>{html.escape(info.get('description', ''))}</p>",
+               _html_table(df)]
+    hb.append("</details>")
+
+
 def write_report(results: Results, out_dir: str | os.PathLike[str], *, title: str | None = None,
                  figures: bool = True) -> tuple[Path, Path]:
     """Write ``report.md`` and ``report.html`` (and ``figures/``) into ``out_dir``; returns their paths."""
@@ -165,55 +221,14 @@ def write_report(results: Results, out_dir: str | os.PathLike[str], *, title: st
     md = [f"# {title}", "", *[f"- {p}" for p in prov], "", intro, ""]
     hb = [f"<h1>{html.escape(title)}</h1>", "<ul class='prov'>" + "".join(f"<li>{html.escape(p)}</li>" for p in prov)
           + "</ul>", f"<p>{html.escape(intro)}</p>"]
-    by_name = {p.name: p for p in figs}
-    for sc in dict.fromkeys(results.cells["scenario"]):
-        text, best = key_table(results, sc)
-        text = text.loc[(text != "").any(axis=1), (text != "").any(axis=0)] if not text.empty else text
-        best = best.loc[text.index, text.columns] if not text.empty else best
-        fig = by_name.get(trajectories_figure_name(sc))
-        md += [f"## {sc}", ""]
-        hb.append(f"<section><h2>{html.escape(sc)}</h2><div class='row'>")
-        if text.empty or not len(text.columns):
-            md += ["No metric has a value here.", ""]
-            hb.append("<p>No metric has a value here.</p>")
-        else:
-            md += [_markdown(text, best), ""]
-            hb.append(f"<div class='key'>{_html_table(text, best)}</div>")
-        if fig is not None:
-            md += [f"![{sc}: trajectories](figures/{fig.name})", ""]
-            hb.append(f"<figure><img src='figures/{html.escape(fig.name)}' alt='{html.escape(sc)}: trajectories'>"
-                      "</figure>")
-        hb.append("</div></section>")
+    _scenario_sections(results, figs, md, hb)
     rest = [p for p in figs if not p.name.startswith("trajectories_")]
     if rest:
         md += ["## Across scenarios", ""] + [f"![{p.stem}](figures/{p.name})" for p in rest] + [""]
         hb += ["<h2>Across scenarios</h2>"] + [f"<figure><img src='figures/{html.escape(p.name)}' "
                                                f"alt='{html.escape(p.stem)}'></figure>" for p in rest]
-    late = results.timed_out
-    if len(late):
-        md += ["## Cells stopped at their wall budget", "", "Their learner's controller at that moment was evaluated; "
-               "its learning curve so far is in learn.json.", "",
-               _markdown(late.set_index("scenario")[["controller", "seed", "wall_s"]]), ""]
-        hb += ["<h2>Cells stopped at their wall budget</h2>", "<p>Their learner's controller at that moment was "
-               "evaluated; its learning curve so far is in learn.json.</p>",
-               late[["scenario", "controller", "seed", "wall_s"]].to_html(index=False, escape=True, border=0,
-                                                                           classes="tbl")]
-    failed = results.failed
-    if len(failed):
-        md += ["## Failed cells", "", _markdown(failed.set_index("scenario")[["controller", "seed", "error"]]), ""]
-        hb += ["<h2>Failed cells</h2>", failed.to_html(index=False, escape=True, border=0, classes="tbl")]
-    md += ["## Every metric", ""]
-    hb += ["<h2>Every metric</h2><details><summary>the full tables, one per metric</summary>"]
-    for m in order:
-        info = results.metric_info.get(m, {})
-        head = f"{m}" + (f" [{info['unit']}]" if info.get("unit") else "") + \
-            (f" — {info['better']} is better" if info.get("better") else "")
-        df = format_table(results, m)
-        df = df.loc[(df != "").any(axis=1), (df != "").any(axis=0)]
-        md += [f"### {head}", "", info.get("description", ""), "", _markdown(df), ""]
-        hb += [f"<h3>{html.escape(head)}</h3>", f"<p>{html.escape(info.get('description', ''))}</p>",
-               _html_table(df)]
-    hb.append("</details>")
+    _cell_sections(results, md, hb)
+    _metric_sections(results, order, md, hb)
     style = ("body{font-family:system-ui,sans-serif;max-width:1400px;margin:2em auto;padding:0 1em;color:#222}"
              ".prov{font-size:0.8em;color:#555;list-style:none;padding:0}.row{display:flex;flex-wrap:wrap;"
              "gap:1.5em;align-items:flex-start}.key{flex:1 1 480px}figure{flex:1 1 520px;margin:0}"
