@@ -204,7 +204,6 @@ class SB3Learner:
         if why is not None:
             raise ConfigError(f"{self.algorithm}: {why}")
         import torch
-        from stable_baselines3.common.callbacks import BaseCallback
         from stable_baselines3.common.monitor import Monitor
         from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -217,62 +216,17 @@ class SB3Learner:
             model = _algorithm(self.algorithm)("MlpPolicy", vec, seed=seed, device="cpu", verbose=0,
                                                policy_kwargs=self.policy_kwargs or None, **self.algo_kwargs)
         log: list[dict[str, Any]] = []
-
-        class _Log(BaseCallback):
-            def _on_step(self) -> bool:
-                for info in self.locals.get("infos", ()):
-                    ep = info.get("episode")
-                    if ep is not None:
-                        n = int(self.num_timesteps)
-                        log.append({"plant_steps": n, "interaction_s": None if dt is None else n * dt,
-                                    "return": float(ep["r"]), "length": int(ep["l"])})
-                return True
-
-        self.evaluations = []
-        best: dict[str, Any] = {}
-        eval_env = make_env() if self.eval_every is not None else None
-
-        def evaluate_now(steps: int) -> None:
-            norm = ObsNormalizer.from_vec_normalize(vec) if self.normalize else None
-            ret, n = deterministic_return(model, eval_env, self.eval_episodes, seed=seed + 7919,
-                                          norm=None if norm is None else ObsNormalizer(**norm))
-            self.evaluations.append({"plant_steps": steps, "interaction_s": None if dt is None else steps * dt,
-                                     "return": ret, "eval_steps": n})
-            if not best or ret > best["return"]:
-                best.update({"return": ret, "plant_steps": steps, "norm": norm,
-                             "params": copy.deepcopy(model.policy.state_dict())})
-
-        every = self.eval_every
-
-        class _Best(BaseCallback):
-            next_at = every
-
-            def _on_step(self) -> bool:
-                if self.num_timesteps >= self.next_at:
-                    self.next_at += every
-                    evaluate_now(int(self.num_timesteps))
-                return True
-
-        learner = self
-        learner.stopped = None
-
-        class _Budget(BaseCallback):
-            def _on_step(self) -> bool:
-                if budget_spent():
-                    learner.stopped = "wall budget"
-                    return False  # sb3 ends learn() here; the policy so far is kept
-                return True
-
-        callbacks = [_Log()] + ([_Best()] if eval_env is not None else []) + [_Budget()]
+        self.evaluations, self.stopped = [], None
+        ev = None if self.eval_every is None else _Evaluator(self, model, vec, make_env(), seed, dt)
         with _float32():
-            model.learn(total_timesteps=self.total_steps, callback=callbacks, progress_bar=progress)
+            model.learn(total_timesteps=self.total_steps, callback=_callbacks(self, log, dt, ev), progress_bar=progress)
             norm = ObsNormalizer.from_vec_normalize(vec) if self.normalize else None
-            if eval_env is not None:
-                evaluate_now(int(model.num_timesteps))  # the final policy competes too
+            if ev is not None:
+                ev.evaluate(int(model.num_timesteps))  # the final policy competes too
                 if self.keep_best:
-                    model.policy.load_state_dict(best["params"])
-                    norm = best["norm"]
-                self.evaluations[-1]["chosen_steps"] = best["plant_steps"] if self.keep_best \
+                    model.policy.load_state_dict(ev.best["params"])
+                    norm = ev.best["norm"]
+                self.evaluations[-1]["chosen_steps"] = ev.best["plant_steps"] if self.keep_best \
                     else int(model.num_timesteps)
         return model, log, norm
 
@@ -316,3 +270,56 @@ class SB3Learner:
                                                         wall_s=time.perf_counter() - t0, trials=log,
                                                         extra={"model": model, "evaluations": self.evaluations},
                                                         evaluations=list(self.evaluations), stopped=self.stopped)
+
+
+class _Evaluator:
+    """The deterministic policy's periodic evaluations (the same seeded episodes each time) and the best one."""
+
+    def __init__(self, learner: SB3Learner, model: Any, vec: Any, env: Any, seed: int, dt: float | None) -> None:
+        self.learner, self.model, self.vec, self.env, self.seed, self.dt = learner, model, vec, env, seed, dt
+        self.best: dict[str, Any] = {}
+
+    def evaluate(self, steps: int) -> None:
+        """Evaluate the policy as it is after ``steps`` environment steps; keep it if it is the best so far."""
+        lr = self.learner
+        norm = ObsNormalizer.from_vec_normalize(self.vec) if lr.normalize else None
+        ret, n = deterministic_return(self.model, self.env, lr.eval_episodes, seed=self.seed + 7919,
+                                      norm=None if norm is None else ObsNormalizer(**norm))
+        lr.evaluations.append({"plant_steps": steps, "interaction_s": None if self.dt is None else steps * self.dt,
+                               "return": ret, "eval_steps": n})
+        if not self.best or ret > self.best["return"]:
+            self.best.update({"return": ret, "plant_steps": steps, "norm": norm,
+                              "params": copy.deepcopy(self.model.policy.state_dict())})
+
+
+def _callbacks(learner: SB3Learner, log: list[dict[str, Any]], dt: float | None, ev: _Evaluator | None) -> list[Any]:
+    """sb3 callbacks: the finished episodes' log, the periodic evaluations, the wall budget's stop."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class _Log(BaseCallback):
+        def _on_step(self) -> bool:
+            for info in self.locals.get("infos", ()):
+                ep = info.get("episode")
+                if ep is not None:
+                    n = int(self.num_timesteps)
+                    log.append({"plant_steps": n, "interaction_s": None if dt is None else n * dt,
+                                "return": float(ep["r"]), "length": int(ep["l"])})
+            return True
+
+    class _Every(BaseCallback):
+        next_at = learner.eval_every
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self.next_at:
+                self.next_at += learner.eval_every
+                ev.evaluate(int(self.num_timesteps))
+            return True
+
+    class _Budget(BaseCallback):
+        def _on_step(self) -> bool:
+            if budget_spent():
+                learner.stopped = "wall budget"
+                return False  # sb3 ends learn() here; the policy so far is kept
+            return True
+
+    return [_Log()] + ([_Every()] if ev is not None else []) + [_Budget()]
