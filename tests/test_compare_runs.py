@@ -172,3 +172,16 @@ def test_a_comparison_with_a_store_keeps_its_trajectories_on_disk_not_in_memory(
         np.testing.assert_array_equal(held.trajectories[k].x, stored.trajectories[k].x)
     stored.save(tmp_path / "out")  # written one trajectory at a time, from the store's files
     assert len(list((tmp_path / "out" / "trajectories").glob("*.npz"))) == 4
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda: compare(["qube/balance"], ["lqr"], seeds=2.5, progress=False), "seeds must be a count"),
+    (lambda: compare(["qube/balance"], ["lqr"], seeds="abc", progress=False), "seeds must be a count"),
+    (lambda: ControllerSpec(name="lqr", settings="x"), "settings must be a mapping"),
+    (lambda: ControllerSpec(name="lqr", scenarios="qube/balance"), "scenarios must be a list"),
+    (lambda: compare(["qube/balance"], ["lqr"], seeds=1, metrics="success", progress=False), "list of metric names"),
+    (lambda: compare(["qube/balance"], ["lqr"], seeds=1, on_result=3, progress=False), "on_result must be"),
+])
+def test_bad_arguments_of_the_python_api_are_named_before_any_cell_runs(call, match):
+    with pytest.raises(ConfigError, match=match):
+        call()

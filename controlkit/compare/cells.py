@@ -80,6 +80,12 @@ class ControllerSpec:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ConfigError(f"a controller needs a name, got {self.name!r}")
+        if not isinstance(self.settings, Mapping):
+            raise ConfigError(f"controller {self.name!r}: settings must be a mapping of names to values, "
+                              f"got {type(self.settings).__name__}")
+        for what, v in (("scenarios", self.scenarios), ("seeds", self.seeds)):
+            if isinstance(v, (str, bytes)):
+                raise ConfigError(f"controller {self.name!r}: {what} must be a list, got the string {v!r}")
         if self.factory is not None and (self.kind is not None or self.settings):
             raise ConfigError(f"controller {self.name!r}: give a factory or a kind with settings, not both")
         if self.factory is None and self.kind is None:
@@ -304,6 +310,8 @@ def seeds_from(seeds: int | Sequence[int]) -> list[int]:
         if seeds < 1:
             raise ConfigError(f"seeds must be >= 1 (a count) or a list, got {seeds}")
         return list(range(int(seeds)))
+    if isinstance(seeds, (str, bytes, Mapping)) or not isinstance(seeds, (Sequence, np.ndarray, range)):
+        raise ConfigError(f"seeds must be a count or a list of non-negative integers, got {seeds!r}")
     out: list[int] = []
     for s in seeds:
         if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:

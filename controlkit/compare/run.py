@@ -72,6 +72,8 @@ def _unique_controllers(ctls: list[ControllerSpec], scenario_names: list[str]) -
 
 def _metrics(metrics: Sequence[str] | None) -> tuple[str, ...]:
     """The metric names to evaluate (default: every registered one), each checked."""
+    if isinstance(metrics, str) or not (metrics is None or isinstance(metrics, (Sequence, set, frozenset))):
+        raise ConfigError(f"metrics must be a list of metric names, got {metrics!r}")
     mlist = tuple(METRICS) if metrics is None else tuple(metrics)
     if not mlist:
         raise ConfigError("metrics is empty: name at least one metric, or leave it out for every registered one")
@@ -274,6 +276,8 @@ def compare(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | 
     Raises:
         ConfigError / UnknownNameError: before any cell runs (see `plan`).
     """
+    if on_result is not None and not callable(on_result):
+        raise ConfigError(f"on_result must be a function of a CellResult, got {type(on_result).__name__}")
     cells = plan(scenarios, controllers, seeds, metrics=metrics, store=store, order=order)
     scn_names = list(dict.fromkeys(c.scenario.name for c in cells))
     ctl_names = list(dict.fromkeys(c.controller.name for c in cells))
