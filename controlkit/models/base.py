@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -28,8 +28,14 @@ class DynamicsModel(Protocol):
     nx: int
     nu: int
 
-    def fit(self, X: ArrayLike, U: ArrayLike, X_next: ArrayLike) -> DynamicsModel:
-        """Train on X (N, nx), U (N, nu), X_next (N, nx)."""
+    def fit(self, X: ArrayLike, U: ArrayLike, X_next: ArrayLike, *, generator: Any = None,
+            warm_start: bool = False) -> DynamicsModel:
+        """Train on X (N, nx), U (N, nu), X_next (N, nx).
+
+        ``generator``: a ``torch.Generator`` for the fit's own random choices (a model that draws
+        from a seed of its own ignores it); ``warm_start``: continue from the current parameters
+        (a refit; a model that always restarts, or always tries both, ignores it).
+        """
         ...
 
     def predict(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -128,11 +128,14 @@ class EnsembleDynamicsModel:
         sizes = [self.features.dim, *self.config.hidden, self.n_outputs]
         self.net = _BatchedMLP(self.config.n_members, sizes, self.config.activation, g)
 
-    def fit(self, X: ArrayLike, U: ArrayLike, X_next: ArrayLike, *, warm_start: bool = False) -> EnsembleDynamicsModel:
+    def fit(self, X: ArrayLike, U: ArrayLike, X_next: ArrayLike, *, generator: Any = None,
+            warm_start: bool = False) -> EnsembleDynamicsModel:
         """Train all members on X (N, nx), U (N, nu) -> X_next (N, nx).
 
         ``warm_start`` continues from the current weights (a fitted model; the normalisation is
         recomputed on the new data), as the course report's loop does when data is added.
+        ``generator`` is accepted for the `DynamicsModel` contract: the members draw from the
+        model's own seed.
         """
         t0 = time.perf_counter()
         X = as_array("X", X, (None, self.nx), finite=False)

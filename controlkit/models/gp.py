@@ -155,7 +155,7 @@ class GPDynamicsModel:
 
     # ------------------------------------------------------------------ fit
     def fit(self, X: ArrayLike, U: ArrayLike, X_next: ArrayLike, *,
-            generator: torch.Generator | None = None) -> GPDynamicsModel:
+            generator: torch.Generator | None = None, warm_start: bool = False) -> GPDynamicsModel:
         """Train every output's GP on transitions X (N, nx), U (N, nu) -> X_next (N, nx).
 
         Args:
@@ -163,6 +163,8 @@ class GPDynamicsModel:
             U: Inputs.
             X_next: Next states.
             generator: Randomness for SOD permutation.
+            warm_start: Accepted for the `DynamicsModel` contract; a refit always tries both the
+                previous hyperparameters and a fresh start and keeps the better one.
 
         Returns:
             self, with ``fit_log`` (losses, kept points per GP, time) and prediction caches.

@@ -219,12 +219,8 @@ class MCPilco:
 
     @staticmethod
     def _fit(model: Any, X: np.ndarray, U: np.ndarray, Xn: np.ndarray, gen: torch.Generator, trial: int) -> None:
-        if isinstance(model, GPDynamicsModel):
-            model.fit(X, U, Xn, generator=gen)
-        elif trial > 0:  # fitted at the previous trial (or loaded from it on resume): continue from its weights
-            model.fit(X, U, Xn, warm_start=True)
-        else:
-            model.fit(X, U, Xn)
+        # from trial 1 on the model was fitted at the previous trial (or loaded from it on resume)
+        model.fit(X, U, Xn, generator=gen, warm_start=trial > 0)
 
     # ------------------------------------------------------------------ the loop
     def fit(self, sim: Simulator, task: Task, *, rng: np.random.Generator | None = None, seed: int | None = None,

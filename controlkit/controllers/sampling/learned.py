@@ -163,10 +163,7 @@ class LearnedMPC:
 
     def _fit_model(self, model, data: dict[str, np.ndarray], warm: bool) -> float:
         t0 = time.perf_counter()
-        if isinstance(model, EnsembleDynamicsModel):
-            model.fit(data["X"], data["U"], data["X_next"], warm_start=warm and self.config.warm_start)
-        else:
-            model.fit(data["X"], data["U"], data["X_next"])
+        model.fit(data["X"], data["U"], data["X_next"], warm_start=warm and self.config.warm_start)
         return time.perf_counter() - t0
 
     def controller(self, model, task, seed: int, plant: Any = None):
