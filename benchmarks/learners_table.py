@@ -121,6 +121,42 @@ def detail(store: Path = STORE) -> list[str]:
     return lines
 
 
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "learners.toml"
+
+
+def planned(config: Path = CONFIG) -> dict[str, int]:
+    """Cells per controller name that the config plans (its scenarios × its seeds), without building anything."""
+    from controlkit.compare.config import load_config
+
+    cfg = load_config(config)
+    out: dict[str, int] = {}
+    for c in cfg.controllers:
+        n_scn = len(cfg.scenarios) if c.scenarios is None else len(c.scenarios)
+        out[c.name] = out.get(c.name, 0) + n_scn * len(cfg.seeds if c.seeds is None else c.seeds)
+    return out
+
+
+def cost(store: Path = STORE, config: Path = CONFIG, workers: int = 2) -> list[str]:
+    """Per controller: cells done of planned, the median and total cell seconds, and what is left at that median."""
+    recs = records(store)
+    plan = planned(config)
+    lines = ["| controller | cells done | median s per cell | cell-hours so far | cell-hours left (at the median) |",
+             "|---|---|---|---|---|"]
+    total_left = 0.0
+    for c, n in plan.items():
+        walls = [r["wall_s"] for r in recs if r["key"][1] == c]
+        med = float(np.median(walls)) if walls else math.nan
+        left = (n - len(walls)) * med if walls else math.nan
+        total_left += 0.0 if math.isnan(left) else left
+        lines.append(f"| {c} | {len(walls)} of {n} | {'–' if not walls else f'{med:.0f}'} | "
+                     f"{sum(walls) / 3600:.2f} | {'–' if math.isnan(left) else f'{left / 3600:.1f}'} |")
+    lines += ["", f"At these medians the measured controllers' remaining cells take about {total_left / 3600:.1f} "
+                  f"cell-hours: {total_left / 3600 / workers:.1f} h of wall-clock on {workers} one-thread workers "
+                  "(process pool or Dask: the cells are independent, so the wall-clock divides by the workers up "
+                  "to the longest cell)."]
+    return lines
+
+
 def figure(path: Path, store: Path = STORE) -> Path | None:
     """The success-against-interaction figure of the store's cells (`controlkit.compare.plots.plot_data_efficiency`)."""
     from controlkit.compare import load_store

@@ -301,6 +301,10 @@ def learners_doc(results: Path = HERE / "results") -> str:
         "one. Late calls: controller calls longer than the control period. t/o: cells stopped at their wall "
         "budget (their controller at that moment is the one evaluated).", "",
         *learners_table.detail(results / "learners"), "",
+        "## What it costs", "",
+        "Cell seconds as measured here (2 shared cores, one thread per cell, beside other work); the cells "
+        "of a controller not yet run are not estimated.", "",
+        *learners_table.cost(results / "learners"), "",
         "![success against interaction, per scenario](figures/learners_data_efficiency.png)", ""])
 
 
