@@ -165,4 +165,8 @@ def figure(path: Path, store: Path = STORE) -> Path | None:
     if not records(store):
         return None
     path.parent.mkdir(parents=True, exist_ok=True)
-    return plot_data_efficiency(load_store(store), path)
+    from controlkit.compare.plots import plot_aggregate
+
+    res = load_store(store)
+    plot_aggregate(res, path.with_name(path.name.replace("data_efficiency", "aggregate")))
+    return plot_data_efficiency(res, path)

@@ -305,7 +305,8 @@ def learners_doc(results: Path = HERE / "results") -> str:
         "Cell seconds as measured here (2 shared cores, one thread per cell, beside other work); the cells "
         "of a controller not yet run are not estimated.", "",
         *learners_table.cost(results / "learners"), "",
-        "![success against interaction, per scenario](figures/learners_data_efficiency.png)", ""])
+        "![success against interaction, per scenario](figures/learners_data_efficiency.png)", "",
+        "![across scenarios: success rate and probability of improvement](figures/learners_aggregate.png)", ""])
 
 
 def main() -> int:

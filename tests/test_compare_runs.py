@@ -156,6 +156,9 @@ def test_a_store_reads_back_as_results_and_draws_the_data_efficiency_figure(tmp_
         res.frame[cols].sort_values(key).reset_index(drop=True))
     assert back.learn == res.learn and set(back.trajectories) == set(res.trajectories)
     assert plot_data_efficiency(back, tmp_path / "eff.png").stat().st_size > 10_000
+    from controlkit.compare.plots import plot_aggregate
+
+    assert plot_aggregate(back, tmp_path / "agg.png").stat().st_size > 10_000
     assert plot_data_efficiency(compare(["mcpilco-cartpole/balance"], ["lqr"], seeds=1, metrics=["success"],
                                         progress=False), tmp_path / "none.png") is None  # no learner
     with pytest.raises(RunDirError, match="no comparison store"):

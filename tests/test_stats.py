@@ -146,3 +146,23 @@ def test_the_interval_is_scipys_percentile_bootstrap_and_a_vector_is_a_one_task_
                        ).confidence_interval  # scipy's default method, BCa, gives another interval here
     assert interval(x, confidence=0.9, n_resamples=500, seed=2) != pytest.approx((bca.low, bca.high))
     assert stratified_interval(x, "mean", seed=3) == stratified_interval(x[:, None], "mean", seed=3)
+
+
+def test_grouped_interval_is_the_stratified_bootstrap_of_the_mean_over_tasks():
+    from controlkit.compare.stats import grouped_interval
+
+    rng = np.random.default_rng(3)
+    groups = [rng.normal(0, 1, 10), rng.normal(5, 2, 4), rng.integers(0, 2, 7).astype(float)]
+    point, lo, hi = grouped_interval(groups, "mean", n_resamples=500, seed=11)
+    assert point == pytest.approx(np.mean([g.mean() for g in groups]))  # the mean of the task means
+    g = np.random.default_rng(11)  # an independent loop over the same draws
+    draws = [g.integers(0, x.size, size=(500, x.size)) for x in groups]
+    boot = np.mean([[x[d].mean() for d in dx] for x, dx in zip(groups, draws)], axis=0)
+    assert (lo, hi) == pytest.approx(tuple(np.quantile(boot, [0.025, 0.975])), rel=1e-12)
+    assert lo < point < hi
+    const = grouped_interval([np.ones(3), np.zeros(5)], "mean", n_resamples=200)
+    assert const == (0.5, 0.5, 0.5)  # no spread in any task: no width
+    from controlkit.core.errors import ShapeError
+
+    with pytest.raises(ShapeError, match="groups is empty"):
+        grouped_interval([])

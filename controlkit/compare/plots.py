@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from ..core.trajectory import Trajectory
 
@@ -13,6 +13,7 @@ if TYPE_CHECKING:
     from .results import Results
 
 __all__ = [
+    "plot_aggregate",
     "plot_comparison",
     "plot_compute_times",
     "plot_data_efficiency",
@@ -271,6 +272,69 @@ def plot_data_efficiency(results: Results, path: str | os.PathLike[str]) -> Path
     return _save(fig, path, dpi=110)
 
 
+def _success_groups(results: Results) -> dict[str, dict[str, Any]]:
+    """{learner: {scenario: success per seed}} of the comparison's learners."""
+    w = results.wide()
+    learners = list(dict.fromkeys(k[1] for k in results.learn))
+    out: dict[str, dict[str, Any]] = {}
+    for c in learners:
+        for s, g in w[w["controller"] == c].groupby("scenario", sort=False):
+            x = g["success"].dropna().to_numpy(dtype=float)
+            if x.size:
+                out.setdefault(c, {})[s] = x
+    return out
+
+
+def plot_aggregate(results: Results, path: str | os.PathLike[str]) -> Path | None:
+    """The learners across scenarios, on the reference success rule (rliable's definitions).
+
+    Each learner's success rate averaged over its scenarios, with a stratified-bootstrap 95 %
+    interval, and the probability that a run of one learner scores above a run of another (ties
+    ½), averaged over the scenarios both ran. None without learners.
+    """
+    import numpy as np
+
+    from .stats import grouped_interval, probability_of_improvement
+
+    if not results.learn or "success" not in set(results.frame["metric"]):
+        return None
+    groups = _success_groups(results)
+    names = list(groups)
+    if not names:
+        return None
+    plt = _plt()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 0.5 * len(names) + 2.2),
+                               gridspec_kw={"width_ratios": [1, 1.2]})
+    for i, c in enumerate(names):
+        runs = list(groups[c].values())
+        point, lo, hi = grouped_interval(runs, "mean") if any(np.ptp(x) > 0 for x in runs) \
+            else (float(np.mean([x.mean() for x in runs])),) * 3
+        a.errorbar([point], [i], xerr=[[point - lo], [hi - point]], fmt="o", capsize=3, color="tab:blue")
+        a.text(1.02, i, f"{len(groups[c])} scenarios, n = {sum(x.size for x in groups[c].values())}", fontsize=7,
+               va="center", transform=a.get_yaxis_transform())
+    a.set_yticks(range(len(names)), names)
+    a.set_xlim(-0.02, 1.02)
+    a.invert_yaxis()
+    a.set_xlabel("success rate, mean over scenarios [95 % stratified bootstrap]")
+    a.grid(alpha=0.3)
+    P = np.full((len(names), len(names)), np.nan)
+    for i, x in enumerate(names):
+        for j, y in enumerate(names):
+            common = [s for s in groups[x] if s in groups[y]]
+            if i != j and common:
+                P[i, j] = np.mean([probability_of_improvement(groups[x][s], groups[y][s]) for s in common])
+    im = b.imshow(P, vmin=0, vmax=1, cmap="RdBu")
+    for i in range(len(names)):
+        for j in range(len(names)):
+            if np.isfinite(P[i, j]):
+                b.text(j, i, f"{P[i, j]:.2f}", ha="center", va="center", fontsize=7)
+    b.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=7)
+    b.set_yticks(range(len(names)), names, fontsize=7)
+    b.set_title("P(row's run succeeds over column's), scenarios both ran", fontsize=8)
+    fig.colorbar(im, ax=b, fraction=0.046)
+    return _save(fig, path, dpi=110)
+
+
 def plot_comparison(results: Results, out_dir: str | os.PathLike[str],
                     metrics: tuple[str, ...] = ("total_cost", "success", "tracking_rmse")) -> list[Path]:
     """Every comparison figure into ``out_dir``: trajectories per scenario, metric boxes, compute times, learning."""
@@ -287,7 +351,8 @@ def plot_comparison(results: Results, out_dir: str | os.PathLike[str],
     if results.trajectories:
         written.append(plot_compute_times(results, out / "compute_times.png"))
     for p in (plot_learning(results, out / "learning.png"),
-              plot_data_efficiency(results, out / "data_efficiency.png")):
+              plot_data_efficiency(results, out / "data_efficiency.png"),
+              plot_aggregate(results, out / "aggregate.png")):
         if p is not None:
             written.append(p)
     return written

@@ -28,7 +28,7 @@ from scipy import stats as _st
 
 from ..core.errors import ConfigError, ShapeError
 
-__all__ = ["STATISTICS", "interval", "iqm", "performance_profile", "probability_of_improvement",
+__all__ = ["STATISTICS", "grouped_interval", "interval", "iqm", "performance_profile", "probability_of_improvement",
            "stratified_interval"]
 
 
@@ -111,6 +111,29 @@ def stratified_interval(scores: ArrayLike, statistic: str = "iqm", *, confidence
     alpha = (1 - confidence) / 2
     lo, hi = np.quantile(vals, [alpha, 1 - alpha])
     return float(f(a.ravel())), float(lo), float(hi)
+
+
+def grouped_interval(groups: list[ArrayLike], statistic: str = "mean", *, confidence: float = 0.95,
+                     n_resamples: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """``(point, low, high)`` of the mean over tasks of ``statistic`` per task, tasks of unequal run counts.
+
+    ``groups[j]`` are task j's runs. Each resample draws every task's runs with replacement,
+    independently of the other tasks (the stratified bootstrap), task j's indices from
+    ``rng.integers(0, n_j, (n_resamples, n_j))`` in task order; the interval is the percentile one.
+    """
+    gs = [_sample(x, f"groups[{j}]") for j, x in enumerate(groups)]
+    if not gs:
+        raise ShapeError("groups is empty: give at least one task's runs")
+    _check_conf(confidence, n_resamples)
+    if statistic not in STATISTICS:
+        raise ConfigError(f"unknown statistic {statistic!r}; expected one of {sorted(STATISTICS)}")
+    f = STATISTICS[statistic]
+    g = np.random.default_rng(seed)
+    per = np.stack([np.asarray(f(x[g.integers(0, x.size, size=(n_resamples, x.size))], axis=1)) for x in gs])
+    vals = per.mean(axis=0)
+    alpha = (1 - confidence) / 2
+    lo, hi = np.quantile(vals, [alpha, 1 - alpha])
+    return float(np.mean([f(x) for x in gs])), float(lo), float(hi)
 
 
 def performance_profile(scores: ArrayLike, taus: ArrayLike) -> NDArray[np.float64]:
