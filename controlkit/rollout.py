@@ -74,13 +74,7 @@ def rollout(
         ShapeError / NonFiniteError: the controller returned a wrong-shaped or non-finite input.
         DivergenceError: the state became non-finite.
     """
-    if not np.isclose(task.dt, sim.dt, rtol=1e-12, atol=0):
-        raise ConfigError(f"task.dt={task.dt} s differs from sim.dt={sim.dt} s; build the simulator with dt=task.dt")
-    if task.nx != sim.nx:
-        raise ShapeError(f"task {task.name!r} has nx={task.nx}, the simulator has nx={sim.nx} "
-                         f"(states {list(sim.state_names)})")
-    if estimator is None and not sim.measurement.is_full_state:
-        raise ConfigError(f"only {sim.measurement.measured} are measured; pass an estimator")
+    _check_loop(sim, task, estimator)
     timing = _Latency(latency, task.dt)
     rng_note = "default_rng(0): no generator was given" if rng is None else "given"
     rng = np.random.default_rng(0) if rng is None else rng
@@ -98,7 +92,7 @@ def rollout(
         estimator.reset(x.copy())
     u_prev = np.zeros(nu)
     lo, hi = task.constraints.u_low, task.constraints.u_high
-    clock = time.perf_counter
+    box = (lo, hi) if clip_inputs and lo is not None else None
     X[0] = x
     for k in progress_bar(range(T + 1), enabled=progress, desc=f"rollout {task.name}", leave=False):
         y = sim.measure(x, rng)
@@ -112,14 +106,7 @@ def rollout(
             if infos:
                 infos.append({})
         else:
-            t0 = clock()
-            u = controller(k * task.dt, np.array(x_hat))
-            compute_s[k] = clock() - t0
-            info = getattr(controller, "step_info", None)
-            if info is not None:
-                infos.append(dict(info))
-            u = _checked_input(u, nu, k, task.dt)
-            timing.schedule(k, np.clip(u, lo, hi) if clip_inputs and lo is not None else u, compute_s[k])
+            compute_s[k] = _call(controller, k, x_hat, task.dt, nu, timing, infos, box)
         u = timing.acting(k, u_prev)  # the input acting from this sample on (held until the next one)
         U[k] = u
         if cost is not None:
@@ -131,6 +118,31 @@ def rollout(
                       info=_stack_info(infos, T), state_names=tuple(sim.state_names),
                       input_names=tuple(sim.input_names),
                       meta={**_meta(sim, task), "rng": rng_note, **timing.meta()})
+
+
+def _check_loop(sim: SimulatorProtocol, task: Task, estimator: Estimator | None) -> None:
+    """The closed loop's parts fit together: the same dt and state size, an estimator where one is needed."""
+    if not np.isclose(task.dt, sim.dt, rtol=1e-12, atol=0):
+        raise ConfigError(f"task.dt={task.dt} s differs from sim.dt={sim.dt} s; build the simulator with dt=task.dt")
+    if task.nx != sim.nx:
+        raise ShapeError(f"task {task.name!r} has nx={task.nx}, the simulator has nx={sim.nx} "
+                         f"(states {list(sim.state_names)})")
+    if estimator is None and not sim.measurement.is_full_state:
+        raise ConfigError(f"only {sim.measurement.measured} are measured; pass an estimator")
+
+
+def _call(controller: Controller, k: int, x_hat: np.ndarray, dt: float, nu: int, timing: _Latency,
+          infos: list[dict[str, Any]], box: tuple[Any, Any] | None) -> float:
+    """One timed controller call at sample k: its checked (and clipped) input handed to ``timing``; its seconds."""
+    t0 = time.perf_counter()
+    u = controller(k * dt, np.array(x_hat))
+    spent = time.perf_counter() - t0
+    info = getattr(controller, "step_info", None)
+    if info is not None:
+        infos.append(dict(info))
+    u = _checked_input(u, nu, k, dt)
+    timing.schedule(k, np.clip(u, *box) if box is not None else u, spent)
+    return spent
 
 
 def _checked_input(u: Any, nu: int, k: int, dt: float) -> np.ndarray:
