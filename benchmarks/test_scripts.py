@@ -150,3 +150,19 @@ def test_the_learners_tables_count_what_the_cell_records_say(tmp_path):
     assert row[2] == "6" and row[3] == "3/6 (1 t/o)"
     assert row[4].startswith("102 [")  # the IQM of 100..105 is the mean of 101.5..103.5
     assert row[6] == "122 (6 seeds)" and row[7] == "102.5"  # first success at 20 + s; s minutes of training
+
+
+def test_the_learners_cost_table_counts_planned_cells_from_the_config(tmp_path):
+    """docs/learners.md's cost table: cells planned per controller from the config, done and left from the records."""
+    import learners_table
+
+    plan = learners_table.planned()
+    assert plan["mcpilco"] == 3 * 10 + 2 * 5  # three plants on ten seeds, two on five
+    assert plan["nmpc-ipopt"] == 4 * 10 and sum(plan.values()) == 570
+    cells = tmp_path / "cells"
+    cells.mkdir()
+    for s in (100, 101):
+        (cells / f"{s}.json").write_text(json.dumps({"key": ["qube/swing-up-saturating", "ppo-1e5", s],
+                                                     "status": "ok", "values": {}, "wall_s": 360.0 * (s - 99)}))
+    row = next(r for r in learners_table.cost(tmp_path) if r.startswith("| ppo-1e5 |")).split(" | ")
+    assert row[1] == "2 of 50" and row[2] == "540" and row[3] == "0.30" and row[4].rstrip(" |") == "7.2"  # 48 x 540 s left
