@@ -165,4 +165,5 @@ def test_the_learners_cost_table_counts_planned_cells_from_the_config(tmp_path):
         (cells / f"{s}.json").write_text(json.dumps({"key": ["qube/swing-up-saturating", "ppo-1e5", s],
                                                      "status": "ok", "values": {}, "wall_s": 360.0 * (s - 99)}))
     row = next(r for r in learners_table.cost(tmp_path) if r.startswith("| ppo-1e5 |")).split(" | ")
-    assert row[1] == "2 of 50" and row[2] == "540" and row[3] == "0.30" and row[4].rstrip(" |") == "7.2"  # 48 x 540 s left
+    assert row[1] == "2 of 50" and row[2] == "540" and row[3] == "0.30"
+    assert row[4].rstrip(" |") == "7.2"  # 48 cells left at 540 s
