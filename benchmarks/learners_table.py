@@ -36,8 +36,7 @@ def _groups(recs: list[dict]) -> dict[tuple[str, str], list[dict]]:
 def _order(recs: list[dict]) -> tuple[list[str], list[str]]:
     scn = [s for s in SHORT if any(r["key"][0] == s for r in recs)]
     scn += sorted({r["key"][0] for r in recs} - set(scn))
-    cfg = STORE / "config.json"
-    names = json.loads(cfg.read_text()).get("controller_names", []) if cfg.is_file() else []
+    names = list(planned())  # the config's order (references first, then the learners, cheap ones first)
     ctl = [c for c in names if any(r["key"][1] == c for r in recs)]
     ctl += sorted({r["key"][1] for r in recs} - set(ctl))
     return scn, ctl
