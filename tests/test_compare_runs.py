@@ -188,3 +188,18 @@ def test_a_comparison_with_a_store_keeps_its_trajectories_on_disk_not_in_memory(
 def test_bad_arguments_of_the_python_api_are_named_before_any_cell_runs(call, match):
     with pytest.raises(ConfigError, match=match):
         call()
+
+
+def test_a_learner_whose_settings_changed_does_not_meet_its_earlier_run_directory(tmp_path):
+    """An interrupted cell leaves its learner's run directory; rerun with other settings, the cell runs
+    afresh in a directory of its own instead of failing on the other run's."""
+    store = tmp_path / "store"
+    first = ControllerSpec(name="learned", kind="learned-mpc", settings=SMALL)
+    compare(["mcpilco-cartpole/balance"], [first], seeds=[3], metrics=["success"], store=store, progress=False)
+    for f in (store / "cells").glob("*.json"):
+        f.unlink()  # as if the cell had been interrupted after its learner's run began
+    changed = ControllerSpec(name="learned", kind="learned-mpc", settings={**SMALL, "budget": 30})
+    res = compare(["mcpilco-cartpole/balance"], [changed], seeds=[3], metrics=["success"], store=store,
+                  progress=False)
+    assert list(res.cells["status"]) == ["ok"], res.cells["error"].tolist()
+    assert len(list((store / "learners").iterdir())) == 2  # one run directory per cell fingerprint

@@ -149,7 +149,10 @@ def plan(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | Seq
         for n in (seed_list if c.seeds is None else list(c.seeds)):
             spec = CellSpec(s, c, n, mlist)
             if root is not None:
-                spec = CellSpec(s, c, n, mlist, learner_dir=str(root / "learners" / spec.slug))
+                # the learner's own run directory is named by the cell's fingerprint too: a cell
+                # whose settings changed starts afresh instead of meeting another run's directory
+                run_dir = root / "learners" / f"{spec.slug}-{spec.fingerprint()}"
+                spec = CellSpec(s, c, n, mlist, learner_dir=str(run_dir))
             cells.append(spec)
     return cells
 
