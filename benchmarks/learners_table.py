@@ -169,3 +169,28 @@ def figure(path: Path, store: Path = STORE) -> Path | None:
     res = load_store(store)
     plot_aggregate(res, path.with_name(path.name.replace("data_efficiency", "aggregate")))
     return plot_data_efficiency(res, path)
+
+
+LEARNERS = ("mcpilco", "gp-mpc", "gp-mpc-ipopt", "learned-mpc", "ppo-1e5", "trpo-1e5", "sac-1e5", "ppo-1e6",
+            "trpo-1e6")
+
+
+def headline(store: Path = STORE) -> tuple[str, str] | None:
+    """(answer, n) of the headline's learners row: per plant, each learner that succeeded with its k/n
+    and median interaction, then the learners without any success; None before a learner cell has finished."""
+    recs = [r for r in records(store) if r["key"][1] in LEARNERS]
+    if not recs:
+        return None
+    scn, ctl = _order(recs)
+    g = _groups(recs)
+    parts = []
+    for s in scn:
+        got = [f"{c} {_success(g[(s, c)])} ({np.median([r['values']['interaction_s'] for r in g[(s, c)]]):.0f} s)"
+               for c in ctl if (s, c) in g and any(r["values"].get("success") == 1.0 for r in g[(s, c)])]
+        parts.append(f"{SHORT.get(s, s)}: " + (", ".join(got) if got else "none yet"))
+    never = [f"{c} (0/{sum(len(g[(s, c)]) for s in scn if (s, c) in g)})" for c in ctl
+             if not any(r["values"].get("success") == 1.0 for s in scn for r in g.get((s, c), []))]
+    if never:
+        parts.append("no success anywhere: " + ", ".join(never))
+    ns = sorted({len(v) for v in g.values()})
+    return "; ".join(parts), f"{ns[0]}-{ns[-1]} per cell" if len(ns) > 1 else str(ns[0])

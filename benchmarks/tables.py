@@ -267,6 +267,12 @@ def render_headline(results: Path) -> str:
             n, held = _seeds(r)
         lines.append(f"| {question} | {answer(r)} | {n} | {held} | {anchor} | `{name}.json`, {r['date']} | "
                      f"[section](#{section}) |")
+    row = learners_table.headline(results / "learners")
+    if row is not None:
+        answer, n = row
+        lines.append(f"| Which learners learn each plant, from how much interaction (the learners' comparison so "
+                     f"far)? | {answer} | {n} | yes | – | "
+                     f"`learners/cells/`, docs/learners.md | [section](#the-learners-comparison) |")
     return "\n".join(lines + ["<!-- end headline -->"])
 
 

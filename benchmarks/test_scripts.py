@@ -167,3 +167,19 @@ def test_the_learners_cost_table_counts_planned_cells_from_the_config(tmp_path):
     row = next(r for r in learners_table.cost(tmp_path) if r.startswith("| ppo-1e5 |")).split(" | ")
     assert row[1] == "2 of 50" and row[2] == "540" and row[3] == "0.30"
     assert row[4].rstrip(" |") == "7.2"  # 48 cells left at 540 s
+
+
+def test_the_learners_headline_names_who_succeeded_and_who_never_did(tmp_path):
+    import learners_table
+
+    cells = tmp_path / "cells"
+    cells.mkdir()
+    assert learners_table.headline(tmp_path) is None
+    for ctl, ok in (("gp-mpc", 1.0), ("ppo-1e5", 0.0)):
+        for s in (100, 101):
+            (cells / f"{ctl}{s}.json").write_text(json.dumps({
+                "key": ["qube/swing-up-saturating", ctl, s], "status": "ok", "wall_s": 1.0,
+                "values": {"success": ok if s == 100 else 0.0, "interaction_s": 15.0}}))
+    answer, n = learners_table.headline(tmp_path)
+    assert answer.startswith("Qube: gp-mpc 1/2 (15 s)") and "no success anywhere: ppo-1e5 (0/2)" in answer
+    assert n == "2"
