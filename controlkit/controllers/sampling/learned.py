@@ -158,7 +158,12 @@ class LearnedMPC:
         from ...data.features import DeltaTarget, VelocityTarget
         from ...models.gp import GPDynamicsModel
 
-        target = VelocityTarget(sim.states, sim.dt) if self.config.gp_target == "velocity" else DeltaTarget(sim.states)
+        if self.config.gp_target == "velocity":  # states with no velocity (hidden plate angles): their change
+            st = sim.states
+            covered = {i for pv in st.velocity_pairs() for i in pv}
+            target = VelocityTarget(st, sim.dt, delta=tuple(n for i, n in enumerate(st.names) if i not in covered))
+        else:
+            target = DeltaTarget(sim.states)
         return GPDynamicsModel(sim.states, sim.nu, target, drop_inputs=tuple(self.config.gp_drop_inputs))
 
     def _fit_model(self, model, data: dict[str, np.ndarray], warm: bool) -> float:
