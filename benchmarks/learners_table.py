@@ -7,6 +7,7 @@ a group states its n, and the cells planned but not yet run are counted apart.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from pathlib import Path
@@ -123,6 +124,7 @@ def detail(store: Path = STORE) -> list[str]:
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "learners.toml"
 
 
+@functools.lru_cache(maxsize=4)
 def planned(config: Path = CONFIG) -> dict[str, int]:
     """Cells per controller name that the config plans (its scenarios × its seeds), without building anything."""
     from controlkit.compare.config import load_config

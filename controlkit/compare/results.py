@@ -62,9 +62,6 @@ class TrajectoryStore(Mapping[tuple[str, str, int], Trajectory]):
         v = self._items[key]
         return Trajectory.load(v) if isinstance(v, Path) else v
 
-    def __setitem__(self, key: tuple[str, str, int], value: Trajectory | Path) -> None:
-        self._items[key] = value
-
     def __iter__(self) -> Iterator[tuple[str, str, int]]:
         return iter(self._items)
 

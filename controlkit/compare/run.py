@@ -326,10 +326,15 @@ def _run_cells(cells: list[CellSpec], config: dict[str, Any], st: _Store | None,
         _execute(pending, executor, on_done)
     finally:
         bar.close()
+    return Results.from_cells(list(done.values()), config, _metric_info(config["metrics"]))
+
+
+def _metric_info(names: Iterable[str]) -> dict[str, dict[str, str]]:
+    """Unit, direction and description of the registered metrics among ``names`` and of the learners' metrics."""
     info = {m: {"unit": METRICS[m].unit, "better": METRICS[m].better, "description": METRICS[m].description}
-            for m in config["metrics"]}
+            for m in names if m in METRICS}
     info.update({m: {"unit": u, "better": b, "description": d} for m, (u, b, d) in LEARNER_METRICS.items()})
-    return Results.from_cells(list(done.values()), config, info)
+    return info
 
 
 def load_store(path: str | os.PathLike[str]) -> Results:
@@ -357,7 +362,4 @@ def load_store(path: str | os.PathLike[str]) -> Results:
                                 trajectory_file=str(npz) if npz.is_file() else None, learn=d.get("learn"),
                                 fingerprint=d.get("fingerprint", "")))
     names = {m for c in cells for m in c.values}
-    info = {m: {"unit": METRICS[m].unit, "better": METRICS[m].better, "description": METRICS[m].description}
-            for m in names if m in METRICS}
-    info.update({m: {"unit": u, "better": b, "description": d} for m, (u, b, d) in LEARNER_METRICS.items()})
-    return Results.from_cells(cells, config, info)
+    return Results.from_cells(cells, config, _metric_info(names))
