@@ -123,8 +123,6 @@ def test_gp_mpc_learns_the_change_of_states_without_a_velocity():
     assert learner._new_model(cart.sim, 0).target.delta == ()  # every state paired: speed integration alone
 
 
-@pytest.mark.xfail(strict=True, reason="the CasADi GP mean differs from the torch prediction on the Ball Balancer "
-                                       "(4e-4 with a delta target, 2e-2 with speed integration); under investigation")
 def test_gp_mpc_learns_the_change_of_states_without_a_velocity_and_its_casadi_mean_agrees():
     """The Ball Balancer's hidden plate angles have no velocity: the GP learns their change (speed
     integration for the rest), and the CasADi mean used by the NMPC equals the torch prediction."""
@@ -144,6 +142,13 @@ def test_gp_mpc_learns_the_change_of_states_without_a_velocity_and_its_casadi_me
     model.fit(X, U, Xn)
     F = gp_mean_function(model)
     x, u = X[:3], U[:3]
+    # noise targets collapse some outputs' lengthscales: those take the difference form |a - b|²
+    # in the torch cross-kernel (the expansion would cancel), and must in CasADi too
+    assert model.posterior.fast.direct
     want = model.predict(torch.as_tensor(x), torch.as_tensor(u))[0].numpy()
     got = np.stack([np.asarray(F(x[i], u[i])).ravel() for i in range(3)])
     np.testing.assert_allclose(got, want, rtol=1e-8, atol=1e-10)
+    x0 = torch.as_tensor(x[:1]).requires_grad_(True)
+    J_t = torch.autograd.functional.jacobian(lambda z: model.predict(z, torch.as_tensor(u[:1]))[0][0], x0)[:, 0, :]
+    J_c = np.asarray(F.jacobian()(x[0], u[0], np.zeros(b.sim.nx))[0])
+    np.testing.assert_allclose(J_c, J_t.numpy(), rtol=1e-6, atol=1e-8)

@@ -40,8 +40,13 @@ def _cross(fast, j: int, z: ca.MX) -> ca.MX:
     if fast.se is not None:
         ell, ZsT, half_Zn, log_s2, _, center = fast.se
         zs = (z - _dm(center[j, 0])) / _dm(ell[j, 0])
-        row = float(log_s2[j, 0, 0]) - 0.5 * ca.dot(zs, zs)
-        out = ca.exp(ca.fmax(_dm(half_Zn[j]) + ca.mtimes(zs.T, _dm(ZsT[j])) + row, EXP_FLOOR))
+        if j in fast.direct:  # collapsed lengthscales: the difference form, as `FastCross._se_split`
+            Zs = _dm(fast.Zs_direct[fast.direct.index(j)])  # (n, d)
+            diff = ca.repmat(zs.T, Zs.shape[0], 1) - Zs
+            exponent = float(log_s2[j, 0, 0]) - 0.5 * ca.sum2(diff * diff).T
+        else:
+            exponent = _dm(half_Zn[j]) + ca.mtimes(zs.T, _dm(ZsT[j])) + float(log_s2[j, 0, 0]) - 0.5 * ca.dot(zs, zs)
+        out = ca.exp(ca.fmax(exponent, EXP_FLOOR))
     if fast.poly is not None:
         prod = None
         for w0, ZwT, _ in fast.poly:
