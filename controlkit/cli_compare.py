@@ -11,7 +11,7 @@ from typing import Any
 
 from .cli_common import UsageError, check_writable
 from .core.errors import ConfigError, UnknownNameError
-from .core.rundir import LOCK_NAME, RunDirError, RunLock, claim
+from .core.rundir import LOCK_NAME, RunDirError, RunLock
 
 __all__ = ["add_parsers", "cmd_compare", "cmd_report"]
 
@@ -92,7 +92,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         raise UsageError(f"{out} holds cells of an interrupted comparison; pass --resume to continue it")
     check_writable(out)
     try:
-        lock = RunLock(out, what="comparison").acquire()
+        lock = RunLock(out, what="comparison").acquire()  # the results directory's writer, beside its store's
     except RunDirError as exc:
         raise UsageError(str(exc)) from None
     try:
@@ -105,18 +105,18 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def _check_out(out: Path) -> None:
     """Refuse an --out that holds files other than a comparison's (the user's would be mixed in)."""
-    from .compare.results import RESULTS_FORMAT
-    from .compare.run import STORE_FORMAT, _legacy_store
+    from .compare.results import results_dir
+    from .compare.run import store_dir
 
     try:
         if (out / "config.json").exists() or not (out / "store").is_dir():
-            claim(out, RESULTS_FORMAT, what="comparison", legacy=_legacy_store)  # a saved config has the same keys
+            results_dir(out).holds_run()
         else:  # an interrupted comparison: only its store so far
             extra = [p.name for p in out.iterdir() if p.name not in ("store", LOCK_NAME)]
             if extra:
                 raise RunDirError(f"{out} holds {extra[:3]} beside an interrupted comparison's store; choose "
                                   "another --out")
-            claim(out / "store", STORE_FORMAT, what="comparison store", legacy=_legacy_store)
+            store_dir(out / "store").holds_run()
     except RunDirError as exc:
         raise UsageError(str(exc)) from None
 

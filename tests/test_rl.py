@@ -167,3 +167,31 @@ def test_keep_best_false_deploys_the_final_policy_and_a_budget_stops_training(ba
         c2, rep2 = learner.fit(balance.sim, balance.task, seed=0, run_dir=tmp_path / "cut")
     assert rep2.stopped == "wall budget" and rep2.plant_steps < 256
     assert not (tmp_path / "cut" / "log.json").exists()  # a cut run is not saved as a finished one
+
+
+def test_a_run_directory_of_other_settings_or_a_users_files_is_refused_untouched(balance, tmp_path):
+    if rl_available() is not None:
+        pytest.skip(rl_available())
+    from controlkit.core.rundir import RunDirError
+
+    kind = load_controller("ppo")
+    small = {"total_steps": 128, "n_envs": 2, "algo_kwargs": {"n_steps": 64}}
+    learner = kind.build(small)(balance.plant, balance.sim, balance.task, np.random.default_rng(0))
+    learner.fit(balance.sim, balance.task, seed=0, run_dir=tmp_path / "run")
+    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert cfg["format"].startswith("controlkit.SB3Learner/") and cfg["seed"] == 0
+    before = {p.name: p.read_bytes() for p in (tmp_path / "run").iterdir()}
+    other = kind.build({**small, "total_steps": 192})(balance.plant, balance.sim, balance.task, np.random.default_rng(0))
+    with pytest.raises(RunDirError, match="total_steps"):
+        other.fit(balance.sim, balance.task, seed=0, run_dir=tmp_path / "run")
+    with pytest.raises(RunDirError, match="seed"):
+        learner.fit(balance.sim, balance.task, seed=1, run_dir=tmp_path / "run")
+    assert {p.name: p.read_bytes() for p in (tmp_path / "run").iterdir()} == before
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("mine")
+    with pytest.raises(RunDirError, match="not empty"):
+        learner.fit(balance.sim, balance.task, seed=0, run_dir=tmp_path / "mine")
+    assert [p.name for p in (tmp_path / "mine").iterdir()] == ["notes.txt"]
+    (tmp_path / "run" / "log.json").write_text("{")
+    with pytest.raises(RunDirError, match="log.json is damaged"):
+        learner.fit(balance.sim, balance.task, seed=0, run_dir=tmp_path / "run")

@@ -188,3 +188,40 @@ def test_check_identity_names_each_difference_and_lets_resumable_ones_pass(tmp_p
     (tmp_path / "config.json").write_text("{oops")
     with pytest.raises(RunDirError, match="config.json is damaged"):
         check_identity(tmp_path, {"seed": 1}, what="x run")
+
+
+def test_run_dir_starts_resumes_refuses_and_names_damaged_files(tmp_path):
+    from controlkit.core.rundir import RunDir
+
+    class OwnError(RunDirError):
+        pass
+
+    rd = RunDir(tmp_path / "r", "demo/1", what="demo run", resumable=("config.n ",), error=OwnError)
+    assert rd.start({"config": {"n": 2, "lr": 0.1}}, states=["x"]) is False  # new: config.json written
+    cfg = json.loads((tmp_path / "r" / "config.json").read_text())
+    assert cfg == {"format": "demo/1", "config": {"n": 2, "lr": 0.1}, "states": ["x"]}
+    assert rd.start({"config": {"n": 5, "lr": 0.1}}) is True  # more n: the same run
+    with pytest.raises(OwnError, match=r"config.lr \(stored 0.1, asked 0.2\)"):
+        rd.start({"config": {"n": 2, "lr": 0.2}})
+    # another format's directory is refused untouched, with the run's own error type
+    other = RunDir(tmp_path / "r", "other/1", what="other run", error=OwnError)
+    with pytest.raises(OwnError, match="'demo/1' run"):
+        other.start({})
+    assert json.loads((tmp_path / "r" / "config.json").read_text()) == cfg
+    # JSON files: atomic writes, absent -> None, damaged or wrong -> one message naming the file and the remedy
+    rd.write_json("log.json", {"rows": [1, 2]})
+    assert rd.read_json("log.json") == {"rows": [1, 2]}
+    assert rd.read_json("missing.json") is None
+    problem = lambda v: None if isinstance(v.get("rows"), list) else "no rows"  # noqa: E731
+    (tmp_path / "r" / "log.json").write_text('{"rows": 3}')
+    with pytest.raises(OwnError, match=r"log.json is damaged \(no rows\); restore it"):
+        rd.read_json("log.json", check=problem, recover="restore it")
+    (tmp_path / "r" / "log.json").write_text('{"rows": [')
+    with pytest.raises(OwnError, match="log.json is damaged"):
+        rd.read_json("log.json", check=problem)
+    with rd.lock():  # the run's one writer: another process is refused
+        p = subprocess.run([sys.executable, "-c", "from controlkit.core.rundir import RunDir\n"
+                            f"RunDir({str(tmp_path / 'r')!r}, 'demo/1', what='demo run').lock().acquire()"],
+                           capture_output=True, text=True)
+        assert p.returncode != 0 and f"in use by pid {os.getpid()}" in p.stderr and "one writer per demo run" in p.stderr
+    assert not (tmp_path / "r" / LOCK_NAME).exists()

@@ -22,14 +22,25 @@ import pandas as pd
 
 from ..core.errors import ConfigError
 from ..core.io import atomic_write_text
+from ..core.rundir import RunDir
 from ..core.trajectory import Trajectory
 from .cells import CellResult, cell_slug
 from .stats import interval, iqm
 
-__all__ = ["RESULTS_FORMAT", "DamagedResultsError", "Results"]
+__all__ = ["RESULTS_FORMAT", "DamagedResultsError", "Results", "legacy_config", "results_dir"]
 
 #: The format marker of a saved comparison's config.json.
 RESULTS_FORMAT = "controlkit.compare/1"
+
+
+def legacy_config(cfg: Mapping[str, Any]) -> bool:
+    """A comparison's config.json written before the format marker (a saved comparison's or a store's)."""
+    return {"scenario_names", "controller_names", "seeds"} <= set(cfg)
+
+
+def results_dir(out: str | os.PathLike[str]) -> RunDir:
+    """A saved comparison's directory, as a run directory (``claim`` refuses a foreign one untouched)."""
+    return RunDir(out, RESULTS_FORMAT, what="comparison", legacy=legacy_config)
 
 
 class DamagedResultsError(ConfigError):

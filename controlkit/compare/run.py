@@ -16,14 +16,13 @@ from pathlib import Path
 from typing import Any
 
 from ..core.errors import ConfigError, UnknownNameError
-from ..core.io import atomic_write_text
 from ..core.progress import progress as progress_bar
-from ..core.rundir import RunDirError, RunLock, claim
+from ..core.rundir import RunDir, RunDirError
 from ..core.scenario import Scenario, load_scenario
 from ..metrics import LEARNER_METRICS, METRICS
 from .cells import CellResult, CellSpec, ControllerSpec, check_cell, run_cell, seeds_from
 from .provenance import provenance
-from .results import Results
+from .results import Results, legacy_config
 
 __all__ = ["compare", "load_store", "plan"]
 
@@ -157,12 +156,13 @@ def plan(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | Seq
     return cells
 
 
-#: The format marker of a comparison store's config.json (`controlkit.core.rundir.claim`).
+#: The format marker of a comparison store's config.json (`controlkit.core.rundir.RunDir`).
 STORE_FORMAT = "controlkit.compare-store/1"
 
 
-def _legacy_store(cfg: Mapping[str, Any]) -> bool:
-    return {"scenario_names", "controller_names", "seeds"} <= set(cfg)
+def store_dir(root: str | os.PathLike[str]) -> RunDir:
+    """A comparison store's run directory (format, name, the stores written before the marker)."""
+    return RunDir(root, STORE_FORMAT, what="comparison store", legacy=legacy_config)
 
 
 class _Store:
@@ -173,11 +173,11 @@ class _Store:
     """
 
     def __init__(self, root: Path, config: Mapping[str, Any]) -> None:
-        self.root = root
-        claim(root, STORE_FORMAT, what="comparison store", legacy=_legacy_store)
-        self.lock = RunLock(root, what="comparison store").acquire()
+        self.root, self.dir = root, store_dir(root)
+        self.dir.holds_run()
+        self.lock = self.dir.lock().acquire()
         (root / "cells").mkdir(parents=True, exist_ok=True)
-        atomic_write_text(root / "config.json", json.dumps({"format": STORE_FORMAT, **config}, indent=2, default=str))
+        self.dir.write_config(dict(config))
 
     def load(self, spec: CellSpec) -> CellResult | None:
         f = self.root / "cells" / f"{spec.slug}.json"
@@ -185,13 +185,15 @@ class _Store:
             return None
         try:
             d = json.loads(f.read_text())
-        except (json.JSONDecodeError, OSError):
+        except (json.JSONDecodeError, UnicodeDecodeError, OSError):
             return None  # a damaged record: the cell runs again
+        if not isinstance(d, dict):
+            return None
         if d.get("fingerprint") == spec.legacy_fingerprint() != spec.fingerprint():
             # written by an earlier release, whose fingerprint did not resolve the kinds' defaults: the
             # record is taken as it is (those defaults are assumed unchanged) and stored with today's
             d["fingerprint"] = spec.fingerprint()
-            atomic_write_text(f, json.dumps(d, default=str))
+            self.dir.write_json(f"cells/{spec.slug}.json", d)
         if d.get("fingerprint") != spec.fingerprint():
             raise ConfigError(f"store {self.root} holds cell {spec.slug} computed with other settings "
                               f"(scenario, controller, seed or metrics changed); use another store directory")
@@ -208,9 +210,9 @@ class _Store:
             npz = self.root / "cells" / f"{spec.slug}.npz"
             r.trajectory.save(npz)
             r.trajectory, r.trajectory_file = None, str(npz)  # from here on read from the file, not held
-        atomic_write_text(self.root / "cells" / f"{spec.slug}.json", json.dumps(
-            {"key": list(r.key), "status": r.status, "values": r.values, "wall_s": r.wall_s, "learn": r.learn,
-             "fingerprint": r.fingerprint}, default=str))
+        self.dir.write_json(f"cells/{spec.slug}.json", {"key": list(r.key), "status": r.status, "values": r.values,
+                                                         "wall_s": r.wall_s, "learn": r.learn,
+                                                         "fingerprint": r.fingerprint})
 
 
 def _is_dask(executor: Any) -> bool:
@@ -346,19 +348,22 @@ def load_store(path: str | os.PathLike[str]) -> Results:
         RunDirError: ``path`` is not a comparison store (or its config.json is damaged).
     """
     root = Path(path)
-    if not claim(root, STORE_FORMAT, what="comparison store", legacy=_legacy_store):
+    store = store_dir(root)
+    if not store.holds_run():
         raise RunDirError(f"{root} holds no comparison store")
-    config = json.loads((root / "config.json").read_text())
+    config = store.read_json("config.json")
     cells = []
     for f in sorted((root / "cells").glob("*.json")):
         try:
             d = json.loads(f.read_text())
             key = (str(d["key"][0]), str(d["key"][1]), int(d["key"][2]))
             values = {k: float(v) for k, v in d["values"].items()}
-        except (json.JSONDecodeError, OSError, KeyError, TypeError, ValueError, IndexError):
+            status = str(d["status"])
+        except (json.JSONDecodeError, UnicodeDecodeError, OSError, KeyError, TypeError, ValueError, IndexError,
+                AttributeError):
             continue  # a damaged record is not a result (a resumed run computes it again)
         npz = f.with_suffix(".npz")
-        cells.append(CellResult(key, d["status"], values, wall_s=float(d.get("wall_s", 0.0)),
+        cells.append(CellResult(key, status, values, wall_s=float(d.get("wall_s", 0.0)),
                                 trajectory_file=str(npz) if npz.is_file() else None, learn=d.get("learn"),
                                 fingerprint=d.get("fingerprint", "")))
     names = {m for c in cells for m in c.values}

@@ -7,7 +7,8 @@ it: a file, a directory with other files in it, a ``config.json`` that is not a 
 another kind of run's. `RunLock` makes one process at a time the directory's writer: it creates
 ``.lock`` (holding the writer's pid, host and start time) exclusively, refuses a second writer
 with one line that names the holder, and takes over a lock left by a process of this host that
-no longer runs.
+no longer runs. `RunDir` puts them together for one kind of run: start or resume, one writer, its
+JSON files written atomically and read back checked, a damaged file named with what to do.
 """
 
 from __future__ import annotations
@@ -21,8 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError
+from .io import atomic_write_text
 
-__all__ = ["LOCK_NAME", "RunDirError", "RunLock", "check_identity", "claim", "identity_diff"]
+__all__ = ["LOCK_NAME", "RunDir", "RunDirError", "RunLock", "check_identity", "claim", "identity_diff"]
 
 LOCK_NAME = ".lock"
 
@@ -194,3 +196,94 @@ class RunLock:
 
     def __exit__(self, *exc: Any) -> None:
         self.release()
+
+
+class RunDir:
+    """A run directory of one format: what every run store of controlkit does the same way.
+
+    A comparison's store, an MC-PILCO run, a learned-model MPC run and a reinforcement-learning run
+    each build one with their format and name; the files particular to each (cells, trials,
+    iterations, a policy) are theirs.
+
+    Args:
+        path: The directory.
+        fmt: The format name in its ``config.json`` (``"controlkit.MCPilco/1"``).
+        what: What such a run is called in messages ("MC-PILCO run").
+        legacy: Recognises a ``config.json`` written before the format marker existed.
+        resumable: Differences of identity a resume may have (`check_identity`'s ``ignore``).
+        normalize: Brings a stored identity to the current form (`check_identity`'s ``normalize``).
+        error: The `RunDirError` subclass raised (a learner's own, say).
+    """
+
+    def __init__(self, path: str | os.PathLike[str], fmt: str, *, what: str,
+                 legacy: Callable[[dict[str, Any]], bool] | None = None, resumable: tuple[str, ...] = (),
+                 normalize: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
+                 error: type[RunDirError] = RunDirError) -> None:
+        self.path, self.fmt, self.what = Path(path), fmt, what
+        self._legacy, self._resumable, self._normalize, self._error = legacy, resumable, normalize, error
+
+    def _raise(self, exc: RunDirError) -> None:
+        if self._error is RunDirError or isinstance(exc, self._error):
+            raise exc
+        raise self._error(str(exc)) from None
+
+    def holds_run(self) -> bool:
+        """Whether the directory holds a run of this format (False: missing or empty); `claim` refuses the rest."""
+        try:
+            return claim(self.path, self.fmt, what=self.what, legacy=self._legacy)
+        except RunDirError as exc:
+            self._raise(exc)
+            raise  # pragma: no cover - _raise always raises
+
+    def check(self, identity: dict[str, Any]) -> None:
+        """Raise if the stored run is not the one ``identity`` describes (the resumable settings excepted)."""
+        try:
+            check_identity(self.path, identity, what=self.what, ignore=self._resumable, normalize=self._normalize)
+        except RunDirError as exc:
+            self._raise(exc)
+
+    def start(self, identity: dict[str, Any], **extra: Any) -> bool:
+        """Resume the stored run if it is this one (True), or begin a new one (False).
+
+        A new run's ``config.json`` holds the format, ``identity`` and ``extra`` (what describes the
+        run without defining it: states, input bounds). A stored run that differs raises.
+        """
+        if self.holds_run():
+            self.check(identity)
+            return True
+        self.write_config(identity, **extra)
+        return False
+
+    def write_config(self, identity: dict[str, Any], **extra: Any) -> None:
+        """Write ``config.json``: the format, ``identity`` and ``extra``."""
+        self.write_json("config.json", {"format": self.fmt, **identity, **extra}, indent=2)
+
+    def lock(self) -> RunLock:
+        """The directory's one-writer lock (a context manager)."""
+        return RunLock(self.path, what=self.what)
+
+    def write_json(self, name: str, obj: Any, *, indent: int | None = None) -> None:
+        """Write ``name`` atomically (a reader sees the old file or the new one, never a part)."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.path / name, json.dumps(obj, indent=indent, default=str, allow_nan=True))
+
+    def read_json(self, name: str, *, check: Callable[[Any], str | None] | None = None,
+                  recover: str = "start the run in a new directory") -> Any:
+        """``name`` parsed, or None if it does not exist; a damaged one raises, naming the file and ``recover``.
+
+        Args:
+            name: The file, relative to the directory.
+            check: Returns what is wrong with the parsed value (None: nothing).
+            recover: What to do about a damaged file, for the message.
+        """
+        f = self.path / name
+        if not f.is_file():
+            return None
+        try:
+            value = json.loads(f.read_text())
+            wrong = check(value) if check is not None else None
+        except (json.JSONDecodeError, UnicodeDecodeError, OSError) as exc:
+            wrong = str(exc).splitlines()[0][:80]
+        if wrong:
+            self._raise(RunDirError(f"{f} is damaged ({wrong}); {recover}"))
+        return value

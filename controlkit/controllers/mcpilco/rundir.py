@@ -22,7 +22,7 @@ import torch
 
 from ...core.errors import ConfigError
 from ...core.io import atomic_write, save_npz
-from ...core.rundir import RunDirError, RunLock, check_identity, claim
+from ...core.rundir import RunDir, RunDirError, RunLock
 from ...core.signals import SignalSpec, signals_from_json, signals_to_json
 from ...core.trajectory import Trajectory
 from ...data.dataset import TransitionDataset
@@ -31,7 +31,7 @@ from ..policy import PolicyController
 from .config import MCPilcoConfig
 
 __all__ = ["FORMAT", "TRIAL_FILES", "RunDirError", "check_new_run_dir", "check_resume", "intact_trials", "load_policy",
-           "load_trials", "read_summary", "run_lock", "write_start", "write_trial"]
+           "load_trials", "read_summary", "run_directory", "run_lock", "write_start", "write_trial"]
 
 #: Settings a resume may change: more (or fewer) trials extend (or stop) the same run.
 RESUMABLE_CHANGES = ("config.n_trials ",)
@@ -40,7 +40,7 @@ RESUMABLE_CHANGES = ("config.n_trials ",)
 TRIAL_FILES = ("data.npz", "rollout.npz", "policy.pt", "gp")
 
 
-#: The format marker of an MC-PILCO run's config.json (`controlkit.core.rundir.claim`).
+#: The format marker of an MC-PILCO run's config.json (`controlkit.core.rundir.RunDir`).
 FORMAT = "controlkit.MCPilco/1"
 WHAT = "MC-PILCO run"
 
@@ -48,20 +48,6 @@ WHAT = "MC-PILCO run"
 def _legacy(cfg: dict[str, Any]) -> bool:
     """A run written before the format marker: its config.json has the identity's keys and the states."""
     return {"scenario", "seed", "config", "task", "states"} <= set(cfg)
-
-
-def check_new_run_dir(out: Path) -> bool:
-    """Whether ``out`` holds an MC-PILCO run (True) or is new (False); refuse anything else.
-
-    A file, a non-empty directory without a run, or a ``config.json`` that is not an MC-PILCO
-    run's (a user's own, another kind of run's) raise `RunDirError`; nothing is touched.
-    """
-    return claim(out, FORMAT, what=WHAT, legacy=_legacy)
-
-
-def run_lock(out: Path) -> RunLock:
-    """The one-writer lock of the run directory ``out``."""
-    return RunLock(out, what=WHAT)
 
 
 def _current_form(stored: dict[str, Any]) -> dict[str, Any]:
@@ -75,25 +61,45 @@ def _current_form(stored: dict[str, Any]) -> dict[str, Any]:
     return stored
 
 
+def run_directory(out: Path) -> RunDir:
+    """The MC-PILCO run directory ``out``: its format, the runs written before the marker, what a resume may change."""
+    return RunDir(out, FORMAT, what=WHAT, legacy=_legacy, resumable=RESUMABLE_CHANGES, normalize=_current_form)
+
+
+def check_new_run_dir(out: Path) -> bool:
+    """Whether ``out`` holds an MC-PILCO run (True) or is new (False); refuse anything else.
+
+    A file, a non-empty directory without a run, or a ``config.json`` that is not an MC-PILCO
+    run's (a user's own, another kind of run's) raise `RunDirError`; nothing is touched.
+    """
+    return run_directory(out).holds_run()
+
+
+def run_lock(out: Path) -> RunLock:
+    """The one-writer lock of the run directory ``out``."""
+    return run_directory(out).lock()
+
+
 def check_resume(out: Path, identity: dict[str, Any]) -> None:
     """Raise `RunDirError` if the run in ``out`` is not the one described by ``identity``.
 
     ``identity`` holds the keys of ``config.json`` that define a run: ``scenario``, ``seed``,
     ``config`` (the MC-PILCO configuration as a dict) and ``task``; more trials continue a run.
     """
-    check_identity(out, identity, what=WHAT, ignore=RESUMABLE_CHANGES, normalize=_current_form)
+    run_directory(out).check(identity)
+
+
+def _summary_problem(summary: Any) -> str | None:
+    return None if isinstance(summary, dict) and isinstance(summary.get("trials"), list) else "no list of trials"
 
 
 def read_summary(out: Path) -> dict[str, Any]:
-    """``summary.json``, or `RunDirError` naming the damage."""
-    f = out / "summary.json"
-    try:
-        summary = json.loads(f.read_text())
-        if not isinstance(summary, dict) or not isinstance(summary.get("trials"), list):
-            raise ValueError("no list of trials")
-    except (json.JSONDecodeError, UnicodeDecodeError, ValueError) as exc:
-        raise RunDirError(f"{f} is damaged ({exc}); the per-trial files are intact: move summary.json aside and "
-                          "start again in a new directory, or restore it") from None
+    """``summary.json``, or `RunDirError` naming the damage (or that it is missing)."""
+    summary = run_directory(out).read_json("summary.json", check=_summary_problem,
+                                     recover="the per-trial files are intact: move summary.json aside and start "
+                                             "again in a new directory, or restore it")
+    if summary is None:
+        raise RunDirError(f"{out / 'summary.json'} is missing; this run cannot be resumed: start it in a new directory")
     return summary
 
 
@@ -125,7 +131,7 @@ OPT_LOG_KEYS = ("cost", "cost_std", "lr", "p_dropout", "model_success", "gate_ch
 
 
 def _write_summary(out: Path, summary: dict[str, Any]) -> None:
-    atomic_write(out / "summary.json", lambda p: Path(p).write_text(json.dumps(summary, indent=2)))
+    run_directory(out).write_json("summary.json", summary, indent=2)
 
 
 def write_start(out: Path, identity: dict[str, Any], exploration: Trajectory, summary: dict[str, Any], *,
@@ -135,9 +141,8 @@ def write_start(out: Path, identity: dict[str, Any], exploration: Trajectory, su
     ``config.json`` holds ``identity`` with the states, ``u_max`` and the prior's description.
     """
     exploration.save(out / "exploration.npz")
-    atomic_write(out / "config.json", lambda p: Path(p).write_text(json.dumps(
-        {"format": FORMAT, **identity, "states": signals_to_json(states), "u_max": np.asarray(u_max).tolist(),
-         "prior": prior}, indent=2)))
+    run_directory(out).write_config(identity, states=signals_to_json(states), u_max=np.asarray(u_max).tolist(),
+                                    prior=prior)
     _write_summary(out, summary)
 
 
@@ -183,8 +188,10 @@ def load_trials(out: Path, n: int, policy: torch.nn.Module, load_model: Callable
 def load_policy(run_dir: str | os.PathLike[str], trial: int = -1) -> tuple[PolicyController, RBFPolicy]:
     """The policy saved after ``trial`` (default: the last finished one) of a run directory."""
     out = Path(run_dir)
-    cfg = json.loads((out / "config.json").read_text())
-    summary = json.loads((out / "summary.json").read_text())
+    if not check_new_run_dir(out):
+        raise FileNotFoundError(f"{out} holds no MC-PILCO run")
+    cfg = run_directory(out).read_json("config.json")
+    summary = read_summary(out)
     if not summary["trials"]:
         raise FileNotFoundError(f"{out} has no finished trial")
     k = summary["trials"][trial]["trial"]

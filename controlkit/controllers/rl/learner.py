@@ -3,8 +3,9 @@
 ``fit`` trains on `ScenarioEnv` copies of the scenario's simulator (vectorised, seeded from the
 cell's generator), logs every finished episode's return against the environment steps so far, and
 returns a `SB3Policy` controller (the deterministic policy). With a run directory the policy is
-saved as ``policy.zip`` (stable-baselines3's own format), then the log as ``log.json``; a directory
-whose log says it holds a finished policy for the same settings is loaded instead of retrained.
+saved as ``policy.zip`` (stable-baselines3's own format), then the log as ``log.json``, in a run
+directory whose ``config.json`` says what was trained; a finished run of the same settings is
+loaded instead of retrained, one of other settings refused.
 
 Both libraries are the optional ``rl`` extra (``pip install -e ".[rl]"``); without it the kinds
 report that they need it.
@@ -14,7 +15,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from ...core.budget import budget_spent
 from ...core.contracts import LearnReport
 from ...core.errors import ConfigError, check_int
-from ...core.io import atomic_write_text
+from ...core.rundir import RunDir
 from .available import ALGORITHMS, rl_available
 from .env import ScenarioEnv, observation
 
@@ -238,38 +238,55 @@ class SB3Learner:
             raise ConfigError(f"{self.algorithm}: {why}")
         t0 = time.perf_counter()
         seed = int(rng.integers(2**31)) if rng is not None else int(seed or 0)
-        algo = _algorithm(self.algorithm)
         env = ScenarioEnv(sim, task, reward=self.reward)
-        ident = {"format": "controlkit.SB3Learner/1", "task": task.name, "seed": seed, **self.settings()}
-        run = Path(run_dir) if run_dir is not None else None
-        if run is not None and (run / "log.json").is_file():  # written last: the policy beside it is complete
-            try:
-                stored = json.loads((run / "log.json").read_text())
-            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-                raise ConfigError(f"{run / 'log.json'} is damaged ({exc}); train into a new directory") from None
-            if stored.get("identity") != json.loads(json.dumps(ident)):
-                raise ConfigError(f"{run} holds a policy trained with other settings; choose another directory")
-            with _float32():
-                model = algo.load(run / "policy.zip", device="cpu")
-            steps = int(stored["plant_steps"])
-            return SB3Policy(model, env, stored.get("obs_norm")), LearnReport(
-                interaction_s=steps * task.dt, plant_steps=steps,
-                                                      wall_s=time.perf_counter() - t0, trials=stored["episodes"],
-                                                      extra={"model": model, "loaded": True,
-                                                             "evaluations": stored.get("evaluations", [])},
-                                                      evaluations=list(stored.get("evaluations", [])))
+        if run_dir is None:
+            return self._train(sim, task, env, seed, None, progress, t0)
+        run = rl_run(Path(run_dir))
+        with run.lock():
+            if run.start({"task": task.name, "seed": seed, **self.settings()}):
+                stored = run.read_json("log.json", check=_log_problem, recover="train into a new directory")
+                if stored is not None:  # written last: the policy beside it is complete
+                    return self._load(run.path, stored, env, task.dt, t0)
+            return self._train(sim, task, env, seed, run, progress, t0)
+
+    def _train(self, sim: Any, task: Any, env: Any, seed: int, run: RunDir | None, progress: bool,
+               t0: float) -> tuple[SB3Policy, LearnReport]:
         model, log, norm = self.learn_env(lambda: ScenarioEnv(sim, task, reward=self.reward), seed=seed,
                                           progress=progress, dt=task.dt)
         steps = int(model.num_timesteps)
         if run is not None and self.stopped is None:  # a run cut by its budget is not one to reload
-            run.mkdir(parents=True, exist_ok=True)
-            model.save(run / "policy.zip")
-            atomic_write_text(run / "log.json", json.dumps({"identity": ident, "plant_steps": steps, "obs_norm": norm,
-                                                            "episodes": log, "evaluations": self.evaluations}))
+            model.save(run.path / "policy.zip")
+            run.write_json("log.json", {"plant_steps": steps, "obs_norm": norm, "episodes": log,
+                                        "evaluations": self.evaluations})
         return SB3Policy(model, env, norm), LearnReport(interaction_s=steps * task.dt, plant_steps=steps,
                                                         wall_s=time.perf_counter() - t0, trials=log,
                                                         extra={"model": model, "evaluations": self.evaluations},
                                                         evaluations=list(self.evaluations), stopped=self.stopped)
+
+    def _load(self, path: Path, stored: dict[str, Any], env: Any, dt: float,
+              t0: float) -> tuple[SB3Policy, LearnReport]:
+        with _float32():
+            model = _algorithm(self.algorithm).load(path / "policy.zip", device="cpu")
+        steps = int(stored["plant_steps"])
+        evaluations = list(stored.get("evaluations", []))
+        return SB3Policy(model, env, stored.get("obs_norm")), LearnReport(
+            interaction_s=steps * dt, plant_steps=steps, wall_s=time.perf_counter() - t0, trials=stored["episodes"],
+            extra={"model": model, "loaded": True, "evaluations": evaluations}, evaluations=evaluations)
+
+
+#: The format marker of a reinforcement-learning run's config.json (`controlkit.core.rundir.RunDir`).
+FORMAT = "controlkit.SB3Learner/2"
+
+
+def rl_run(path: Path) -> RunDir:
+    """A PPO / TRPO / SAC run directory: ``config.json`` (what was trained), ``policy.zip``, ``log.json`` (last)."""
+    return RunDir(path, FORMAT, what="reinforcement-learning run")
+
+
+def _log_problem(v: Any) -> str | None:
+    if not isinstance(v, dict) or not isinstance(v.get("plant_steps"), int) or not isinstance(v.get("episodes"), list):
+        return "no plant_steps and episodes"
+    return None
 
 
 class _Evaluator:

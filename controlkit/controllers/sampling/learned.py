@@ -27,7 +27,6 @@ import numpy as np
 from ...core.budget import budget_spent
 from ...core.contracts import LearnReport
 from ...core.errors import ConfigError, check_int
-from ...core.rundir import RunLock
 from ...models.ensemble import EnsembleConfig, EnsembleDynamicsModel
 from ...policies.exploration import UniformRandom
 from ...rollout import rollout
@@ -35,7 +34,7 @@ from ..kind import ControllerKind, config_defaults
 from .mpc import SamplingMPC
 from .optimizers import OPTIMIZERS, make_optimizer
 from .predict import EnsemblePredictor, MeanPredictor
-from .rundir import load_state, save_state, start_run
+from .rundir import learned_run, load_state, save_state, start_run
 
 __all__ = ["GP_MPC", "LEARNED", "LearnedMPC", "LearnedMPCConfig"]
 
@@ -195,7 +194,7 @@ class LearnedMPC:
         """
         if run_dir is None:
             return self._fit(sim, task, rng=rng, seed=seed, run_dir=None, progress=progress)
-        with RunLock(run_dir, what="learned-MPC run"):
+        with learned_run(Path(run_dir)).lock():
             return self._fit(sim, task, rng=rng, seed=seed, run_dir=run_dir, progress=progress)
 
     def _random_start(self, sim, ep_task, base: int, lo, hi) -> tuple[dict[str, np.ndarray], Any, list[dict]]:

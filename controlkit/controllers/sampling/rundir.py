@@ -16,12 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from ...core.io import atomic_write_text, save_npz
-from ...core.rundir import RunDirError, check_identity, claim
+from ...core.io import save_npz
+from ...core.rundir import RunDir, RunDirError
 from ...models.ensemble import EnsembleDynamicsModel
 from ...models.gp import GPDynamicsModel
 
-__all__ = ["LearnedRunError", "load_state", "save_state", "start_run"]
+__all__ = ["LearnedRunError", "learned_run", "load_state", "save_state", "start_run"]
 
 FORMAT = "controlkit.LearnedMPC/1"
 WHAT = "learned-MPC run"
@@ -31,20 +31,17 @@ class LearnedRunError(RunDirError):
     """A run directory that cannot be used as asked; the message says why and what to do."""
 
 
+def learned_run(run: Path) -> RunDir:
+    """The learned-model MPC run directory ``run`` (more iterations continue a run)."""
+    return RunDir(run, FORMAT, what=WHAT, resumable=("config.iterations ",), error=LearnedRunError)
+
+
 def start_run(run: Path, identity: dict[str, Any]) -> None:
     """Write ``config.json`` in a new run, or check that an existing one is the same run.
 
     More iterations continue a run; any other difference is refused.
     """
-    try:
-        if claim(run, FORMAT, what=WHAT):
-            check_identity(run, identity, what=WHAT, ignore=("config.iterations ",))
-            return
-    except RunDirError as exc:
-        raise LearnedRunError(str(exc)) from None
-    run.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(run / "config.json", json.dumps(json.loads(json.dumps({"format": FORMAT, **identity},
-                                                                            default=str)), indent=2))
+    learned_run(run).start(identity)
 
 
 def _iter_dir(run: Path, i: int) -> Path:
@@ -57,17 +54,26 @@ def save_state(run: Path, data: dict[str, np.ndarray], model: Any, log: list[dic
     d.mkdir(parents=True, exist_ok=True)
     save_npz(d / "data.npz", **data)
     model.save(d / "model")
-    atomic_write_text(run / "log.json", json.dumps({"iterations": log}, indent=1, allow_nan=True))
+    learned_run(run).write_json("log.json", {"iterations": log}, indent=1)
+
+
+def _log_problem(v: Any) -> str | None:
+    rows = v.get("iterations") if isinstance(v, dict) else None
+    if not isinstance(rows, list) or not rows:
+        return "no list of iterations"
+    if not isinstance(rows[-1], dict) or not isinstance(rows[-1].get("plant_steps"), int):
+        return "its last iteration has no plant_steps"
+    return None
 
 
 def load_state(run: Path) -> tuple[dict[str, np.ndarray], Any, list] | None:
     """The last complete (data, model, log), or None when the random data is not finished yet."""
-    f = run / "log.json"
-    if not f.is_file():
+    stored = learned_run(run).read_json("log.json", check=_log_problem)
+    if stored is None:
         return None
+    log = stored["iterations"]
+    d = _iter_dir(run, len(log) - 1)
     try:
-        log = json.loads(f.read_text())["iterations"]
-        d = _iter_dir(run, len(log) - 1)
         with np.load(d / "data.npz", allow_pickle=False) as z:
             data = {k: z[k] for k in ("X", "U", "X_next")}
         fmt = json.loads((d / "model" / "config.json").read_text()).get("format", "")
