@@ -243,28 +243,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-class _PresetHelpParser(argparse.ArgumentParser):
-    """The ``mcpilco`` parser: its help names every registered preset (importing them only for the help)."""
+def _preset_list() -> str:
+    """The ``mcpilco`` parser's description: every registered preset (imported only for the help)."""
+    from .controllers.mcpilco.scenarios import SCENARIOS
 
-    def format_help(self) -> str:
-        from .controllers.mcpilco.scenarios import SCENARIOS
-
-        self.formatter_class = argparse.RawDescriptionHelpFormatter  # no line breaks inside a preset's name
-        self.description = textwrap.fill("Presets: " + ", ".join(SCENARIOS) + ".", width=78, break_on_hyphens=False)
-        return super().format_help()
+    return textwrap.fill("Presets: " + ", ".join(SCENARIOS) + ".", width=78, break_on_hyphens=False)
 
 
-def cmd_mcpilco(args: argparse.Namespace) -> int:
-    """Run one MC-PILCO scenario; writes DIR/summary.json, per-trial artefacts and plots."""
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    import torch
-
-    torch.set_num_threads(1)
-    from .controllers.mcpilco.scenarios import SCENARIOS, build
-
-    if args.scenario not in SCENARIOS:
-        raise UsageError(f"unknown scenario {args.scenario!r}; expected one of {list(SCENARIOS)}")
-    from .controllers.mcpilco.rundir import RunDirError, check_new_run_dir, check_resume
+def _mcpilco_out(args: argparse.Namespace) -> Path:
+    """The checked ``--out`` of ``controlkit mcpilco`` (new, or a run to resume with --resume)."""
+    from .controllers.mcpilco.rundir import RunDirError, check_new_run_dir
 
     if args.trials is not None and args.trials < 1:
         raise UsageError(f"--trials must be >= 1, got {args.trials}")
@@ -278,34 +266,47 @@ def cmd_mcpilco(args: argparse.Namespace) -> int:
     except RunDirError as exc:
         raise UsageError(str(exc)) from None
     check_writable(out)
+    return out
+
+
+def _mcpilco_interrupted(out: Path) -> int:
+    done = 0
+    if (out / "summary.json").is_file():
+        try:
+            done = len(json.loads((out / "summary.json").read_text())["trials"])
+        except (ValueError, KeyError, TypeError):
+            pass
+    print(f"controlkit: interrupted; {done} finished trial(s) are in {out}; rerun the same command with "
+          "--resume to continue after them", file=sys.stderr)
+    return 130
+
+
+def cmd_mcpilco(args: argparse.Namespace) -> int:
+    """Run one MC-PILCO scenario; writes DIR/summary.json, per-trial artefacts and plots."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(1)
+    from .controllers.mcpilco.rundir import RunDirError, check_resume
+    from .controllers.mcpilco.scenarios import SCENARIOS, build
+
+    if args.scenario not in SCENARIOS:
+        raise UsageError(f"unknown scenario {args.scenario!r}; expected one of {list(SCENARIOS)}")
+    out = _mcpilco_out(args)
     try:
         sim, task, trainer = build(args.scenario, smoke_run=args.smoke, fast_run=args.fast, n_trials=args.trials,
                                    prior=args.prior, exploration=args.exploration, compile=args.compile,
                                    drop_inputs=tuple(args.drop_inputs) if args.drop_inputs else None,
                                    symmetry=args.symmetry, state_scales=parse_state_scales(args.state_scales),
                                    data_limits=parse_data_limits(args.data_limits))
-    except ConfigError as exc:  # a setting that does not fit the preset
-        raise UsageError(str(exc)) from None
-    if args.resume:
-        try:
+        if args.resume:
             check_resume(out, {"scenario": trainer.name, "seed": args.seed, "config": trainer.config.to_dict(),
                                "task": task.name})
-        except RunDirError as exc:
-            raise UsageError(str(exc)) from None
-    try:
         _, res = trainer.fit(sim, task, seed=args.seed, run_dir=out, resume=args.resume, progress=not args.quiet)
-    except RunDirError as exc:  # damaged files found while resuming
+    except (ConfigError, RunDirError) as exc:  # a setting that does not fit the preset, another run, damaged files
         raise UsageError(str(exc)) from None
     except KeyboardInterrupt:
-        done = 0
-        if (out / "summary.json").is_file():
-            try:
-                done = len(json.loads((out / "summary.json").read_text())["trials"])
-            except (ValueError, KeyError):
-                pass
-        print(f"controlkit: interrupted; {done} finished trial(s) are in {out}; rerun the same command with "
-              "--resume to continue after them", file=sys.stderr)
-        return 130
+        return _mcpilco_interrupted(out)
     from .compare.plots import plot_mcpilco_run
 
     plot_mcpilco_run(out, out / "plots")
@@ -318,7 +319,22 @@ def cmd_mcpilco(args: argparse.Namespace) -> int:
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors: ``controlkit: error: ...`` and exit status 2, no usage dump."""
+    """argparse with one-line errors: ``controlkit: error: ...`` and exit status 2, no usage dump.
+
+    ``describe``: a function that writes the description when the help is asked for (a list read
+    from a registry that is costly to import), shown as written (no line breaks inside names).
+    """
+
+    def __init__(self, *args: Any, describe: Any = None, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.describe = describe
+
+    def format_help(self) -> str:
+        """The help, its description written now if ``describe`` was given."""
+        if self.describe is not None:
+            self.formatter_class = argparse.RawDescriptionHelpFormatter
+            self.description = self.describe()
+        return super().format_help()
 
     def error(self, message: str) -> None:  # type: ignore[override]
         """Print one line and exit 2."""
@@ -343,17 +359,15 @@ def _join_signed_values(argv: Sequence[str]) -> list[str]:
     return out
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (exposed for documentation and tests)."""
-    p = _Parser(prog="controlkit", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="command", required=True)
-
+def _add_describe(sub: Any) -> None:
     d = sub.add_parser("describe", help="print a plant's states, inputs and parameters")
     d.add_argument("plant", help="one of: " + ", ".join(available_plants()))
     d.add_argument("--variant", default=None)
     d.add_argument("--json", action="store_true", help="one JSON object")
     d.set_defaults(func=cmd_describe)
 
+
+def _add_simulate(sub: Any) -> None:
     s = sub.add_parser("simulate", help="simulate an input sequence (CSV) from x0")
     s.add_argument("plant")
     s.add_argument("--x0", required=True, help="comma-separated initial state in the plant's order")
@@ -372,10 +386,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "(and a frame strip OUT.png)")
     s.set_defaults(func=cmd_simulate)
 
-    base_class = sub._parser_class
-    sub._parser_class = _PresetHelpParser  # its help lists the presets from their registry, read only when asked
-    mc = sub.add_parser("mcpilco", help="run an MC-PILCO scenario")
-    sub._parser_class = base_class
+
+def _add_mcpilco(sub: Any) -> None:
+    # its help lists the presets from their registry, read only when asked
+    mc = sub.add_parser("mcpilco", help="run an MC-PILCO scenario", describe=_preset_list)
     mc.add_argument("scenario", help="the preset (see the list above)")
     mc.add_argument("--seed", type=int, default=0)
     mc.add_argument("--out", required=True)
@@ -405,8 +419,15 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--quiet", action="store_true", help="no progress bars")
     mc.set_defaults(func=cmd_mcpilco)
 
-    add_compare_parsers(sub)
 
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (exposed for documentation and tests)."""
+    p = _Parser(prog="controlkit", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    _add_describe(sub)
+    _add_simulate(sub)
+    _add_mcpilco(sub)
+    add_compare_parsers(sub)
     m = sub.add_parser("demo", help="LQR balance of every pendulum plant (embedded defaults)")
     m.add_argument("--out", default="demo_out")
     m.set_defaults(func=cmd_demo)

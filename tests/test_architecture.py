@@ -196,3 +196,55 @@ def test_importing_core_loads_neither_torch_nor_matplotlib():
     with ThreadPoolExecutor(4) as ex:
         loaded = [r for r in ex.map(lambda j: _loaded(*j), jobs) if r]
     assert not loaded, loaded
+
+
+def _own_private_names(tree):
+    """Private names a module defines itself: functions, classes, attributes it assigns, parameters."""
+    names = set()
+    for n in ast.walk(tree):
+        if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.add(n.name)
+        elif isinstance(n, ast.Attribute) and isinstance(n.ctx, ast.Store):
+            names.add(n.attr)
+        elif isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store):
+            names.add(n.id)
+    return {s for s in names if s.startswith("_")}
+
+
+def _private_reads(path):
+    """``x._name`` and ``from m import _name`` in ``path`` where ``_name`` is not the module's own."""
+    tree = ast.parse(path.read_text())
+    own = _own_private_names(tree)
+    for n in ast.walk(tree):
+        if isinstance(n, ast.ImportFrom):
+            for a in n.names:
+                if a.name.startswith("_") and not a.name.startswith("__"):
+                    yield n.lineno, f"from {n.module} import {a.name}"
+        elif (isinstance(n, ast.Attribute) and n.attr.startswith("_") and not n.attr.startswith("__")
+              and n.attr not in own):
+            yield n.lineno, ast.unparse(n)
+
+
+def test_no_module_reads_another_modules_private_names():
+    bad = [f"{p.relative_to(ROOT)}:{line}: {what}" for p in _files("controlkit") for line, what in _private_reads(p)]
+    assert not bad, "private names of another module (make them public or move the code):\n" + "\n".join(bad)
+
+
+def test_the_private_name_check_finds_a_read(tmp_path):
+    f = tmp_path / "m.py"
+    f.write_text("from .a import _hidden\nclass C:\n    def f(self, o):\n        self._mine = o._theirs\n"
+                 "        return self._mine\n")
+    assert [w for _, w in _private_reads(f)] == ["from a import _hidden", "o._theirs"]
+
+
+def test_no_library_function_is_longer_than_60_lines():
+    long = []
+    for p in _files("controlkit"):
+        for n in ast.walk(ast.parse(p.read_text())):
+            if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                body = n.body[1:] if (len(n.body) > 1 and isinstance(n.body[0], ast.Expr)
+                                      and isinstance(n.body[0].value, ast.Constant)) else n.body
+                lines = n.end_lineno - body[0].lineno + 1
+                if lines > 60:
+                    long.append(f"{p.relative_to(ROOT)}:{n.lineno} {n.name}: {lines} lines")
+    assert not long, "split these functions (ruff bounds branches and statements):\n" + "\n".join(long)

@@ -22,10 +22,10 @@ from controlkit.controllers.mcpilco import (
 )
 from controlkit.controllers.mcpilco.config import policy_opt_from_dict
 from controlkit.controllers.mcpilco.scenarios import SCENARIOS, build
-from controlkit.controllers.mcpilco.trainer import _ParticleFilter, _ParticleKalman
 from controlkit.core import ConfigError, MeasurementModel, ShapeError, Trajectory, UnknownNameError
 from controlkit.data import TransitionDataset, VelocityTarget
 from controlkit.estimators import DifferentiatingFilter, KinematicKalmanFilter
+from controlkit.estimators.batched import BatchedDifferentiatingFilter, BatchedKinematicKalman
 from controlkit.models import GPConfig, GPDynamicsModel, KernelConfig
 from controlkit.policies import RBFPolicy, RBFPolicyConfig
 from controlkit.sim import Simulator
@@ -257,7 +257,7 @@ def test_particle_filter_matches_numpy_filter():
     p = plants.MCPilcoCartPole()
     m = MeasurementModel(p.states, ["p", "theta"], noise_std=0.0)
     f = DifferentiatingFilter.finite_difference_lowpass(m, 1 / 30, 7.5, 1)
-    pf = _ParticleFilter(f, [0, 2], [1, 3], np.zeros(2))
+    pf = BatchedDifferentiatingFilter(f, [0, 2], [1, 3], np.zeros(2))
     X = np.cumsum(np.random.default_rng(0).normal(0, 0.1, (20, 4)), axis=0)
     f.reset(X[0])
     z = pf.reset(torch.tensor(X[:1, [0, 2]]))
@@ -271,7 +271,7 @@ def test_particle_kalman_matches_the_plant_kalman_filter():
     p = plants.MCPilcoCartPole()
     m = MeasurementModel(p.states, ["p", "theta"], noise_std=(3e-3, 4e-3))
     kf = KinematicKalmanFilter(m, 1 / 30, accel_std=(10.0, 30.0), v0_std=0.1)
-    pk = _ParticleKalman(kf, 25)
+    pk = BatchedKinematicKalman(kf, 25)
     rng = np.random.default_rng(1)
     X = np.cumsum(rng.normal(0, 0.1, (25, 3, 4)), axis=0)  # 3 particles
     E = rng.standard_normal((25, 3, 2))

@@ -181,7 +181,8 @@ def test_a_run_directory_of_other_settings_or_a_users_files_is_refused_untouched
     cfg = json.loads((tmp_path / "run" / "config.json").read_text())
     assert cfg["format"].startswith("controlkit.SB3Learner/") and cfg["seed"] == 0
     before = {p.name: p.read_bytes() for p in (tmp_path / "run").iterdir()}
-    other = kind.build({**small, "total_steps": 192})(balance.plant, balance.sim, balance.task, np.random.default_rng(0))
+    other = kind.build({**small, "total_steps": 192})(balance.plant, balance.sim, balance.task,
+                                                      np.random.default_rng(0))
     with pytest.raises(RunDirError, match="total_steps"):
         other.fit(balance.sim, balance.task, seed=0, run_dir=tmp_path / "run")
     with pytest.raises(RunDirError, match="seed"):

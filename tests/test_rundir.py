@@ -212,7 +212,7 @@ def test_run_dir_starts_resumes_refuses_and_names_damaged_files(tmp_path):
     rd.write_json("log.json", {"rows": [1, 2]})
     assert rd.read_json("log.json") == {"rows": [1, 2]}
     assert rd.read_json("missing.json") is None
-    problem = lambda v: None if isinstance(v.get("rows"), list) else "no rows"  # noqa: E731
+    problem = lambda v: None if isinstance(v.get("rows"), list) else "no rows"
     (tmp_path / "r" / "log.json").write_text('{"rows": 3}')
     with pytest.raises(OwnError, match=r"log.json is damaged \(no rows\); restore it"):
         rd.read_json("log.json", check=problem, recover="restore it")
@@ -223,5 +223,6 @@ def test_run_dir_starts_resumes_refuses_and_names_damaged_files(tmp_path):
         p = subprocess.run([sys.executable, "-c", "from controlkit.core.rundir import RunDir\n"
                             f"RunDir({str(tmp_path / 'r')!r}, 'demo/1', what='demo run').lock().acquire()"],
                            capture_output=True, text=True)
-        assert p.returncode != 0 and f"in use by pid {os.getpid()}" in p.stderr and "one writer per demo run" in p.stderr
+        assert p.returncode != 0 and f"in use by pid {os.getpid()}" in p.stderr
+        assert "one writer per demo run" in p.stderr
     assert not (tmp_path / "r" / LOCK_NAME).exists()

@@ -172,10 +172,11 @@ class VelocityTarget(Target):
         Linear in (x, y): x⁺ = x A + y B with v⁺ = v + y and q⁺ = q + dt v + (dt/2) y, written as two
         small matrix products (a few ops on the particle hot path instead of gathers and a concat).
         """
-        A, B = self._maps(x)
+        A, B = self.maps(x)
         return x @ A + y @ B
 
-    def _maps(self, x):
+    def maps(self, x):
+        """``(A, B)`` of the linear assembly x⁺ = x A + y B, in ``x``'s library, dtype and device (cached)."""
         lib = _lib(x)
         key = (lib.__name__, getattr(x, "dtype", None), getattr(x, "device", None))
         cache = self.__dict__.setdefault("_map_cache", {})

@@ -60,7 +60,7 @@ class BatchedKinematicKalman:
 
     def __init__(self, kf: KinematicKalmanFilter, n_steps: int):
         self.pos_idx, self.vel_idx = kf.pos_idx, kf.vel_idx
-        self.noise_std = torch.as_tensor(kf.measurement.noise_std[kf._src])
+        self.noise_std = torch.as_tensor(kf.measurement.noise_std[kf.meas_idx])
         self.FT = torch.as_tensor(kf.F.T.copy())
         self.KT = torch.as_tensor(kf.gains(n_steps).transpose(0, 2, 1).copy())  # (T, n, 2n)
         self.n = kf.n

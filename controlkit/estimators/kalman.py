@@ -59,6 +59,11 @@ class _KalmanBase:
         self._first = True
         self._filter = self._make_filter()
 
+    @property
+    def filterpy(self):
+        """The filterpy filter this estimator runs (its state, covariance and smoother)."""
+        return self._filter
+
     def _make_filter(self):  # pragma: no cover - abstract
         raise NotImplementedError
 

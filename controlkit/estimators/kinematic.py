@@ -58,13 +58,14 @@ class KinematicKalmanFilter:
         pairs = estimated_velocities(measurement, "kinematic KF")
         self.pos_idx = [p for p, _, _ in pairs]
         self.vel_idx = [v for _, v, _ in pairs]
-        self._src = np.array([j for _, _, j in pairs], dtype=int)
+        #: the measurement's index of each filtered position
+        self.meas_idx = np.array([j for _, _, j in pairs], dtype=int)
         n = len(pairs)
         self.n = n
         q = np.broadcast_to(np.asarray(accel_std, dtype=np.float64), (n,)).copy()
         if np.any(~np.isfinite(q)) or np.any(q <= 0):
             raise ConfigError(f"accel_std must be finite and > 0, got {q}")
-        r = measurement.noise_std[self._src] if n else np.zeros(0)
+        r = measurement.noise_std[self.meas_idx] if n else np.zeros(0)
         if np.any(r <= 0):
             raise ConfigError("kinematic KF: every filtered position needs a measurement noise std > 0, got "
                               f"{dict(zip([states.names[i] for i in self.pos_idx], r))}")
@@ -99,7 +100,7 @@ class KinematicKalmanFilter:
             self._kf.predict()
         self._first = False
         if ok:
-            self._kf.update(y[self._src].reshape(-1, 1))
+            self._kf.update(y[self.meas_idx].reshape(-1, 1))
         else:
             self.n_skipped += 1
             log.warning("kinematic KF: non-finite measurement %s skipped (%d so far); keeping the prediction",

@@ -79,7 +79,7 @@ def rts_smooth(kf: LinearKalmanFilter, Y: ArrayLike, U: ArrayLike, x0: ArrayLike
     Xs, Ps = np.array(Xs), np.array(Ps)
     # RTS on the centred model: x⁺ - c = Ad x + Bd u with c the affine offset. The smoother only
     # needs F and Q; remove the input and offset contributions by working on deviations.
-    inner = kf._filter
+    inner = kf.filterpy
     drift = np.vstack([np.zeros(kf.nx)] + [kf.Bd @ U[k] + kf.offset for k in range(U.shape[0])])
     # Shift to a driftless system z_k = x_k - d_k with d_{k+1} = Ad d_k + drift_{k+1}.
     d = np.zeros_like(Xs)

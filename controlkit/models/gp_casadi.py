@@ -62,7 +62,7 @@ def _assemble(target, x: ca.MX, y: ca.MX) -> ca.MX:
     if isinstance(target, NextStateTarget):
         return y
     if isinstance(target, VelocityTarget):
-        A, B = target._maps(np.zeros((1, target.nx)))  # row convention: x⁺ = x A + y B
+        A, B = target.maps(np.zeros((1, target.nx)))  # row convention: x⁺ = x A + y B
         return ca.mtimes(ca.DM(A).T, x) + ca.mtimes(ca.DM(B).T, y)
     raise TypeError(f"no CasADi form for the target {type(target).__name__}")
 

@@ -28,7 +28,7 @@ from ...core.errors import ConfigError, NonFiniteError
 from ...core.task import Task
 from ...core.trajectory import Trajectory
 from .config import PolicyOptConfig
-from .particles import _dropout_free_rollout, compiled_particle_step, particle_rollout
+from .particles import compiled_particle_step, dropout_free_rollout, particle_rollout
 from .schedule import PlateauSchedule
 
 __all__ = ["OptimLog", "ParticleObjective", "SuccessGate", "SuccessRule", "adam_plateau", "lbfgs", "particle_dynamics",
@@ -170,7 +170,7 @@ class ParticleObjective:
 
     def dropout_free(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(states, per-particle costs) of the fixed draw under the policy without dropout, no gradients."""
-        return _dropout_free_rollout(self.dyn, self.policy, self.task, self.x0, self.noise, self.pms, self.pms_noise)
+        return dropout_free_rollout(self.dyn, self.policy, self.task, self.x0, self.noise, self.pms, self.pms_noise)
 
     def compiled_step(self) -> tuple[Any, str]:
         """(the compiled particle step or None, why not)."""

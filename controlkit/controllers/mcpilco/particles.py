@@ -21,17 +21,16 @@ from ...core.task import Task
 from ...estimators.batched import BatchedDifferentiatingFilter, BatchedKinematicKalman
 from ...models.gp import GPDynamicsModel, GPFunctionSamples
 
-__all__ = ["compiled_particle_step", "particle_rollout"]
+__all__ = ["ParticleEstimator", "compiled_particle_step", "dropout_free_rollout", "particle_rollout"]
 
-#: the in-particle estimators under the names the trainer uses (`controlkit.estimators.batched`)
-_ParticleFilter = BatchedDifferentiatingFilter
-_ParticleKalman = BatchedKinematicKalman
+#: The online estimator copied into every particle (MC-PILCO4PMS), `controlkit.estimators.batched`.
+ParticleEstimator = BatchedDifferentiatingFilter | BatchedKinematicKalman
 
 
 
 def particle_rollout(model: GPDynamicsModel | GPFunctionSamples, policy: torch.nn.Module, task: Task, x0: torch.Tensor,
                      generator: torch.Generator | None = None, *, noise: torch.Tensor | None = None,
-                     pms: _ParticleFilter | _ParticleKalman | None = None, pms_noise: torch.Tensor | None = None,
+                     pms: ParticleEstimator | None = None, pms_noise: torch.Tensor | None = None,
                      dropout_masks: torch.Tensor | None = None,
                      step: ParticleStep | None = None,
                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -93,7 +92,7 @@ ParticleStep = Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None],
 
 
 def compiled_particle_step(model: GPDynamicsModel | GPFunctionSamples, policy: torch.nn.Module, task: Task, *,
-                           pms: _ParticleFilter | _ParticleKalman | None = None) -> tuple[ParticleStep | None, str]:
+                           pms: ParticleEstimator | None = None) -> tuple[ParticleStep | None, str]:
     """One particle step, policy → stage cost → GP draw, through ``torch.compile`` (inductor).
 
     Eager PyTorch runs the step as ~65 small operations whose elementwise passes over the
@@ -127,7 +126,7 @@ def compiled_particle_step(model: GPDynamicsModel | GPFunctionSamples, policy: t
     return torch.compile(step), ""
 
 
-def _dropout_free_rollout(model, policy, task, x0, noise, pms, pms_noise) -> tuple[torch.Tensor, torch.Tensor]:
+def dropout_free_rollout(model, policy, task, x0, noise, pms, pms_noise) -> tuple[torch.Tensor, torch.Tensor]:
     """(states, per-particle cost) of the policy without dropout on fixed random numbers, no gradients.
 
     The policy's train/eval mode is restored afterwards.

@@ -39,6 +39,7 @@ from ...core.task import Task
 from ...core.trajectory import Trajectory
 from ...data.dataset import TransitionDataset
 from ...data.features import VelocityTarget
+from ...estimators.batched import BatchedDifferentiatingFilter, BatchedKinematicKalman
 from ...estimators.kinematic import KinematicKalmanFilter
 from ...estimators.lowpass import DifferentiatingFilter
 from ...models.gp import GPDynamicsModel, PhysicsPrior
@@ -57,7 +58,7 @@ from .optimize import (
     particle_dynamics,
     staged,
 )
-from .particles import _ParticleFilter, _ParticleKalman, particle_rollout
+from .particles import ParticleEstimator, particle_rollout
 from .plant_data import exploration_policy, online_estimator, transitions
 from .rundir import (
     RunDirError,
@@ -169,7 +170,7 @@ class MCPilco:
 
     # ------------------------------------------------------------------ policy optimisation
     def optimize_policy(self, model: GPDynamicsModel, policy: RBFPolicy, task: Task, opt_cfg: PolicyOptConfig,
-                        rng: np.random.Generator, gen: torch.Generator, *, pms: _ParticleFilter | None = None,
+                        rng: np.random.Generator, gen: torch.Generator, *, pms: ParticleEstimator | None = None,
                         progress: bool = False, desc: str = "policy") -> OptimLog:
         """Minimise the mean particle cost of ``policy`` (`controlkit.controllers.mcpilco.optimize`).
 
@@ -256,7 +257,7 @@ class MCPilco:
         with run_lock(out):
             return self._run(sim, task, seed, out, resume, progress, wall0)
 
-    def _particle_filter(self, sim: Simulator, task: Task) -> _ParticleFilter | _ParticleKalman | None:
+    def _particle_filter(self, sim: Simulator, task: Task) -> ParticleEstimator | None:
         """MC-PILCO4PMS: the particles' copy of the online estimator (None when every state is measured)."""
         if self.config.pms is None:
             return None
@@ -264,8 +265,8 @@ class MCPilco:
         pos = [p for p, v in st.velocity_pairs() if st.names[p] in sim.measurement.measured]
         vel = [v for p, v in st.velocity_pairs() if st.names[p] in sim.measurement.measured]
         est = self._estimator(sim)
-        return (_ParticleKalman(est, task.n_steps) if isinstance(est, KinematicKalmanFilter)
-                else _ParticleFilter(est, pos, vel, sim.measurement.noise_std))
+        return (BatchedKinematicKalman(est, task.n_steps) if isinstance(est, KinematicKalmanFilter)
+                else BatchedDifferentiatingFilter(est, pos, vel, sim.measurement.noise_std))
 
     def _start(self, run: _Run, sim: Simulator, task: Task, resume: bool) -> None:
         """Resume ``run`` after its last intact trial, or explore the plant and write the run's start."""

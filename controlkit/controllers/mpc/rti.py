@@ -62,6 +62,25 @@ def _gershgorin(H: ca.SX, sizes: list[int], floor: float) -> ca.SX:
     return ca.diagcat(*out)
 
 
+
+def _qp_options(qp_solver: str, N: int, nx: int, nu: int, ns: int) -> dict[str, Any]:
+    """The QP solver's options for the real-time iteration's QP (stage sizes for HPIPM)."""
+    opts: dict[str, Any] = {"print_time": False, "error_on_fail": False}
+    if qp_solver == "hpipm":
+        # the interface boxes every variable, the free ones at ±inf (CasADi's default 1e8): from a cold
+        # start HPIPM then reached the solution but not its stopping test in 100 iterations; a step
+        # bounded by ±1e6 converges in 4-7. Mode "speed_abs" (absolute tolerances) stopped 1e-3 away
+        # from the solution; "speed" agrees with qrqp to 1e-6 (tests/test_mpc_rti.py)
+        opts.update({"N": N, "nx": [nx] * (N + 1), "nu": [nu + ns] * (N - 1) + [nu + 2 * ns, 0],
+                     "ng": [2 * ns] * (N - 1) + [4 * ns, 0], "inf": 1e6,
+                     "hpipm": {"mode": "speed", "iter_max": 50}})
+    elif qp_solver == "qrqp":
+        opts.update({"print_iter": False, "print_header": False, "print_info": False})
+    else:
+        opts.update({"osqp": {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "polish": True}})
+    return opts
+
+
 class StageQP:
     """The real-time iteration's QP of ``ocp``: built once, linearised and solved each step.
 
@@ -119,20 +138,7 @@ class StageQP:
         self.library: str | None = None
         if compile:
             data, self.library = compiled_function(data)
-        opts: dict[str, Any] = {"print_time": False, "error_on_fail": False}
-        if qp_solver == "hpipm":
-            # the interface boxes every variable, the free ones at ±inf (CasADi's default 1e8): from a cold
-            # start HPIPM then reached the solution but not its stopping test in 100 iterations; a step
-            # bounded by ±1e6 converges in 4-7. Mode "speed_abs" (absolute tolerances) stopped 1e-3 away
-            # from the solution; "speed" agrees with qrqp to 1e-6 (tests/test_mpc_rti.py)
-            opts.update({"N": N, "nx": [nx] * (N + 1), "nu": [nu + ns] * (N - 1) + [nu + 2 * ns, 0],
-                         "ng": [2 * ns] * (N - 1) + [4 * ns, 0], "inf": 1e6,
-                         "hpipm": {"mode": "speed", "iter_max": 50}})
-        elif qp_solver == "qrqp":
-            opts.update({"print_iter": False, "print_header": False, "print_info": False})
-        else:
-            opts.update({"osqp": {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "polish": True}})
-        opts.update(qp_options or {})
+        opts = {**_qp_options(qp_solver, N, nx, nu, ns), **(qp_options or {})}
         self.qp_solver = qp_solver
         self._qp = ca.conic("rti_qp", qp_solver, {"h": hsp, "a": A.sparsity()}, opts)
         self._data = data

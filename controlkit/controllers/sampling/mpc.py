@@ -115,7 +115,7 @@ class SamplingMPC:
         if failed and self._plan is not None:  # nothing finite found: keep to the shifted old plan
             self._plan = self._shifted(self._plan)
         elif failed:
-            self._plan = self.optimizer._init(None)
+            self._plan = self.optimizer.initial_plan(None)
         else:
             self._plan = res.U
         return self._plan[0].numpy().copy()  # knot 0 is the first step's input
@@ -123,7 +123,7 @@ class SamplingMPC:
     def _shifted(self, knots: torch.Tensor) -> torch.Tensor:
         if self._W_shift is None:
             return torch.cat([knots[1:], knots[-1:]])
-        return self.optimizer._clip(self._W_shift @ knots)
+        return self.optimizer.clip(self._W_shift @ knots)
 
 
 def _interpolation(H: int, K: int, offset: float) -> torch.Tensor:

@@ -105,10 +105,12 @@ class SequenceOptimizer(abc.ABC):
         r = torch.rand(n, self.horizon, self.nu, generator=g, dtype=torch.float64)
         return self.low + r * (self.high - self.low)
 
-    def _clip(self, U: torch.Tensor) -> torch.Tensor:
+    def clip(self, U: torch.Tensor) -> torch.Tensor:
+        """``U`` clipped to the input bounds."""
         return torch.maximum(torch.minimum(U, self.high), self.low)
 
-    def _init(self, init: torch.Tensor | None) -> torch.Tensor:
+    def initial_plan(self, init: torch.Tensor | None) -> torch.Tensor:
+        """The checked, clipped warm start, or the middle of the bounds for None."""
         if init is None:
             return ((self.low + self.high) / 2).expand(self.horizon, self.nu).clone()
         init = torch.as_tensor(init, dtype=torch.float64)
@@ -116,13 +118,13 @@ class SequenceOptimizer(abc.ABC):
             raise ShapeError(f"init has shape {tuple(init.shape)}, expected ({self.horizon}, {self.nu})")
         if not bool(torch.isfinite(init).all()):
             raise NonFiniteError("init (the warm-start sequence) holds NaN/inf")
-        return self._clip(init)
+        return self.clip(init)
 
     def minimize(self, objective: Objective, init: torch.Tensor | None, generator: torch.Generator) -> OptimResult:
         """Spend exactly ``budget`` evaluations; return the best sequence seen."""
         self._evals = self._nonfinite = 0
         self._best_J, self._best_U = math.inf, None
-        mean, extra = self._run(objective, self._init(init), generator)
+        mean, extra = self._run(objective, self.initial_plan(init), generator)
         U, cost = self._applied(objective, mean)
         if self._evals != self.budget:  # an internal contract: every method spends exactly its budget
             raise AssertionError(f"{self.name} spent {self._evals} evaluations, budget {self.budget}")
@@ -188,8 +190,8 @@ class CEM(SequenceOptimizer):
         std = (self.init_std * (self.high - self.low)).expand(self.horizon, self.nu).clone()
         for n in _split(self.budget, self.iterations):
             eps = torch.randn(n, self.horizon, self.nu, generator=g, dtype=torch.float64)
-            U = self._clip(mean + std * eps)
-            U[0] = self._clip(mean)
+            U = self.clip(mean + std * eps)
+            U[0] = self.clip(mean)
             J = self._eval(objective, U)
             self._track(U, J)
             k = max(1, round(self.elite_frac * n))
@@ -254,12 +256,12 @@ class MPPI(SequenceOptimizer):
             eps = torch.randn(n, self.horizon, self.nu, generator=g, dtype=torch.float64)
             if self._filter is not None:
                 eps = torch.einsum("tk,skn->stn", self._filter, eps)
-            U = self._clip(mean + std * eps)
+            U = self.clip(mean + std * eps)
             U[0] = mean
             J = self._eval(objective, U)
             self._track(U, J)
             if bool(torch.isfinite(J).any()):  # else nothing finite: keep the mean
-                mean = self._clip((self.weights(J) @ U.reshape(n, -1)).reshape(self.horizon, self.nu))
+                mean = self.clip((self.weights(J) @ U.reshape(n, -1)).reshape(self.horizon, self.nu))
         return mean, {}
 
     def weights(self, J: torch.Tensor) -> torch.Tensor:
@@ -319,7 +321,7 @@ class ABC(SequenceOptimizer):
         shape = (H, nu)
 
         def ev(Xf: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-            U = self._clip(Xf.reshape(-1, *shape))
+            U = self.clip(Xf.reshape(-1, *shape))
             J = self._eval(objective, U)
             self._track(U, J)
             return U.reshape(Xf.shape[0], -1), J
