@@ -158,7 +158,7 @@ def test_the_learners_cost_table_counts_planned_cells_from_the_config(tmp_path):
 
     plan = learners_table.planned()
     assert plan["mcpilco"] == 3 * 10 + 2 * 5  # three plants on ten seeds, two on five
-    assert plan["nmpc-ipopt"] == 4 * 10 and sum(plan.values()) == 570
+    assert plan["nmpc-ipopt"] == 4 * 10 and plan["zero"] == 5 * 10 and sum(plan.values()) == 620
     cells = tmp_path / "cells"
     cells.mkdir()
     for s in (100, 101):

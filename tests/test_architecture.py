@@ -63,9 +63,10 @@ def test_torch_only_lazily_in_core_costs():
                 assert not any(n.split(".")[0] in ("torch", "matplotlib") for n in names), f
 
 
-def test_matplotlib_only_in_compare_plots():
+def test_matplotlib_only_in_compare_figures():
+    figures = {"plots.py", "plots_learners.py", "figure_style.py"}
     for f in _files("controlkit"):
-        if f.name == "plots.py" and f.parent.name == "compare":
+        if f.name in figures and f.parent.name == "compare":
             continue
         for m, ln in _imports(f):
             assert m.split(".")[0] != "matplotlib", (f, ln)

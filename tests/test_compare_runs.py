@@ -147,7 +147,7 @@ def test_a_store_reads_back_as_results_and_draws_the_data_efficiency_figure(tmp_
 
     store = tmp_path / "store"
     res = compare(["mcpilco-cartpole/balance"], [ControllerSpec(name="learned", kind="learned-mpc", settings=SMALL),
-                                                  ControllerSpec(name="lqr")],
+                                                  ControllerSpec(name="lqr"), ControllerSpec(name="zero")],
                   seeds=[3, 4], metrics=["success", "total_cost"], store=store, progress=False)
     back = load_store(store)
     cols = ["scenario", "controller", "seed", "metric", "value"]
@@ -159,6 +159,16 @@ def test_a_store_reads_back_as_results_and_draws_the_data_efficiency_figure(tmp_
     from controlkit.compare.plots import plot_aggregate
 
     assert plot_aggregate(back, tmp_path / "agg.png").stat().st_size > 10_000
+    # the profile's scores: 0 at zero input's mean cost, 1 at the reference's (lqr), per run
+    from controlkit.compare.plots_learners import normalized_cost_scores
+
+    w = res.wide().set_index(["controller", "seed"])["total_cost"]
+    c0, c1 = w["zero"].mean(), w["lqr"].mean()
+    scores = normalized_cost_scores(back)
+    assert list(scores) == ["learned"] and list(scores["learned"]) == ["mcpilco-cartpole/balance"]
+    np.testing.assert_allclose(scores["learned"]["mcpilco-cartpole/balance"],
+                               (c0 - w["learned"].to_numpy()) / (c0 - c1))
+    assert normalized_cost_scores(back, baseline="nothing") == {}
     assert plot_data_efficiency(compare(["mcpilco-cartpole/balance"], ["lqr"], seeds=1, metrics=["success"],
                                         progress=False), tmp_path / "none.png") is None  # no learner
     with pytest.raises(RunDirError, match="no comparison store"):

@@ -5,6 +5,7 @@ import pytest
 from scipy import stats as st
 
 from controlkit.compare.stats import (
+    grouped_profile,
     interval,
     iqm,
     performance_profile,
@@ -70,6 +71,27 @@ def test_performance_profile_counts_runs_above_tau_per_task():
     by_hand = [np.mean([np.mean(s[:, j] > t) for j in range(2)]) for t in (0.0, 0.3, 0.6, 1.0)]
     np.testing.assert_allclose(prof, by_hand)
     np.testing.assert_allclose(prof, [1.0, (2 / 3 + 2 / 3) / 2, (1 / 3 + 1 / 3) / 2, 0.0])
+
+
+def test_grouped_profile_counts_per_task_and_its_band_covers_the_true_profile():
+    s = np.array([[0.1, 0.5], [0.4, 0.9], [0.7, 0.2]])
+    taus = [0.0, 0.3, 0.6, 1.0]
+    prof, lo, hi = grouped_profile([s[:, 0], s[:, 1]], taus, n_resamples=200)
+    np.testing.assert_allclose(prof, performance_profile(s, taus))  # equal counts: the matrix profile
+    assert np.all(lo <= prof + 1e-12) and np.all(prof <= hi + 1e-12)
+    # unequal counts weigh tasks, not runs: one run above 0.5 of 1 and 0 of 4 -> (1 + 0) / 2
+    prof, _, _ = grouped_profile([np.array([0.9]), np.array([0.1, 0.2, 0.3, 0.4])], [0.5], n_resamples=100)
+    assert prof[0] == pytest.approx(0.5)
+    # the band: 300 draws of two normal tasks (20 and 40 runs); the true profile at τ = 0.5 is
+    # mean(P(N(0,1) > 0.5), P(N(1,1) > 0.5)); the 95 % band holds it in about 95 % of draws
+    g = np.random.default_rng(4)
+    truth = (st.norm.sf(0.5) + st.norm.sf(-0.5)) / 2
+    hits = 0
+    for _ in range(300):
+        _, lo, hi = grouped_profile([g.normal(0, 1, 20), g.normal(1, 1, 40)], [0.5], n_resamples=400,
+                                    seed=int(g.integers(2**31)))
+        hits += lo[0] <= truth <= hi[0]
+    assert 0.90 <= hits / 300 <= 0.975  # measured 0.937; (min, max) of the resamples: 0.99
 
 
 def test_probability_of_improvement_is_the_normalised_mann_whitney_u():

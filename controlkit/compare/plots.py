@@ -1,13 +1,15 @@
-"""Plots (the only module that imports matplotlib, lazily)."""
+"""Plots of a comparison: trajectories, metric boxes, compute times, MC-PILCO runs (learners: `plots_learners`)."""
 
 from __future__ import annotations
 
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from ..core.trajectory import Trajectory
+from .figure_style import color_map, pyplot, save, slug
+from .plots_learners import plot_aggregate, plot_data_efficiency, plot_learning
 
 if TYPE_CHECKING:
     from .results import Results
@@ -26,39 +28,9 @@ __all__ = [
 ]
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: str | os.PathLike[str], dpi: int = 90) -> Path:
-    """Lay out, write and close a figure."""
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return path
-
-
-def _colors(names: list[str]) -> dict[str, str]:
-    cyc = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray",
-           "tab:olive", "tab:cyan"]
-    return {n: cyc[i % len(cyc)] for i, n in enumerate(names)}
-
-
-def _slug(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "+" for c in name)
-
-
 def trajectories_figure_name(scenario: str) -> str:
     """The file name of a scenario's trajectory figure in `plot_comparison`'s folder."""
-    return f"trajectories_{_slug(scenario)}.png"
+    return f"trajectories_{slug(scenario)}.png"
 
 
 def plot_scenario_trajectories(results: Results, scenario: str, path: str | os.PathLike[str], *,
@@ -67,9 +39,9 @@ def plot_scenario_trajectories(results: Results, scenario: str, path: str | os.P
 
     Every controller in its colour, every seed a line (the first seed bold).
     """
-    plt = _plt()
+    plt = pyplot()
     keys = [k for k in results.trajectories if k[0] == scenario]
-    colors = _colors(list(dict.fromkeys(results.cells["controller"])))
+    colors = color_map(list(dict.fromkeys(results.cells["controller"])))
     tr0 = results.trajectories[keys[0]] if keys else None
     names = (tr0.meta.get("position_states") or list(tr0.state_names)) if tr0 else []
     names = names[:max_states]
@@ -96,17 +68,17 @@ def plot_scenario_trajectories(results: Results, scenario: str, path: str | os.P
     if keys:
         axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"{scenario}: every seed (bold: seed {seed0})", fontsize=10)
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def plot_metric_boxes(results: Results, metric: str, path: str | os.PathLike[str]) -> Path:
     """Box plot of one metric per controller, one panel per scenario (points: seeds)."""
-    plt = _plt()
+    plt = pyplot()
     import numpy as np
 
     f = results.frame[results.frame["metric"] == metric]
     scns = list(dict.fromkeys(results.cells["scenario"]))
-    colors = _colors(list(dict.fromkeys(results.cells["controller"])))
+    colors = color_map(list(dict.fromkeys(results.cells["controller"])))
     ncol = min(4, len(scns))
     nrow = -(-len(scns) // ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(max(3.4 * ncol, 4), 3.4 * nrow), squeeze=False)
@@ -131,19 +103,19 @@ def plot_metric_boxes(results: Results, metric: str, path: str | os.PathLike[str
     unit = results.metric_info.get(metric, {}).get("unit", "")
     for r in range(nrow):
         axes[r, 0].set_ylabel(metric + (f" [{unit}]" if unit else ""))
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def plot_compute_times(results: Results, path: str | os.PathLike[str]) -> Path:
     """Histogram (log-spaced bins) of the seconds per controller call, per controller, all scenarios pooled."""
-    plt = _plt()
+    plt = pyplot()
     import numpy as np
 
     per: dict[str, list] = {}
     for (_, c, _), tr in results.trajectories.items():
         if tr.compute_s is not None and tr.compute_s.size:
             per.setdefault(c, []).append(tr.compute_s)
-    colors = _colors(list(dict.fromkeys(results.cells["controller"])))
+    colors = color_map(list(dict.fromkeys(results.cells["controller"])))
     fig, ax = plt.subplots(figsize=(6, 3.4))
     allv = np.concatenate([np.concatenate(v) for v in per.values()]) if per else np.array([1e-6, 1e-3])
     allv = allv[allv > 0]
@@ -157,182 +129,7 @@ def plot_compute_times(results: Results, path: str | os.PathLike[str]) -> Path:
     ax.set_ylabel("steps")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    return _save(fig, path)
-
-
-def plot_learning(results: Results, path: str | os.PathLike[str]) -> Path | None:
-    """Learners against the interaction time used so far (None without learners).
-
-    Each trial's (or episode's) success and, where the learner logs it, its return.
-    """
-    if not results.learn:
-        return None
-    plt = _plt()
-    colors = _colors(list(dict.fromkeys(results.cells["controller"])))
-    reps = {k: [t for t in rep.get("trials", []) if t.get("interaction_s") is not None]
-            for k, rep in results.learn.items()}
-    has_ret = any(t.get("return") is not None for tr in reps.values() for t in tr)
-    fig, axes = plt.subplots(1, 2 if has_ret else 1, figsize=(10 if has_ret else 6, 3.4), squeeze=False)
-    first = {}
-    for (s, c, n), tr in reps.items():
-        label = f"{c} on {s}" if first.setdefault((s, c), n) == n else None
-        ok = [t for t in tr if t.get("success") is not None]
-        if ok:
-            axes[0, 0].plot([t["interaction_s"] for t in ok], [float(bool(t["success"])) + 0.02 * (n % 5) for t in ok],
-                            "o-", color=colors[c], alpha=0.6, ms=3, label=label)
-        rt = [t for t in tr if t.get("return") is not None]
-        if has_ret and rt:
-            axes[0, 1].plot([t["interaction_s"] for t in rt], [t["return"] for t in rt], "-", color=colors[c],
-                            alpha=0.6, lw=1, label=label)
-    axes[0, 0].set_xlabel("interaction time used [s]")
-    axes[0, 0].set_ylabel("trial succeeded (seeds offset)")
-    axes[0, 0].set_yticks([0, 1], ["no", "yes"])
-    if has_ret:
-        axes[0, 1].set_xlabel("interaction time used [s]")
-        axes[0, 1].set_ylabel("episode return (task reward)")
-    for ax in axes.ravel():
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
-    return _save(fig, path)
-
-
-def _learning_curve(reps: list[dict]) -> tuple[list[float], list[float]] | None:
-    """Mean success of the learning episodes against median interaction, over the seeds (per trial index)."""
-    import numpy as np
-
-    per = [[(t["interaction_s"], float(bool(t["success"]))) for t in rep.get("trials", [])
-            if t.get("success") is not None and t.get("interaction_s") is not None] for rep in reps]
-    n = min((len(p) for p in per), default=0)
-    if n < 2:
-        return None
-    return ([float(np.median([p[i][0] for p in per])) for i in range(n)],
-            [float(np.mean([p[i][1] for p in per])) for i in range(n)])
-
-
-def plot_data_efficiency(results: Results, path: str | os.PathLike[str]) -> Path | None:
-    """Success against interaction seconds (log axis), one panel per scenario, every learner on one axis.
-
-    A learner's deployed success (its final controller on the comparison's own episode) is a point at
-    its median interaction, with the 95 % bootstrap interval of the mean over seeds; the success of
-    its learning episodes per trial is a thin line; the controllers that learn nothing (true-model
-    references) are dashed levels. None without learners.
-    """
-    import numpy as np
-
-    from .stats import interval
-
-    if not results.learn:
-        return None
-    plt = _plt()
-    w = results.wide()
-    if "success" not in w:
-        return None
-    scns = list(dict.fromkeys(results.cells["scenario"]))
-    learners = {k[1] for k in results.learn}
-    ctls = list(dict.fromkeys(results.cells["controller"]))
-    colors = _colors([c for c in ctls if c in learners])
-    dashes = ["--", ":", "-.", (0, (5, 1, 1, 1)), (0, (1, 3))]
-    ncol = min(3, len(scns))
-    nrow = -(-len(scns) // ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 3.8 * nrow), squeeze=False, sharey=True)
-    flat = axes.ravel()
-    for ax in flat[len(scns):]:
-        ax.set_visible(False)
-    for ax, s in zip(flat, scns):
-        refs = 0
-        for c in ctls:
-            g = w[(w["scenario"] == s) & (w["controller"] == c)]
-            succ = g["success"].dropna().to_numpy(dtype=np.float64)
-            if not succ.size:
-                continue
-            if c not in learners:
-                ax.axhline(succ.mean(), ls=dashes[refs % len(dashes)], lw=0.9, color="0.45",
-                           label=f"{c} (n={succ.size})")
-                refs += 1
-                continue
-            x = float(np.median(g["interaction_s"]))
-            lo, hi = interval(succ, "mean") if succ.size > 1 and np.ptp(succ) > 0 else (succ.mean(), succ.mean())
-            ax.errorbar([x], [succ.mean()], yerr=[[succ.mean() - lo], [hi - succ.mean()]], fmt="o", ms=5,
-                        color=colors[c], capsize=3, label=f"{c} (n={succ.size})")
-            curve = _learning_curve([rep for k, rep in results.learn.items() if k[0] == s and k[1] == c])
-            if curve is not None:
-                ax.plot(*curve, lw=0.8, alpha=0.6, color=colors[c])
-        ax.set_xscale("log")
-        ax.set_title(s, fontsize=9)
-        ax.set_xlabel("interaction [s] (log)")
-        ax.set_ylim(-0.05, 1.05)
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=6, loc="lower right")
-    for row in axes:
-        row[0].set_ylabel("success rate")
-    fig.suptitle("deployed success (points, 95 % bootstrap interval over seeds), learning-episode success (lines) "
-                 "and controllers that learn nothing (dashed) against interaction", fontsize=9)
-    return _save(fig, path, dpi=110)
-
-
-def _success_groups(results: Results) -> dict[str, dict[str, Any]]:
-    """{learner: {scenario: success per seed}} of the comparison's learners."""
-    w = results.wide()
-    learners = list(dict.fromkeys(k[1] for k in results.learn))
-    out: dict[str, dict[str, Any]] = {}
-    for c in learners:
-        for s, g in w[w["controller"] == c].groupby("scenario", sort=False):
-            x = g["success"].dropna().to_numpy(dtype=float)
-            if x.size:
-                out.setdefault(c, {})[s] = x
-    return out
-
-
-def plot_aggregate(results: Results, path: str | os.PathLike[str]) -> Path | None:
-    """The learners across scenarios, on the reference success rule (rliable's definitions).
-
-    Each learner's success rate averaged over its scenarios, with a stratified-bootstrap 95 %
-    interval, and the probability that a run of one learner scores above a run of another (ties
-    ½), averaged over the scenarios both ran. None without learners.
-    """
-    import numpy as np
-
-    from .stats import grouped_interval, probability_of_improvement
-
-    if not results.learn or "success" not in set(results.frame["metric"]):
-        return None
-    groups = _success_groups(results)
-    names = list(groups)
-    if not names:
-        return None
-    plt = _plt()
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 0.5 * len(names) + 2.2),
-                               gridspec_kw={"width_ratios": [1, 1.2]})
-    for i, c in enumerate(names):
-        runs = list(groups[c].values())
-        point, lo, hi = grouped_interval(runs, "mean") if any(np.ptp(x) > 0 for x in runs) \
-            else (float(np.mean([x.mean() for x in runs])),) * 3
-        a.errorbar([point], [i], xerr=[[point - lo], [hi - point]], fmt="o", capsize=3, color="tab:blue")
-        a.text(1.02, i, f"{len(groups[c])} scenarios, n = {sum(x.size for x in groups[c].values())}", fontsize=7,
-               va="center", transform=a.get_yaxis_transform())
-    a.set_yticks(range(len(names)), names)
-    a.set_xlim(-0.02, 1.02)
-    a.invert_yaxis()
-    a.set_xlabel("success rate, mean over scenarios [95 % stratified bootstrap]")
-    a.grid(alpha=0.3)
-    P = np.full((len(names), len(names)), np.nan)
-    for i, x in enumerate(names):
-        for j, y in enumerate(names):
-            common = [s for s in groups[x] if s in groups[y]]
-            if i != j and common:
-                P[i, j] = np.mean([probability_of_improvement(groups[x][s], groups[y][s]) for s in common])
-    im = b.imshow(P, vmin=0, vmax=1, cmap="RdBu")
-    for i in range(len(names)):
-        for j in range(len(names)):
-            if np.isfinite(P[i, j]):
-                b.text(j, i, f"{P[i, j]:.2f}", ha="center", va="center", fontsize=7)
-    b.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=7)
-    b.set_yticks(range(len(names)), names, fontsize=7)
-    b.set_title("P(row's run succeeds over column's), scenarios both ran", fontsize=8)
-    fig.colorbar(im, ax=b, fraction=0.046)
-    return _save(fig, path, dpi=110)
+    return save(fig, path)
 
 
 def plot_comparison(results: Results, out_dir: str | os.PathLike[str],

@@ -12,6 +12,7 @@ NumPy and SciPy and tested against rliable itself:
   each task (rliable's stratified bootstrap), for aggregates over several scenarios.
 * `performance_profile`: the fraction of runs whose score exceeds τ, averaged over tasks
   (rliable's run-score distribution), for a grid of τ.
+* `grouped_profile`: the same for tasks of unequal run counts, with a stratified-bootstrap band.
 * `probability_of_improvement`: P(X > Y) of two controllers, the Mann-Whitney U statistic over
   the pairs of runs of each task (ties count ½), averaged over tasks.
 
@@ -28,8 +29,8 @@ from scipy import stats as _st
 
 from ..core.errors import ConfigError, ShapeError
 
-__all__ = ["STATISTICS", "grouped_interval", "interval", "iqm", "performance_profile", "probability_of_improvement",
-           "stratified_interval"]
+__all__ = ["STATISTICS", "grouped_interval", "grouped_profile", "interval", "iqm", "performance_profile",
+           "probability_of_improvement", "stratified_interval"]
 
 
 def iqm(x: ArrayLike, axis: int | None = None) -> NDArray[np.float64] | float:
@@ -141,6 +142,31 @@ def performance_profile(scores: ArrayLike, taus: ArrayLike) -> NDArray[np.float6
     a = _matrix(scores)
     t = np.asarray(taus, dtype=np.float64).ravel()
     return (a[None, :, :] > t[:, None, None]).mean(axis=1).mean(axis=1)
+
+
+def grouped_profile(groups: list[ArrayLike], taus: ArrayLike, *, confidence: float = 0.95, n_resamples: int = 2000,
+                    seed: int = 0) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """``(profile, low, high)`` at each τ: the fraction of runs with score > τ per task, averaged over tasks.
+
+    ``groups[j]`` are task j's runs (the counts may differ). The band is the percentile interval over
+    stratified bootstrap resamples (each task's runs drawn with replacement, independently), pointwise
+    in τ. With equal run counts the profile equals `performance_profile` of the (runs × tasks) matrix.
+    """
+    gs = [_sample(x, f"groups[{j}]") for j, x in enumerate(groups)]
+    if not gs:
+        raise ShapeError("groups is empty: give at least one task's runs")
+    _check_conf(confidence, n_resamples)
+    t = np.asarray(taus, dtype=np.float64).ravel()
+    g = np.random.default_rng(seed)
+    point = np.mean([(x[None, :] > t[:, None]).mean(axis=1) for x in gs], axis=0)
+    boot = np.zeros((n_resamples, t.size))
+    for x in gs:
+        xb = x[g.integers(0, x.size, size=(n_resamples, x.size))]  # (B, n_j)
+        boot += (xb[:, None, :] > t[None, :, None]).mean(axis=2)
+    boot /= len(gs)
+    alpha = (1 - confidence) / 2
+    lo, hi = np.quantile(boot, [alpha, 1 - alpha], axis=0)
+    return point, lo, hi
 
 
 def probability_of_improvement(x: ArrayLike, y: ArrayLike) -> float:
