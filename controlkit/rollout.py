@@ -75,6 +75,9 @@ def rollout(
         DivergenceError: the state became non-finite.
     """
     _check_loop(sim, task, estimator)
+    if not (callable(controller) and callable(getattr(controller, "reset", None))):
+        raise ConfigError(f"controller must be a Controller (callable as u = c(t, x), with reset()), got "
+                          f"{type(controller).__name__}")
     timing = _Latency(latency, task.dt)
     rng_note = "default_rng(0): no generator was given" if rng is None else "given"
     rng = np.random.default_rng(0) if rng is None else rng
@@ -122,6 +125,8 @@ def rollout(
 
 def _check_loop(sim: SimulatorProtocol, task: Task, estimator: Estimator | None) -> None:
     """The closed loop's parts fit together: the same dt and state size, an estimator where one is needed."""
+    if not isinstance(task, Task):
+        raise ConfigError(f"task must be a controlkit Task, got {type(task).__name__}")
     if not np.isclose(task.dt, sim.dt, rtol=1e-12, atol=0):
         raise ConfigError(f"task.dt={task.dt} s differs from sim.dt={sim.dt} s; build the simulator with dt=task.dt")
     if task.nx != sim.nx:

@@ -355,3 +355,33 @@ def test_fuzz_compare_configs_exit_0_with_a_table_or_2_with_one_line(tmp_path_fa
         assert rc == 2, (rc, err, text)
         assert err.startswith("controlkit: error:") and err.count("\n") == 1, (err, text)
         assert not out.exists() or not any(p for p in out.iterdir()), "a refused run left files"
+
+
+def test_bad_inputs_found_by_trying_are_one_line_errors(tmp_path, capfd):
+    """A config that is not UTF-8, a GP input that names no state, a setting out of range: one line, exit 2."""
+    bad = tmp_path / "bin.toml"
+    bad.write_bytes(b"\xff\xfe seeds = 1\n")
+    assert main(["compare", str(bad), "--out", str(tmp_path / "o1")]) == 2
+    err = capfd.readouterr().err
+    assert err.count("\n") == 1 and "is not UTF-8 text" in err
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('seeds = 1\nscenarios = ["qube/balance"]\n[[controller]]\nname = "g"\nkind = "gp-mpc"\n'
+                   'settings = { gp_drop_inputs = ["nonexistent"] }\n[[controller]]\nname = "n"\nkind = "nmpc"\n'
+                   'settings = { horizon = -3 }\n')
+    assert main(["compare", str(cfg), "--out", str(tmp_path / "o2")]) == 2  # refused before any cell runs
+    err = capfd.readouterr().err
+    assert err.count("\n") == 1 and "gp_drop_inputs names states the plant does not have: ['nonexistent']" in err
+    assert "n on qube/balance: ConfigError: horizon must be an integer >= 1, got -3" in err
+    assert "cannot run as configured" in err and not (tmp_path / "o2").exists()
+
+
+def test_rollout_refuses_what_is_not_a_controller_or_a_task():
+    from controlkit.rollout import rollout
+    from controlkit.scenarios import build
+
+    b = build("qube/balance")
+    with pytest.raises(ConfigError, match="controller must be a Controller"):
+        rollout(b.sim, 5, b.task)
+    with pytest.raises(ConfigError, match="task must be a controlkit Task, got str"):
+        rollout(b.sim, LQR.from_plant(b.plant, *b.plant.equilibria()["up"], np.eye(4), np.eye(1), b.task.dt),
+                "task")

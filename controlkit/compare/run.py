@@ -102,8 +102,9 @@ def _fitting_pairs(scns: list[Scenario], ctls: list[ControllerSpec]) -> list[tup
                 refusals.append(f"{c.name} on {s.name}: {reason}")
             pairs.append((s, c))
     if refusals:
-        raise ConfigError("controllers that do not fit their scenarios (limit them with ControllerSpec(scenarios=...) "
-                          "or the config's 'scenarios' key): " + "; ".join(refusals))
+        raise ConfigError("controllers that cannot run as configured: " + "; ".join(refusals)
+                          + " (fix the setting, or limit a controller that does not fit a scenario with "
+                            "ControllerSpec(scenarios=...) or the config's 'scenarios' key)")
     return pairs
 
 

@@ -312,6 +312,9 @@ def _gp_mpc_check(plant, sim, task, s) -> str | None:
 
     if not hasattr(sim, "plant") or not isinstance(sim.plant, SymbolicPlant):
         return "gp-mpc takes its sizes and input bounds from a CasADi plant; the simulator has none"
+    unknown = [n for n in s.get("gp_drop_inputs") or () if n not in sim.states.names]
+    if unknown:
+        return f"gp_drop_inputs names states the plant does not have: {unknown}; states: {list(sim.states.names)}"
     return _learned_check(plant, sim, task, {"optimizer": "mppi"})
 
 
