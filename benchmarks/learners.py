@@ -38,6 +38,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="*", default=None, help="controller names to run (default: all, in order)")
     ap.add_argument("--seeds", default=None, help="only these of each controller's seeds, 'A..B'")
+    ap.add_argument("--scenarios", nargs="*", default=None, help="only these of the config's scenarios")
     ap.add_argument("--workers", type=int, default=2, help="process-pool workers (1: serial, in this process)")
     ap.add_argument("--list", action="store_true", help="list the cells, done and to do, and exit")
     args = ap.parse_args()
@@ -50,7 +51,17 @@ def main() -> int:
             print(f"learners.py: unknown controller(s) {bad}; the config has {sorted(names)}", file=sys.stderr)
             return 2
         ctls = [c for c in ctls if c.name in args.only]
-    cells = plan(cfg.scenarios, ctls, cfg.seeds, metrics=cfg.metrics, order=cfg.order)
+    scns = cfg.scenarios
+    if args.scenarios:
+        bad = sorted(set(args.scenarios) - {s.name for s in scns})
+        if bad:
+            print(f"learners.py: unknown scenario(s) {bad}; the config has {[s.name for s in scns]}", file=sys.stderr)
+            return 2
+        scns = [s for s in scns if s.name in args.scenarios]
+        ctls = [c if c.scenarios is None else
+                type(c)(**{**vars(c), "scenarios": tuple(x for x in c.scenarios if x in args.scenarios)})
+                for c in ctls if c.scenarios is None or set(c.scenarios) & set(args.scenarios)]
+    cells = plan(scns, ctls, cfg.seeds, metrics=cfg.metrics, order=cfg.order)
     keep = set(parse_seeds(args.seeds)) if args.seeds else None
     done = {p.stem for p in (STORE / "cells").glob("*.json")}
     if args.list:
@@ -67,7 +78,7 @@ def main() -> int:
 
     ex = ProcessPoolExecutor(args.workers) if args.workers > 1 else None
     try:
-        res = compare(cfg.scenarios, ctls, seeds, metrics=cfg.metrics, executor=ex, store=STORE, order=cfg.order)
+        res = compare(scns, ctls, seeds, metrics=cfg.metrics, executor=ex, store=STORE, order=cfg.order)
     finally:
         if ex is not None:
             ex.shutdown()
