@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import datetime
 import json
 import re
 import subprocess
@@ -83,8 +84,12 @@ def main(argv: list[str] | None = None) -> dict:
         import _result
 
         path = Path(args.json)
-        rows = json.loads(path.read_text())["rows"] if path.exists() else []
-        rows = [r for r in rows if r["module"] not in table] + [{"module": k, **v} for k, v in table.items()]
+        old = json.loads(path.read_text()) if path.exists() else {"rows": []}
+        # each row keeps the commit and date it was measured at (a run of some modules keeps the others' rows)
+        kept = [{"measured": f"{old.get('date', '?')}, {old.get('commit', '?')}", **r} if "measured" not in r else r
+                for r in old["rows"] if r["module"] not in table]
+        now = f"{datetime.date.today().isoformat()}, {_result._commit()}"
+        rows = kept + [{"module": k, "measured": now, **v} for k, v in table.items()]
         _result.save(path, sorted(rows, key=lambda r: r["module"]), max_children=args.max_children)
     return table
 

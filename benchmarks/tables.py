@@ -60,7 +60,7 @@ COLUMNS = {
                     ("MERL's SOD points per GP", "merl_sod_sizes", lambda v: " / ".join(map(str, v)))],
     "mutation": [("module", "module", str), ("mutants judged", "judged", str), ("caught", "caught", str),
                  ("score", "score", lambda v: "–" if v is None else f"{100 * v:.0f} %"),
-                 ("survived", "survivors", lambda v: str(len(v)))],
+                 ("survived", "survivors", lambda v: str(len(v))), ("measured (date, commit)", "measured", str)],
     "mcpilco_ur5": [("controller", "controller", str), ("joint RMSE rad", "rmse", lambda v: f"{v:.4f}"),
                     ("tracking cost (sum of 201)", "cost", _ms),
                     ("interaction s", "interaction_s", lambda v: "–" if v is None else f"{v:g}"),
@@ -304,15 +304,19 @@ def learners_doc(results: Path = HERE / "results") -> str:
         "scenario's reference reward over the evaluation episode (minus the cost where the plant has no reward), "
         "its interquartile mean over the finished seeds with a 95 % percentile-bootstrap interval. First success: "
         "the interaction seconds at a learner's first successful learning episode, median over the seeds that had "
-        "one. Late calls: controller calls longer than the control period. t/o: cells stopped at their wall "
-        "budget (their controller at that moment is the one evaluated).", "",
+        "one. Late calls: controller calls longer than the control period. ms per step and late calls are "
+        "measured inside the cells, two one-thread workers on two shared cores, beside other work: upper "
+        "bounds (the speed figures on a quiet machine are the dedicated benchmarks', e.g. "
+        "`benchmarks/gp_mpc.py`). t/o: cells stopped at their wall budget (their controller at that moment is "
+        "the one evaluated).", "",
         *learners_table.detail(results / "learners"), "",
         "## What it costs", "",
         "Cell seconds as measured here (2 shared cores, one thread per cell, beside other work); the cells "
         "of a controller not yet run are not estimated.", "",
         *learners_table.cost(results / "learners"), "",
         "![success against interaction, per scenario](figures/learners_data_efficiency.png)", "",
-        "![across scenarios: success rate and probability of improvement](figures/learners_aggregate.png)", ""])
+        "![across scenarios: success rate, probability of improvement and performance profiles on the normalised "
+        "cost](figures/learners_aggregate.png)", ""])
 
 
 def main() -> int:

@@ -22,7 +22,8 @@ def data():
     return b, X, U, Xn
 
 
-CASES = [("se", "delta", False, {}), ("poly", "velocity", False, {}), ("se+poly", "velocity", True, {}),
+CASES = [("se", "delta", False, {}), ("se", "delta", True, {}), ("poly", "velocity", False, {}),
+         ("se+poly", "velocity", True, {}),
          ("se+poly", "next", False, {"symmetry": "odd"}), ("se", "velocity", False, {"drop": ("p",)})]
 
 
@@ -47,6 +48,25 @@ def test_casadi_gp_mean_equals_the_torch_prediction(data, kind, target, prior, e
     J_t = torch.autograd.functional.jacobian(lambda x: m.predict(x, u0)[0][0], x0)[:, 0, :].numpy()
     J_c = np.asarray(f.jacobian()(Xt[0], Ut[0], np.zeros(4))[0])
     np.testing.assert_allclose(J_c, J_t, rtol=1e-8, atol=1e-8)
+
+
+def test_the_casadi_mean_is_named_as_documented_and_refuses_what_it_cannot_build(data):
+    b, X, U, Xn = data
+    st = b.plant.states
+    m = GPDynamicsModel(st, 1, DeltaTarget(st), GPConfig(kernel=KernelConfig(kind="se"), max_iters=5))
+    with pytest.raises(RuntimeError, match="the model is not fitted; call fit"):
+        gp_mean_function(m)
+    m.fit(X, U, Xn)
+    f = gp_mean_function(m)
+    assert (f.name(), f.name_in(), f.name_out()) == ("gp_mean", ["x", "u"], ["x_next"])
+    np.testing.assert_allclose(np.asarray(f(x=X[0], u=U[0])["x_next"]).ravel(), np.asarray(f(X[0], U[0])).ravel())
+
+    class OwnTarget:  # a target form gp_mean_function does not know
+        pass
+
+    m.target = OwnTarget()
+    with pytest.raises(TypeError, match="no CasADi form for the target OwnTarget"):
+        gp_mean_function(m)
 
 
 def test_nmpc_on_an_explicit_model_equals_the_plant_nmpc(data):
@@ -145,8 +165,13 @@ def test_gp_mpc_learns_the_change_of_states_without_a_velocity_and_its_casadi_me
     # noise targets collapse some outputs' lengthscales: those take the difference form |a - b|²
     # in the torch cross-kernel (the expansion would cancel), and must in CasADi too
     assert model.posterior.fast.direct
+    # at training points and beside them: plate_b moved by 1e-8..1e-6 rad puts the collapsed
+    # outputs' scaled distances near 1, where the kernel is neither 1 nor 0
+    near = np.repeat(x, 3, axis=0)
+    near[:, 9] += np.tile([1e-8, 1e-7, 1e-6], 3)
+    x, u = np.concatenate([x, near]), np.concatenate([u, np.repeat(u, 3, axis=0)])
     want = model.predict(torch.as_tensor(x), torch.as_tensor(u))[0].numpy()
-    got = np.stack([np.asarray(F(x[i], u[i])).ravel() for i in range(3)])
+    got = np.stack([np.asarray(F(x[i], u[i])).ravel() for i in range(len(x))])
     np.testing.assert_allclose(got, want, rtol=1e-8, atol=1e-10)
     x0 = torch.as_tensor(x[:1]).requires_grad_(True)
     J_t = torch.autograd.functional.jacobian(lambda z: model.predict(z, torch.as_tensor(u[:1]))[0][0], x0)[:, 0, :]
