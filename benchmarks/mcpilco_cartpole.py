@@ -6,7 +6,7 @@ Usage: python benchmarks/mcpilco_cartpole.py [--seeds 0 1 2] [--fast] [--prior] 
                                              [--data-limits STATE=L ... | none]
        python benchmarks/mcpilco_cartpole.py --step-timing [--compile]
 
-Records per trial the success rate (rule in controlkit.controllers.mcpilco.scenarios), the
+Records per trial the success rate (rule in controlkit.controllers.mcpilco.experiments), the
 interaction time to first success and the wall-clock per trial; each seed's run directory stays
 under DIR for inspection (plots in DIR/seed_N/plots).
 """
@@ -38,7 +38,7 @@ def run_seed(args: tuple) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    from controlkit.controllers.mcpilco.scenarios import build
+    from controlkit.controllers.mcpilco.experiments import build
 
     sim, task, trainer = build(scenario, fast_run=fast, prior=prior, n_trials=trials, exploration=exploration,
                                compile=compile_, drop_inputs=drop, symmetry=symmetry, state_scales=scales,
@@ -63,8 +63,8 @@ def step_timing(repeats: int = 5, variances: tuple[str, ...] = ("cholesky", "inv
 
     torch.set_num_threads(1)
     from controlkit.controllers.mcpilco import particle_rollout
+    from controlkit.controllers.mcpilco.experiments import build
     from controlkit.controllers.mcpilco.particles import compiled_particle_step
-    from controlkit.controllers.mcpilco.scenarios import build
     from controlkit.policies import RBFPolicy
 
     sim, task, trainer = build("cartpole-se-p2")

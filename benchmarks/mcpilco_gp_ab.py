@@ -61,7 +61,7 @@ def main() -> None:
 
     torch.set_num_threads(1)
     from controlkit.controllers.mcpilco import load_policy
-    from controlkit.controllers.mcpilco.scenarios import build
+    from controlkit.controllers.mcpilco.experiments import build
     from controlkit.data import TransitionDataset
 
     data = TransitionDataset.load(os.path.join(args.run_dir, f"trial_{args.trial - 1:02d}", "data.npz"))

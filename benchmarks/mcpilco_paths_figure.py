@@ -36,7 +36,7 @@ def main() -> None:
     import torch
 
     from controlkit.controllers.mcpilco import load_policy, particle_rollout
-    from controlkit.controllers.mcpilco.scenarios import build
+    from controlkit.controllers.mcpilco.experiments import build
     from controlkit.core.trajectory import Trajectory
     from controlkit.models.gp import GPDynamicsModel
 

@@ -116,7 +116,7 @@ def run_seed(args: tuple) -> dict:
 
     torch.set_num_threads(1)
     from controlkit.controllers.mcpilco.config import MCPilcoConfig
-    from controlkit.controllers.mcpilco.scenarios import build
+    from controlkit.controllers.mcpilco.experiments import build
 
     sim, task, trainer = build(scenario, fast_run=fast, smoke_run=smoke, n_trials=trials, drop_inputs=drop,
                                symmetry=symmetry)
@@ -161,7 +161,7 @@ def main() -> None:
                     help="the GPs' symmetry in every trial, as the source ran "
                          "(benchmarks/mcpilco_cartpole.py --symmetry)")
     args = ap.parse_args()
-    from controlkit.controllers.mcpilco.scenarios import build
+    from controlkit.controllers.mcpilco.experiments import build
 
     drop = None if args.drop_inputs is None else tuple(args.drop_inputs)
     current = build(args.scenario, fast_run=args.fast, smoke_run=args.smoke, n_trials=args.trials,

@@ -45,7 +45,7 @@ def main() -> None:
 
     torch.set_num_threads(1)
     from controlkit.controllers.mcpilco import load_policy, particle_rollout
-    from controlkit.controllers.mcpilco.scenarios import build
+    from controlkit.controllers.mcpilco.experiments import build
     from controlkit.models.gp import GPDynamicsModel, PhysicsPrior
 
     sim, task, trainer = build(args.scenario, fast_run=True, prior=args.prior)

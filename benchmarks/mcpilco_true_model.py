@@ -39,14 +39,14 @@ def main(argv: list[str] | None = None) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    from controlkit.controllers.mcpilco.scenarios import SCENARIOS, build
+    from controlkit.controllers.mcpilco.experiments import PRESETS, build
     from controlkit.core import GaussianState
     from controlkit.core.plant import DiscretizationSpec
     from controlkit.models.casadi_torch import CasadiTorch
     from controlkit.policies import LinearPolicy, RBFPolicy
 
-    if args.scenario not in SCENARIOS:
-        raise SystemExit(f"unknown scenario {args.scenario!r}; expected one of {list(SCENARIOS)}")
+    if args.scenario not in PRESETS:
+        raise SystemExit(f"unknown scenario {args.scenario!r}; expected one of {list(PRESETS)}")
     sim, task, trainer = build(args.scenario, fast_run=True, duration=args.duration)
     names = tuple(sim.plant.states.names)
     if args.upright:

@@ -189,7 +189,7 @@ def controlkit_side(data_path: str, n: int, steps: int, warmup: int, compile: bo
 
     import torch
 
-    from controlkit.controllers.mcpilco.scenarios import build
+    from controlkit.controllers.mcpilco.experiments import build
     from controlkit.policies import RBFPolicy
 
     torch.set_num_threads(1)

@@ -22,7 +22,7 @@ def main() -> None:
     args = ap.parse_args()
     import numpy as np
 
-    from controlkit.controllers.mcpilco.scenarios import build
+    from controlkit.controllers.mcpilco.experiments import build
     from controlkit.estimators import KinematicKalmanFilter
     from controlkit.policies.exploration import UniformRandom
     from controlkit.rollout import rollout

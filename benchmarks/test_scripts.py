@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from controlkit.controllers.mcpilco.scenarios import build
+from controlkit.controllers.mcpilco.experiments import build
 from controlkit.core import ConfigError
 
 

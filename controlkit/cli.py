@@ -245,9 +245,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def _preset_list() -> str:
     """The ``mcpilco`` parser's description: every registered preset (imported only for the help)."""
-    from .controllers.mcpilco.scenarios import SCENARIOS
+    from .controllers.mcpilco.experiments import PRESETS
 
-    return textwrap.fill("Presets: " + ", ".join(SCENARIOS) + ".", width=78, break_on_hyphens=False)
+    return textwrap.fill("Presets: " + ", ".join(PRESETS) + ".", width=78, break_on_hyphens=False)
 
 
 def _mcpilco_out(args: argparse.Namespace) -> Path:
@@ -282,16 +282,16 @@ def _mcpilco_interrupted(out: Path) -> int:
 
 
 def cmd_mcpilco(args: argparse.Namespace) -> int:
-    """Run one MC-PILCO scenario; writes DIR/summary.json, per-trial artefacts and plots."""
+    """Run one MC-PILCO preset; writes DIR/summary.json, per-trial artefacts and plots."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
 
     torch.set_num_threads(1)
+    from .controllers.mcpilco.experiments import PRESETS, build
     from .controllers.mcpilco.rundir import RunDirError, check_resume
-    from .controllers.mcpilco.scenarios import SCENARIOS, build
 
-    if args.scenario not in SCENARIOS:
-        raise UsageError(f"unknown scenario {args.scenario!r}; expected one of {list(SCENARIOS)}")
+    if args.scenario not in PRESETS:
+        raise UsageError(f"unknown preset {args.scenario!r}; expected one of {list(PRESETS)}")
     out = _mcpilco_out(args)
     try:
         sim, task, trainer = build(args.scenario, smoke_run=args.smoke, fast_run=args.fast, n_trials=args.trials,
@@ -389,7 +389,7 @@ def _add_simulate(sub: Any) -> None:
 
 def _add_mcpilco(sub: Any) -> None:
     # its help lists the presets from their registry, read only when asked
-    mc = sub.add_parser("mcpilco", help="run an MC-PILCO scenario", describe=_preset_list)
+    mc = sub.add_parser("mcpilco", help="run an MC-PILCO preset", describe=_preset_list)
     mc.add_argument("scenario", help="the preset (see the list above)")
     mc.add_argument("--seed", type=int, default=0)
     mc.add_argument("--out", required=True)

@@ -147,8 +147,8 @@ def test_demo_writes_summary_and_plot(tmp_path, capsys):
 
 
 def test_mcpilco_help_lists_every_registered_preset(capsys):
-    from controlkit.controllers.mcpilco.scenarios import SCENARIOS
+    from controlkit.controllers.mcpilco.experiments import PRESETS
 
     assert main(["mcpilco", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
-    assert len(SCENARIOS) == 12 and all(name in text for name in SCENARIOS)
+    assert len(PRESETS) == 12 and all(name in text for name in PRESETS)

@@ -21,7 +21,7 @@ from controlkit.controllers.mcpilco import (
     particle_rollout,
 )
 from controlkit.controllers.mcpilco.config import policy_opt_from_dict
-from controlkit.controllers.mcpilco.scenarios import SCENARIOS, build
+from controlkit.controllers.mcpilco.experiments import PRESETS, build
 from controlkit.core import ConfigError, MeasurementModel, ShapeError, Trajectory, UnknownNameError
 from controlkit.data import TransitionDataset, VelocityTarget
 from controlkit.estimators import DifferentiatingFilter, KinematicKalmanFilter
@@ -375,7 +375,7 @@ def test_load_and_apply_reproduces_saved_rollout(tmp_path):
     assert float(np.sum(task.cost.numpy(X[:-1], U))) == pytest.approx(res.trials[0]["rollout_cost"], rel=1e-12)
 
 
-@pytest.mark.parametrize("scenario", sorted(SCENARIOS))
+@pytest.mark.parametrize("scenario", sorted(PRESETS))
 def test_smoke_each_scenario_from_the_cli(scenario, tmp_path, capsys):
     out = tmp_path / scenario
     assert main(["mcpilco", scenario, "--seed", "1", "--out", str(out), "--smoke", "--quiet"]) == 0
@@ -490,7 +490,7 @@ def test_cli_symmetry_reaches_the_gp_and_the_compiled_step(tmp_path):
 
 
 def test_success_fraction_agrees_with_the_rollout_rule_and_gates_the_stop(tmp_path):
-    crit = SCENARIOS["cartpole-se-p2"].success
+    crit = PRESETS["cartpole-se-p2"].success
     t = np.arange(61) * 0.05
     rng = np.random.default_rng(0)
     X = np.zeros((61, 6, 4))
@@ -569,13 +569,13 @@ def test_dropout_free_gate_with_online_estimators(tmp_path, name):
 
 def test_cli_mcpilco_errors(tmp_path, capsys):
     assert main(["mcpilco", "segway", "--out", str(tmp_path / "x")]) == 2
-    assert "unknown scenario" in capsys.readouterr().err
+    assert "unknown preset" in capsys.readouterr().err
     assert main(["mcpilco", "qube", "--out", str(tmp_path / "y"), "--trials", "0"]) == 2
 
 
 def test_config_round_trip_and_checks():
     for name in ("cartpole-pms", "cartpole-pms-kalman"):
-        cfg = SCENARIOS[name].config
+        cfg = PRESETS[name].config
         assert MCPilcoConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
     with pytest.raises(ValueError, match="online"):
         PMSConfig(online="ekf")
@@ -904,4 +904,4 @@ def test_presets_are_data_whose_schedule_layer_changes_only_what_it_names():
         parse_presets({"preset": {"y": {"scenario": "qube/swing-up", "base": "nope"}}})
     with pytest.raises(ConfigError, match="unknown fast section"):
         parse_presets({"preset": {"y": {"scenario": "qube/swing-up", "fast": {"gps": {}}}}})
-    assert list(SCENARIOS)[:2] == ["cartpole-se-p2", "cartpole-se"]  # the shipped file's order
+    assert list(PRESETS)[:2] == ["cartpole-se-p2", "cartpole-se"]  # the shipped file's order

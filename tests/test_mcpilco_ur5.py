@@ -10,13 +10,13 @@ import torch
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from controlkit.controllers.mcpilco import MCPilco, MCPilcoConfig
-from controlkit.controllers.mcpilco.scenarios import SCENARIOS, build
+from controlkit.controllers.mcpilco.experiments import PRESETS, build
 from controlkit.core import ConfigError
 from controlkit.policies import RBFPolicy, RBFPolicyConfig
 
 
 def test_ur5_preset_has_scenario_6_settings_and_round_trips():
-    cfg = SCENARIOS["ur5"].config
+    cfg = PRESETS["ur5"].config
     assert (cfg.n_trials, cfg.exploration, cfg.exploration_pd, cfg.exploration_duration) == (2, "pd", (1.0, 0.01), 4.0)
     assert cfg.policy.n_basis == 400 and cfg.policy.tracking
     assert (cfg.gp.kernel.kind, cfg.gp.kernel.degree, cfg.gp.sod.mode, cfg.gp.sod.threshold) == \

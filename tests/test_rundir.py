@@ -84,7 +84,7 @@ def test_mcpilco_refuses_a_directory_holding_a_users_config_and_leaves_it(tmp_pa
 
 
 def test_mcpilco_fit_will_not_start_over_a_finished_run(tmp_path):
-    from controlkit.controllers.mcpilco.scenarios import build
+    from controlkit.controllers.mcpilco.experiments import build
 
     sim, task, trainer = build("cartpole-se-p2", smoke_run=True, n_trials=1)
     trainer.fit(sim, task, seed=0, run_dir=tmp_path / "r", progress=False)

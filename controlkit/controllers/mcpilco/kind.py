@@ -12,21 +12,21 @@ def _mcpilco_check(plant, sim, task, s) -> str | None:
     if task.cost is None or task.constraints.u_high is None:
         return "mcpilco needs a task cost and input bounds"
     if getattr(task.cost, "time_varying", False):
-        from .scenarios import SCENARIOS
+        from .experiments import PRESETS
 
-        sc = SCENARIOS.get(s.get("preset"))
+        sc = PRESETS.get(s.get("preset"))
         if sc is not None and not sc.config.policy.tracking:
-            tracking = [n for n, v in SCENARIOS.items() if v.config.policy.tracking]
+            tracking = [n for n, v in PRESETS.items() if v.config.policy.tracking]
             return (f"the task tracks a reference, and preset {s['preset']!r} has no tracking policy "
                     f"(presets with one: {tracking})")
     return None
 
 
 def _mcpilco(plant, sim, task, rng, *, preset, schedule, trials):
-    from .scenarios import SCENARIOS, build
+    from .experiments import PRESETS, build
 
-    if preset not in SCENARIOS:
-        raise unknown_name("MC-PILCO preset", preset, list(SCENARIOS))
+    if preset not in PRESETS:
+        raise unknown_name("MC-PILCO preset", preset, list(PRESETS))
     if schedule not in ("paper", "fast", "smoke"):
         raise ConfigError(f"mcpilco schedule must be paper, fast or smoke, got {schedule!r}")
     _, _, trainer = build(preset, smoke_run=schedule == "smoke", fast_run=schedule == "fast", n_trials=trials)

@@ -28,10 +28,10 @@ from .config import MCPilcoConfig, PolicyOptConfig, StallStop
 from .presets import MCPilcoPreset, apply_schedule_changes, load_presets
 from .trainer import MCPilco
 
-__all__ = ["SCENARIOS", "MCPilcoPreset", "SuccessCriterion", "build"]
+__all__ = ["PRESETS", "MCPilcoPreset", "SuccessCriterion", "build"]
 
 #: Every preset by name (``presets.toml``, in the file's order).
-SCENARIOS: dict[str, MCPilcoPreset] = load_presets()
+PRESETS: dict[str, MCPilcoPreset] = load_presets()
 
 
 def smoke(config: MCPilcoConfig) -> MCPilcoConfig:
@@ -128,7 +128,7 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
     """(simulator, task, trainer) of scenario ``name``.
 
     Args:
-        name: One of `SCENARIOS`.
+        name: One of `PRESETS`.
         smoke_run: Shrink every count (tests, CI); the episode lasts 1 s.
         fast_run: The `fast` schedule.
         n_trials: Override the number of trials.
@@ -151,9 +151,9 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
             the scenario's.
         duration: Episode length [s] instead of the scenario's.
     """
-    if name not in SCENARIOS:
-        raise unknown_name("MC-PILCO scenario", name, list(SCENARIOS))
-    sc = SCENARIOS[name]
+    if name not in PRESETS:
+        raise unknown_name("MC-PILCO preset", name, list(PRESETS))
+    sc = PRESETS[name]
     gsc = sc.settings
     if smoke_run or duration is not None:
         gsc = gsc.replace(task_kwargs={**gsc.task_kwargs, "duration": 1.0 if smoke_run else duration})
