@@ -183,3 +183,16 @@ def test_the_learners_headline_names_who_succeeded_and_who_never_did(tmp_path):
     answer, n = learners_table.headline(tmp_path)
     assert answer.startswith("Qube: gp-mpc 1/2 (15 s)") and "no success anywhere: ppo-1e5 (0/2)" in answer
     assert n == "2"
+
+
+def test_the_learners_script_runs_a_part_of_the_matrix_by_scenario(monkeypatch, capsys):
+    import learners
+
+    monkeypatch.setattr(sys, "argv", ["learners.py", "--only", "mcpilco", "nmpc-ipopt", "--scenarios",
+                                      "qube/swing-up-saturating", "--list"])
+    assert learners.main() == 0
+    rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.strip()]
+    counts = {r[0]: int(r[1]) + int(r[3]) for r in rows}
+    assert counts == {"nmpc-ipopt": 10, "mcpilco": 10}  # one scenario's cells of each, its preset's entry alone
+    monkeypatch.setattr(sys, "argv", ["learners.py", "--scenarios", "qube/nope", "--list"])
+    assert learners.main() == 2 and "unknown scenario(s) ['qube/nope']" in capsys.readouterr().err
