@@ -166,10 +166,11 @@ def figure(path: Path, store: Path = STORE) -> Path | None:
     if not records(store):
         return None
     path.parent.mkdir(parents=True, exist_ok=True)
-    from controlkit.compare.plots import plot_aggregate
+    from controlkit.compare.plots import plot_aggregate, plot_score_efficiency
 
     res = load_store(store)
     plot_aggregate(res, path.with_name(path.name.replace("data_efficiency", "aggregate")))
+    plot_score_efficiency(res, path.with_name(path.name.replace("data_efficiency", "score_efficiency")))
     return plot_data_efficiency(res, path)
 
 

@@ -315,6 +315,7 @@ def learners_doc(results: Path = HERE / "results") -> str:
         "of a controller not yet run are not estimated.", "",
         *learners_table.cost(results / "learners"), "",
         "![success against interaction, per scenario](figures/learners_data_efficiency.png)", "",
+        "![the normalised cost score against interaction, per scenario](figures/learners_score_efficiency.png)", "",
         "![across scenarios: success rate, probability of improvement and performance profiles on the normalised "
         "cost](figures/learners_aggregate.png)", ""])
 

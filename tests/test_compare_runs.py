@@ -169,6 +169,10 @@ def test_a_store_reads_back_as_results_and_draws_the_data_efficiency_figure(tmp_
     np.testing.assert_allclose(scores["learned"]["mcpilco-cartpole/balance"],
                                (c0 - w["learned"].to_numpy()) / (c0 - c1))
     assert normalized_cost_scores(back, baseline="nothing") == {}
+    from controlkit.compare.plots_learners import cost_scale, plot_score_efficiency
+
+    assert cost_scale(back) == {"mcpilco-cartpole/balance": (pytest.approx(c0), pytest.approx(c1), "lqr")}
+    assert plot_score_efficiency(back, tmp_path / "score.png").stat().st_size > 10_000
     assert plot_data_efficiency(compare(["mcpilco-cartpole/balance"], ["lqr"], seeds=1, metrics=["success"],
                                         progress=False), tmp_path / "none.png") is None  # no learner
     with pytest.raises(RunDirError, match="no comparison store"):

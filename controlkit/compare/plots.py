@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 from ..core.trajectory import Trajectory
 from .figure_style import color_map, pyplot, save, slug
-from .plots_learners import plot_aggregate, plot_data_efficiency, plot_learning
+from .plots_learners import plot_aggregate, plot_data_efficiency, plot_learning, plot_score_efficiency
 
 if TYPE_CHECKING:
     from .results import Results
@@ -23,6 +23,7 @@ __all__ = [
     "plot_mcpilco_run",
     "plot_metric_boxes",
     "plot_scenario_trajectories",
+    "plot_score_efficiency",
     "plot_success_over_trials",
     "plot_trajectories",
 ]
@@ -149,7 +150,8 @@ def plot_comparison(results: Results, out_dir: str | os.PathLike[str],
         written.append(plot_compute_times(results, out / "compute_times.png"))
     for p in (plot_learning(results, out / "learning.png"),
               plot_data_efficiency(results, out / "data_efficiency.png"),
-              plot_aggregate(results, out / "aggregate.png")):
+              plot_aggregate(results, out / "aggregate.png"),
+              plot_score_efficiency(results, out / "score_efficiency.png")):
         if p is not None:
             written.append(p)
     return written

@@ -11,7 +11,8 @@ from .figure_style import color_map, pyplot, save
 if TYPE_CHECKING:
     from .results import Results
 
-__all__ = ["normalized_cost_scores", "plot_aggregate", "plot_data_efficiency", "plot_learning"]
+__all__ = ["cost_scale", "normalized_cost_scores", "plot_aggregate", "plot_data_efficiency", "plot_learning",
+           "plot_score_efficiency"]
 
 
 def plot_learning(results: Results, path: str | os.PathLike[str]) -> Path | None:
@@ -139,14 +140,13 @@ def _success_groups(results: Results) -> dict[str, dict[str, Any]]:
     return out
 
 
-def normalized_cost_scores(results: Results, *, baseline: str = "zero",
-                           metric: str = "total_cost") -> dict[str, dict[str, Any]]:
-    """{learner: {scenario: score per seed}}: each run's cost on a scale set by the scenario's entrants.
+def cost_scale(results: Results, *, baseline: str = "zero",
+               metric: str = "total_cost") -> dict[str, tuple[float, float, str]]:
+    """{scenario: (C₀, C_ref, reference)}: the scale of `normalized_cost_scores` per scenario.
 
-    Score 0 is the mean cost of ``baseline`` (zero input, say), 1 the best mean cost of the
-    controllers that learn nothing (the true-model references): s = (C₀ - C) / (C₀ - C_ref), the
-    normalisation of Atari's human-normalised score. Scenarios without ``baseline``, without a
-    reference or where the two tie are left out.
+    C₀ is ``baseline``'s mean cost, C_ref the best mean cost of the controllers that learn nothing
+    (other than ``baseline``), ``reference`` that controller's name. Scenarios without ``baseline``,
+    without a reference or where the two tie are left out.
     """
     import numpy as np
 
@@ -154,18 +154,86 @@ def normalized_cost_scores(results: Results, *, baseline: str = "zero",
     if metric not in w:
         return {}
     learners = {k[1] for k in results.learn}
-    out: dict[str, dict[str, Any]] = {}
+    out = {}
     for s, g in w.groupby("scenario", sort=False):
         means = g.groupby("controller")[metric].mean().dropna()
         refs = means[[c for c in means.index if c not in learners and c != baseline]]
         if baseline not in means or refs.empty or np.isclose(means[baseline], refs.min()):
             continue
-        c0, c1 = float(means[baseline]), float(refs.min())
+        out[s] = (float(means[baseline]), float(refs.min()), str(refs.idxmin()))
+    return out
+
+
+def normalized_cost_scores(results: Results, *, baseline: str = "zero",
+                           metric: str = "total_cost") -> dict[str, dict[str, Any]]:
+    """{learner: {scenario: score per seed}}: each run's cost on a scale set by the scenario's entrants.
+
+    Score 0 is the mean cost of ``baseline`` (zero input, say), 1 the best mean cost of the
+    controllers that learn nothing (the true-model references): s = (C₀ - C) / (C₀ - C_ref), the
+    normalisation of Atari's human-normalised score (`cost_scale`). Scenarios without ``baseline``,
+    without a reference or where the two tie are left out.
+    """
+    w = results.wide()
+    learners = {k[1] for k in results.learn}
+    out: dict[str, dict[str, Any]] = {}
+    for s, (c0, c1, _) in cost_scale(results, baseline=baseline, metric=metric).items():
+        g = w[w["scenario"] == s]
         for c in learners:
             x = g.loc[g["controller"] == c, metric].dropna().to_numpy(dtype=float)
             if x.size:
                 out.setdefault(c, {})[s] = (c0 - x) / (c0 - c1)
     return out
+
+
+def plot_score_efficiency(results: Results, path: str | os.PathLike[str]) -> Path | None:
+    """The normalised cost score against interaction seconds (log axis), one panel per scenario.
+
+    Each learner's deployed score (`normalized_cost_scores`: 0 zero input, 1 the best true-model
+    reference) is a point at its median interaction with the 95 % bootstrap interval of the mean
+    over seeds; scores below -1 are drawn at -1 (a learner far worse than doing nothing). None
+    without scores.
+    """
+    import numpy as np
+
+    from .stats import interval
+
+    scores, scale = normalized_cost_scores(results), cost_scale(results)
+    if not scores:
+        return None
+    w = results.wide()
+    scns = [s for s in dict.fromkeys(results.cells["scenario"]) if s in scale]
+    names = [c for c in dict.fromkeys(results.cells["controller"]) if c in scores]
+    colors = color_map(names)
+    ncol = min(3, len(scns))
+    nrow = -(-len(scns) // ncol)
+    plt = pyplot()
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 3.6 * nrow), squeeze=False, sharey=True)
+    for ax in axes.ravel()[len(scns):]:
+        ax.set_visible(False)
+    for ax, s in zip(axes.ravel(), scns):
+        ax.axhline(1.0, ls="--", lw=0.9, color="0.45", label=f"1: {scale[s][2]}")
+        ax.axhline(0.0, ls=":", lw=0.9, color="0.45", label="0: zero input")
+        for c in names:
+            x = scores[c].get(s)
+            if x is None:
+                continue
+            m = float(np.mean(x))
+            lo, hi = interval(x, "mean") if x.size > 1 and np.ptp(x) > 0 else (m, m)
+            at = float(np.median(w.loc[(w["scenario"] == s) & (w["controller"] == c), "interaction_s"]))
+            lo, m, hi = (max(v, -1.0) for v in (lo, m, hi))
+            ax.errorbar([at], [m], yerr=[[m - lo], [hi - m]], fmt="o", ms=5, capsize=3, color=colors[c],
+                        label=f"{c} (n={x.size})")
+        ax.set_xscale("log")
+        ax.set_ylim(-1.05, 1.25)
+        ax.set_title(s, fontsize=9)
+        ax.set_xlabel("interaction [s] (log)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, loc="lower right")
+    for row in axes:
+        row[0].set_ylabel("normalised cost score")
+    fig.suptitle("deployed normalised cost score (mean over seeds, 95 % bootstrap interval; 0 zero input, 1 the "
+                 "best true-model reference) against interaction", fontsize=9)
+    return save(fig, path, dpi=110)
 
 
 def _success_panel(ax: Any, groups: dict[str, dict[str, Any]], names: list[str]) -> None:
