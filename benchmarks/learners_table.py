@@ -174,14 +174,10 @@ def figure(path: Path, store: Path = STORE) -> Path | None:
     return plot_data_efficiency(res, path)
 
 
-LEARNERS = ("mcpilco", "gp-mpc", "gp-mpc-ipopt", "learned-mpc", "ppo-1e5", "trpo-1e5", "sac-1e5", "ppo-1e6",
-            "trpo-1e6")
-
-
 def headline(store: Path = STORE) -> tuple[str, str] | None:
     """(answer, n) of the headline's learners row: per plant, each learner that succeeded with its k/n
     and median interaction, then the learners without any success; None before a learner cell has finished."""
-    recs = [r for r in records(store) if r["key"][1] in LEARNERS]
+    recs = [r for r in records(store) if "interaction_s" in r["values"]]  # recorded for every learner
     if not recs:
         return None
     scn, ctl = _order(recs)

@@ -180,8 +180,11 @@ def test_the_learners_headline_names_who_succeeded_and_who_never_did(tmp_path):
             (cells / f"{ctl}{s}.json").write_text(json.dumps({
                 "key": ["qube/swing-up-saturating", ctl, s], "status": "ok", "wall_s": 1.0,
                 "values": {"success": ok if s == 100 else 0.0, "interaction_s": 15.0}}))
+    (cells / "ref.json").write_text(json.dumps({  # a controller that learns nothing records no interaction
+        "key": ["qube/swing-up-saturating", "nmpc", 100], "status": "ok", "wall_s": 1.0, "values": {"success": 1.0}}))
     answer, n = learners_table.headline(tmp_path)
     assert answer.startswith("Qube: gp-mpc 1/2 (15 s)") and "no success anywhere: ppo-1e5 (0/2)" in answer
+    assert "nmpc" not in answer
     assert n == "2"
 
 
