@@ -339,6 +339,14 @@ def test_save_load_round_trip(tmp_path):
     with pytest.raises(ValueError, match="prior"):
         GPDynamicsModel.load(tmp_path / "gp")
     assert not list((tmp_path / "gp").glob("*.tmp"))
+    with pytest.raises(FileNotFoundError, match="holds no saved GP model"):
+        GPDynamicsModel.load(tmp_path)
+    (tmp_path / "config.json").write_text("[1]")
+    with pytest.raises(ValueError, match="does not hold a saved GPDynamicsModel"):
+        GPDynamicsModel.load(tmp_path)
+    (tmp_path / "config.json").write_text("{")
+    with pytest.raises(ValueError, match="config.json is damaged"):
+        GPDynamicsModel.load(tmp_path)
 
 
 def test_rollouts_shapes_and_determinism():

@@ -520,8 +520,13 @@ class GPDynamicsModel:
     def load(cls, directory: str | os.PathLike[str], *, prior: PhysicsPrior | None = None) -> GPDynamicsModel:
         """Rebuild a saved model (no retraining); pass the same ``prior`` if one was used."""
         d = Path(directory)
-        cfg = json.loads((d / "config.json").read_text())
-        if cfg.get("format") != "controlkit.GPDynamicsModel/1":
+        if not (d / "config.json").is_file():
+            raise FileNotFoundError(f"{d} holds no saved GP model (no config.json)")
+        try:
+            cfg = json.loads((d / "config.json").read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{d / 'config.json'} is damaged ({str(exc)[:80]})") from None
+        if not isinstance(cfg, dict) or cfg.get("format") != "controlkit.GPDynamicsModel/1":
             raise ValueError(f"{d} does not hold a saved GPDynamicsModel")
         if (cfg["prior"] is None) != (prior is None):
             raise ValueError("the saved model " + ("used" if cfg["prior"] else "did not use")
