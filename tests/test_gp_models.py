@@ -339,7 +339,7 @@ def test_save_load_round_trip(tmp_path):
     with pytest.raises(ValueError, match="prior"):
         GPDynamicsModel.load(tmp_path / "gp")
     assert not list((tmp_path / "gp").glob("*.tmp"))
-    with pytest.raises(FileNotFoundError, match="holds no saved GP model"):
+    with pytest.raises(FileNotFoundError, match="holds no saved GPDynamicsModel"):
         GPDynamicsModel.load(tmp_path)
     (tmp_path / "config.json").write_text("[1]")
     with pytest.raises(ValueError, match="does not hold a saved GPDynamicsModel"):

@@ -1,7 +1,8 @@
-"""Atomic file writes: a saved result is either complete or absent, never half-written."""
+"""Atomic file writes (a result is complete or absent, never half-written); a saved object's config read back."""
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from collections.abc import Callable
@@ -10,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["atomic_write", "atomic_write_text", "save_npz"]
+__all__ = ["atomic_write", "atomic_write_text", "read_saved_config", "save_npz"]
 
 
 def _mode(path: Path) -> int:
@@ -66,3 +67,22 @@ def save_npz(path: str | os.PathLike[str], **arrays: Any) -> Path:
             np.savez(fh, **arrays)
 
     return atomic_write(path, write)
+
+
+def read_saved_config(directory: str | os.PathLike[str], fmt: str, what: str) -> dict[str, Any]:
+    """``directory/config.json`` of a saved ``what`` of format ``fmt``, checked.
+
+    Raises:
+        FileNotFoundError: there is no ``config.json``.
+        ValueError: it is damaged, or holds something else than a ``fmt``.
+    """
+    f = Path(directory) / "config.json"
+    if not f.is_file():
+        raise FileNotFoundError(f"{Path(directory)} holds no saved {what} (no config.json)")
+    try:
+        cfg = json.loads(f.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{f} is damaged ({str(exc)[:80]})") from None
+    if not isinstance(cfg, dict) or cfg.get("format") != fmt:
+        raise ValueError(f"{Path(directory)} does not hold a saved {what}")
+    return cfg

@@ -28,7 +28,7 @@ import torch
 from numpy.typing import ArrayLike
 
 from ..core.errors import ConfigError, NonFiniteError, ShapeError, as_array, check_int, check_positive
-from ..core.io import atomic_write, atomic_write_text
+from ..core.io import atomic_write, atomic_write_text, read_saved_config
 from ..core.signals import SignalSpec, signals_from_json, signals_to_json
 from ..data.features import AngleFeatures, DeltaTarget, Target, make_target
 
@@ -240,9 +240,7 @@ class EnsembleDynamicsModel:
     def load(cls, directory: str | os.PathLike[str]) -> EnsembleDynamicsModel:
         """Rebuild a saved ensemble."""
         d = Path(directory)
-        cfg = json.loads((d / "config.json").read_text())
-        if cfg.get("format") != "controlkit.EnsembleDynamicsModel/1":
-            raise ValueError(f"{d} does not hold a saved EnsembleDynamicsModel")
+        cfg = read_saved_config(d, "controlkit.EnsembleDynamicsModel/1", "EnsembleDynamicsModel")
         states = signals_from_json(cfg["states"])
         c = dict(cfg["config"])
         c["hidden"] = tuple(c["hidden"])

@@ -38,7 +38,7 @@ from gpytorch.constraints import GreaterThan
 from numpy.typing import ArrayLike, NDArray
 
 from ..core.errors import NonFiniteError, ShapeError, SolverError, as_array
-from ..core.io import atomic_write, atomic_write_text, save_npz
+from ..core.io import atomic_write, atomic_write_text, read_saved_config, save_npz
 from ..core.signals import SignalSpec, signals_from_json, signals_to_json
 from ..data.features import AngleFeatures, Target, make_target
 from .gp_approx import build_approximation, predict_approx
@@ -520,14 +520,7 @@ class GPDynamicsModel:
     def load(cls, directory: str | os.PathLike[str], *, prior: PhysicsPrior | None = None) -> GPDynamicsModel:
         """Rebuild a saved model (no retraining); pass the same ``prior`` if one was used."""
         d = Path(directory)
-        if not (d / "config.json").is_file():
-            raise FileNotFoundError(f"{d} holds no saved GP model (no config.json)")
-        try:
-            cfg = json.loads((d / "config.json").read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ValueError(f"{d / 'config.json'} is damaged ({str(exc)[:80]})") from None
-        if not isinstance(cfg, dict) or cfg.get("format") != "controlkit.GPDynamicsModel/1":
-            raise ValueError(f"{d} does not hold a saved GPDynamicsModel")
+        cfg = read_saved_config(d, "controlkit.GPDynamicsModel/1", "GPDynamicsModel")
         if (cfg["prior"] is None) != (prior is None):
             raise ValueError("the saved model " + ("used" if cfg["prior"] else "did not use")
                              + " a physics prior; pass prior= accordingly")
