@@ -31,6 +31,8 @@ MUTMUT = [sys.executable, "-m", "mutmut"]
 LINE = re.compile(r"^\s+(?P<name>\S+): (?P<status>.+)$")
 #: statuses that count as caught: the tests failed, or ran past mutmut's time limit (an endless loop)
 CAUGHT = ("killed", "timeout")
+#: statuses that count against the score: the tests passed, or no test runs the changed code at all
+UNCAUGHT = ("survived", "no tests")
 
 
 def module_of(mutant: str) -> str:
@@ -39,7 +41,7 @@ def module_of(mutant: str) -> str:
 
 
 def scores(results_text: str) -> dict[str, dict]:
-    """Per module: counts by status, the score (caught / (caught + survived)) and the survivors' names."""
+    """Per module: counts by status, the score (caught / (caught + survived + untested)) and the uncaught names."""
     by: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     survivors: dict[str, list[str]] = collections.defaultdict(list)
     for line in results_text.splitlines():
@@ -48,12 +50,12 @@ def scores(results_text: str) -> dict[str, dict]:
             continue
         mod, status = module_of(m["name"]), m["status"].strip()
         by[mod][status] += 1
-        if status == "survived":
+        if status in UNCAUGHT:
             survivors[mod].append(m["name"])
     out = {}
     for mod, c in sorted(by.items()):
         caught = sum(c[s] for s in CAUGHT)
-        judged = caught + c["survived"]
+        judged = caught + sum(c[s] for s in UNCAUGHT)
         out[mod] = {"counts": dict(c), "caught": caught, "judged": judged,
                     "score": caught / judged if judged else None, "survivors": survivors[mod]}
     return out
@@ -76,7 +78,7 @@ def main(argv: list[str] | None = None) -> dict:
         table = {k: v for k, v in table.items() if k in wanted}
     print("| module | mutants judged | caught | score | survived | other |\n|---|---|---|---|---|---|")
     for mod, r in table.items():
-        other = {k: v for k, v in r["counts"].items() if k not in (*CAUGHT, "survived")}
+        other = {k: v for k, v in r["counts"].items() if k not in (*CAUGHT, *UNCAUGHT)}
         score = "–" if r["score"] is None else f"{100 * r['score']:.0f} %"
         print(f"| {mod} | {r['judged']} | {r['caught']} | {score} | {len(r['survivors'])} | {other} |")
     if args.json:

@@ -199,3 +199,16 @@ def test_the_learners_script_runs_a_part_of_the_matrix_by_scenario(monkeypatch, 
     assert counts == {"nmpc-ipopt": 10, "mcpilco": 10}  # one scenario's cells of each, its preset's entry alone
     monkeypatch.setattr(sys, "argv", ["learners.py", "--scenarios", "qube/nope", "--list"])
     assert learners.main() == 2 and "unknown scenario(s) ['qube/nope']" in capsys.readouterr().err
+
+
+def test_mutation_scores_count_untested_mutants_against_the_module():
+    import mutation
+
+    text = ("    controlkit.m.x_f__mutmut_1: killed\n    controlkit.m.x_f__mutmut_2: survived\n"
+            "    controlkit.m.x_f__mutmut_3: no tests\n    controlkit.m.xǁCǁg__mutmut_1: timeout\n"
+            "    controlkit.n.x_h__mutmut_1: suspicious\n")
+    s = mutation.scores(text)
+    assert s["controlkit.m"]["caught"] == 2 and s["controlkit.m"]["judged"] == 4
+    assert s["controlkit.m"]["score"] == 0.5  # a mutant no test runs is not caught
+    assert s["controlkit.m"]["survivors"] == ["controlkit.m.x_f__mutmut_2", "controlkit.m.x_f__mutmut_3"]
+    assert s["controlkit.n"]["score"] is None  # nothing judged
