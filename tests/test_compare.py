@@ -88,6 +88,7 @@ PENDULUM = Scenario(name="test-pendulum/balance", plant=_Pendulum, task=_pendulu
                     success=SuccessCriterion(angle="th", window=0.5))
 
 
+@pytest.mark.workers
 def test_a_plant_and_a_controller_of_this_file_run_through_compare():
     res = compare([PENDULUM], {"pd": _pd_factory, "lqr": ControllerSpec(name="lqr")}, seeds=3, progress=False)
     assert (res.cells["status"] == "ok").all()
@@ -119,6 +120,7 @@ def test_same_seeds_same_table_and_adding_a_controller_changes_no_other_cell():
             cell_rngs("qube/balance", "lqr", bad)
 
 
+@pytest.mark.workers
 def test_process_pool_and_dask_give_the_serial_table(tmp_path):
     distributed = pytest.importorskip("distributed")
     serial = compare(SCN, LQR_ZERO, seeds=2, progress=False)

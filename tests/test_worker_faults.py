@@ -31,6 +31,7 @@ def _values(res):
     return res.frame.sort_values(["scenario", "controller", "seed", "metric"]).reset_index(drop=True)
 
 
+@pytest.mark.workers
 def test_a_killed_dask_worker_loses_no_cell_and_changes_no_number(tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
     ctls = [ControllerSpec(name="lqr"), ControllerSpec(name="zero", factory=_zero_that_kills_its_worker_once)]
