@@ -159,3 +159,55 @@ def test_evaluate_and_registry():
         assert evaluate(_traj(np.zeros(3), p=[0, 0, 0.5]), _task(2), ["final_p"]) == {"final_p": 0.5}
     finally:
         METRICS.pop("final_p")
+
+
+def test_a_registered_metric_keeps_its_name_unit_direction_and_description():
+    from controlkit.core import ConfigError
+
+    try:
+        m = register_metric("demo_plain", lambda tr, task: 1.0)
+        assert (m.name, m.unit, m.better, m.description) == ("demo_plain", "", "lower", "")
+        h = register_metric("demo_high", lambda tr, task: 2.0, unit="m", better="higher", description="one line")
+        assert (h.name, h.unit, h.better, h.description) == ("demo_high", "m", "higher", "one line")
+        assert METRICS["demo_high"] is h and h(_traj(np.zeros(3)), _task(2)) == 2.0
+    finally:
+        METRICS.pop("demo_plain", None)
+        METRICS.pop("demo_high", None)
+    with pytest.raises(ConfigError, match="better must be 'lower' or 'higher', got 'best'"):
+        register_metric("demo_bad", lambda tr, task: 0.0, better="best")
+    with pytest.raises(ConfigError, match="'interaction_s' is a learner fact recorded by compare"):
+        register_metric("interaction_s", lambda tr, task: 0.0)
+    assert "demo_bad" not in METRICS
+    # the built-in metrics say what they are (the decorator passes unit, direction and description on)
+    assert (METRICS["task_reward"].better, METRICS["success"].better, METRICS["total_cost"].better) == \
+        ("higher", "higher", "lower")
+    assert METRICS["time_to_success"].unit == "s" and METRICS["input_energy"].unit == "u²·s"
+    assert METRICS["total_cost"].description == "sum of the task's stage costs"
+    assert METRICS["compute_p95_s"].unit == "s" and METRICS["compute_p95_s"].better == "lower"
+
+
+def test_state_error_against_a_target_off_zero_and_without_angle_names():
+    task = _task(10, target=np.array([0.3, 0.5, 0.0, 0.0]))
+    tr = _traj(np.full(11, 0.2), p=np.full(11, 0.1))
+    assert METRICS["final_state_error"](tr, task) == pytest.approx(math.hypot(0.2, 0.3), rel=1e-12)
+    plain = Trajectory(t=tr.t, x=tr.x, u=tr.u, state_names=tr.state_names, input_names=tr.input_names)
+    assert METRICS["final_state_error"](plain, task) == pytest.approx(math.hypot(0.2, 0.3), rel=1e-12)
+
+
+def test_violations_below_the_box_and_unbounded_states_count_nothing_extra():
+    p = np.zeros(11)
+    p[2], p[5] = -0.5, 0.6  # 0.3 under the lower bound, 0.4 over the upper one
+    box = Constraints(x_low=np.array([-0.2, -np.inf, -np.inf, -np.inf]), x_high=np.array([0.2, np.inf, np.inf, np.inf]))
+    tr = _traj(np.full(11, 100.0), p=p)  # theta far out, but unbounded
+    task = _task(10, constraints=box)
+    assert METRICS["constraint_violation_max"](tr, task) == pytest.approx(0.4)
+    assert METRICS["constraint_violation_integral"](tr, task) == pytest.approx((0.3 + 0.4) * DT)
+
+
+def test_evaluate_gives_every_metric_by_default():
+    from controlkit.core import UnknownNameError as Unknown
+
+    out = evaluate(_traj(np.zeros(3)), _task(2))
+    assert list(out) == list(METRICS)
+    with pytest.raises(Unknown, match="unknown metric 'nope'"):
+        evaluate(_traj(np.zeros(3)), _task(2), ["nope"])
