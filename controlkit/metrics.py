@@ -15,6 +15,7 @@ from the learner's `LearnReport` under those names (`LEARNER_METRICS`).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -177,18 +178,20 @@ def max_abs_u(traj: Trajectory, task: Task) -> float:
     return float(np.max(np.abs(traj.u))) if traj.u.size else math.nan
 
 
-def _compute(q: float) -> Callable[[Trajectory, Task], float]:
-    def fn(traj: Trajectory, task: Task) -> float:
-        c = None if traj.compute_s is None else traj.compute_s[np.isfinite(traj.compute_s)]
-        if c is None or c.size == 0:  # no call timed (NaN: a sample the controller was still busy on)
-            return math.nan
-        return float(np.quantile(c, q))
-    return fn
+def _compute_quantile(traj: Trajectory, task: Task, q: float) -> float:
+    """The ``q`` quantile of the timed controller calls' seconds; NaN when none was timed."""
+    c = None if traj.compute_s is None else traj.compute_s[np.isfinite(traj.compute_s)]
+    if c is None or c.size == 0:  # no call timed (NaN: a sample the controller was still busy on)
+        return math.nan
+    return float(np.quantile(c, q))
 
 
-register_metric("compute_median_s", _compute(0.5), unit="s", description="median seconds per controller call")
-register_metric("compute_p95_s", _compute(0.95), unit="s", description="95th percentile of seconds per call")
-register_metric("compute_max_s", _compute(1.0), unit="s", description="slowest controller call")
+register_metric("compute_median_s", functools.partial(_compute_quantile, q=0.5), unit="s",
+                description="median seconds per controller call")
+register_metric("compute_p95_s", functools.partial(_compute_quantile, q=0.95), unit="s",
+                description="95th percentile of seconds per call")
+register_metric("compute_max_s", functools.partial(_compute_quantile, q=1.0), unit="s",
+                description="slowest controller call")
 
 
 @_metric("deadline_misses", description="controller calls that took longer than the control period (task.dt)")

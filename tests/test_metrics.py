@@ -202,6 +202,11 @@ def test_violations_below_the_box_and_unbounded_states_count_nothing_extra():
     task = _task(10, constraints=box)
     assert METRICS["constraint_violation_max"](tr, task) == pytest.approx(0.4)
     assert METRICS["constraint_violation_integral"](tr, task) == pytest.approx((0.3 + 0.4) * DT)
+    x = tr.x.copy()
+    x[7, 1], x[8, 1] = np.inf, -np.inf  # an unbounded state at ±inf (inf - inf): still no violation
+    inf = Trajectory(t=tr.t, x=x, u=tr.u, state_names=tr.state_names, input_names=tr.input_names, meta=tr.meta)
+    assert METRICS["constraint_violation_max"](inf, task) == pytest.approx(0.4)
+    assert METRICS["constraint_violation_integral"](inf, task) == pytest.approx((0.3 + 0.4) * DT)
 
 
 def test_evaluate_gives_every_metric_by_default():
