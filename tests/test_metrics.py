@@ -140,6 +140,8 @@ def test_compute_time_quantiles_and_failed_steps():
     assert METRICS["compute_max_s"](tr, task) == 4.0
     assert METRICS["failed_steps"](tr, task) == 2.0
     assert math.isnan(METRICS["compute_median_s"](_traj(np.zeros(5)), task))
+    one = _traj(np.zeros(5), compute_s=np.array([np.nan, np.nan, 0.7, np.nan]))  # one call timed, three busy
+    assert METRICS["compute_median_s"](one, task) == 0.7 and METRICS["compute_max_s"](one, task) == 0.7
 
 
 def test_deadline_misses_count_the_calls_longer_than_the_control_period():
