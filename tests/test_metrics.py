@@ -184,7 +184,7 @@ def test_a_registered_metric_keeps_its_name_unit_direction_and_description():
     assert (METRICS["task_reward"].better, METRICS["success"].better, METRICS["total_cost"].better) == \
         ("higher", "higher", "lower")
     assert METRICS["time_to_success"].unit == "s" and METRICS["input_energy"].unit == "u²·s"
-    assert METRICS["total_cost"].description == "sum of the task's stage costs"
+    assert METRICS["total_cost"].description == "sum of the task's stage costs" and METRICS["total_cost"].unit == ""
     assert METRICS["compute_p95_s"].unit == "s" and METRICS["compute_p95_s"].better == "lower"
 
 
