@@ -1,4 +1,4 @@
-"""A Dask worker killed mid-run (SIGKILL): the comparison completes and its table equals the serial one."""
+"""Killed mid-run (SIGKILL): a Dask worker, or the whole compare then resumed; the table of a run left alone."""
 
 import os
 import signal
@@ -50,3 +50,33 @@ def test_a_killed_dask_worker_loses_no_cell_and_changes_no_number(tmp_path, monk
     assert len(ok) >= len(res.cells) - 1  # the lost cell is rerun (Dask reschedules it) or named as failed
     want = _values(serial).merge(ok, on=["scenario", "controller", "seed"])
     pd.testing.assert_frame_equal(_values(res).merge(ok, on=["scenario", "controller", "seed"]), want)
+
+
+def test_a_killed_compare_resumed_gives_the_uninterrupted_table(tmp_path):
+    """SIGKILL of the whole `controlkit compare` mid-run, then --resume: the same table as a run left alone."""
+    import subprocess
+    import sys
+    import time
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('seeds = 8\nscenarios = ["mcpilco-cartpole/balance", "qube/balance"]\n'
+                   'controllers = ["lqr", "zero"]\nmetrics = ["success", "total_cost", "final_state_error"]\n')
+    cmd = [sys.executable, "-m", "controlkit.cli", "compare", str(cfg), "--executor", "serial", "--quiet",
+           "--no-figures"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    p = subprocess.Popen(cmd + ["--out", str(tmp_path / "cut")], env=env, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    cells = tmp_path / "cut" / "store" / "cells"
+    t0 = time.monotonic()
+    while p.poll() is None and len(list(cells.glob("*.json"))) < 4 and time.monotonic() - t0 < 120:
+        time.sleep(0.05)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    kept = len(list(cells.glob("*.json")))
+    assert p.returncode == -signal.SIGKILL and 0 < kept < 32, kept  # killed mid-run, some cells stored
+    assert subprocess.run(cmd + ["--out", str(tmp_path / "cut"), "--resume"], env=env,
+                          capture_output=True).returncode == 0  # the dead writer's lock is taken over
+    assert subprocess.run(cmd + ["--out", str(tmp_path / "whole")], env=env, capture_output=True).returncode == 0
+    cut, whole = (pd.read_csv(tmp_path / d / "results.csv").sort_values(["scenario", "controller", "seed", "metric"])
+                  .reset_index(drop=True) for d in ("cut", "whole"))
+    pd.testing.assert_frame_equal(cut, whole)
