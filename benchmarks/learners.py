@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import os
 import sys
 from pathlib import Path
@@ -59,7 +60,7 @@ def main() -> int:
             return 2
         scns = [s for s in scns if s.name in args.scenarios]
         ctls = [c if c.scenarios is None else
-                type(c)(**{**vars(c), "scenarios": tuple(x for x in c.scenarios if x in args.scenarios)})
+                dataclasses.replace(c, scenarios=tuple(x for x in c.scenarios if x in args.scenarios))
                 for c in ctls if c.scenarios is None or set(c.scenarios) & set(args.scenarios)]
     cells = plan(scns, ctls, cfg.seeds, metrics=cfg.metrics, order=cfg.order)
     keep = set(parse_seeds(args.seeds)) if args.seeds else None

@@ -270,12 +270,12 @@ def _mcpilco_out(args: argparse.Namespace) -> Path:
 
 
 def _mcpilco_interrupted(out: Path) -> int:
-    done = 0
-    if (out / "summary.json").is_file():
-        try:
-            done = len(json.loads((out / "summary.json").read_text())["trials"])
-        except (ValueError, KeyError, TypeError):
-            pass
+    from .controllers.mcpilco.rundir import RunDirError, read_summary
+
+    try:
+        done = len(read_summary(out)["trials"])
+    except RunDirError:  # none yet, or damaged
+        done = 0
     print(f"controlkit: interrupted; {done} finished trial(s) are in {out}; rerun the same command with "
           "--resume to continue after them", file=sys.stderr)
     return 130

@@ -65,6 +65,39 @@ def _learning_curve(reps: list[dict]) -> tuple[list[float], list[float]] | None:
             [float(np.mean([p[i][1] for p in per])) for i in range(n)])
 
 
+def _panels(n: int, height: float) -> tuple[Any, Any, Any]:
+    """A grid of ``n`` panels sharing y, at most three a row, the unused ones hidden: (fig, axes, flat)."""
+    ncol = min(3, n)
+    nrow = -(-n // ncol)
+    fig, axes = pyplot().subplots(nrow, ncol, figsize=(5.0 * ncol, height * nrow), squeeze=False, sharey=True)
+    flat = axes.ravel()
+    for ax in flat[n:]:
+        ax.set_visible(False)
+    return fig, axes, flat[:n]
+
+
+def _mean_point(ax: Any, x: Any, at: float, color: str, label: str, floor: float = -float("inf")) -> None:
+    """The mean of ``x`` at interaction ``at`` with its 95 % bootstrap interval (values below ``floor`` at it)."""
+    import numpy as np
+
+    from .stats import interval
+
+    m = float(np.mean(x))
+    lo, hi = interval(x, "mean") if x.size > 1 and np.ptp(x) > 0 else (m, m)
+    lo, m, hi = (max(v, floor) for v in (lo, m, hi))
+    ax.errorbar([at], [m], yerr=[[m - lo], [hi - m]], fmt="o", ms=5, capsize=3, color=color, label=label)
+
+
+def _finish(ax: Any, title: str, ylim: tuple[float, float]) -> None:
+    ax.set_xscale("log")
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("interaction [s] (log)")
+    ax.set_ylim(*ylim)
+    ax.grid(alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6, loc="lower right")
+
+
 def plot_data_efficiency(results: Results, path: str | os.PathLike[str]) -> Path | None:
     """Success against interaction seconds (log axis), one panel per scenario, every learner on one axis.
 
@@ -75,11 +108,9 @@ def plot_data_efficiency(results: Results, path: str | os.PathLike[str]) -> Path
     """
     import numpy as np
 
-    from .stats import interval
 
     if not results.learn:
         return None
-    plt = pyplot()
     w = results.wide()
     if "success" not in w:
         return None
@@ -88,12 +119,7 @@ def plot_data_efficiency(results: Results, path: str | os.PathLike[str]) -> Path
     ctls = list(dict.fromkeys(results.cells["controller"]))
     colors = color_map([c for c in ctls if c in learners])
     dashes = ["--", ":", "-.", (0, (5, 1, 1, 1)), (0, (1, 3))]
-    ncol = min(3, len(scns))
-    nrow = -(-len(scns) // ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 3.8 * nrow), squeeze=False, sharey=True)
-    flat = axes.ravel()
-    for ax in flat[len(scns):]:
-        ax.set_visible(False)
+    fig, axes, flat = _panels(len(scns), 3.8)
     for ax, s in zip(flat, scns):
         refs = 0
         for c in ctls:
@@ -106,20 +132,11 @@ def plot_data_efficiency(results: Results, path: str | os.PathLike[str]) -> Path
                            label=f"{c} (n={succ.size})")
                 refs += 1
                 continue
-            x = float(np.median(g["interaction_s"]))
-            lo, hi = interval(succ, "mean") if succ.size > 1 and np.ptp(succ) > 0 else (succ.mean(), succ.mean())
-            ax.errorbar([x], [succ.mean()], yerr=[[succ.mean() - lo], [hi - succ.mean()]], fmt="o", ms=5,
-                        color=colors[c], capsize=3, label=f"{c} (n={succ.size})")
+            _mean_point(ax, succ, float(np.median(g["interaction_s"])), colors[c], f"{c} (n={succ.size})")
             curve = _learning_curve([rep for k, rep in results.learn.items() if k[0] == s and k[1] == c])
             if curve is not None:
                 ax.plot(*curve, lw=0.8, alpha=0.6, color=colors[c])
-        ax.set_xscale("log")
-        ax.set_title(s, fontsize=9)
-        ax.set_xlabel("interaction [s] (log)")
-        ax.set_ylim(-0.05, 1.05)
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=6, loc="lower right")
+        _finish(ax, s, (-0.05, 1.05))
     for row in axes:
         row[0].set_ylabel("success rate")
     fig.suptitle("deployed success (points, 95 % bootstrap interval over seeds), learning-episode success (lines) "
@@ -195,7 +212,6 @@ def plot_score_efficiency(results: Results, path: str | os.PathLike[str]) -> Pat
     """
     import numpy as np
 
-    from .stats import interval
 
     scores, scale = normalized_cost_scores(results), cost_scale(results)
     if not scores:
@@ -204,31 +220,17 @@ def plot_score_efficiency(results: Results, path: str | os.PathLike[str]) -> Pat
     scns = [s for s in dict.fromkeys(results.cells["scenario"]) if s in scale]
     names = [c for c in dict.fromkeys(results.cells["controller"]) if c in scores]
     colors = color_map(names)
-    ncol = min(3, len(scns))
-    nrow = -(-len(scns) // ncol)
-    plt = pyplot()
-    fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 3.6 * nrow), squeeze=False, sharey=True)
-    for ax in axes.ravel()[len(scns):]:
-        ax.set_visible(False)
-    for ax, s in zip(axes.ravel(), scns):
+    fig, axes, flat = _panels(len(scns), 3.6)
+    for ax, s in zip(flat, scns):
         ax.axhline(1.0, ls="--", lw=0.9, color="0.45", label=f"1: {scale[s][2]}")
         ax.axhline(0.0, ls=":", lw=0.9, color="0.45", label="0: zero input")
         for c in names:
             x = scores[c].get(s)
             if x is None:
                 continue
-            m = float(np.mean(x))
-            lo, hi = interval(x, "mean") if x.size > 1 and np.ptp(x) > 0 else (m, m)
             at = float(np.median(w.loc[(w["scenario"] == s) & (w["controller"] == c), "interaction_s"]))
-            lo, m, hi = (max(v, -1.0) for v in (lo, m, hi))
-            ax.errorbar([at], [m], yerr=[[m - lo], [hi - m]], fmt="o", ms=5, capsize=3, color=colors[c],
-                        label=f"{c} (n={x.size})")
-        ax.set_xscale("log")
-        ax.set_ylim(-1.05, 1.25)
-        ax.set_title(s, fontsize=9)
-        ax.set_xlabel("interaction [s] (log)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=6, loc="lower right")
+            _mean_point(ax, x, at, colors[c], f"{c} (n={x.size})", floor=-1.0)
+        _finish(ax, s, (-1.05, 1.25))
     for row in axes:
         row[0].set_ylabel("normalised cost score")
     fig.suptitle("deployed normalised cost score (mean over seeds, 95 % bootstrap interval; 0 zero input, 1 the "

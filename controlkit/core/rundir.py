@@ -222,25 +222,23 @@ class RunDir:
         self.path, self.fmt, self.what = Path(path), fmt, what
         self._legacy, self._resumable, self._normalize, self._error = legacy, resumable, normalize, error
 
-    def _raise(self, exc: RunDirError) -> None:
-        if self._error is RunDirError or isinstance(exc, self._error):
-            raise exc
-        raise self._error(str(exc)) from None
+    def _own(self, exc: RunDirError) -> RunDirError:
+        """``exc`` as this run's error type."""
+        return exc if isinstance(exc, self._error) else self._error(str(exc))
 
     def holds_run(self) -> bool:
         """Whether the directory holds a run of this format (False: missing or empty); `claim` refuses the rest."""
         try:
             return claim(self.path, self.fmt, what=self.what, legacy=self._legacy)
         except RunDirError as exc:
-            self._raise(exc)
-            raise  # pragma: no cover - _raise always raises
+            raise self._own(exc) from None
 
     def check(self, identity: dict[str, Any]) -> None:
         """Raise if the stored run is not the one ``identity`` describes (the resumable settings excepted)."""
         try:
             check_identity(self.path, identity, what=self.what, ignore=self._resumable, normalize=self._normalize)
         except RunDirError as exc:
-            self._raise(exc)
+            raise self._own(exc) from None
 
     def start(self, identity: dict[str, Any], **extra: Any) -> bool:
         """Resume the stored run if it is this one (True), or begin a new one (False).
@@ -285,5 +283,5 @@ class RunDir:
         except (json.JSONDecodeError, UnicodeDecodeError, OSError) as exc:
             wrong = str(exc).splitlines()[0][:80]
         if wrong:
-            self._raise(RunDirError(f"{f} is damaged ({wrong}); {recover}"))
+            raise self._own(RunDirError(f"{f} is damaged ({wrong}); {recover}"))
         return value
