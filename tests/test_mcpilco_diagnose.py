@@ -22,6 +22,14 @@ def test_saturation_and_the_particle_envelope_count_by_hand():
     x[4:, 1] = 5.0  # the plant leaves at sample 4
     assert particle_envelope(x, particles) == (pytest.approx(4 / 6), 4)
     assert particle_envelope(np.zeros((6, 2)), particles) == (1.0, None)
+    from controlkit.core import ShapeError
+
+    with pytest.raises(ShapeError, match="u_max must be 2 finite bounds > 0"):
+        saturation(u, np.array([10.0, 0.0]))
+    with pytest.raises(ShapeError, match="u must be"):
+        saturation(u[:, 0], np.array([10.0]))
+    with pytest.raises(ShapeError, match="particles"):
+        particle_envelope(x, particles[:, :, :1])
 
 
 class _TrueModel:
@@ -46,6 +54,10 @@ def test_one_step_error_is_zero_for_the_true_model_and_an_offset_over_the_rms_ch
     np.testing.assert_allclose(one_step_error(_TrueModel(b.plant, 0.05), x, u), 0.0, atol=1e-12)
     change = np.sqrt(np.mean(np.diff(x, axis=0) ** 2, axis=0))
     np.testing.assert_allclose(one_step_error(_TrueModel(b.plant, 0.05, offset=0.01), x, u), 0.01 / change)
+    from controlkit.core import ShapeError
+
+    with pytest.raises(ShapeError, match=r"x must be \(T\+1, nx\) and u \(T, nu\)"):
+        one_step_error(_TrueModel(b.plant, 0.05), x[:-1], u)
 
 
 def test_a_runs_diagnosis_reads_its_trials(tmp_path):

@@ -82,6 +82,8 @@ def test_grouped_profile_counts_per_task_and_its_band_covers_the_true_profile():
     # unequal counts weigh tasks, not runs: one run above 0.5 of 1 and 0 of 4 -> (1 + 0) / 2
     prof, _, _ = grouped_profile([np.array([0.9]), np.array([0.1, 0.2, 0.3, 0.4])], [0.5], n_resamples=100)
     assert prof[0] == pytest.approx(0.5)
+    with pytest.raises(Exception, match="taus holds NaN"):
+        grouped_profile([s[:, 0]], [0.1, np.nan])
     # the band: 300 draws of two normal tasks (20 and 40 runs); the true profile at τ = 0.5 is
     # mean(P(N(0,1) > 0.5), P(N(1,1) > 0.5)); the 95 % band holds it in about 95 % of draws
     g = np.random.default_rng(4)

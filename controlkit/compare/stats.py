@@ -156,7 +156,7 @@ def grouped_profile(groups: list[ArrayLike], taus: ArrayLike, *, confidence: flo
     if not gs:
         raise ShapeError("groups is empty: give at least one task's runs")
     _check_conf(confidence, n_resamples)
-    t = np.asarray(taus, dtype=np.float64).ravel()
+    t = _sample(np.ravel(taus), "taus")
     g = np.random.default_rng(seed)
     point = np.mean([(x[None, :] > t[:, None]).mean(axis=1) for x in gs], axis=0)
     boot = np.zeros((n_resamples, t.size))

@@ -24,6 +24,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from ...core.errors import ShapeError
 from ...core.trajectory import Trajectory
 from .rundir import read_summary, run_directory
 
@@ -33,16 +34,26 @@ __all__ = ["diagnose_run", "one_step_error", "particle_envelope", "saturation"]
 def saturation(u: np.ndarray, u_max: np.ndarray, *, within: float = 0.01) -> float:
     """Fraction of the rows of ``u`` (T, nu) with some |u_j| ≥ (1 - within) u_max_j."""
     u = np.asarray(u, dtype=np.float64)
+    if u.ndim != 2:
+        raise ShapeError(f"u must be (T, nu), got shape {u.shape}")
+    u_max = np.asarray(u_max, dtype=np.float64).reshape(-1)
+    if u_max.shape != (u.shape[1],) or not np.all(np.isfinite(u_max) & (u_max > 0)):
+        raise ShapeError(f"u_max must be {u.shape[1]} finite bounds > 0, got {u_max.tolist()}")
+    if not 0 <= within < 1:
+        raise ValueError(f"within must be in [0, 1), got {within}")
     if not u.shape[0]:
         return float("nan")
-    return float(np.mean(np.any(np.abs(u) >= (1 - within) * np.asarray(u_max, dtype=np.float64), axis=1)))
+    return float(np.mean(np.any(np.abs(u) >= (1 - within) * u_max, axis=1)))
 
 
 def one_step_error(model, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Per state: RMS of (predicted - actual) x_{k+1} over RMS of x_{k+1} - x_k, on a trajectory (x: T+1, u: T)."""
-    X, Xn = np.asarray(x[:-1], dtype=np.float64), np.asarray(x[1:], dtype=np.float64)
+    x, u = np.asarray(x, dtype=np.float64), np.asarray(u, dtype=np.float64)
+    if x.ndim != 2 or u.ndim != 2 or x.shape[0] != u.shape[0] + 1:
+        raise ShapeError(f"x must be (T+1, nx) and u (T, nu), got shapes {x.shape} and {u.shape}")
+    X, Xn = x[:-1], x[1:]
     with torch.no_grad():
-        mean, _ = model.predict(torch.as_tensor(X), torch.as_tensor(np.asarray(u, dtype=np.float64)))
+        mean, _ = model.predict(torch.as_tensor(X), torch.as_tensor(u))
     err = np.sqrt(np.mean((mean.numpy() - Xn) ** 2, axis=0))
     change = np.sqrt(np.mean((Xn - X) ** 2, axis=0))
     return err / np.where(change > 0, change, np.nan)
@@ -54,6 +65,10 @@ def particle_envelope(x: np.ndarray, particles: np.ndarray) -> tuple[float, int 
     The fraction of samples inside the particles' minimum-maximum envelope in every state, and the
     first sample outside it (None if none).
     """
+    x, particles = np.asarray(x, dtype=np.float64), np.asarray(particles, dtype=np.float64)
+    if x.ndim != 2 or particles.ndim != 3 or particles.shape[2] != x.shape[1] or not particles.shape[1]:
+        raise ShapeError(f"x must be (T+1, nx) and particles (T+1, P >= 1, nx), got shapes {x.shape} and "
+                         f"{particles.shape}")
     n = min(x.shape[0], particles.shape[0])
     lo, hi = particles[:n].min(axis=1), particles[:n].max(axis=1)
     ok = np.all((x[:n] >= lo) & (x[:n] <= hi), axis=1)
