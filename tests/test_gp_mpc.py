@@ -8,7 +8,7 @@ from controlkit.controllers.mpc import NMPC, NMPCConfig, OCPConfig
 from controlkit.controllers.registry import load_controller
 from controlkit.core import DiscretizationSpec
 from controlkit.data.features import DeltaTarget, NextStateTarget, VelocityTarget
-from controlkit.models import GPConfig, GPDynamicsModel, KernelConfig, PhysicsPrior, gp_mean_function
+from controlkit.models import GPConfig, GPDynamicsModel, GPLinearization, KernelConfig, PhysicsPrior, gp_mean_function
 from controlkit.scenarios import build
 
 
@@ -27,8 +27,7 @@ CASES = [("se", "delta", False, {}), ("se", "delta", True, {}), ("poly", "veloci
          ("se+poly", "next", False, {"symmetry": "odd"}), ("se", "velocity", False, {"drop": ("p",)})]
 
 
-@pytest.mark.parametrize(("kind", "target", "prior", "extra"), CASES)
-def test_casadi_gp_mean_equals_the_torch_prediction(data, kind, target, prior, extra):
+def _fitted(data, kind, target, prior, extra):
     b, X, U, Xn = data
     st = b.plant.states
     T = {"delta": DeltaTarget(st), "velocity": VelocityTarget(st, 0.05), "next": NextStateTarget(st)}[target]
@@ -36,6 +35,12 @@ def test_casadi_gp_mean_equals_the_torch_prediction(data, kind, target, prior, e
     m = GPDynamicsModel(st, 1, T, cfg, drop_inputs=extra.get("drop", ()),
                         prior=PhysicsPrior(b.plant, DiscretizationSpec(dt=0.05, scheme="rk4")) if prior else None)
     m.fit(X, U, Xn)
+    return m
+
+
+@pytest.mark.parametrize(("kind", "target", "prior", "extra"), CASES)
+def test_casadi_gp_mean_equals_the_torch_prediction(data, kind, target, prior, extra):
+    m = _fitted(data, kind, target, prior, extra)
     f = gp_mean_function(m)
     rng = np.random.default_rng(1)
     Xt, Ut = rng.normal(size=(25, 4)), rng.uniform(-10, 10, (25, 1))
@@ -48,6 +53,31 @@ def test_casadi_gp_mean_equals_the_torch_prediction(data, kind, target, prior, e
     J_t = torch.autograd.functional.jacobian(lambda x: m.predict(x, u0)[0][0], x0)[:, 0, :].numpy()
     J_c = np.asarray(f.jacobian()(Xt[0], Ut[0], np.zeros(4))[0])
     np.testing.assert_allclose(J_c, J_t, rtol=1e-8, atol=1e-8)
+
+
+@pytest.mark.parametrize(("kind", "target", "prior", "extra"), CASES)
+def test_the_batched_casadi_mean_and_the_numpy_linearisation_equal_the_one_point_function(data, kind, target,
+                                                                                            prior, extra):
+    """``points = P`` evaluates P columns at once; `GPLinearization` gives the same values and the
+    Jacobians CasADi differentiates out of the one-point function."""
+    m = _fitted(data, kind, target, prior, extra)
+    f1, f25 = gp_mean_function(m), gp_mean_function(m, points=25)
+    rng = np.random.default_rng(2)
+    Xt, Ut = rng.normal(size=(25, 4)), rng.uniform(-10, 10, (25, 1))
+    one = np.stack([np.asarray(f1(x, u)).ravel() for x, u in zip(Xt, Ut)])
+    np.testing.assert_allclose(np.asarray(f25(Xt.T, Ut.T)).T, one, rtol=1e-12, atol=1e-12)
+    F, Fx, Fu = GPLinearization(m)(Xt, Ut)
+    np.testing.assert_allclose(F, one, rtol=1e-10, atol=1e-10)
+    import casadi as ca
+
+    x, u = ca.MX.sym("x", 4), ca.MX.sym("u", 1)
+    jac = ca.Function("j", [x, u], [ca.jacobian(f1(x, u), x), ca.jacobian(f1(x, u), u)])
+    for p in range(25):
+        jx, ju = jac(Xt[p], Ut[p])
+        np.testing.assert_allclose(Fx[p], np.asarray(jx), rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose(Fu[p], np.asarray(ju), rtol=1e-8, atol=1e-9)
+    with pytest.raises(ValueError, match=r"expected X \(P, 4\) and U \(P, 1\)"):
+        GPLinearization(m)(Xt, Ut[:3])
 
 
 def test_the_casadi_mean_is_named_as_documented_and_refuses_what_it_cannot_build(data):

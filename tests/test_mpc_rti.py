@@ -94,6 +94,53 @@ def test_the_real_time_iteration_has_the_nlp_solution_as_its_fixed_point(qp_solv
     np.testing.assert_allclose(w, w_star, atol=1e-5)
 
 
+def _plant_linearization(F):
+    """The plant's discrete map and its Jacobians at many points, by CasADi (a second route to the QP data)."""
+    x, u = ca.SX.sym("x", F.size1_in(0)), ca.SX.sym("u", F.size1_in(1))
+    y = F(x, u)
+    J = ca.Function("lin", [x, u], [y, ca.jacobian(y, x), ca.jacobian(y, u)])
+
+    def lin(X, U):
+        P, nx, nu = X.shape[0], X.shape[1], U.shape[1]
+        v, jx, ju = J.map(P)(X.T, U.T)
+        return (np.asarray(v).T, np.asarray(jx).reshape(nx, P, nx).transpose(1, 0, 2),
+                np.asarray(ju).reshape(nx, P, nu).transpose(1, 0, 2))
+
+    return lin
+
+
+def test_a_learned_model_linearised_outside_casadi_takes_the_same_step_as_the_expanded_model():
+    """`LearnedModel`: the QP data from the model's values and Jacobians at the plan equal those CasADi
+    derives from the expanded map (track bound and terminal soft bound active), and so do the closed loops."""
+    from controlkit.controllers.mpc import LearnedModel
+
+    plant, task = plants.MCPilcoCartPole(), _boxed_cartpole_task()
+    cfg = OCPConfig(horizon=12)
+    F = plant.discretize(OCP(plant, task, cfg).spec)
+    lin = _plant_linearization(F)
+    a_ocp, b_ocp = OCP(plant, task, cfg, model=F), OCP(plant, task, cfg, model=LearnedModel(F, lin))
+    rng = np.random.default_rng(3)
+    x0 = np.array([0.25, 0.5, np.pi - 0.4, 0.0])
+    w = a_ocp.initial_guess(x0) + 0.05 * rng.normal(size=a_ocp.nw)
+    w[a_ocp.iu] = np.clip(w[a_ocp.iu], -10, 10)
+    w[a_ocp.is_] = np.abs(w[a_ocp.is_])
+    qa, qb = StageQP(a_ocp), StageQP(b_ocp)
+    da, db = qa._qp_data(w, x0), qb._qp_data(w, x0)
+    for name, x, y in zip(("h", "g", "a", "lba", "uba", "lbx", "ubx"), da, db):
+        np.testing.assert_allclose(np.asarray(ca.densify(y)), np.asarray(ca.densify(x)), rtol=1e-10, atol=1e-10,
+                                   err_msg=name)
+    (wa, sa), (wb, sb) = qa.step(w, x0), qb.step(w, x0)
+    assert sa["success"] and sb["success"]
+    np.testing.assert_allclose(wb, wa, atol=1e-9)
+    np.testing.assert_allclose(b_ocp.shift(wa), a_ocp.shift(wa), atol=1e-12)
+    ncfg = NMPCConfig(solver="gn-rti", ocp=cfg)
+    sim = build("mcpilco-cartpole/balance").sim
+    ta = rollout(sim, NMPC(plant, task, ncfg, model=F), task, rng=np.random.default_rng(0))
+    tb = rollout(sim, NMPC(plant, task, ncfg, model=LearnedModel(F, lin)), task, rng=np.random.default_rng(0))
+    np.testing.assert_allclose(tb.u, ta.u, atol=1e-7)
+    assert np.abs(ta.u).max() > 1.0  # (a loop that acts)
+
+
 def test_gn_rti_swings_up_the_mcpilco_cartpole_without_a_failed_step():
     b = build("mcpilco-cartpole/swing-up")
     task = dataclasses.replace(b.task, duration=5.0)

@@ -13,7 +13,7 @@ _WHERE = {
     "DynamicsModel": "base", "rollout_mean": "base", "rollout_samples": "base",
     "EnsembleConfig": "ensemble", "EnsembleDynamicsModel": "ensemble",
     "GPConfig": "gp", "GPDynamicsModel": "gp", "GPFunctionSamples": "gp", "PhysicsPrior": "gp", "SODConfig": "gp",
-    "gp_mean_function": "gp_casadi",
+    "gp_mean_function": "gp_casadi", "GPLinearization": "gp_linearize",
     "KernelConfig": "kernels", "PolynomialKernel": "kernels", "make_kernel": "kernels",
 }
 

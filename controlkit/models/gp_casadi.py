@@ -14,6 +14,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from ..core.errors import check_int
 from ..data.features import DeltaTarget, NextStateTarget, VelocityTarget
 from .gp import GPDynamicsModel
 from .gp_cross import EXP_FLOOR
@@ -26,26 +27,38 @@ def _dm(t) -> ca.DM:
 
 
 def _features(model: GPDynamicsModel, x: ca.MX, u: ca.MX) -> ca.MX:
+    """The GP inputs (d, P) of states x (nx, P) and inputs u (nu, P), one column per point."""
     f = model.features
-    parts = [x[i] for i in f.plain_idx]
+    parts = [x[i, :] for i in f.plain_idx]
     for i in f.angle_idx:
-        parts += [ca.cos(x[i]), ca.sin(x[i])]
-    parts += [u[j] for j in range(model.nu)]
+        parts += [ca.cos(x[i, :]), ca.sin(x[i, :])]
+    parts += [u[j, :] for j in range(model.nu)]
     return ca.vertcat(*parts)
 
 
+def _cols(t, P: int) -> ca.DM:
+    """A vector as P equal columns (CasADi broadcasts scalars only)."""
+    return ca.repmat(_dm(t).reshape((-1, 1)), 1, P)
+
+
 def _cross(fast, j: int, z: ca.MX) -> ca.MX:
-    """Row (1, n): k(z, Z_train) of output j, as `FastCross._cross`."""
+    """K(z, Z_train) (P, n) of output j for the points z (d, P), as `FastCross._cross`."""
     out = None
+    P = z.shape[1]
     if fast.se is not None:
         ell, ZsT, half_Zn, log_s2, _, center = fast.se
-        zs = (z - _dm(center[j, 0])) / _dm(ell[j, 0])
+        zs = (z - _cols(center[j, 0], P)) / _cols(ell[j, 0], P)
         if j in fast.direct:  # collapsed lengthscales: the difference form, as `FastCross._se_split`
             Zs = _dm(fast.Zs_direct[fast.direct.index(j)])  # (n, d)
-            diff = ca.repmat(zs.T, Zs.shape[0], 1) - Zs
-            exponent = float(log_s2[j, 0, 0]) - 0.5 * ca.sum2(diff * diff).T
+            rows = []
+            for p in range(P):
+                diff = ca.repmat(zs[:, p].T, Zs.shape[0], 1) - Zs
+                rows.append(float(log_s2[j, 0, 0]) - 0.5 * ca.sum2(diff * diff).T)
+            exponent = ca.vertcat(*rows)
         else:
-            exponent = _dm(half_Zn[j]) + ca.mtimes(zs.T, _dm(ZsT[j])) + float(log_s2[j, 0, 0]) - 0.5 * ca.dot(zs, zs)
+            n = ZsT[j].shape[-1]
+            exponent = (ca.repmat(_dm(half_Zn[j]), P, 1) + ca.mtimes(zs.T, _dm(ZsT[j])) + float(log_s2[j, 0, 0])
+                        - 0.5 * ca.repmat(ca.sum1(zs * zs).T, 1, n))
         out = ca.exp(ca.fmax(exponent, EXP_FLOOR))
     if fast.poly is not None:
         prod = None
@@ -73,12 +86,17 @@ def _targets(target, x: ca.MX, xn: ca.MX) -> ca.MX:
     if isinstance(target, NextStateTarget):
         return xn
     if isinstance(target, VelocityTarget):
-        return ca.vertcat(*[xn[i] - x[i] for i in target.vel_idx])
+        return ca.vertcat(*[xn[i, :] - x[i, :] for i in target.vel_idx])
     raise TypeError(f"no CasADi form for the target {type(target).__name__}")
 
 
-def gp_mean_function(model: GPDynamicsModel, *, name: str = "gp_mean") -> ca.Function:
+def gp_mean_function(model: GPDynamicsModel, *, name: str = "gp_mean", points: int = 1) -> ca.Function:
     """``F(x, u) -> x_next``: the posterior mean of ``model`` (fitted) as a CasADi function.
+
+    With ``points = P`` the function takes P points at once, x (nx, P) and u (nu, P), one column
+    each, and the cross-kernels of all of them are one matrix product per output: over an MPC
+    horizon this is far fewer operations than P calls of the one-point function (and its
+    Jacobian, which CasADi finds block-diagonal, as cheap).
 
     Raises:
         RuntimeError: the model is not fitted.
@@ -86,16 +104,18 @@ def gp_mean_function(model: GPDynamicsModel, *, name: str = "gp_mean") -> ca.Fun
     c = model.posterior
     if c is None:
         raise RuntimeError("the model is not fitted; call fit(X, U, X_next) first")
+    check_int("points", points, low=1)
     fast = c.fast
-    x, u = ca.MX.sym("x", model.nx), ca.MX.sym("u", model.nu)
+    P = points
+    x, u = ca.MX.sym("x", model.nx, P), ca.MX.sym("u", model.nu, P)
     z = _features(model, x, u)
-    flip = None if fast.flip is None else _dm(fast.flip.reshape(-1))
+    flip = None if fast.flip is None else _cols(fast.flip.reshape(-1), P)
     means = []
     for j in range(model.m):
         k = _cross(fast, j, z) if flip is None else 0.5 * (_cross(fast, j, z) - _cross(fast, j, z * flip))
-        means.append(ca.mtimes(k, _dm(c.alpha[j])))
-    y = ca.vertcat(*means) * _dm(c.sd.reshape(-1)) + _dm(c.mu.reshape(-1))
+        means.append(ca.mtimes(k, _dm(c.alpha[j])).T)
+    y = ca.vertcat(*means) * _cols(c.sd.reshape(-1), P) + _cols(c.mu.reshape(-1), P)
     if model.prior is not None:
         F0 = model.prior.plant.discretize(model.prior.spec)
-        y = y + _targets(model.target, x, F0(x, u))
+        y = y + _targets(model.target, x, F0(x, u) if P == 1 else F0.map(P)(x, u))
     return ca.Function(name, [x, u], [_assemble(model.target, x, y)], ["x", "u"], ["x_next"])

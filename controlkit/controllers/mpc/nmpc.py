@@ -33,7 +33,7 @@ from ...core.plant import SymbolicPlant
 from ...core.task import Task
 from ..kind import ControllerKind, config_defaults
 from .codegen import compiled_nlpsol
-from .ocp import OCP, OCPConfig
+from .ocp import OCP, LearnedModel, OCPConfig
 from .rti import QP_SOLVERS, StageQP
 
 __all__ = ["KIND", "NMPC", "SOLVERS", "NMPCConfig"]
@@ -138,11 +138,12 @@ class NMPC:
         plant: The prediction model (a CasADi plant; nominal parameters).
         task: The task (cost, input bounds, state box as soft constraints, dt).
         config: `NMPCConfig`.
-        model: Predict with this discrete map instead of the plant's (GP-MPC: a GP's mean).
+        model: Predict with this discrete map instead of the plant's (GP-MPC: a GP's mean), a CasADi
+            function or a `LearnedModel` (``gn-rti`` then linearises it in NumPy).
     """
 
     def __init__(self, plant: SymbolicPlant, task: Task, config: NMPCConfig | None = None, *,
-                 model: ca.Function | None = None) -> None:
+                 model: ca.Function | LearnedModel | None = None) -> None:
         self.config = cfg = config or NMPCConfig()
         self.ocp = ocp = OCP(plant, task, cfg.ocp, model=model)
         #: the compiled library's path (``config.compile``), or None

@@ -14,6 +14,7 @@ default, any scheme the plant offers).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
@@ -24,7 +25,27 @@ from ...core.errors import ConfigError, check_int, check_nonnegative, check_posi
 from ...core.plant import DiscretizationSpec, SymbolicPlant
 from ...core.task import Task
 
-__all__ = ["OCP", "OCPConfig"]
+__all__ = ["OCP", "LearnedModel", "OCPConfig"]
+
+#: ``(X (P, nx), U (P, nu)) -> (F (P, nx), ∂F/∂x (P, nx, nx), ∂F/∂u (P, nx, nu))``
+Linearize = Callable[[NDArray[np.float64], NDArray[np.float64]],
+                     tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]
+
+
+@dataclass(frozen=True)
+class LearnedModel:
+    """A learned one-step model for the OCP, in two forms of the same map.
+
+    Attributes:
+        function: ``F(x, u) -> x_next`` as a CasADi function (what IPOPT and the SQP differentiate).
+        linearize: The same map and its Jacobians at many points at once, in NumPy: the real-time
+            iteration takes the dynamics' values and Jacobians at the plan's stages from it instead of
+            expanding ``function`` (for a GP, `controlkit.models.GPLinearization`).
+    """
+
+    function: ca.Function
+    linearize: Linearize
+
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -59,19 +80,23 @@ class OCP:
     """The NMPC problem of ``task`` on ``plant`` (CasADi functions, built once).
 
     ``model``: a discrete map ``F(x, u) -> x_next`` to predict with instead of the plant's own
-    (the posterior mean of a learned GP, `controlkit.models.gp_mean_function`).
+    (the posterior mean of a learned GP, `controlkit.models.gp_mean_function`), or a `LearnedModel`
+    that also gives the map's values and Jacobians in NumPy (``linearize``).
 
     Attributes:
         N, nx, nu, ns: Horizon, state, input and slack (per stage) sizes.
         nw: Number of decision variables.
         w: The symbolic decision vector; ``p``: the parameter (current state).
         J, g: Objective and constraints (equalities: the dynamics and x_0 = x̂).
+        g_of: ``g`` as a function of ``(w, p, Fn)``, Fn (nx, N) the predicted next states of stages
+            0..N-1 (``g = g_of(w, p, [F(x_k, u_k)]_k)``).
+        linearize: The learned model's NumPy linearisation (`LearnedModel`), or None.
         lbw, ubw: Variable bounds (inputs, slacks ≥ 0).
         ix, iu, is_: Index arrays (N+1, nx), (N, nu), (N+1, ns) of x_k, u_k, s_k in w.
     """
 
     def __init__(self, plant: SymbolicPlant, task: Task, config: OCPConfig | None = None, *,
-                 model: ca.Function | None = None) -> None:
+                 model: ca.Function | LearnedModel | None = None) -> None:
         cfg = config or OCPConfig()
         if task.cost is None:
             raise ConfigError(f"task {task.name!r} has no cost; the NMPC minimises task.cost")
@@ -80,6 +105,9 @@ class OCP:
         self.config, self.plant, self.task = cfg, plant, task
         self.N, self.nx, self.nu = cfg.horizon, plant.nx, plant.nu
         self.spec = DiscretizationSpec(dt=task.dt, scheme=cfg.scheme, substeps=cfg.substeps)
+        self.linearize: Linearize | None = None
+        if isinstance(model, LearnedModel):
+            model, self.linearize = model.function, model.linearize
         if model is not None:  # a learned one-step model (e.g. a GP's mean): the plant gives sizes and bounds
             if model.n_in() != 2 or model.n_out() != 1 or (model.size1_in(0), model.size1_in(1),
                                                              model.size1_out(0)) != (plant.nx, plant.nu, plant.nx):
@@ -138,7 +166,7 @@ class OCP:
         Um = ca.horzcat(*U)
         J = ca.sum2(self.stage.map(N)(Xm, Um)) + self.terminal(X[N])
         g, lbg, ubg = [X[0] - self.p], [np.zeros(nx)], [np.zeros(nx)]
-        Xn = self.F.map(N)(Xm, Um)
+        Xn = ca.MX.sym("Fn", nx, N)
         for k in range(N):
             g.append(Xn[:, k] - X[k + 1])
             lbg.append(np.zeros(nx))
@@ -155,7 +183,8 @@ class OCP:
             ubg.append(np.concatenate([np.full(ns, np.inf), self.x_high]))
             Sall = ca.vertcat(*S)
             J = J + self.config.slack_l1 * ca.sum1(Sall) + self.config.slack_l2 * ca.sumsqr(Sall)
-        self.J, self.g = J, ca.vertcat(*g)
+        self.g_of = ca.Function("g_of", [self.w, self.p, Xn], [ca.vertcat(*g)], ["w", "p", "Fn"], ["g"])
+        self.J, self.g = J, self.g_of(self.w, self.p, self.F.map(N)(Xm, Um))
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
         self.ng = self.g.numel()
 
@@ -172,7 +201,10 @@ class OCP:
         out[self.ix[:-1].ravel()] = w[self.ix[1:].ravel()]
         out[self.iu[:-1].ravel()] = w[self.iu[1:].ravel()]
         out[self.iu[-1]] = w[self.iu[-1]]
-        out[self.ix[-1]] = np.asarray(self.F(w[self.ix[-1]], w[self.iu[-1]])).ravel()
+        if self.linearize is not None:
+            out[self.ix[-1]] = self.linearize(w[self.ix[-1]][None], w[self.iu[-1]][None])[0][0]
+        else:
+            out[self.ix[-1]] = np.asarray(self.F(w[self.ix[-1]], w[self.iu[-1]])).ravel()
         if self.ns:
             out[self.is_[:-1].ravel()] = w[self.is_[1:].ravel()]
         return out

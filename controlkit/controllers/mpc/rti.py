@@ -109,16 +109,14 @@ class StageQP:
         self.perm = np.concatenate([self.perm, ocp.ix[-1]]).astype(int)
         sizes = [nx + nu + ns] * (N - 1) + [nx + nu + 2 * ns, nx]
         hsp = _block_diag_sparsity(sizes)
-        # the OCP in SX (its stage functions expanded), so that the QP data are one flat expression
-        nlp = ca.Function("nlp", [ocp.w, ocp.p], [ocp.J, ocp.g]).expand()
         wq, x_hat = ca.SX.sym("w", ocp.nw), ca.SX.sym("x_hat", nx)
         w = ca.SX.zeros(ocp.nw)
         w[self.perm.tolist()] = wq  # the OCP's vector in terms of the QP's
-        J, g_all = nlp(w, x_hat)
+        J, g_all, x_last, lin = self._objective_and_constraints(w, x_hat)
         g = g_all[nx:]  # x_0 = x̂ becomes a bound
         lbg, ubg = ocp.lbg[nx:].copy(), ocp.ubg[nx:].copy()
         if ns:  # the terminal soft bounds on the prediction of x_N
-            xn = ocp.F(w[ocp.ix[N - 1].tolist()], w[ocp.iu[N - 1].tolist()])[ocp.soft.tolist()]
+            xn = x_last[ocp.soft.tolist()]
             sn = w[ocp.is_[N].tolist()]
             g = ca.vertcat(g[:-2 * ns], xn + sn, xn - sn)
         # the objective's Hessian alone (no multipliers), its blocks made diagonally dominant
@@ -131,8 +129,9 @@ class StageQP:
         ix0 = list(range(nx))  # x_0 leads both orders
         lbx[ix0] = x_hat - wq[ix0]
         ubx[ix0] = x_hat - wq[ix0]
-        data = ca.Function("rti_qp_data", [wq, x_hat], [H, grad, A, ca.DM(lbg) - g, ca.DM(ubg) - g, lbx, ubx],
-                           ["w", "x_hat"], ["h", "g", "a", "lba", "uba", "lbx", "ubx"])
+        names_in = ["w", "x_hat", *("fv", "jx", "ju", "wbar")[:len(lin)]]
+        data = ca.Function("rti_qp_data", [wq, x_hat, *lin], [H, grad, A, ca.DM(lbg) - g, ca.DM(ubg) - g, lbx, ubx],
+                           names_in, ["h", "g", "a", "lba", "uba", "lbx", "ubx"])
         if data.sparsity_out("h") != hsp:
             raise AssertionError("the QP Hessian lost its block structure")  # the QP solvers index it blockwise
         self.library: str | None = None
@@ -143,10 +142,47 @@ class StageQP:
         self._qp = ca.conic("rti_qp", qp_solver, {"h": hsp, "a": A.sparsity()}, opts)
         self._data = data
 
+    def _objective_and_constraints(self, w: ca.SX, x_hat: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, list[ca.SX]]:
+        """J, g, the prediction F(x_{N-1}, u_{N-1}) and the data function's extra inputs.
+
+        The OCP in SX, its stage functions expanded, so that the QP data are one flat expression. A
+        learned model with a NumPy linearisation (`LearnedModel`) is not expanded: its values and
+        Jacobians at the plan's stages are inputs (``fv``, ``jx``, ``ju``, at the plan ``wbar``), and
+        the dynamics are their first-order form, exact in value and slope at ``w = wbar``.
+        """
+        ocp = self.ocp
+        N, nx, nu = ocp.N, ocp.nx, ocp.nu
+        if ocp.linearize is None:
+            J, g = ca.Function("nlp", [ocp.w, ocp.p], [ocp.J, ocp.g]).expand()(w, x_hat)
+            return J, g, ocp.F(w[ocp.ix[N - 1].tolist()], w[ocp.iu[N - 1].tolist()]), []
+        fv, jx, ju = ca.SX.sym("fv", nx, N), ca.SX.sym("jx", nx, nx * N), ca.SX.sym("ju", nx, nu * N)
+        wbar_q = ca.SX.sym("wbar", ocp.nw)
+        wbar = ca.SX.zeros(ocp.nw)
+        wbar[self.perm.tolist()] = wbar_q
+        cols = []
+        for k in range(N):
+            ix, iu = ocp.ix[k].tolist(), ocp.iu[k].tolist()
+            cols.append(fv[:, k] + ca.mtimes(jx[:, k * nx:(k + 1) * nx], w[ix] - wbar[ix])
+                        + ca.mtimes(ju[:, k * nu:(k + 1) * nu], w[iu] - wbar[iu]))
+        J = ca.Function("objective", [ocp.w, ocp.p], [ocp.J]).expand()(w, x_hat)
+        g = ocp.g_of.expand()(w, x_hat, ca.horzcat(*cols))
+        return J, g, cols[-1], [fv, jx, ju, wbar_q]
+
+    def _qp_data(self, w: NDArray[np.float64], x_hat: NDArray[np.float64]) -> list[ca.DM]:
+        wq = w[self.perm]
+        lin = self.ocp.linearize
+        if lin is None:
+            return self._data(wq, x_hat)
+        ocp = self.ocp
+        N, nx, nu = ocp.N, ocp.nx, ocp.nu
+        fv, fx, fu = lin(w[ocp.ix[:-1]], w[ocp.iu])
+        return self._data(wq, x_hat, fv.T, fx.transpose(1, 0, 2).reshape(nx, N * nx),
+                          fu.transpose(1, 0, 2).reshape(nx, N * nu), wq)
+
     def step(self, w: NDArray[np.float64], x_hat: NDArray[np.float64]) -> tuple[NDArray[np.float64], dict[str, Any]]:
         """One real-time iteration from ``w`` (with x_0 as it is): ``(w + dw, stats)``."""
         # two calls: inside one composed function the QP solver's statistics would not be readable
-        d = self._data(w[self.perm], x_hat)
+        d = self._qp_data(w, x_hat)
         try:
             sol = self._qp(h=d[0], g=d[1], a=d[2], lba=d[3], uba=d[4], lbx=d[5], ubx=d[6])
         except RuntimeError as exc:  # non-finite data (a diverged plan): the solver refuses them

@@ -176,10 +176,13 @@ class LearnedMPC:
         lo, hi = self._box(task)
         if cfg.controller == "nmpc":
             from ...models.gp_casadi import gp_mean_function
-            from ..mpc import NMPC, NMPCConfig, OCPConfig
+            from ...models.gp_linearize import GPLinearization
+            from ..mpc import NMPC, LearnedModel, NMPCConfig, OCPConfig
 
+            # the real-time iteration takes the GP's values and Jacobians from NumPy (milliseconds per
+            # step); IPOPT and the SQP differentiate the CasADi function
             return NMPC(plant, task, NMPCConfig(ocp=OCPConfig(horizon=cfg.horizon), **dict(cfg.nmpc)),
-                        model=gp_mean_function(model))
+                        model=LearnedModel(gp_mean_function(model), GPLinearization(model)))
         pred = EnsemblePredictor(model) if isinstance(model, EnsembleDynamicsModel) else MeanPredictor(model)
         opt = make_optimizer(cfg.optimizer, cfg.knots or cfg.horizon, lo, hi, budget=cfg.budget,
                              **dict(cfg.optimizer_options))
