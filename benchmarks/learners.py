@@ -10,7 +10,7 @@ figures from the records.
 The same cells as ``controlkit compare configs/learners.toml --out DIR --resume`` (same settings,
 same seeds, same numbers); this script only puts the store where git keeps it.
 
-Usage: python benchmarks/learners.py [--only NAME ...] [--workers 2] [--seeds A..B] [--list]
+Usage: python benchmarks/learners.py [--only NAME ...] [--workers 2] [--seeds A..B] [--list] [--drop-stale]
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
+import json
 import os
 import sys
 from pathlib import Path
@@ -35,13 +36,27 @@ CONFIG = ROOT.parent / "configs" / "learners.toml"
 STORE = ROOT / "results" / "learners"
 
 
+def _state(cell) -> str:
+    """``done``, ``to do`` or ``stale`` (a record whose fingerprint is not the cell's: other settings)."""
+    f = STORE / "cells" / f"{cell.slug}.json"
+    if not f.is_file():
+        return "to do"
+    try:
+        fp = json.loads(f.read_text()).get("fingerprint")
+    except (json.JSONDecodeError, OSError):
+        return "to do"  # a damaged record runs again
+    return "done" if fp in (cell.fingerprint(), cell.legacy_fingerprint()) else "stale"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="*", default=None, help="controller names to run (default: all, in order)")
     ap.add_argument("--seeds", default=None, help="only these of each controller's seeds, 'A..B'")
     ap.add_argument("--scenarios", nargs="*", default=None, help="only these of the config's scenarios")
     ap.add_argument("--workers", type=int, default=2, help="process-pool workers (1: serial, in this process)")
-    ap.add_argument("--list", action="store_true", help="list the cells, done and to do, and exit")
+    ap.add_argument("--list", action="store_true", help="list the cells, done, to do and stale, and exit")
+    ap.add_argument("--drop-stale", action="store_true",
+                    help="remove the records of cells computed with other settings (a changed default), and exit")
     args = ap.parse_args()
     cfg = load_config(CONFIG)
     ctls = cfg.controllers
@@ -64,11 +79,21 @@ def main() -> int:
                 for c in ctls if c.scenarios is None or set(c.scenarios) & set(args.scenarios)]
     cells = plan(scns, ctls, cfg.seeds, metrics=cfg.metrics, order=cfg.order)
     keep = set(parse_seeds(args.seeds)) if args.seeds else None
-    done = {p.stem for p in (STORE / "cells").glob("*.json")}
+    state = {c.slug: _state(c) for c in cells}
+    stale = [c for c in cells if state[c.slug] == "stale"]
+    if args.drop_stale:
+        for c in stale:  # the history keeps them (git); the store can then run them again
+            for ext in (".json", ".npz"):
+                (STORE / "cells" / f"{c.slug}{ext}").unlink(missing_ok=True)
+            print(f"dropped {c.slug} (computed with other settings)")
+        return 0
     if args.list:
-        tally = collections.Counter((c.controller.name, c.slug in done) for c in cells)
+        tally = collections.Counter((c.controller.name, state[c.slug]) for c in cells)
         for name in dict.fromkeys(c.controller.name for c in cells):
-            print(f"{name:18s} {tally[(name, True)]:4d} done  {tally[(name, False)]:4d} to do")
+            print(f"{name:18s} {tally[(name, 'done')]:4d} done  {tally[(name, 'to do')]:4d} to do"
+                  + (f"  {tally[(name, 'stale')]:4d} stale" if tally[(name, "stale")] else ""))
+        if stale:
+            print(f"{len(stale)} cells were computed with other settings (stale): --drop-stale removes them")
         return 0
     seeds = [s for s in cfg.seeds if keep is None or s in keep] or cfg.seeds[:1]
     ctls = [c if c.seeds is None or keep is None else

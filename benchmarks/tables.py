@@ -114,7 +114,7 @@ def _gp_mpc(rows: list[dict]) -> list[str]:
 
 
 #: results drawn as a pivot table instead of one row per result row
-PIVOTS = {"compare_default": _pivot, "compare_scale": _scale, "gp_mpc": _gp_mpc}
+PIVOTS = {"compare_default": _pivot, "compare_scale": _scale, "gp_mpc": _gp_mpc, "gp_mpc_qube": _gp_mpc}
 
 
 def _kind(name: str) -> str:
@@ -244,6 +244,8 @@ HEADLINE = [
      "nonlinear-mpc-mc-pilco-cart-pole-swing-up"),
     ("How much data does GP-MPC need for the cart-pole swing-up?", "gp_mpc", _h_gpmpc, "–",
      "gp-mpc-on-the-mc-pilco-cart-pole-swing-up"),
+    ("How much data does GP-MPC need for the Qube swing-up?", "gp_mpc_qube", _h_gpmpc, "–",
+     "gp-mpc-on-the-qube-swing-up"),
     ("Does MC-PILCO learn the UR5 tracking controller (Scenario 6)?", "mcpilco_ur5", _h_ur5, "–",
      "mc-pilco-on-the-ur5-scenario-6"),
 ]
@@ -261,8 +263,8 @@ def render_headline(results: Path) -> str:
             n, held = f"{r['settings']['steps'] * r['settings'].get('repeats', 1)} steps", "– (one problem)"
         elif name == "merl_anchor":
             n, held = f"{r['rows'][0]['n_steps']} steps per N", "– (the same data)"
-        elif name in ("gp_mpc", "mcpilco_ur5") and "report seeds" not in str(r["settings"].get("seeds")):
-            k = len({x["seed"] for x in r["rows"]}) if name == "gp_mpc" else r["settings"]["runs"]
+        elif name in ("gp_mpc", "gp_mpc_qube", "mcpilco_ur5") and "report seeds" not in str(r["settings"].get("seeds")):
+            k = len({x["seed"] for x in r["rows"]}) if name != "mcpilco_ur5" else r["settings"]["runs"]
             n, held = str(k), f"no (seeds 0-{k - 1})"
         else:
             n, held = _seeds(r)

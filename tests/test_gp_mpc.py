@@ -146,6 +146,29 @@ def test_gp_mpc_kind_learns_through_the_loop_and_saves_the_gp(tmp_path):
     np.testing.assert_allclose(c2(0.0, x), u, rtol=1e-9, atol=1e-12)
 
 
+def test_gp_mpc_real_time_iteration_is_the_same_with_the_numpy_or_the_casadi_linearisation():
+    """``gp_linearize``: the GP mean's Jacobians from NumPy or from CasADi's expanded graph, the same
+    controller (to the QP solver's accuracy) over a closed loop."""
+    b = build("mcpilco-cartpole/swing-up")
+    base = {"horizon": 15, "iterations": 0, "gp_drop_inputs": ["p"]}
+    learner = load_controller("gp-mpc").build(base)(b.plant, b.sim, b.task, np.random.default_rng(0))
+    _, rep = learner.fit(b.sim, b.task, rng=np.random.default_rng(0))
+    gp = rep.extra["model"]
+    other = load_controller("gp-mpc").build({**base, "gp_linearize": "casadi"})(b.plant, b.sim, b.task,
+                                                                                   np.random.default_rng(0))
+    fast, ref = learner.controller(gp, b.task, 0, b.plant), other.controller(gp, b.task, 0, b.plant)
+    assert fast.ocp.linearize is not None and ref.ocp.linearize is None
+    x = b.task.initial_state.mean.copy()
+    for k in range(15):
+        u = fast(k * b.task.dt, x)
+        np.testing.assert_allclose(u, ref(k * b.task.dt, x), atol=1e-6)
+        x = np.asarray(b.plant.discretize(DiscretizationSpec(dt=b.task.dt, scheme="rk4"))(x, u)).ravel()
+    assert np.abs(x - b.task.initial_state.mean).max() > 0.05  # (the loop moved)
+    with pytest.raises(Exception, match="gp_linearize must be 'numpy' or 'casadi'"):
+        load_controller("gp-mpc").build({**base, "gp_linearize": "torch"})(b.plant, b.sim, b.task,
+                                                                           np.random.default_rng(0))
+
+
 def test_casadi_gp_mean_with_delta_states_equals_the_torch_prediction():
     """The Ball Balancer's mixed target (speed integration + Δx for the plate angles) in CasADi."""
     import plants

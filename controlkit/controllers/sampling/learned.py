@@ -62,6 +62,10 @@ class LearnedMPCConfig:
         gp_target: What the GP learns: ``"velocity"`` (MC-PILCO's speed integration) or ``"delta"``.
         gp_drop_inputs: States left out of the GP's inputs (e.g. a cart position the dynamics do not
             depend on).
+        gp_linearize: How GP-MPC's real-time iteration (``gn-rti``) gets the GP mean's values and
+            Jacobians at the plan: ``"numpy"`` (`controlkit.models.GPLinearization`, all stages at once)
+            or ``"casadi"`` (CasADi expands the mean's graph over the training set: slower, kept as the
+            second implementation the first is measured against).
     """
 
     model: Literal["ensemble", "gp"] = "ensemble"
@@ -80,6 +84,7 @@ class LearnedMPCConfig:
     nmpc: dict[str, Any] = field(default_factory=dict)
     gp_target: Literal["velocity", "delta"] = "delta"
     gp_drop_inputs: tuple[str, ...] = ()
+    gp_linearize: Literal["numpy", "casadi"] = "numpy"
 
     def __post_init__(self) -> None:
         if self.controller not in ("sampling", "nmpc"):
@@ -88,6 +93,8 @@ class LearnedMPCConfig:
             raise ConfigError("controller='nmpc' (GP-MPC) needs model='gp': the ensemble has no CasADi form")
         if self.gp_target not in ("velocity", "delta"):
             raise ConfigError(f"gp_target must be 'velocity' or 'delta', got {self.gp_target!r}")
+        if self.gp_linearize not in ("numpy", "casadi"):
+            raise ConfigError(f"gp_linearize must be 'numpy' or 'casadi', got {self.gp_linearize!r}")
         if self.model not in ("ensemble", "gp"):
             raise ConfigError(f"model must be 'ensemble' or 'gp', got {self.model!r}")
         if self.random_steps is not None:
@@ -181,8 +188,9 @@ class LearnedMPC:
 
             # the real-time iteration takes the GP's values and Jacobians from NumPy (milliseconds per
             # step); IPOPT and the SQP differentiate the CasADi function
+            mean = gp_mean_function(model)
             return NMPC(plant, task, NMPCConfig(ocp=OCPConfig(horizon=cfg.horizon), **dict(cfg.nmpc)),
-                        model=LearnedModel(gp_mean_function(model), GPLinearization(model)))
+                        model=LearnedModel(mean, GPLinearization(model)) if cfg.gp_linearize == "numpy" else mean)
         pred = EnsemblePredictor(model) if isinstance(model, EnsembleDynamicsModel) else MeanPredictor(model)
         opt = make_optimizer(cfg.optimizer, cfg.knots or cfg.horizon, lo, hi, budget=cfg.budget,
                              **dict(cfg.optimizer_options))
@@ -326,7 +334,7 @@ _ENSEMBLE = {"hidden": (64, 64), "epochs": 60, "batch_size": 256}
 
 #: settings of the learned-model loop that are not fixed by the kind (the model and the controller are)
 _LEARNED_SETTINGS = config_defaults(LearnedMPCConfig, exclude=("model", "controller", "nmpc", "gp_target",
-                                                                "gp_drop_inputs", "ensemble"))
+                                                                "gp_drop_inputs", "gp_linearize", "ensemble"))
 
 #: The ``learned-mpc`` kind: sampling MPC on an NN ensemble learned in a loop; `LearnedMPCConfig`'s defaults.
 LEARNED = ControllerKind("learned-mpc", _learned, {**_LEARNED_SETTINGS, "ensemble": {}}, _learned_check,
@@ -341,6 +349,6 @@ GP_MPC = ControllerKind(
     "gp-mpc", _gp_mpc,
     {"horizon": 30, "random_steps": None, "iterations": 4, "episode_steps": None,
      "nmpc": {"solver": "gn-rti", "rti_iterations": 2, "rti_first_iterations": 30},
-     "gp_target": "velocity", "gp_drop_inputs": []}, _gp_mpc_check, learner=True,
+     "gp_target": "velocity", "gp_drop_inputs": [], "gp_linearize": "numpy"}, _gp_mpc_check, learner=True,
     description="GP-MPC: NMPC (Gauss-Newton iterations on HPIPM) on a GP's posterior mean in CasADi, learned in a "
                 "loop from one random episode")
