@@ -162,7 +162,8 @@ class GPLinearization:
         if X.shape[1] != self.nx or U.shape != (X.shape[0], self.nu):
             raise ValueError(f"expected X (P, {self.nx}) and U (P, {self.nu}), got {X.shape} and {U.shape}")
         z, Dx, Du = self._features(X, U)
-        y, G = self._gp(z)
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverged plan: non-finite values, which the
+            y, G = self._gp(z)                               # QP refuses and reports (as CasADi's would be)
         Yx, Yu = G @ Dx, G @ Du  # (P, m, nx), (P, m, nu)
         if self.prior is not None:
             S, T = self._selector()
