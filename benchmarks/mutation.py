@@ -76,6 +76,10 @@ def main(argv: list[str] | None = None) -> dict:
     if args.only:
         wanted = {m.strip() for m in args.only.split(",")}
         table = {k: v for k, v in table.items() if k in wanted}
+    unjudged = [k for k, v in table.items() if not v["judged"]]
+    if unjudged:  # mutmut stopped before testing (its first, unmutated test run failed): nothing to record
+        raise SystemExit(f"no mutant of {unjudged} was tested (did the unmutated tests pass in mutants/?); "
+                         "nothing written")
     print("| module | mutants judged | caught | score | survived | other |\n|---|---|---|---|---|---|")
     for mod, r in table.items():
         other = {k: v for k, v in r["counts"].items() if k not in (*CAUGHT, *UNCAUGHT)}

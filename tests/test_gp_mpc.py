@@ -137,7 +137,10 @@ def test_gp_mpc_kind_learns_through_the_loop_and_saves_the_gp(tmp_path):
                                rtol=1e-10, atol=1e-12)
     with torch.no_grad():
         mu, _ = gp.predict(torch.as_tensor(Xq), torch.as_tensor(Uq))
-    np.testing.assert_allclose(in_nlp, mu.numpy(), rtol=1e-6, atol=1e-8)
+    # torch's prediction is another formula of the same mean: its rounding, amplified by the 20-point
+    # kernel matrix's conditioning, reached 1.3e-7 when other tests ran first in the process; the
+    # plant differs from it by over 1e-3 (below)
+    np.testing.assert_allclose(in_nlp, mu.numpy(), rtol=1e-6, atol=1e-6)
     nominal = bal.plant.discretize(DiscretizationSpec(dt=bal.task.dt, scheme="rk4"))
     plant_next = np.stack([np.asarray(nominal(x, u)).ravel() for x, u in zip(Xq, Uq)])
     assert np.abs(in_nlp - plant_next).max() > 1e-3  # 20 transitions of data: a GP, not the plant
