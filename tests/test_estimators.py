@@ -291,3 +291,112 @@ def test_kinematic_kf_matches_a_hand_written_filter_and_the_riccati_gain():
         kf.gains(0)
     with pytest.raises(ShapeError):
         kf.update(np.zeros(3))
+
+
+def _qube_filters(**kw):
+    plant = plants.Qube()
+    m = MeasurementModel(plant.states, ["theta", "alpha"], noise_std=0.01)
+    return plant, m, {"kf": LinearKalmanFilter, "ekf": ExtendedKalmanFilter, "ukf": UnscentedKalmanFilter}
+
+
+@pytest.mark.parametrize("which", ["kf", "ekf", "ukf"])
+def test_kalman_settings_are_used_and_their_errors_name_them(which):
+    """A float dt is the RK4 spec of that dt; the default prior is 1e-4 I; a semi-definite Q is
+    accepted; a given P0 is the prior, at construction and at reset; every refusal names its setting."""
+    plant, m, cls = _qube_filters()
+    Cls = cls[which]
+    Q = np.diag([1e-6, 1e-6, 0.0, 1e-6])  # positive semi-definite: allowed for the process noise
+    a, b = Cls(plant, 0.01, m, Q), Cls(plant, DiscretizationSpec(dt=0.01), m, Q)
+    assert a.spec == b.spec == DiscretizationSpec(dt=0.01)
+    np.testing.assert_array_equal(a.P0, 1e-4 * np.eye(4))
+    np.testing.assert_array_equal(a.P, 1e-4 * np.eye(4))  # the prior before any reset
+    P0 = np.diag([1.0, 2.0, 3.0, 4.0])
+    np.testing.assert_array_equal(Cls(plant, 0.01, m, Q, P0=P0).P, P0)
+    a.reset(np.zeros(4), P0=2 * P0)
+    np.testing.assert_array_equal(a.P, 2 * P0)
+    a.reset(np.zeros(4))
+    np.testing.assert_array_equal(a.P, 1e-4 * np.eye(4))
+    for bad, match in [(dict(Q=np.eye(3)), r"^Q has shape \(3, 3\), expected \(4, 4\)"),
+                       (dict(Q=-np.eye(4)), "^Q must be positive semi-definite"),
+                       (dict(P0=np.eye(2)), r"^P0 has shape \(2, 2\), expected \(4, 4\)")]:
+        with pytest.raises((ConfigError, ShapeError), match=match):
+            Cls(plant, 0.01, m, **{"Q": Q, **bad})
+    with pytest.raises(ConfigError, match=r"^R \(measurement noise_std²\) must be positive definite"):
+        Cls(plant, 0.01, MeasurementModel(plant.states, ["theta", "alpha"], noise_std=0.0), Q)
+    with pytest.raises(ShapeError, match=r"^measurement model is for states \('x',\), plant has"):
+        Cls(plant, 0.01, MeasurementModel(ScalarLinear().states, ["x"], noise_std=0.1), Q)
+    with pytest.raises(ShapeError, match=r"^x0 has shape \(3,\), expected \(4\)"):
+        a.reset(np.zeros(3))
+    with pytest.raises(ShapeError, match=r"^P0 has shape \(3, 3\), expected \(4, 4\)"):
+        a.reset(np.zeros(4), P0=np.eye(3))
+    with pytest.raises(ShapeError, match=r"^u has shape \(2,\), expected \(1\)"):
+        a.update(np.zeros(2), np.zeros(2))
+    with pytest.raises(ShapeError, match=r"for measured outputs \('theta', 'alpha'\)"):
+        a.update(np.zeros(3), np.zeros(1))
+
+
+@pytest.mark.parametrize("which", ["kf", "ekf", "ukf"])
+def test_kalman_first_update_corrects_only_and_skipped_measurements_are_counted_and_logged(which, caplog):
+    plant, m, cls = _qube_filters()
+    Q = np.eye(4) * 1e-6
+    fresh = cls[which](plant, 0.01, m, Q)
+    reset = cls[which](plant, 0.01, m, Q)
+    reset.reset(np.zeros(4))
+    y = np.array([0.1, -0.2])
+    # no prediction before the first correction, with or without a reset (the input is not applied)
+    np.testing.assert_allclose(fresh.update(y, np.array([5.0])), reset.update(y, np.array([0.0])), atol=1e-15)
+    x = fresh.update(y, np.array([5.0]))  # the second call predicts with the input
+    assert not np.allclose(x, reset.update(y, np.array([0.0])), atol=1e-9)
+    with caplog.at_level("WARNING", logger="controlkit.estimators.kalman"):
+        fresh.update(np.array([np.nan, 0.0]), np.zeros(1))
+        fresh.update(np.array([0.0, np.inf]), np.zeros(1))
+    assert fresh.n_skipped == 2
+    name = type(fresh).__name__
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{name}: non-finite measurement [nan, 0.0]; update skipped (1 so far), prediction kept",
+        f"{name}: non-finite measurement [0.0, inf]; update skipped (2 so far), prediction kept"]
+    fresh.filterpy.x = np.full_like(fresh.filterpy.x, np.nan)  # a diverged mean with a finite covariance
+    with pytest.raises(FloatingPointError, match=f"^{name}: the estimate became non-finite"):
+        fresh.update(y, np.zeros(1))
+
+
+def test_linear_kalman_filter_predicts_exactly_at_its_operating_point():
+    """The affine model is exact at (x_op, u_op) — both given away from the equilibrium — and its
+    Jacobians are the map's: F(x_op + d, u_op + e) ≈ F(x_op, u_op) + Ad d + Bd e."""
+    plant, m, _ = _qube_filters()
+    x_op, u_op = np.array([0.3, 2.0, 0.5, -1.0]), np.array([1.5])
+    kf = LinearKalmanFilter(plant, 0.01, m, np.eye(4) * 1e-6, x_op=x_op, u_op=u_op)
+    F = plant.discretize(DiscretizationSpec(dt=0.01))
+    kf.reset(x_op)
+    kf._predict(u_op)
+    np.testing.assert_allclose(kf.x, np.asarray(F(x_op, u_op)).ravel(), atol=1e-12)
+    d, e = 1e-4 * np.array([1.0, -2.0, 0.5, 1.0]), np.array([2e-4])
+    kf.reset(x_op + d)
+    kf._predict(u_op + e)
+    np.testing.assert_allclose(kf.x, np.asarray(F(x_op + d, u_op + e)).ravel(), atol=1e-7)
+    with pytest.raises(ShapeError, match=r"^x_op has shape \(3,\)"):
+        LinearKalmanFilter(plant, 0.01, m, np.eye(4) * 1e-6, x_op=np.zeros(3))
+    with pytest.raises(ShapeError, match=r"^u_op has shape \(2,\)"):
+        LinearKalmanFilter(plant, 0.01, m, np.eye(4) * 1e-6, u_op=np.zeros(2))
+
+
+def test_unscented_kalman_filter_defaults_and_kappa_are_the_sigma_points():
+    """Defaults α = 0.5, β = 2, κ = 3 - n (Merwe); a different κ moves the prediction."""
+    plant, m, _ = _qube_filters()
+    Q = np.eye(4) * 1e-6
+    default = UnscentedKalmanFilter(plant, 0.05, m, Q)
+    explicit = UnscentedKalmanFilter(plant, 0.05, m, Q, alpha=0.5, beta=2.0, kappa=-1.0)
+    other = UnscentedKalmanFilter(plant, 0.05, m, Q, kappa=0.0)
+    P0 = np.diag([0.3, 0.5, 2.0, 3.0])
+    outs = []
+    for f in (default, explicit, other):
+        f.reset(np.array([0.0, np.pi - 0.3, 0.0, 1.0]), P0=P0)
+        f._predict(np.array([2.0]))
+        outs.append((f.x, f.P))
+    np.testing.assert_array_equal(outs[0][0], outs[1][0])
+    np.testing.assert_array_equal(outs[0][1], outs[1][1])
+    assert np.abs(outs[2][1] - outs[0][1]).max() > 1e-6
+    wm = default.filterpy.points_fn.Wm
+    lam = 0.25 * (4 - 1.0) - 4  # α²(n + κ) - n
+    np.testing.assert_allclose(wm[0], lam / (4 + lam))
+    np.testing.assert_allclose(default.filterpy.points_fn.Wc[0], lam / (4 + lam) + 1 - 0.25 + 2.0)

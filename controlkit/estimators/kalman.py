@@ -99,8 +99,10 @@ class _KalmanBase:
         """Predict with the previous input u (skipped on the first call), correct with y."""
         y, ok = check_measurement(y, self.ny, self.measurement.measured)
         u = as_vector("u", u, self.nu)
-        if not self._first:
+        if not self._first:  # a diverged estimate is named here, not by the linear algebra of the next step
+            self._check_finite()
             self._predict(u)
+            self._check_finite()
         self._first = False
         if ok:
             self._correct(y)
@@ -108,10 +110,12 @@ class _KalmanBase:
             self.n_skipped += 1
             log.warning("%s: non-finite measurement %s; update skipped (%d so far), prediction kept",
                         type(self).__name__, y.tolist(), self.n_skipped)
-        P = self.P
-        if not np.all(np.isfinite(P)) or not np.all(np.isfinite(self.x)):
-            raise FloatingPointError(f"{type(self).__name__}: the estimate became non-finite")
+        self._check_finite()
         return self.x
+
+    def _check_finite(self) -> None:
+        if not np.all(np.isfinite(self.P)) or not np.all(np.isfinite(self.x)):
+            raise FloatingPointError(f"{type(self).__name__}: the estimate became non-finite")
 
 
 class LinearKalmanFilter(_KalmanBase):
