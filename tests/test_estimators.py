@@ -400,3 +400,27 @@ def test_unscented_kalman_filter_defaults_and_kappa_are_the_sigma_points():
     lam = 0.25 * (4 - 1.0) - 4  # α²(n + κ) - n
     np.testing.assert_allclose(wm[0], lam / (4 + lam))
     np.testing.assert_allclose(default.filterpy.points_fn.Wc[0], lam / (4 + lam) + 1 - 0.25 + 2.0)
+
+
+def test_kalman_filters_on_a_plant_with_two_inputs_and_on_one_without_equilibria():
+    """The EKF's map takes every input (the Ball Balancer's two); the linear KF of a plant that declares
+    no equilibrium linearises at the origin with zero input."""
+    ball = plants.BallBalancer()
+    m = MeasurementModel(ball.states, ["x", "y"], noise_std=1e-3)
+    spec = DiscretizationSpec(dt=0.02)
+    ekf = ExtendedKalmanFilter(ball, spec, m, np.eye(ball.nx) * 1e-8)
+    x0 = 0.01 * np.arange(ball.nx)
+    ekf.reset(x0)
+    ekf.update(x0[[ball.state_names.index("x"), ball.state_names.index("y")]], np.zeros(2))
+    xp = ekf.x.copy()
+    ekf._predict(np.array([0.5, -0.7]))
+    np.testing.assert_allclose(ekf.x, np.asarray(ball.discretize(spec)(xp, [0.5, -0.7])).ravel(), atol=1e-12)
+
+    class NoEquilibrium(ScalarLinear):
+        def equilibria(self):
+            return {}
+
+    p = NoEquilibrium()
+    kf = LinearKalmanFilter(p, 0.1, MeasurementModel(p.states, ["x"], noise_std=0.1), np.eye(1) * 1e-4)
+    np.testing.assert_array_equal(kf.x_op, [0.0])
+    np.testing.assert_array_equal(kf.u_op, [0.0])
