@@ -6,7 +6,7 @@ import torch
 
 from controlkit.controllers.mpc import NMPC, NMPCConfig, OCPConfig
 from controlkit.controllers.registry import load_controller
-from controlkit.core import DiscretizationSpec
+from controlkit.core import ConfigError, DiscretizationSpec
 from controlkit.data.features import DeltaTarget, NextStateTarget, VelocityTarget
 from controlkit.models import GPConfig, GPDynamicsModel, GPLinearization, KernelConfig, PhysicsPrior, gp_mean_function
 from controlkit.scenarios import build
@@ -84,18 +84,24 @@ def test_the_casadi_mean_is_named_as_documented_and_refuses_what_it_cannot_build
     b, X, U, Xn = data
     st = b.plant.states
     m = GPDynamicsModel(st, 1, DeltaTarget(st), GPConfig(kernel=KernelConfig(kind="se"), max_iters=5))
-    with pytest.raises(RuntimeError, match="the model is not fitted; call fit"):
+    with pytest.raises(RuntimeError, match=r"^the model is not fitted; call fit\(X, U, X_next\) first$"):
         gp_mean_function(m)
     m.fit(X, U, Xn)
     f = gp_mean_function(m)
     assert (f.name(), f.name_in(), f.name_out()) == ("gp_mean", ["x", "u"], ["x_next"])
+    for bad in (0, -2, 1.5):
+        with pytest.raises(ConfigError, match="^points"):
+            gp_mean_function(m, points=bad)
     np.testing.assert_allclose(np.asarray(f(x=X[0], u=U[0])["x_next"]).ravel(), np.asarray(f(X[0], U[0])).ravel())
 
     class OwnTarget:  # a target form gp_mean_function does not know
         pass
 
     m.target = OwnTarget()
-    with pytest.raises(TypeError, match="no CasADi form for the target OwnTarget"):
+    with pytest.raises(TypeError, match="^no CasADi form for the target OwnTarget$"):
+        gp_mean_function(m)
+    m.prior = PhysicsPrior(b.plant, DiscretizationSpec(dt=0.05, scheme="rk4"))  # the prior's target path
+    with pytest.raises(TypeError, match="^no CasADi form for the target OwnTarget$"):
         gp_mean_function(m)
 
 
