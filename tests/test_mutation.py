@@ -12,7 +12,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("module", ["controlkit.compare.stats"])
+@pytest.mark.parametrize("module", ["controlkit.compare.stats", "controlkit.estimators.kalman",
+                                    "controlkit.models.gp_casadi"])
 def test_the_tests_catch_at_least_80_percent_of_the_mutants(module, tmp_path):
     out = tmp_path / "mutation.json"
     subprocess.run([sys.executable, str(ROOT / "benchmarks" / "mutation.py"), "--only", module, "--json", str(out)],
