@@ -247,6 +247,17 @@ def test_results_round_trip_through_save_and_load(tmp_path):
         res.save(tmp_path / "r")
     with pytest.raises(FileNotFoundError, match="results.csv"):
         Results.load(tmp_path)
+    assert repr(back) == repr(res) == "Results(2 scenarios × 1 controllers × 2 seeds: 4/4 cells ok)"
+
+
+def test_a_saved_comparisons_config_of_an_earlier_release_is_recognised_by_its_keys():
+    from controlkit.compare.results import legacy_config
+
+    old = {"scenario_names": ["qube/balance"], "controller_names": ["lqr"], "seeds": [0]}
+    assert legacy_config(old) and legacy_config({**old, "title": "t"})
+    for key in old:
+        assert not legacy_config({k: v for k, v in old.items() if k != key})
+    assert not legacy_config({"format": "controlkit.compare-results/1", "seeds": [0]})
 
 
 def test_summary_interval_brackets_the_mean():
