@@ -213,11 +213,12 @@ def _h_nmpc(r: dict) -> str:
 def _h_gpmpc(r: dict) -> str:
     out = []
     for solver in dict.fromkeys(x.get("solver", "ipopt") for x in r["rows"]):
+        if solver.endswith("[casadi]"):
+            continue  # the second implementation of the default: its section's table has it
         rows = [x for x in r["rows"] if x.get("solver", "ipopt") == solver]
         ok = sum(bool(x["success"]) for x in rows)
-        out.append(f"{solver}: {ok}/{len(rows)} seeds swing up when deployed after {rows[0]['interaction_s']:.0f} s "
-                   f"of interaction, {np.median([x['median_ms'] for x in rows]):.0f} ms per control step (median)")
-    return "; ".join(out)
+        out.append(f"{solver} {ok}/{len(rows)} at {np.median([x['median_ms'] for x in rows]):.0f} ms per step")
+    return f"deployed after {r['rows'][0]['interaction_s']:.0f} s of interaction: " + "; ".join(out)
 
 
 def _h_ur5(r: dict) -> str:
@@ -243,9 +244,7 @@ HEADLINE = [
     ("Does the NMPC swing up the other pendulums and centre the Ball Balancer?", "nmpc_pendulums", _h_nmpc, "–",
      "nonlinear-mpc-mc-pilco-cart-pole-swing-up"),
     ("How much data does GP-MPC need for the cart-pole swing-up?", "gp_mpc", _h_gpmpc, "–",
-     "gp-mpc-on-the-mc-pilco-cart-pole-swing-up"),
-    ("How much data does GP-MPC need for the Qube swing-up?", "gp_mpc_qube", _h_gpmpc, "–",
-     "gp-mpc-on-the-qube-swing-up"),
+     "gp-mpc-on-the-cart-pole-and-qube-swing-ups"),
     ("Does MC-PILCO learn the UR5 tracking controller (Scenario 6)?", "mcpilco_ur5", _h_ur5, "–",
      "mc-pilco-on-the-ur5-scenario-6"),
 ]
@@ -263,7 +262,7 @@ def render_headline(results: Path) -> str:
             n, held = f"{r['settings']['steps'] * r['settings'].get('repeats', 1)} steps", "– (one problem)"
         elif name == "merl_anchor":
             n, held = f"{r['rows'][0]['n_steps']} steps per N", "– (the same data)"
-        elif name in ("gp_mpc", "gp_mpc_qube", "mcpilco_ur5") and "report seeds" not in str(r["settings"].get("seeds")):
+        elif name in ("gp_mpc", "mcpilco_ur5") and "report seeds" not in str(r["settings"].get("seeds")):
             k = len({x["seed"] for x in r["rows"]}) if name != "mcpilco_ur5" else r["settings"]["runs"]
             n, held = str(k), f"no (seeds 0-{k - 1})"
         else:
