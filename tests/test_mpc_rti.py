@@ -94,21 +94,6 @@ def test_the_real_time_iteration_has_the_nlp_solution_as_its_fixed_point(qp_solv
     np.testing.assert_allclose(w, w_star, atol=1e-5)
 
 
-def _plant_linearization(F):
-    """The plant's discrete map and its Jacobians at many points, by CasADi (a second route to the QP data)."""
-    x, u = ca.SX.sym("x", F.size1_in(0)), ca.SX.sym("u", F.size1_in(1))
-    y = F(x, u)
-    J = ca.Function("lin", [x, u], [y, ca.jacobian(y, x), ca.jacobian(y, u)])
-
-    def lin(X, U):
-        P, nx, nu = X.shape[0], X.shape[1], U.shape[1]
-        v, jx, ju = J.map(P)(X.T, U.T)
-        return (np.asarray(v).T, np.asarray(jx).reshape(nx, P, nx).transpose(1, 0, 2),
-                np.asarray(ju).reshape(nx, P, nu).transpose(1, 0, 2))
-
-    return lin
-
-
 def test_a_learned_model_linearised_outside_casadi_takes_the_same_step_as_the_expanded_model():
     """`LearnedModel`: the QP data from the model's values and Jacobians at the plan equal those CasADi
     derives from the expanded map (track bound and terminal soft bound active), and so do the closed loops."""
@@ -116,8 +101,12 @@ def test_a_learned_model_linearised_outside_casadi_takes_the_same_step_as_the_ex
 
     plant, task = plants.MCPilcoCartPole(), _boxed_cartpole_task()
     cfg = OCPConfig(horizon=12)
-    F = plant.discretize(OCP(plant, task, cfg).spec)
-    lin = _plant_linearization(F)
+    spec = OCP(plant, task, cfg).spec
+    F = plant.discretize(spec)
+
+    def lin(X, U):  # the plant's values and Jacobians at the stages: a second route to the QP data
+        return plant.linearize_discrete_batch(X, U, spec)
+
     a_ocp, b_ocp = OCP(plant, task, cfg, model=F), OCP(plant, task, cfg, model=LearnedModel(F, lin))
     rng = np.random.default_rng(3)
     x0 = np.array([0.25, 0.5, np.pi - 0.4, 0.0])
@@ -138,6 +127,10 @@ def test_a_learned_model_linearised_outside_casadi_takes_the_same_step_as_the_ex
     ta = rollout(sim, NMPC(plant, task, ncfg, model=F), task, rng=np.random.default_rng(0))
     tb = rollout(sim, NMPC(plant, task, ncfg, model=LearnedModel(F, lin)), task, rng=np.random.default_rng(0))
     np.testing.assert_allclose(tb.u, ta.u, atol=1e-7)
+    with pytest.raises(ConfigError, match="^LearnedModel.linearize must be callable, got ndarray"):
+        LearnedModel(F, np.zeros(3))
+    with pytest.raises(ConfigError, match="^LearnedModel.function must be a casadi.Function, got function"):
+        LearnedModel(lin, lin)
     assert np.abs(ta.u).max() > 1.0  # (a loop that acts)
 
 

@@ -6,7 +6,7 @@ from scipy.integrate import solve_ivp
 
 import plants
 from controlkit.controllers import LQR
-from controlkit.core import DiscretizationSpec, FixedState, Task
+from controlkit.core import DiscretizationSpec, FixedState, ShapeError, Task
 from controlkit.rollout import rollout
 from controlkit.sim import Simulator
 
@@ -138,6 +138,15 @@ def test_batch_evaluation_matches_single(plant):
     np.testing.assert_allclose(plant.f_batch(X, U), np.array([plant.f(x, u) for x, u in zip(X, U)]), rtol=1e-14)
     np.testing.assert_allclose(plant.step_batch(X, U, 0.01, substeps=2),
                                np.array([plant.step(x, u, 0.01, substeps=2) for x, u in zip(X, U)]), rtol=1e-13)
+    spec = DiscretizationSpec(dt=0.01, substeps=2)
+    xn, Ad, Bd = plant.linearize_discrete_batch(X, U, spec)
+    np.testing.assert_allclose(xn, plant.step_batch(X, U, spec), rtol=1e-13, atol=1e-15)
+    for k in range(7):
+        A1, B1 = plant.linearize_discrete(X[k], U[k], spec)
+        np.testing.assert_allclose(Ad[k], A1, rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(Bd[k], B1, rtol=1e-13, atol=1e-15)
+    with pytest.raises(ShapeError, match=r"^U has shape"):
+        plant.linearize_discrete_batch(X, U[:3], spec)
 
 
 def test_rk4_is_fourth_order_and_cvodes_matches_scipy():

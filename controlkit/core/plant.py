@@ -409,6 +409,22 @@ class SymbolicPlant(PlantSignals, abc.ABC):
         F = self.discretize(spec, **kwargs).map(X.shape[0])
         return np.asarray(F(X.T, U.T)).T.reshape(X.shape)
 
+    def linearize_discrete_batch(
+        self, X: ArrayLike, U: ArrayLike, spec: DiscretizationSpec
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """The discrete map and its Jacobians at N points, through ``map``.
+
+        X (N, nx), U (N, nu) -> x⁺ (N, nx), Ad (N, nx, nx), Bd (N, nx, nu) of `discretize` and
+        `discrete_jacobians`.
+        """
+        X = as_array("X", X, (None, self.nx), finite=False)
+        U = as_array("U", U, (X.shape[0], self.nu), finite=False)
+        N, nx = X.shape
+        xn = np.asarray(self.discretize(spec).map(N)(X.T, U.T)).T
+        Ad, Bd = self.discrete_jacobians(spec).map(N)(X.T, U.T)
+        return (xn, np.asarray(Ad).reshape(nx, N, nx).transpose(1, 0, 2),
+                np.asarray(Bd).reshape(nx, N, self.nu).transpose(1, 0, 2))
+
     def linearize(self, x: ArrayLike, u: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Continuous-time A (nx, nx), B (nx, nu) at (x, u), from exact CasADi Jacobians."""
         A, B = self.jacobians()(self.check_state(x), self.check_input(u))

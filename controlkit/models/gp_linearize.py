@@ -18,7 +18,6 @@ the Jacobians equal CasADi's of `gp_mean_function`).
 
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
@@ -62,12 +61,7 @@ class GPLinearization:
         self.poly = None if fast.poly is None else [_np(ZwT) for _, ZwT, _ in fast.poly]
         self.poly_w0 = None if fast.poly is None else [_np(w0).reshape(-1) for w0, _, _ in fast.poly]
         self.target = model.target
-        self.prior = None
-        if model.prior is not None:
-            F0 = model.prior.plant.discretize(model.prior.spec)
-            x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
-            y = F0(x, u)
-            self.prior = ca.Function("prior_lin", [x, u], [y, ca.jacobian(y, x), ca.jacobian(y, u)])
+        self.prior = model.prior
 
     # ------------------------------------------------------------------ the GP part
     def _features(self, X: NDArray, U: NDArray) -> tuple[NDArray, NDArray, NDArray]:
@@ -156,7 +150,11 @@ class GPLinearization:
         raise TypeError(f"no linearisation for the target {type(t).__name__}")
 
     def __call__(self, X: NDArray, U: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-        """``(F (P, nx), ∂F/∂x (P, nx, nx), ∂F/∂u (P, nx, nu))`` at states X (P, nx), inputs U (P, nu)."""
+        """``(F (P, nx), ∂F/∂x (P, nx, nx), ∂F/∂u (P, nx, nu))`` at states X (P, nx), inputs U (P, nu).
+
+        Non-finite points (a diverged plan) give non-finite values, which the QP solver refuses and the
+        real-time iteration reports as a failed step.
+        """
         X = np.atleast_2d(np.asarray(X, dtype=np.float64))
         U = np.atleast_2d(np.asarray(U, dtype=np.float64))
         if X.shape[1] != self.nx or U.shape != (X.shape[0], self.nu):
@@ -167,10 +165,7 @@ class GPLinearization:
         Yx, Yu = G @ Dx, G @ Du  # (P, m, nx), (P, m, nu)
         if self.prior is not None:
             S, T = self._selector()
-            x0, jx, ju = self.prior.map(X.shape[0])(X.T, U.T)
-            x0 = np.asarray(x0).T  # (P, nx)
-            jx = np.asarray(jx).reshape(self.nx, X.shape[0], self.nx).transpose(1, 0, 2)
-            ju = np.asarray(ju).reshape(self.nx, X.shape[0], self.nu).transpose(1, 0, 2)
+            x0, jx, ju = self.prior.plant.linearize_discrete_batch(X, U, self.prior.spec)
             y = y + x0 @ S.T - X @ T.T
             Yx, Yu = Yx + S @ jx - T, Yu + S @ ju
         A, B = self._assembly()

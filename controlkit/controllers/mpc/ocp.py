@@ -46,6 +46,12 @@ class LearnedModel:
     function: ca.Function
     linearize: Linearize
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.function, ca.Function):
+            raise ConfigError(f"LearnedModel.function must be a casadi.Function, got {type(self.function).__name__}")
+        if not callable(self.linearize):
+            raise ConfigError(f"LearnedModel.linearize must be callable, got {type(self.linearize).__name__}")
+
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -201,10 +207,7 @@ class OCP:
         out[self.ix[:-1].ravel()] = w[self.ix[1:].ravel()]
         out[self.iu[:-1].ravel()] = w[self.iu[1:].ravel()]
         out[self.iu[-1]] = w[self.iu[-1]]
-        if self.linearize is not None:
-            out[self.ix[-1]] = self.linearize(w[self.ix[-1]][None], w[self.iu[-1]][None])[0][0]
-        else:
-            out[self.ix[-1]] = np.asarray(self.F(w[self.ix[-1]], w[self.iu[-1]])).ravel()
+        out[self.ix[-1]] = np.asarray(self.F(w[self.ix[-1]], w[self.iu[-1]])).ravel()
         if self.ns:
             out[self.is_[:-1].ravel()] = w[self.is_[1:].ravel()]
         return out
