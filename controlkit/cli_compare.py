@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import os
 import sys
+from concurrent.futures import Executor
 from pathlib import Path
 from typing import Any
 
@@ -123,25 +124,31 @@ def _check_out(out: Path) -> None:
 
 def _run_compare(args: argparse.Namespace, cfg: Any, seeds: list[int], out: Path, store: Path, created: bool) -> int:
     from .compare import compare
+    from .compare.plots import start_figures
     from .compare.report import format_table, write_report
 
     executor, close = _executor(args)
     try:
-        res = compare(cfg.scenarios, cfg.controllers, seeds, metrics=cfg.metrics, executor=executor, store=store,
-                      progress=not args.quiet, order=cfg.order)
-    except (ConfigError, UnknownNameError) as exc:  # checked before any cell runs (or the store is another's)
-        raise UsageError(str(exc)) from None
-    except KeyboardInterrupt:
-        n = len(list((store / "cells").glob("*.json"))) if store.exists() else 0
-        print(f"controlkit: interrupted; {n} finished cells are kept in {store}; rerun the same command with "
-              "--resume to continue", file=sys.stderr)
-        return 130
+        try:
+            res = compare(cfg.scenarios, cfg.controllers, seeds, metrics=cfg.metrics, executor=executor, store=store,
+                          progress=not args.quiet, order=cfg.order)
+        except (ConfigError, UnknownNameError) as exc:  # checked before any cell runs (or the store is another's)
+            raise UsageError(str(exc)) from None
+        except KeyboardInterrupt:
+            n = len(list((store / "cells").glob("*.json"))) if store.exists() else 0
+            print(f"controlkit: interrupted; {n} finished cells are kept in {store}; rerun the same command with "
+                  "--resume to continue", file=sys.stderr)
+            return 130
+        res.config["title"] = cfg.title
+        # the figures are drawn on the cells' process pool while the results are saved here (a Dask
+        # cluster's workers may not see this disk: drawn here then)
+        figures = False if args.no_figures else start_figures(
+            res, out / "figures", executor=executor if isinstance(executor, Executor) else None)
+        res.save(out, overwrite=True)
+        md, page = write_report(res, out, title=cfg.title, figures=figures)
     finally:
         if close is not None:
             close()
-    res.config["title"] = cfg.title
-    res.save(out, overwrite=True)
-    md, page = write_report(res, out, title=cfg.title, figures=not args.no_figures)
     import pandas as pd
 
     with pd.option_context("display.width", 200, "display.max_columns", 20, "display.max_colwidth", 40):

@@ -187,3 +187,28 @@ def test_nested_solver_options_change_only_their_keys():
     assert opts["ipopt"]["hessian_approximation"] == "limited-memory"
     assert opts["ipopt"]["max_iter"] == 7 and opts["ipopt"]["print_level"] == 0  # kept, not replaced
     assert opts["print_time"] is True and base["print_time"] is False  # the defaults are not mutated
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "gn-rti"])
+def test_an_identical_problem_reuses_the_built_solver_and_closes_the_same_loop(solver):
+    from controlkit.controllers.mpc import nmpc as nmpc_module
+
+    b = build("mcpilco-cartpole/swing-up")
+    task = dataclasses.replace(b.task, duration=1.0)
+    cfg = NMPCConfig(solver=solver, ocp=OCPConfig(horizon=30))
+    nmpc_module._BUILT.clear()
+    first = NMPC(b.plant, task, cfg)
+    built = first.rti if solver == "gn-rti" else first.solver
+    ref = rollout(b.sim, first, task, rng=np.random.default_rng(5), seed=5)
+    rollout(b.sim, first, task, rng=np.random.default_rng(6), seed=6)  # the solver has run another episode
+    again = NMPC(plants.MCPilcoCartPole(), task, cfg)  # another plant object, the same problem
+    assert (again.rti if solver == "gn-rti" else again.solver) is built
+    tr = rollout(b.sim, again, task, rng=np.random.default_rng(5), seed=5)
+    np.testing.assert_array_equal(tr.x, ref.x)  # bit for bit: no state is carried in the shared solver
+    np.testing.assert_array_equal(tr.u, ref.u)
+    lim = dataclasses.replace(task.constraints, u_low=task.constraints.u_low / 2, u_high=task.constraints.u_high / 2)
+    changed = [NMPC(plants.MCPilcoCartPole.from_variant(None, pole_mass=0.75), task, cfg),  # the dynamics
+               NMPC(b.plant, dataclasses.replace(task, constraints=lim), cfg),  # a bound
+               NMPC(b.plant, task, dataclasses.replace(cfg, tol=1e-5, hessian_floor=2e-2))]  # a setting
+    for c in changed:
+        assert (c.rti if solver == "gn-rti" else c.solver) is not built

@@ -217,11 +217,15 @@ def _limit_threads() -> Any:
 
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(1)
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - threadpoolctl is a dependency
-        return None
-    return threadpool_limits(1)
+    global _POOLS
+    if _POOLS is None:  # finding the loaded BLAS / OpenMP libraries costs ~4 ms: once per process
+        from threadpoolctl import ThreadpoolController
+
+        _POOLS = ThreadpoolController()
+    return _POOLS.limit(limits=1)
+
+
+_POOLS: Any = None
 
 
 def run_cell(spec: CellSpec, *, keep_trajectory: bool = True) -> CellResult:

@@ -3,18 +3,21 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from concurrent.futures import Executor, Future
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..core.trajectory import Trajectory
 from .figure_style import color_map, pyplot, save, slug
 from .plots_learners import plot_aggregate, plot_data_efficiency, plot_learning, plot_score_efficiency
+from .results import TrajectoryStore
 
 if TYPE_CHECKING:
     from .results import Results
 
 __all__ = [
+    "PendingFigures",
     "plot_aggregate",
     "plot_comparison",
     "plot_compute_times",
@@ -26,6 +29,7 @@ __all__ = [
     "plot_score_efficiency",
     "plot_success_over_trials",
     "plot_trajectories",
+    "start_figures",
 ]
 
 
@@ -133,28 +137,67 @@ def plot_compute_times(results: Results, path: str | os.PathLike[str]) -> Path:
     return save(fig, path)
 
 
-def plot_comparison(results: Results, out_dir: str | os.PathLike[str],
-                    metrics: tuple[str, ...] = ("total_cost", "success", "tracking_rmse")) -> list[Path]:
-    """Every comparison figure into ``out_dir``: trajectories per scenario, metric boxes, compute times, learning."""
+_Job = tuple[Callable[..., "Path | None"], tuple]
+
+
+def _figure_jobs(results: Results, out: Path, metrics: tuple[str, ...]) -> list[_Job]:
+    """(function, arguments) of every comparison figure; each job gets the trajectories it draws, no others."""
+    import dataclasses
+
+    none = dataclasses.replace(results, trajectories=TrajectoryStore())
+    jobs: list[_Job] = []
+    for s in dict.fromkeys(results.cells["scenario"]):
+        mine = results.trajectories.select(lambda k, s=s: k[0] == s)
+        if len(mine):
+            jobs.append((plot_scenario_trajectories, (dataclasses.replace(results, trajectories=mine), s,
+                                                      out / trajectories_figure_name(s))))
+    have = set(results.frame.loc[results.frame["value"].notna(), "metric"])
+    jobs += [(plot_metric_boxes, (none, m, out / f"box_{m}.png")) for m in metrics if m in have]
+    if len(results.trajectories):
+        jobs.append((plot_compute_times, (results, out / "compute_times.png")))
+    jobs += [(plot_learning, (none, out / "learning.png")),
+             (plot_data_efficiency, (none, out / "data_efficiency.png")),
+             (plot_aggregate, (none, out / "aggregate.png")),
+             (plot_score_efficiency, (none, out / "score_efficiency.png"))]
+    return jobs
+
+
+class PendingFigures:
+    """Comparison figures being drawn (`start_figures`): `paths` waits for them and lists the written files."""
+
+    def __init__(self, results: list[Future[Path | None]] | list[Path | None]) -> None:
+        self._results = results
+
+    def paths(self) -> list[Path]:
+        """The written figures' paths, in the report's order (waits for the figures still being drawn)."""
+        out = [r.result() if isinstance(r, Future) else r for r in self._results]
+        return [p for p in out if p is not None]
+
+
+def start_figures(results: Results, out_dir: str | os.PathLike[str],
+                  metrics: tuple[str, ...] = ("total_cost", "success", "tracking_rmse"), *,
+                  executor: Executor | None = None) -> PendingFigures:
+    """`plot_comparison`'s figures, handed to ``executor`` to draw while this process goes on.
+
+    Without an executor they are drawn here, before this returns.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for s in dict.fromkeys(results.cells["scenario"]):
-        if any(k[0] == s for k in results.trajectories):
-            written.append(plot_scenario_trajectories(results, s, out / trajectories_figure_name(s)))
-    have = set(results.frame.loc[results.frame["value"].notna(), "metric"])
-    for m in metrics:
-        if m in have:
-            written.append(plot_metric_boxes(results, m, out / f"box_{m}.png"))
-    if results.trajectories:
-        written.append(plot_compute_times(results, out / "compute_times.png"))
-    for p in (plot_learning(results, out / "learning.png"),
-              plot_data_efficiency(results, out / "data_efficiency.png"),
-              plot_aggregate(results, out / "aggregate.png"),
-              plot_score_efficiency(results, out / "score_efficiency.png")):
-        if p is not None:
-            written.append(p)
-    return written
+    jobs = _figure_jobs(results, out, metrics)
+    if executor is None:
+        return PendingFigures([fn(*args) for fn, args in jobs])
+    return PendingFigures([executor.submit(fn, *args) for fn, args in jobs])
+
+
+def plot_comparison(results: Results, out_dir: str | os.PathLike[str],
+                    metrics: tuple[str, ...] = ("total_cost", "success", "tracking_rmse"), *,
+                    executor: Executor | None = None) -> list[Path]:
+    """Every comparison figure into ``out_dir``: trajectories per scenario, metric boxes, compute times, learning.
+
+    ``executor`` (a `concurrent.futures.Executor`, a process pool say) draws the figures in parallel;
+    the figures are the same either way.
+    """
+    return start_figures(results, out_dir, metrics, executor=executor).paths()
 
 
 def plot_trajectories(trajs: Mapping[str, Trajectory], path: str | os.PathLike[str]) -> Path:

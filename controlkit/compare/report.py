@@ -13,13 +13,14 @@ from __future__ import annotations
 import html
 import math
 import os
+from concurrent.futures import Executor
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
 from ..core.io import atomic_write_text
-from .plots import trajectories_figure_name
+from .plots import PendingFigures, start_figures, trajectories_figure_name
 from .results import Results
 
 __all__ = ["KEY_METRICS", "format_table", "key_table", "write_report"]
@@ -199,16 +200,22 @@ def _metric_sections(results: Results, order: list[str], md: list[str], hb: list
 
 
 def write_report(results: Results, out_dir: str | os.PathLike[str], *, title: str | None = None,
-                 figures: bool = True) -> tuple[Path, Path]:
-    """Write ``report.md`` and ``report.html`` (and ``figures/``) into ``out_dir``; returns their paths."""
+                 figures: bool | PendingFigures = True, executor: Executor | None = None) -> tuple[Path, Path]:
+    """Write ``report.md`` and ``report.html`` (and ``figures/``) into ``out_dir``; returns their paths.
+
+    ``figures``: draw them (True), leave them out (False), or the figures `start_figures` is drawing
+    into ``out_dir / "figures"``. ``executor``: a `concurrent.futures.Executor` that draws them in
+    parallel while the tables' bootstrap intervals are computed here.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     title = title or results.config.get("title") or "controlkit comparison"
     figs: list[Path] = []
+    if figures is True:
+        figures = start_figures(results, out / "figures", executor=executor)
     if figures:
-        from .plots import plot_comparison
-
-        figs = plot_comparison(results, out / "figures")
+        results.summary()  # the intervals (cached), while the figures are drawn
+        figs = figures.paths()
     have = set(results.frame.loc[results.frame["value"].notna(), "metric"])
     order = [m for m in HEADLINE if m in have] + [m for m in results.metric_info if m in have and m not in HEADLINE]
     n_ok = int((results.cells["status"] != "failed").sum())

@@ -12,7 +12,7 @@ import json
 import math
 import os
 import shutil
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -83,6 +83,19 @@ class TrajectoryStore(Mapping[tuple[str, str, int], Trajectory]):
         """How many of the trajectories are held in memory (the others are files)."""
         return sum(not isinstance(v, Path) for v in self._items.values())
 
+    def select(self, keep: Callable[[tuple[str, str, int]], bool]) -> TrajectoryStore:
+        """The store of the keys that ``keep`` accepts (files stay files: nothing is read)."""
+        return TrajectoryStore({k: v for k, v in self._items.items() if keep(k)})
+
+    def save_into(self, folder: Path, name: Callable[[tuple[str, str, int]], str]) -> None:
+        """Write every trajectory as ``folder / name(key)``; one held as a file is copied, not re-encoded."""
+        for key, v in self._items.items():
+            dst = folder / name(key)
+            if isinstance(v, Path):
+                shutil.copyfile(v, dst)
+            else:
+                v.save(dst)
+
 
 @dataclass
 class Results:
@@ -106,6 +119,10 @@ class Results:
     config: dict[str, Any] = field(default_factory=dict)
     metric_info: dict[str, dict[str, str]] = field(default_factory=dict)
     _summary: Any = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.trajectories, TrajectoryStore):  # a plain {key: Trajectory} mapping
+            self.trajectories = TrajectoryStore(self.trajectories)
 
     # ------------------------------------------------------------------ building
     @classmethod
@@ -205,12 +222,14 @@ class Results:
         if (out / "results.csv").exists() and not overwrite:
             raise FileExistsError(f"{out} already holds results; choose another directory or pass overwrite=True")
         out.mkdir(parents=True, exist_ok=True)
-        tdir = out / "trajectories"
-        if tdir.exists() and overwrite:
+        tdir, fresh = out / "trajectories", out / "trajectories.new"
+        shutil.rmtree(fresh, ignore_errors=True)  # a save that was interrupted
+        fresh.mkdir()
+        # written beside the old folder first: the trajectories may be read from it
+        self.trajectories.save_into(fresh, lambda key: f"{cell_slug(*key)}.npz")
+        if tdir.exists():
             shutil.rmtree(tdir)
-        tdir.mkdir(exist_ok=True)
-        for key, tr in self.trajectories.items():
-            tr.save(tdir / f"{cell_slug(*key)}.npz")
+        fresh.rename(tdir)
         atomic_write_text(out / "config.json", json.dumps({"format": RESULTS_FORMAT, **self.config,
                                                            "metric_info": self.metric_info}, indent=2, default=str))
         learn = [{"scenario": k[0], "controller": k[1], "seed": k[2], **v} for k, v in self.learn.items()]

@@ -84,23 +84,39 @@ def _metrics(metrics: Sequence[str] | None) -> tuple[str, ...]:
     return mlist
 
 
-def _fitting_pairs(scns: list[Scenario], ctls: list[ControllerSpec]) -> list[tuple[Scenario, ControllerSpec]]:
-    """The (scenario, controller) pairs to run; every controller that does not fit its scenario refused at once."""
+def _check_pair(s: Scenario, c: ControllerSpec) -> str | None:
+    """`check_cell` of one pair, the scenario built here (a worker of the executor)."""
     from ..scenarios import build
 
-    refusals, pairs = [], []
+    return check_cell(s, c, build(s))
+
+
+def _fitting_pairs(scns: list[Scenario], ctls: list[ControllerSpec],
+                   executor: Executor | None = None) -> list[tuple[Scenario, ControllerSpec]]:
+    """The (scenario, controller) pairs to run; every controller that does not fit its scenario refused at once.
+
+    With an ``executor`` (a `concurrent.futures.Executor`) the pairs are checked on it, in parallel.
+    """
+    from ..scenarios import build
+
+    pairs, built = [], {}
     for s in scns:
         try:
-            built = build(s)
+            built[s.name] = build(s)
         except (ConfigError, UnknownNameError, TypeError, ValueError) as exc:
             raise ConfigError(f"scenario {s.name!r} cannot be built: {exc}") from None
-        for c in ctls:
-            if c.scenarios is not None and s.name not in c.scenarios:
-                continue
-            reason = check_cell(s, c, built)
-            if reason:
-                refusals.append(f"{c.name} on {s.name}: {reason}")
-            pairs.append((s, c))
+        pairs += [(s, c) for c in ctls if c.scenarios is None or s.name in c.scenarios]
+    if executor is None:
+        reasons = [check_cell(s, c, built[s.name]) for s, c in pairs]
+    else:
+        futs = [executor.submit(_check_pair, s, c) for s, c in pairs]
+        reasons = []
+        for f in futs:
+            try:
+                reasons.append(f.result())
+            except Exception as exc:  # the worker died (BrokenProcessPool) or the pair could not be sent
+                reasons.append(f"{type(exc).__name__}: {exc}".splitlines()[0])
+    refusals = [f"{c.name} on {s.name}: {why}" for (s, c), why in zip(pairs, reasons) if why]
     if refusals:
         raise ConfigError("controllers that cannot run as configured: " + "; ".join(refusals)
                           + " (fix the setting, or limit a controller that does not fit a scenario with "
@@ -110,12 +126,13 @@ def _fitting_pairs(scns: list[Scenario], ctls: list[ControllerSpec]) -> list[tup
 
 def plan(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | Sequence[int], *,
          metrics: Sequence[str] | None = None, store: str | os.PathLike[str] | None = None,
-         order: str = "scenarios") -> list[CellSpec]:
+         order: str = "scenarios", executor: Any = None) -> list[CellSpec]:
     """Check everything and list the cells, before anything runs.
 
     ``order``: ``"scenarios"`` (every controller of the first scenario, then the next) or
     ``"controllers"`` (the first controller on every scenario, then the next: list cheap
-    controllers first and their cells finish first).
+    controllers first and their cells finish first). ``executor``: a `concurrent.futures.Executor`
+    on which the controllers are built and checked in parallel (a Dask client: they are checked here).
 
     Raises:
         ConfigError / UnknownNameError: an unknown scenario, controller kind, setting or metric, a
@@ -140,7 +157,7 @@ def plan(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | Seq
             if bad:
                 raise ConfigError(f"controller {c.name!r} is limited to scenarios {bad} that are not in the comparison "
                                   f"{sorted(names)}")
-    pairs = _fitting_pairs(scns, ctls)
+    pairs = _fitting_pairs(scns, ctls, executor if isinstance(executor, Executor) else None)
     if order == "controllers":
         pairs.sort(key=lambda p: ctls.index(p[1]))  # stable: scenarios keep their order within a controller
     root = None if store is None else Path(store)
@@ -284,7 +301,7 @@ def compare(scenarios: Sequence[Scenario | str], controllers: Any, seeds: int | 
     """
     if on_result is not None and not callable(on_result):
         raise ConfigError(f"on_result must be a function of a CellResult, got {type(on_result).__name__}")
-    cells = plan(scenarios, controllers, seeds, metrics=metrics, store=store, order=order)
+    cells = plan(scenarios, controllers, seeds, metrics=metrics, store=store, order=order, executor=executor)
     scn_names = list(dict.fromkeys(c.scenario.name for c in cells))
     ctl_names = list(dict.fromkeys(c.controller.name for c in cells))
     config = {"scenarios": [s.to_dict() for s in dict((c.scenario.name, c.scenario) for c in cells).values()],

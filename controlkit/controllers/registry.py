@@ -33,8 +33,8 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Iterator, Mapping
-from importlib.metadata import entry_points
 
+from ..core.entry_points import installed
 from ..core.errors import ConfigError, unknown_name
 from .kind import ControllerKind, Factory
 from .lqr import cost_weights
@@ -103,14 +103,14 @@ def register_controller(kind: ControllerKind) -> None:
 
 def available_controllers() -> list[str]:
     """Sorted names of every controller kind (built in, entry points, registered)."""
-    return sorted(set(CONTROLLERS) | {ep.name for ep in entry_points(group=CONTROLLER_GROUP)})
+    return sorted(set(CONTROLLERS) | set(installed(CONTROLLER_GROUP)))
 
 
 def load_controller(name: str) -> ControllerKind:
     """The controller kind called ``name``."""
     if name in CONTROLLERS:
         return CONTROLLERS[name]
-    eps = {ep.name: ep for ep in entry_points(group=CONTROLLER_GROUP)}
+    eps = installed(CONTROLLER_GROUP)
     if name not in eps:
         raise unknown_name("controller kind", name, available_controllers())
     kind = eps[name].load()

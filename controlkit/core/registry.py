@@ -7,9 +7,9 @@ and users can add their own at run time with `register_plant`.
 from __future__ import annotations
 
 from collections.abc import Callable
-from importlib.metadata import entry_points
 from typing import Any
 
+from .entry_points import installed
 from .errors import unknown_name
 
 __all__ = ["available_plants", "available_tasks", "load_plant", "make_plant", "make_task", "register_plant"]
@@ -25,7 +25,7 @@ def register_plant(name: str, factory: Callable[..., Any]) -> None:
 
 
 def _entry_points() -> dict[str, Any]:
-    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    return installed(ENTRY_POINT_GROUP)
 
 
 def available_plants() -> list[str]:
@@ -50,12 +50,12 @@ def make_plant(name: str, variant: str | None = None, **param_changes: float) ->
 
 def available_tasks() -> list[str]:
     """Sorted names of the registered task factories (``plant/task``)."""
-    return sorted(ep.name for ep in entry_points(group=TASK_GROUP))
+    return sorted(installed(TASK_GROUP))
 
 
 def make_task(name: str, **kwargs: Any) -> Any:
     """Build a registered task, e.g. ``make_task("qube/swing-up", dt=0.02)``."""
-    eps = {ep.name: ep for ep in entry_points(group=TASK_GROUP)}
+    eps = installed(TASK_GROUP)
     if name not in eps:
         raise unknown_name("task", name, sorted(eps))
     return eps[name].load()(**kwargs)

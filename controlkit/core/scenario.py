@@ -14,9 +14,9 @@ import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from importlib.metadata import entry_points
 from typing import Any
 
+from .entry_points import installed
 from .errors import ConfigError, unknown_name
 from .success import RegulationSuccess, SuccessCriterion, SuccessRule, TrackingSuccess
 
@@ -178,7 +178,7 @@ def register_scenario(name: str, factory: Callable[[], Scenario]) -> None:
 
 
 def _entry_points() -> dict[str, Any]:
-    return {ep.name: ep for ep in entry_points(group=SCENARIO_GROUP)}
+    return installed(SCENARIO_GROUP)
 
 
 def available_scenarios() -> list[str]:

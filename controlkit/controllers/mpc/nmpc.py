@@ -19,8 +19,10 @@ IPOPT's finite but unconverged iterate is kept as the next warm start.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -153,18 +155,30 @@ class NMPC:
         self.solver: ca.Function | None = None
         self.step_info: dict[str, Any] = {}
         self.reset()
+        # the solver of an identical problem built before in this process is reused: its
+        # derivatives and the solver's set-up are ~90 % of a build (0.35 of 0.39 s on the Ball
+        # Balancer, N = 50), and a comparison builds the same problem for every seed
+        key = None if model is not None else _problem_key(ocp, cfg)
+        if key in _BUILT:
+            _BUILT.move_to_end(key)
+            self.rti, self.solver, self.library = _BUILT[key]
+            return
         if cfg.solver == "gn-rti":
             self.rti = StageQP(ocp, qp_solver=cfg.qp_solver, floor=cfg.hessian_floor, compile=cfg.compile,
                                qp_options=cfg.solver_options)
             self.library = self.rti.library
-            return
-        plugin, opts = _solver_options(cfg)
-        opts = _merge(opts, cfg.solver_options)
-        nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.J, "g": ocp.g}
-        if cfg.compile:
-            self.solver, self.library = compiled_nlpsol("nmpc", plugin, nlp, opts)
         else:
-            self.solver = ca.nlpsol("nmpc", plugin, nlp, opts)
+            plugin, opts = _solver_options(cfg)
+            opts = _merge(opts, cfg.solver_options)
+            nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.J, "g": ocp.g}
+            if cfg.compile:
+                self.solver, self.library = compiled_nlpsol("nmpc", plugin, nlp, opts)
+            else:
+                self.solver = ca.nlpsol("nmpc", plugin, nlp, opts)
+        if key is not None:
+            _BUILT[key] = (self.rti, self.solver, self.library)
+            while len(_BUILT) > _BUILT_MAX:
+                _BUILT.popitem(last=False)
 
     def reset(self, *, seed: int | None = None) -> None:
         """Forget the warm start (the next call starts from a constant guess)."""
@@ -255,6 +269,26 @@ class NMPC:
         if self.config.raise_on_fail:
             raise SolverError(f"NMPC (gn-rti) failed at t={t:g} s: {self.step_info['status']}")
         return self._shift_plan()
+
+
+#: Solvers built in this process, by problem (`_problem_key`), the most recently used last.
+_BUILT: OrderedDict[str, tuple[StageQP | None, ca.Function | None, str | None]] = OrderedDict()
+_BUILT_MAX = 16
+
+
+def _problem_key(ocp: OCP, cfg: NMPCConfig) -> str:
+    """A digest of everything a built solver depends on (3 ms on the Ball Balancer, N = 50).
+
+    The OCP's objective and constraints as serialised CasADi functions (the plant's dynamics and
+    parameters, the weights, the soft bounds), the variable and constraint bounds, and every solver
+    setting.
+    """
+    fn = ca.Function("problem", [ocp.w, ocp.p], [ocp.J, ocp.g])
+    h = hashlib.sha256(fn.serialize().encode())
+    for a in (ocp.lbw, ocp.ubw, ocp.lbg, ocp.ubg):
+        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    h.update(repr(cfg).encode())
+    return h.hexdigest()
 
 
 # ---------------------------------------------------------------------------------------- the nmpc kind
