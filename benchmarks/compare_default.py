@@ -74,14 +74,7 @@ def main() -> None:
                      "mean_cost": float(g["total_cost"].mean()),
                      "median_ms": 1e3 * float(g["compute_median_s"].median())})
     med = {k: float(np.median(v)) for k, v in walls.items()}
-    print(f"{len(w)} cells; main command median {med['this']:.1f} s over {args.runs} runs "
-          f"({', '.join(f'{x:.1f}' for x in walls['this'])})"
-          + (f"; baseline {med['baseline']:.1f} s ({', '.join(f'{x:.1f}' for x in walls['baseline'])})"
-             if args.baseline else ""))
-    print("| scenario | controller | success | mean cost | median ms/call |\n|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['scenario']} | {r['controller']} | {r['success']} | {r['mean_cost']:.3g} | {r['median_ms']:.2f} |")
-    if args.json:
+    if args.json:  # first: the table printed below may go to a closed pipe
         seeds = sorted(set(w["seed"]))
         extra = {"baseline_wall_s": round(med["baseline"], 1),
                  "baseline_runs_s": [round(x, 1) for x in walls["baseline"]]} if args.baseline else {}
@@ -89,6 +82,13 @@ def main() -> None:
                      runs_s=[round(x, 1) for x in walls["this"]], workers=len(os.sched_getaffinity(0)), **extra,
                      seeds=f"{len(seeds)} report seeds ({seeds[0]}-{seeds[-1]})" if held_out(seeds)
                      else f"{len(seeds)} seeds ({seeds[0]}-{seeds[-1]})")
+    print(f"{len(w)} cells; main command median {med['this']:.1f} s over {args.runs} runs "
+          f"({', '.join(f'{x:.1f}' for x in walls['this'])})"
+          + (f"; baseline {med['baseline']:.1f} s ({', '.join(f'{x:.1f}' for x in walls['baseline'])})"
+             if args.baseline else ""))
+    print("| scenario | controller | success | mean cost | median ms/call |\n|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['scenario']} | {r['controller']} | {r['success']} | {r['mean_cost']:.3g} | {r['median_ms']:.2f} |")
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -815,6 +816,26 @@ def test_compiled_particle_step_equals_the_eager_rollout_after_refits_and_update
     assert not torch.allclose(first[2], second[2])  # the refit and the new weights did change the rollout
     with pytest.raises(ValueError, match="full-state"):
         particle_rollout(model, policy, task, x0, noise=noise, step=step, pms=object())
+
+
+def test_compiled_particle_step_with_a_physics_prior_runs_the_casadi_call_eagerly():
+    """A prior's CasADi call inside the fused step: dynamo leaves it to eager PyTorch (a graph break),
+    and the step still equals the eager rollout."""
+    from controlkit.core import DiscretizationSpec
+    from controlkit.models import PhysicsPrior
+
+    p = plants.MCPilcoCartPole()
+    sim = Simulator.reference(p)
+    U = np.random.default_rng(0).uniform(-10, 10, (15, 1))
+    X = sim.simulate(np.zeros(4), U)
+    prior = PhysicsPrior(plants.MCPilcoCartPole.from_variant(None, pole_mass=0.4), DiscretizationSpec(dt=0.05))
+    model = GPDynamicsModel(p.states, 1, VelocityTarget(p.states, 0.05),
+                            GPConfig(kernel=KernelConfig(kind="se"), max_iters=10), prior=prior).fit(X[:-1], U, X[1:])
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        _CompileCase(model).check()
+    traced = [str(w.message).splitlines()[0] for w in seen if "does not know how to trace" in str(w.message)]
+    assert not traced, traced  # dynamo was left out of the CasADi call, not made to trace into it
 
 
 def test_compile_option_in_the_trainer_and_where_it_does_not_apply():

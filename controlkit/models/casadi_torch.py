@@ -27,7 +27,7 @@ import torch
 
 from ..core.ccompiler import c_compiler
 
-__all__ = ["CasadiTorch", "c_compiler", "compiled"]
+__all__ = ["CasadiTorch", "c_compiler", "compiled", "eager_under_compile"]
 
 
 _BATCH_C = """
@@ -222,8 +222,8 @@ class CasadiTorch:
         return self._rmaps[n]
 
     # CasADi and ctypes calls cannot be traced: inside a torch.compile'd function (the MC-PILCO
-    # particle step with a physics prior) this runs eagerly between the compiled parts
-    @torch.compiler.disable
+    # particle step with a physics prior) this runs eagerly between the compiled parts, once
+    # `eager_under_compile` has marked it
     def __call__(self, *inputs: torch.Tensor) -> torch.Tensor:
         """Evaluate on (P, n_i) tensors; differentiable."""
         if len(inputs) != len(self.n_in):
@@ -233,3 +233,16 @@ class CasadiTorch:
             if t.ndim != 2 or t.shape != (P, n):
                 raise ValueError(f"input {i} of {self.fn.name()} has shape {tuple(t.shape)}, expected ({P}, {n})")
         return _Apply.apply(self, *inputs)
+
+
+def eager_under_compile() -> None:
+    """Make `CasadiTorch` calls run eagerly inside ``torch.compile``'d functions (a graph break each).
+
+    Called by whoever compiles a function that may hold one, before compiling: marking the method at
+    import (``@torch.compiler.disable``) would import ``torch._dynamo``, about 1.2 s, into every
+    process that evaluates a CasADi function from torch, compiled or not.
+    """
+    if not getattr(CasadiTorch.__call__, "_eager_under_compile", False):
+        eager = torch.compiler.disable(CasadiTorch.__call__)
+        eager._eager_under_compile = True
+        CasadiTorch.__call__ = eager

@@ -19,6 +19,7 @@ import torch
 
 from ...core.task import Task
 from ...estimators.batched import BatchedDifferentiatingFilter, BatchedKinematicKalman
+from ...models.casadi_torch import eager_under_compile
 from ...models.gp import GPDynamicsModel, GPFunctionSamples
 
 __all__ = ["ParticleEstimator", "compiled_particle_step", "dropout_free_rollout", "particle_rollout"]
@@ -123,6 +124,7 @@ def compiled_particle_step(model: GPDynamicsModel | GPFunctionSamples, policy: t
     # torch's own inductor lowering calls a helper that torch itself deprecates (torch 2.13): not ours
     # to fix, and printed once per compiled step it buries the run's output
     warnings.filterwarnings("ignore", message=r"`torch\._prims_common\.check` is deprecated", category=FutureWarning)
+    eager_under_compile()  # a physics prior's CasADi call runs between the compiled parts
     return torch.compile(step), ""
 
 
