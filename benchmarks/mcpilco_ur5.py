@@ -23,6 +23,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import _result  # the sibling module (this folder is on sys.path when a script runs)
 import numpy as np
 
+from controlkit.compare.protocol import held_out
 from controlkit.controllers import ComputedTorque, JointPD
 from controlkit.core import FixedState, Task, Trajectory
 from controlkit.rollout import rollout
@@ -87,7 +88,9 @@ def main() -> None:
     if args.video:
         p.save_video(last.x, args.video, reference=ref, width=320, height=240)
     if args.json:
-        _result.save(args.json, rows, runs=len(args.runs))
+        seeds = sorted(json.loads((Path(r) / "summary.json").read_text())["seed"] for r in args.runs)
+        kind = "report seeds" if held_out(seeds) else "seeds"
+        _result.save(args.json, rows, runs=len(args.runs), seeds=f"{len(seeds)} {kind} ({', '.join(map(str, seeds))})")
 
 
 if __name__ == "__main__":
