@@ -24,7 +24,8 @@ def data():
 
 CASES = [("se", "delta", False, {}), ("se", "delta", True, {}), ("poly", "velocity", False, {}),
          ("se+poly", "velocity", True, {}),
-         ("se+poly", "next", False, {"symmetry": "odd"}), ("se", "velocity", False, {"drop": ("p",)})]
+         ("se+poly", "next", False, {"symmetry": "odd"}), ("se", "next", True, {}),
+         ("se", "velocity", False, {"drop": ("p",)})]
 
 
 def _fitted(data, kind, target, prior, extra):
@@ -84,8 +85,9 @@ def test_the_casadi_mean_is_named_as_documented_and_refuses_what_it_cannot_build
     b, X, U, Xn = data
     st = b.plant.states
     m = GPDynamicsModel(st, 1, DeltaTarget(st), GPConfig(kernel=KernelConfig(kind="se"), max_iters=5))
-    with pytest.raises(RuntimeError, match=r"^the model is not fitted; call fit\(X, U, X_next\) first$"):
-        gp_mean_function(m)
+    for build_from in (gp_mean_function, GPLinearization):
+        with pytest.raises(RuntimeError, match=r"^the model is not fitted; call fit\(X, U, X_next\) first$"):
+            build_from(m)
     m.fit(X, U, Xn)
     f = gp_mean_function(m)
     assert (f.name(), f.name_in(), f.name_out()) == ("gp_mean", ["x", "u"], ["x_next"])
@@ -100,9 +102,12 @@ def test_the_casadi_mean_is_named_as_documented_and_refuses_what_it_cannot_build
     m.target = OwnTarget()
     with pytest.raises(TypeError, match="^no CasADi form for the target OwnTarget$"):
         gp_mean_function(m)
+    with pytest.raises(TypeError, match="^no linearisation for the target OwnTarget$"):
+        GPLinearization(m)
     m.prior = PhysicsPrior(b.plant, DiscretizationSpec(dt=0.05, scheme="rk4"))  # the prior's target path
-    with pytest.raises(TypeError, match="^no CasADi form for the target OwnTarget$"):
-        gp_mean_function(m)
+    for build_from, what in ((gp_mean_function, "CasADi form"), (GPLinearization, "linearisation")):
+        with pytest.raises(TypeError, match=f"^no {what} for the target OwnTarget$"):
+            build_from(m)
 
 
 def test_nmpc_on_an_explicit_model_equals_the_plant_nmpc(data):
@@ -239,3 +244,14 @@ def test_gp_mpc_learns_the_change_of_states_without_a_velocity_and_its_casadi_me
     J_t = torch.autograd.functional.jacobian(lambda z: model.predict(z, torch.as_tensor(u[:1]))[0][0], x0)[:, 0, :]
     J_c = np.asarray(F.jacobian()(x[0], u[0], np.zeros(b.sim.nx))[0])
     np.testing.assert_allclose(J_c, J_t.numpy(), rtol=1e-6, atol=1e-8)
+    # the NumPy linearisation of the real-time iteration takes the same difference form
+    import casadi as ca
+
+    V, Fx, Fu = GPLinearization(model)(x, u)
+    np.testing.assert_allclose(V, got, rtol=1e-10, atol=1e-12)
+    xs, us = ca.MX.sym("x", b.sim.nx), ca.MX.sym("u", b.sim.nu)
+    jac = ca.Function("j", [xs, us], [ca.jacobian(F(xs, us), xs), ca.jacobian(F(xs, us), us)])
+    for p in range(len(x)):
+        jx, ju = jac(x[p], u[p])
+        np.testing.assert_allclose(Fx[p], np.asarray(jx), rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose(Fu[p], np.asarray(ju), rtol=1e-8, atol=1e-9)

@@ -39,6 +39,7 @@ class GPLinearization:
 
     Raises:
         RuntimeError: the model is not fitted.
+        TypeError: the model's target has no linearisation here.
     """
 
     def __init__(self, model: GPDynamicsModel) -> None:
@@ -62,6 +63,9 @@ class GPLinearization:
         self.poly_w0 = None if fast.poly is None else [_np(w0).reshape(-1) for w0, _, _ in fast.poly]
         self.target = model.target
         self.prior = model.prior
+        # the target's maps, once (an unknown target is refused here, not at the first call)
+        self._ab = self._assembly()
+        self._st = self._selector() if self.prior is not None else None
 
     # ------------------------------------------------------------------ the GP part
     def _features(self, X: NDArray, U: NDArray) -> tuple[NDArray, NDArray, NDArray]:
@@ -163,10 +167,10 @@ class GPLinearization:
         with np.errstate(over="ignore", invalid="ignore"):  # a diverged plan: non-finite values, which the
             y, G = self._gp(z)                               # QP refuses and reports (as CasADi's would be)
         Yx, Yu = G @ Dx, G @ Du  # (P, m, nx), (P, m, nu)
-        if self.prior is not None:
-            S, T = self._selector()
+        if self._st is not None:
+            S, T = self._st
             x0, jx, ju = self.prior.plant.linearize_discrete_batch(X, U, self.prior.spec)
             y = y + x0 @ S.T - X @ T.T
             Yx, Yu = Yx + S @ jx - T, Yu + S @ ju
-        A, B = self._assembly()
+        A, B = self._ab
         return X @ A.T + y @ B.T, A + B @ Yx, B @ Yu
