@@ -48,8 +48,9 @@ def scale(seeds: int, workers: int) -> dict:
         res = compare(SCALE_SCN, SCALE_CTL, seeds=seeds, metrics=METRICS, executor=ex, store=os.path.join(d, "s"),
                       progress=True)
         wall = time.perf_counter() - t0
+        # the trajectories stay in the store's files (read here, before it is removed)
+        traj_mb = sum(tr.t.nbytes + tr.x.nbytes + tr.u.nbytes for tr in res.trajectories.values()) / 2**20
     n = len(res.cells)
-    traj_mb = sum(tr.t.nbytes + tr.x.nbytes + tr.u.nbytes for tr in res.trajectories.values()) / 2**20
     return {"part": "scale", "cells": n, "ok": int((res.cells["status"] == "ok").sum()), "wall_s": wall,
             "cells_per_s": n / wall, "peak_rss_mb": _rss_mb(resource.RUSAGE_SELF),
             "worker_peak_rss_mb": _rss_mb(resource.RUSAGE_CHILDREN), "trajectories_mb": traj_mb,

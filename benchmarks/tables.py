@@ -93,8 +93,8 @@ def _scale(rows: list[dict]) -> list[str]:
         else:
             out.append(f"| {r['cells']} cells ({r['ok']} ok), process pool, with a store | {r['wall_s']:.0f} s, "
                        f"{r['cells_per_s']:.0f} cells/s; peak memory {r['peak_rss_mb']:.0f} MB (largest worker "
-                       f"{r['worker_peak_rss_mb']:.0f} MB); trajectories {r['trajectories_mb']:.0f} MB, table "
-                       f"{r['table_mb']:.0f} MB in memory |")
+                       f"{r['worker_peak_rss_mb']:.0f} MB); trajectories {r['trajectories_mb']:.0f} MB (in the store's "
+                       f"files), table {r['table_mb']:.0f} MB in memory |")
     return out
 
 
