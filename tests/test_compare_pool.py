@@ -11,6 +11,7 @@ from controlkit.compare import Results, compare, plan
 from controlkit.compare.plots import plot_comparison, plot_scenario_trajectories
 from controlkit.compare.results import TrajectoryStore
 from controlkit.compare.run import load_store
+from controlkit.controllers.registry import load_controller
 from controlkit.core import ConfigError
 
 pytestmark = pytest.mark.workers
@@ -48,6 +49,9 @@ def test_a_misfit_is_refused_the_same_when_the_checks_run_on_a_process_pool():
         with pytest.raises(ConfigError, match="computed-torque on qube/balance: needs a tracking task"):
             plan(["qube/balance", "ur5/tracking"], ["zero", "computed-torque"], 1, executor=ex)
         cells = plan(["qube/balance", "ur5/tracking"], ["zero"], [3, 4], executor=ex)
+        zero = load_controller("zero").build({})
+        with pytest.raises(ConfigError, match="z on qube/balance: it cannot be sent to a worker process"):
+            plan(["qube/balance"], {"z": lambda *a: zero(*a)}, 1, executor=ex)  # a lambda does not pickle
     assert [c.key for c in cells] == [("qube/balance", "zero", 3), ("qube/balance", "zero", 4),
                                       ("ur5/tracking", "zero", 3), ("ur5/tracking", "zero", 4)]
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Executor
 from concurrent.futures import as_completed as futures_as_completed
@@ -115,7 +116,11 @@ def _fitting_pairs(scns: list[Scenario], ctls: list[ControllerSpec],
             try:
                 reasons.append(f.result())
             except Exception as exc:  # the worker died (BrokenProcessPool) or the pair could not be sent
-                reasons.append(f"{type(exc).__name__}: {exc}".splitlines()[0])
+                why = f"{type(exc).__name__}: {exc}".splitlines()[0]
+                if isinstance(exc, pickle.PicklingError) or "pickle" in str(exc).lower():
+                    why = (f"it cannot be sent to a worker process ({why}); define its factory at module level, "
+                           "or run the comparison serially")
+                reasons.append(why)
     refusals = [f"{c.name} on {s.name}: {why}" for (s, c), why in zip(pairs, reasons) if why]
     if refusals:
         raise ConfigError("controllers that cannot run as configured: " + "; ".join(refusals)
