@@ -18,10 +18,11 @@ from controlkit.compare.provenance import machine  # the comparison records its 
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def _commit() -> str:
+def _commit(where: str | os.PathLike | None = None) -> str:
+    """The short commit of the checkout at ``where`` (default: this one)."""
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).parent, check=True).stdout.strip()
+                              cwd=where or Path(__file__).parent, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 

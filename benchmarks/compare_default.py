@@ -45,11 +45,6 @@ def run_main_command(code: Path, out: Path) -> float:
     return wall
 
 
-def _commit_of(code: Path) -> str:
-    done = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=code, capture_output=True, text=True)
-    return done.stdout.strip() or "unknown"
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=3)
@@ -81,7 +76,7 @@ def main() -> None:
     med = {k: float(np.median(v)) for k, v in walls.items()}
     if args.json:  # first: the table printed below may go to a closed pipe
         seeds = sorted(set(w["seed"]))
-        extra = {"baseline_commit": _commit_of(args.baseline), "baseline_wall_s": round(med["baseline"], 1),
+        extra = {"baseline_commit": _result._commit(args.baseline), "baseline_wall_s": round(med["baseline"], 1),
                  "baseline_runs_s": [round(x, 1) for x in walls["baseline"]]} if args.baseline else {}
         _result.save(args.json, rows, cells=len(w), wall_s=round(med["this"], 1),
                      runs_s=[round(x, 1) for x in walls["this"]], workers=len(os.sched_getaffinity(0)), **extra,
