@@ -1,6 +1,7 @@
 """Model-free baselines: the scenario environment, and PPO/TRPO through the Learner contract."""
 
 import json
+import tempfile
 
 import numpy as np
 import pytest
@@ -76,7 +77,9 @@ def test_scenario_env_needs_an_input_box(balance):
 
 
 @pytest.mark.parametrize("algorithm", ["ppo", "trpo", "sac"])
-def test_short_training_through_the_learner_contract_saves_and_reloads(balance, tmp_path, algorithm):
+def test_short_training_through_the_learner_contract_saves_and_reloads(balance, tmp_path_factory, algorithm,
+                                                                      monkeypatch):
+    tmp_path = tmp_path_factory.mktemp("run")
     if rl_available() is not None:
         kind = load_controller(algorithm)
         reason = kind.build({}).check(balance.plant, balance.sim, balance.task)
@@ -88,8 +91,11 @@ def test_short_training_through_the_learner_contract_saves_and_reloads(balance, 
     factory = kind.build({"total_steps": 256, "n_envs": 2, "algo_kwargs": algo_kwargs})
     assert factory.check(balance.plant, balance.sim, balance.task) is None
     learner = factory(balance.plant, balance.sim, balance.task, np.random.default_rng(0))
+    scratch = tmp_path_factory.mktemp("tmp")
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
     c, rep = learner.fit(balance.sim, balance.task, rng=np.random.default_rng(1), run_dir=tmp_path)
     assert rep.plant_steps >= 256 and (tmp_path / "policy.zip").is_file()
+    assert list(scratch.glob("SB3-*")) == []  # no logger folder left in the temporary directory
     x = balance.task.initial_state.mean
     u = c(0.0, x)
     assert u.shape == (1,) and abs(u[0]) <= 10.0

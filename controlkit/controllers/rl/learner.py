@@ -204,6 +204,7 @@ class SB3Learner:
         if why is not None:
             raise ConfigError(f"{self.algorithm}: {why}")
         import torch
+        from stable_baselines3.common.logger import Logger
         from stable_baselines3.common.monitor import Monitor
         from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -215,6 +216,9 @@ class SB3Learner:
         with _float32():
             model = _algorithm(self.algorithm)("MlpPolicy", vec, seed=seed, device="cpu", verbose=0,
                                                policy_kwargs=self.policy_kwargs or None, **self.algo_kwargs)
+        # a logger of our own, without outputs: sb3's default one, even at verbose=0, makes an empty
+        # SB3-<date> folder in the temporary directory at every learn() and leaves it there
+        model.set_logger(Logger(folder=None, output_formats=[]))
         log: list[dict[str, Any]] = []
         self.evaluations, self.stopped = [], None
         ev = None if self.eval_every is None else _Evaluator(self, model, vec, make_env(), seed, dt)
