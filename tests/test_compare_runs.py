@@ -140,6 +140,64 @@ def test_the_fingerprint_resolves_kind_defaults_and_ignores_the_controllers_limi
         compare([scn], [ControllerSpec(name="lqr")], seeds=[3], metrics=["success"], store=store, progress=False)
 
 
+def test_a_setting_a_kind_gained_later_counts_in_the_fingerprint_only_away_from_its_default(tmp_path, monkeypatch):
+    """A store's finished cells stay valid when their kind gains a setting whose default is the old
+    behaviour; a cell that sets it to another value is another cell; undeclared, a new setting is a change."""
+    import dataclasses
+    import json
+
+    from controlkit.compare.cells import CellSpec
+    from controlkit.controllers import registry
+    from controlkit.core.scenario import load_scenario
+
+    scn = load_scenario("mcpilco-cartpole/balance")
+    store = tmp_path / "store"
+    compare([scn], [ControllerSpec(name="lqr")], seeds=[3], metrics=["success"], store=store, progress=False)
+    cell = CellSpec(scn, ControllerSpec(name="lqr"), 3, ("success",))
+    before = cell.fingerprint()
+    kind = registry.load_controller("lqr")
+    grown = dataclasses.replace(kind, defaults={**kind.defaults, "extra": (1.0, 2.0)}, later=("extra",),
+                                make=lambda *a, extra, **s: kind.make(*a, **s))
+    monkeypatch.setitem(registry._REGISTERED, "lqr", grown)
+    assert cell.fingerprint() == before
+    assert CellSpec(scn, ControllerSpec(name="lqr", settings={"extra": [1.0, 2.0]}), 3, ("success",)).fingerprint() \
+        == before  # the default spelt out (a TOML list for a tuple) is still the default
+    assert grown.identity({"extra": [1.0, 2.0]}) == kind.settings()
+    other = CellSpec(scn, ControllerSpec(name="lqr", settings={"extra": (1.0, 3.0)}), 3, ("success",))
+    assert other.fingerprint() != before and grown.identity({"extra": (1.0, 3.0)})["extra"] == (1.0, 3.0)
+    record = (store / "cells" / f"{cell.slug}.json").read_text()
+    again = compare([scn], [ControllerSpec(name="lqr")], seeds=[3], metrics=["success"], store=store, progress=False)
+    assert len(again.cells) == 1 and json.loads(record)["fingerprint"] == before  # read back: no conflict
+    assert (store / "cells" / f"{cell.slug}.json").read_text() == record
+    monkeypatch.setitem(registry._REGISTERED, "lqr", dataclasses.replace(grown, later=()))
+    assert cell.fingerprint() != before  # without the declaration a new setting is a change
+    with pytest.raises(ConfigError, match=r"later settings \['nope'\]"):
+        dataclasses.replace(kind, later=("nope",))
+
+
+def test_the_nmpc_kind_takes_on_failure_and_its_default_keeps_the_cells_it_had(monkeypatch):
+    """``on_failure`` is an nmpc setting; at its default an nmpc cell's fingerprint is the one it had
+    before the setting existed (the kind's settings without it)."""
+    import dataclasses
+
+    import plants  # noqa: F401  (registers the plants)
+    from controlkit.compare.cells import CellSpec
+    from controlkit.controllers import registry
+    from controlkit.core.scenario import load_scenario
+    from controlkit.scenarios import build
+
+    kind = registry.load_controller("nmpc")
+    b = build("mcpilco-cartpole/swing-up")
+    c = kind.build({"on_failure": "resimulate", "horizon": 10})(b.plant, b.sim, b.task, np.random.default_rng(0))
+    assert c.config.on_failure == "resimulate"
+    scn = load_scenario("mcpilco-cartpole/swing-up")
+    cell = CellSpec(scn, ControllerSpec(name="nmpc", kind="nmpc", settings={"solver": "gn-rti"}), 100, ("success",))
+    with_it = cell.fingerprint()
+    old = dataclasses.replace(kind, defaults={k: v for k, v in kind.defaults.items() if k != "on_failure"}, later=())
+    monkeypatch.setitem(registry._REGISTERED, "nmpc", old)
+    assert cell.fingerprint() == with_it
+
+
 def test_a_store_reads_back_as_results_and_draws_the_data_efficiency_figure(tmp_path):
     from controlkit.compare import load_store
     from controlkit.compare.plots import plot_data_efficiency

@@ -115,6 +115,14 @@ class ControllerSpec:
 
         return load_controller(self.kind).settings(self.settings)
 
+    def identity_settings(self) -> dict[str, Any]:
+        """The resolved settings that identify the cell's numbers (`ControllerKind.identity`); {} for a factory."""
+        if self.factory is not None:
+            return {}
+        from ..controllers.registry import load_controller
+
+        return load_controller(self.kind).identity(self.settings)
+
     def check_settings(self) -> None:
         """Raise `ConfigError` / `UnknownNameError` for an unknown kind or setting."""
         if self.factory is None:
@@ -156,11 +164,12 @@ class CellSpec:
         """Hash of what determines the cell's numbers (a changed cell is not reused).
 
         The scenario's settings, the controller's kind with its settings resolved against the kind's
-        defaults (so a changed default changes the cell), its factory and wall budget, the seed and
-        the metrics; not which other scenarios or seeds the controller is limited to.
+        defaults (so a changed default changes the cell; a setting the kind gained later counts only
+        once it is set away from its default), its factory and wall budget, the seed and the metrics;
+        not which other scenarios or seeds the controller is limited to.
         """
         c = self.controller
-        ctl = {"name": c.name, "kind": c.kind, "settings": c.resolved_settings(), "factory": c.to_dict()["factory"],
+        ctl = {"name": c.name, "kind": c.kind, "settings": c.identity_settings(), "factory": c.to_dict()["factory"],
                "wall_budget_s": c.wall_budget_s}
         d = {"scenario": self.scenario.to_dict(), "controller": ctl, "seed": self.seed, "metrics": list(self.metrics),
              "fingerprint": 2}

@@ -42,6 +42,16 @@ def config_defaults(cls: type, *, flatten: tuple[str, ...] = (), exclude: tuple[
     return out
 
 
+def _same(a: Any, b: Any) -> bool:
+    """Equal settings values (a TOML list equals the default tuple it spells)."""
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    try:
+        return bool(a == b)
+    except (TypeError, ValueError):  # arrays and the like: not a plain default
+        return False
+
+
 @dataclass(frozen=True)
 class ControllerKind:
     """A named way to build a controller from a scenario.
@@ -53,6 +63,11 @@ class ControllerKind:
         check: ``check(plant, sim, task, settings) -> reason | None``: why it cannot run there.
         learner: Whether it makes a `Learner` (fit on the simulator first).
         description: One line.
+        later: Settings added after results were stored, whose default is the behaviour from before
+            they existed: left out of a result's identity (`identity`) while at their default, so a
+            store's finished cells stay valid; set to another value, they are part of it. A later
+            setting's default is the old behaviour for good: to change it, drop the setting from
+            ``later`` (every stored cell of the kind is then another cell, as it should be).
     """
 
     name: str
@@ -61,6 +76,12 @@ class ControllerKind:
     check: Callable[[Any, Any, Any, Mapping[str, Any]], str | None] = lambda plant, sim, task, s: None
     learner: bool = False
     description: str = ""
+    later: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.later) - set(self.defaults))
+        if unknown:
+            raise ConfigError(f"controller kind {self.name!r}: later settings {unknown} are not among its settings")
 
     def settings(self, given: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """The defaults updated with ``given``; unknown keys raise `ConfigError` listing the valid ones."""
@@ -70,6 +91,11 @@ class ControllerKind:
             raise ConfigError(f"controller kind {self.name!r}: unknown setting(s) {bad}; "
                               f"expected some of {sorted(self.defaults) or '(none)'}")
         return {**self.defaults, **given}
+
+    def identity(self, given: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """What identifies a result of these settings: `settings` without the ``later`` ones at their default."""
+        s = self.settings(given)
+        return {k: v for k, v in s.items() if not (k in self.later and _same(v, self.defaults[k]))}
 
     def build(self, settings: Mapping[str, Any] | None = None) -> Factory:
         """The factory ``(plant, sim, task, rng) -> Controller | Learner`` with these settings."""

@@ -334,9 +334,9 @@ def _nmpc(plant, sim, task, rng, **s):
     return NMPC(plant, task, NMPCConfig(ocp=ocp, **s))
 
 
-#: The ``nmpc`` kind: its settings are `NMPCConfig`'s and `OCPConfig`'s fields, with their defaults (but
-#: ``on_failure``, reached through GP-MPC's ``nmpc`` table and the Python API: a new setting would mark
-#: every finished NMPC cell of a store as computed with other settings).
-KIND = ControllerKind("nmpc", _nmpc, config_defaults(NMPCConfig, flatten=("ocp",), exclude=("on_failure",)),
+#: The ``nmpc`` kind: its settings are `NMPCConfig`'s and `OCPConfig`'s fields, with their defaults;
+#: ``on_failure`` came later (at its default, "shift", the behaviour from before it: stored cells stay valid).
+KIND = ControllerKind("nmpc", _nmpc, config_defaults(NMPCConfig, flatten=("ocp",)),
                       _nmpc_check,
-                      description="nonlinear MPC on the nominal plant (multiple shooting; gn-rti, ipopt, sqp or rti)")
+                      description="nonlinear MPC on the nominal plant (multiple shooting; gn-rti, ipopt, sqp or rti)",
+                      later=("on_failure",))
