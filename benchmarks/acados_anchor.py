@@ -9,7 +9,8 @@ one) by the interval's length, so its weights are ``W = 2 diag(Q, R) / dt`` and 
 Both sides take one Gauss-Newton SQP step per control step (the cost is quadratic, so both
 Hessians are the exact objective Hessian; controlkit's Gershgorin floor of 1e-2 lies below every
 diagonal entry and changes nothing), solve the QP with HPIPM in mode "speed" without condensing
-to the same tolerances, and shift the plan by one stage between steps in the same way (states and
+to the same tolerances (controlkit: through HPIPM's own interface, "hpipm-direct", and through
+CasADi's, "hpipm"), and shift the plan by one stage between steps in the same way (states and
 inputs one stage on, the last input repeated, the last state propagated).
 
 The identity check: from the same state and the same initial guess (every state x0, zero inputs)
@@ -195,7 +196,8 @@ def _task(steps: int, Q, R) -> Task:
 def controlkit_nmpc(plant, solver: str, steps: int, Q, R, wt: float, compile: bool = False,
                     qp_solver: str = "hpipm") -> NMPC:
     opts = {"hpipm": {"mode": "speed", "iter_max": 50, "res_g_max": QP_TOL, "res_b_max": QP_TOL,
-                      "res_d_max": QP_TOL, "res_m_max": QP_TOL}} if solver == "gn-rti" and qp_solver == "hpipm" else {}
+                      "res_d_max": QP_TOL, "res_m_max": QP_TOL}} \
+        if solver == "gn-rti" and qp_solver.startswith("hpipm") else {}
     return NMPC(plant, _task(steps, Q, R), NMPCConfig(solver=solver, compile=compile, solver_options=opts,
                                                       qp_solver=qp_solver,
                                                       ocp=OCPConfig(horizon=N, terminal_weight=wt)))
@@ -217,10 +219,10 @@ def run_controlkit(c: NMPC, F, steps: int) -> dict:
 
 def identity(plant, acados: dict, F, steps: int, Q, R, wt: float) -> dict:
     """One step from the same guess, the QP solved exactly on both sides (acados: qpOASES, controlkit:
-    qrqp) and by both HPIPMs; then the two HPIPM closed loops (the timed settings)."""
+    qrqp) and by both HPIPMs (controlkit: hpipm-direct); then the two HPIPM closed loops (the timed settings)."""
     out: dict = {}
     for qp in ("exact", "hpipm"):
-        c = controlkit_nmpc(plant, "gn-rti", steps, Q, R, wt, qp_solver="qrqp" if qp == "exact" else "hpipm")
+        c = controlkit_nmpc(plant, "gn-rti", steps, Q, R, wt, qp_solver="qrqp" if qp == "exact" else "hpipm-direct")
         c.reset()
         c(0.0, X0)
         Xc, Uc = c.plan
@@ -278,8 +280,11 @@ def main() -> None:
                 os.chdir(cwd)
         print(json.dumps(out))
         return
-    solvers = [("gn-rti", True), ("gn-rti", False), ("ipopt", True)]
-    ctrl = {s: controlkit_nmpc(plant, s[0], args.steps, Q, R, args.terminal_weight, compile=s[1]) for s in solvers}
+    # (solver, compiled, QP solver): HPIPM through CasADi's interface and through its own (hpipm-direct)
+    solvers = [("gn-rti", True, "hpipm-direct"), ("gn-rti", False, "hpipm-direct"), ("gn-rti", True, "hpipm"),
+               ("gn-rti", False, "hpipm"), ("ipopt", True, "")]
+    ctrl = {s: controlkit_nmpc(plant, s[0], args.steps, Q, R, args.terminal_weight, compile=s[1],
+                               qp_solver=s[2] or "hpipm") for s in solvers}
     runs: dict = {"acados": [], **{s: [] for s in solvers}}
     for _ in range(args.repeats):  # alternating: acados, then each controlkit solver
         runs["acados"].append(_acados_subprocess(args.acados_dir, args.steps, Q, R, args.terminal_weight))
@@ -292,8 +297,8 @@ def main() -> None:
                  own=cat(runs["acados"], "own_s"), shift_s=cat(runs["acados"], "shift_s"),
                  build_s=float(np.median([r["build_s"] for r in runs["acados"]])))]
     for s in solvers:
-        rows.append(_row(f"controlkit NMPC {s[0]}" + (", compiled" if s[1] else ""), cat(runs[s], "wall_s"),
-                         runs[s][0]["X"]))
+        rows.append(_row(f"controlkit NMPC {s[0]}" + (f" ({s[2]})" if s[2] else "") + (", compiled" if s[1] else ""),
+                         cat(runs[s], "wall_s"), runs[s][0]["X"]))
     base = rows[0]["median_ms"]
     for r in rows:
         r["ratio_to_acados_wall"] = r["median_ms"] / base

@@ -49,10 +49,11 @@ def test_gershgorin_lift_makes_every_block_positive_definite_and_keeps_dominant_
     np.testing.assert_array_equal(out[8:, 8:], blocks[2])
 
 
-@pytest.mark.parametrize("qp_solver", ["qrqp", "osqp"])
-def test_hpipm_takes_the_same_step_as_a_general_qp_solver(qp_solver):
-    """HPIPM (Riccati, stage structure, the terminal slacks moved to stage N-1) against qrqp / OSQP on the whole
-    sparse QP, with the track bound active, from a perturbed plan."""
+@pytest.mark.parametrize("hpipm,qp_solver", [("hpipm", "qrqp"), ("hpipm", "osqp"), ("hpipm-direct", "qrqp")])
+def test_hpipm_takes_the_same_step_as_a_general_qp_solver(hpipm, qp_solver):
+    """HPIPM (Riccati, stage structure, the terminal slacks moved to stage N-1; through CasADi or its own
+    OCP-QP interface) against qrqp / OSQP on the whole sparse QP, with the track bound active, from a
+    perturbed plan."""
     plant, task = plants.MCPilcoCartPole(), _boxed_cartpole_task()
     ocp = OCP(plant, task, OCPConfig(horizon=12))
     assert ocp.ns == 1
@@ -61,14 +62,14 @@ def test_hpipm_takes_the_same_step_as_a_general_qp_solver(qp_solver):
     w = ocp.initial_guess(x0) + 0.05 * rng.normal(size=ocp.nw)
     w[ocp.iu] = np.clip(w[ocp.iu], -10, 10)
     w[ocp.is_] = np.abs(w[ocp.is_])
-    a, sa = StageQP(ocp, qp_solver="hpipm").step(w, x0)
+    a, sa = StageQP(ocp, qp_solver=hpipm).step(w, x0)
     b, sb = StageQP(ocp, qp_solver=qp_solver).step(w, x0)
     assert sa["success"] and sb["success"]
     np.testing.assert_allclose(a, b, atol=1e-5)
     assert np.abs(a - b).max() > 0  # (two solvers, not one)
 
 
-@pytest.mark.parametrize("qp_solver", ["qrqp", "hpipm"])
+@pytest.mark.parametrize("qp_solver", ["qrqp", "hpipm", "hpipm-direct"])
 def test_the_real_time_iteration_has_the_nlp_solution_as_its_fixed_point(qp_solver):
     """Repeated at one state, the iteration converges to IPOPT's local solution (KKT point), soft bounds included."""
     plant, task = plants.MCPilcoCartPole(), _boxed_cartpole_task(p_max=0.15)
@@ -84,7 +85,7 @@ def test_the_real_time_iteration_has_the_nlp_solution_as_its_fixed_point(qp_solv
     stay, st = qp.step(w_star, x0)
     assert st["success"]
     np.testing.assert_allclose(stay, w_star, atol=1e-5)  # no step away from a KKT point (IPOPT: tol 1e-10)
-    if qp_solver != "hpipm":
+    if not qp_solver.startswith("hpipm"):
         return  # from the perturbed plan below qrqp and OSQP stop at their iteration caps (1000) on most QPs
     w = w_star.copy()
     w[ref.ocp.iu] += 0.3  # a perturbed plan comes back
@@ -121,6 +122,9 @@ def test_a_learned_model_linearised_outside_casadi_takes_the_same_step_as_the_ex
     (wa, sa), (wb, sb) = qa.step(w, x0), qb.step(w, x0)
     assert sa["success"] and sb["success"]
     np.testing.assert_allclose(wb, wa, atol=1e-9)
+    wc, sc = StageQP(b_ocp, qp_solver="hpipm-direct").step(w, x0)  # the linearisation's inputs reach HPIPM's blocks
+    assert sc["success"]
+    np.testing.assert_allclose(wc, wa, atol=1e-6)
     np.testing.assert_allclose(b_ocp.shift(wa), a_ocp.shift(wa), atol=1e-12)
     ncfg = NMPCConfig(solver="gn-rti", ocp=cfg)
     sim = build("mcpilco-cartpole/balance").sim
@@ -134,10 +138,11 @@ def test_a_learned_model_linearised_outside_casadi_takes_the_same_step_as_the_ex
     assert np.abs(ta.u).max() > 1.0  # (a loop that acts)
 
 
-def test_gn_rti_swings_up_the_mcpilco_cartpole_without_a_failed_step():
+@pytest.mark.parametrize("qp_solver", ["hpipm", "hpipm-direct"])
+def test_gn_rti_swings_up_the_mcpilco_cartpole_without_a_failed_step(qp_solver):
     b = build("mcpilco-cartpole/swing-up")
     task = dataclasses.replace(b.task, duration=5.0)
-    c = NMPC(b.plant, task, NMPCConfig(solver="gn-rti", ocp=OCPConfig(horizon=50)))
+    c = NMPC(b.plant, task, NMPCConfig(solver="gn-rti", qp_solver=qp_solver, ocp=OCPConfig(horizon=50)))
     for seed in (0, 1):
         tr = rollout(b.sim, c, task, rng=np.random.default_rng(seed), seed=seed)
         assert evaluate(tr, task, ["success"])["success"] == 1.0, seed
@@ -260,3 +265,108 @@ def test_after_a_failed_qp_resimulate_restarts_from_the_models_prediction_of_the
     assert np.abs(Xs - np.array(sim)).max() > 0.05  # the shifted plan's states are not the prediction
     with pytest.raises(ConfigError, match="on_failure"):
         NMPCConfig(on_failure="restart")
+
+
+def test_hpipm_direct_takes_qrqps_step_where_the_hessian_couples_states_and_inputs():
+    """A stage cost with a state-input term (HPIPM's S blocks), with the track bound active."""
+    from controlkit.core.costs import StageFunction
+
+    class Coupled(StageFunction):  # (p, p_dot, theta - pi, theta_dot) and u, with a u * theta_dot term
+        def _expr(self, x, u, ops):
+            return x[0] ** 2 + 0.1 * x[1] ** 2 + (x[2] - np.pi) ** 2 + 0.1 * x[3] ** 2 + 0.05 * u[0] ** 2 \
+                + 0.2 * u[0] * x[3] + 0.1 * u[0] * x[0]
+
+    plant, boxed = plants.MCPilcoCartPole(), _boxed_cartpole_task()
+    task = dataclasses.replace(boxed, cost=Coupled(4, 1))
+    ocp = OCP(plant, task, OCPConfig(horizon=12))
+    x0 = np.array([0.25, 0.5, np.pi - 0.4, 0.0])
+    rng = np.random.default_rng(4)
+    w = ocp.initial_guess(x0) + 0.05 * rng.normal(size=ocp.nw)
+    w[ocp.is_] = np.abs(w[ocp.is_])
+    ref = StageQP(ocp, qp_solver="qrqp")
+    H = np.asarray(ca.densify(ref._qp_data(w, x0)[0]))
+    assert np.abs(H[ocp.nx:ocp.nx + ocp.nu, :ocp.nx]).max() > 0.05  # u_0 and x_0 are coupled
+    (a, sa), (c, sc) = StageQP(ocp, qp_solver="hpipm-direct").step(w, x0), ref.step(w, x0)
+    assert sa["success"] and sc["success"]
+    np.testing.assert_allclose(a, c, atol=1e-6)
+
+
+def test_hpipm_direct_reports_hpipms_status_refuses_non_finite_data_and_other_options():
+    """The direct interface: HPIPM's own status and iteration count (its cap: status 1), NaN data from a
+    diverged plan kept from HPIPM (a NaN plan, no iterations), and options it does not take refused."""
+    ocp, qp, w, x0 = _small_stage_qp(qp_solver="hpipm-direct")
+    assert qp.qp_solver == "hpipm-direct" and qp.library is None
+    w_next, info = qp.step(w, x0)
+    assert info["success"] and info["return_status"] == "0" and 1 < info["iter_count"] < 50
+    capped = StageQP(ocp, qp_solver="hpipm-direct", qp_options={"hpipm": {"iter_max": 1}})
+    _, info = capped.step(w, x0)
+    assert info == {"success": False, "return_status": "1", "iter_count": 1}
+    bad = w.copy()
+    bad[ocp.iu[2]] = np.nan
+    w_nan, info = qp.step(bad, x0)
+    assert w_nan.shape == w.shape and np.all(np.isnan(w_nan))
+    assert info == {"success": False, "iter_count": 0, "return_status": "non-finite QP data"}
+    w_again, info = qp.step(w, x0)  # and the next finite QP is solved as before
+    assert info["success"] and np.array_equal(w_again, w_next)
+    with pytest.raises(ConfigError, match=r"takes only HPIPM's own options \(under 'hpipm'\), got \['print_time'\]"):
+        StageQP(ocp, qp_solver="hpipm-direct", qp_options={"print_time": False})
+    with pytest.raises(ConfigError, match=r"unknown HPIPM option\(s\) \['tol'\]"):
+        StageQP(ocp, qp_solver="hpipm-direct", qp_options={"hpipm": {"tol": 1e-3}})
+    with pytest.raises(ConfigError, match=r"HPIPM mode must be one of \['speed_abs', 'speed', 'balance', 'robust'\]"):
+        StageQP(ocp, qp_solver="hpipm-direct", qp_options={"hpipm": {"mode": "fast"}})
+
+
+def test_hpipm_ocp_qp_solves_a_box_and_general_constrained_lq_problem_as_a_dense_qp_solver():
+    """`HpipmOcpQp` on its own: a random LQ problem with input bounds, a general constraint on (x, u) and
+    a cross term S, solved in place, against qrqp on the same problem written as one dense QP."""
+    from controlkit.controllers.mpc.hpipm import HpipmOcpQp
+
+    rng = np.random.default_rng(0)
+    N, nx, nu = 6, 2, 1
+    A = [np.eye(nx) + 0.3 * rng.normal(size=(nx, nx)) for _ in range(N)]
+    B = [rng.normal(size=(nx, nu)) for _ in range(N)]
+    b = [0.1 * rng.normal(size=nx) for _ in range(N)]
+    Q = [np.diag([1.0 + k, 0.5]) for k in range(N + 1)]
+    S = [0.05 * rng.normal(size=(nu, nx)) for _ in range(N)]
+    r = [rng.normal(size=nu) for _ in range(N)]
+    q = [rng.normal(size=nx) for _ in range(N + 1)]
+    C, D = [np.array([[1.0, 0.5]]) for _ in range(N)], [np.array([[0.2]]) for _ in range(N)]
+    x0, umax = np.array([0.3, -0.1]), 0.3
+    gmax = [0.3] * N
+    def col(m):  # column-major
+        return np.asarray(m, dtype=float).ravel(order="F").copy()
+
+    hp = HpipmOcpQp([nx] * (N + 1), [nu] * N + [0], [nx] + [0] * N, [nu] * N + [0], [1] * N + [0],
+                    {"res_g_max": 1e-10, "res_b_max": 1e-10, "res_d_max": 1e-10, "res_m_max": 1e-10})
+    lbu = [np.array([-umax]) for _ in range(N)]
+    hp.bind_data({"A": [col(a) for a in A], "B": [col(v) for v in B], "b": b, "Q": [col(v) for v in Q],
+                  "S": [col(v) for v in S] + [None], "R": [np.array([0.1])] * N + [None], "q": q, "r": r + [None],
+                  "idxbx": [np.arange(nx, dtype=np.int32)] + [None] * N, "lbx": [x0.copy()] + [None] * N,
+                  "ubx": [x0.copy()] + [None] * N, "idxbu": [np.zeros(1, dtype=np.int32)] * N + [None],
+                  "lbu": lbu + [None], "ubu": [np.array([umax])] * N + [None],
+                  "C": [col(v) for v in C] + [None], "D": [col(v) for v in D] + [None],
+                  "lg": [np.array([-v]) for v in gmax] + [None], "ug": [np.array([v]) for v in gmax] + [None]})
+    U, X = [np.zeros(nu) for _ in range(N)] + [np.zeros(0)], [np.zeros(nx) for _ in range(N + 1)]
+    hp.bind_solution(U, X)
+    assert hp.solve()[0] == 0
+    opti = ca.Opti("conic")
+    xs, us = [opti.variable(nx) for _ in range(N + 1)], [opti.variable(nu) for _ in range(N)]
+    J = 0.5 * ca.bilin(Q[N], xs[N], xs[N]) + ca.dot(q[N], xs[N])
+    for k in range(N):
+        J += (0.5 * ca.bilin(Q[k], xs[k], xs[k]) + 0.05 * us[k] ** 2 + ca.dot(q[k], xs[k]) + ca.dot(r[k], us[k])
+              + ca.mtimes([us[k].T, S[k], xs[k]]))
+        opti.subject_to(xs[k + 1] == A[k] @ xs[k] + B[k] @ us[k] + b[k])
+        opti.subject_to(opti.bounded(-umax, us[k], umax))
+        opti.subject_to(opti.bounded(-gmax[k], C[k] @ xs[k] + D[k] @ us[k], gmax[k]))
+    opti.subject_to(xs[0] == x0)
+    opti.minimize(J)
+    opti.solver("qrqp", {"print_iter": False, "print_header": False, "print_info": False})
+    sol = opti.solve()
+    Ur, Xr = np.array([float(sol.value(v)) for v in us]), np.array([sol.value(v) for v in xs])
+    np.testing.assert_allclose(np.concatenate(U[:N]), Ur, atol=1e-7)
+    np.testing.assert_allclose(np.array(X), Xr, atol=1e-7)
+    g = np.array([(C[k] @ Xr[k] + D[k] @ Ur[k:k + 1])[0] for k in range(N)])
+    assert np.isclose(np.abs(Ur).max(), umax) and np.isclose(np.abs(g).max(), 0.3)  # both kinds are active
+    lbu[2][0] = -0.1  # data are read where they lie, at every solve (u_2 was at -0.3)
+    hp.solve()
+    assert U[2][0] >= -0.1 - 1e-9 and not np.allclose(np.concatenate(U[:N]), Ur, atol=1e-4)

@@ -65,7 +65,8 @@ class NMPCConfig:
             (`controlkit.controllers.mpc.codegen`): the same iterates, about half the time per step;
             the first build of a problem compiles (seconds), later builds load the cached library.
             Needs a C compiler.
-        qp_solver: ``gn-rti``: the QP solver, one of ``QP_SOLVERS`` (HPIPM exploits the stages).
+        qp_solver: ``gn-rti``: the QP solver, one of ``QP_SOLVERS`` (HPIPM exploits the stages; "hpipm-direct",
+            the default, calls HPIPM's own OCP-QP interface, "hpipm" goes through CasADi's).
         rti_iterations: ``gn-rti``: Gauss-Newton iterations (one structured QP each, relinearised)
             per control step; 1 is the real-time iteration, more converge further (a multiple of its time).
         rti_first_iterations: ``gn-rti``: iterations of the first call after ``reset``, which starts
@@ -91,7 +92,7 @@ class NMPCConfig:
     solver_options: dict[str, Any] = field(default_factory=dict)
     convexify_margin: float = 1e-7
     compile: bool = False
-    qp_solver: str = "hpipm"
+    qp_solver: str = "hpipm-direct"
     hessian_floor: float = 1e-2
     rti_iterations: int = 1
     rti_first_iterations: int | None = None

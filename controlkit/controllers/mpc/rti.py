@@ -37,8 +37,11 @@ from .ocp import OCP
 
 __all__ = ["QP_SOLVERS", "StageQP"]
 
-#: QP solvers of the real-time iteration (all in the casadi wheel).
-QP_SOLVERS = ("hpipm", "qrqp", "osqp")
+#: QP solvers of the real-time iteration (all in the casadi wheel): "hpipm" through CasADi's interface,
+#: "hpipm-direct" HPIPM's own OCP-QP interface with structures created once (`controlkit.controllers.mpc.hpipm`).
+QP_SOLVERS = ("hpipm", "hpipm-direct", "qrqp", "osqp")
+#: HPIPM's stand-in for an infinite bound of a boxed variable or a one-sided general constraint
+_HPIPM_INF = 1e6
 
 
 def _block_diag_sparsity(sizes: list[int]) -> ca.Sparsity:
@@ -135,10 +138,21 @@ class StageQP:
         if data.sparsity_out("h") != hsp:
             raise AssertionError("the QP Hessian lost its block structure")  # the QP solvers index it blockwise
         self.library: str | None = None
+        self.qp_solver = qp_solver
+        if qp_solver == "hpipm-direct":
+            other = sorted(set(qp_options or {}) - {"hpipm"})
+            if other:
+                raise ConfigError(f"qp_solver 'hpipm-direct' takes only HPIPM's own options (under 'hpipm'), "
+                                  f"got {other}")
+            parts = {"h": H, "g": grad, "a": A, "lba": ca.DM(lbg) - g, "uba": ca.DM(ubg) - g, "lbx": lbx, "ubx": ubx}
+            blocks = _HpipmBlocks(ocp, self.perm, sizes, parts, [wq, x_hat, *lin], names_in, compile,
+                                  (qp_options or {}).get("hpipm", {}))
+            self._direct, self.library = blocks, blocks.library
+            return
+        self._direct = None
         if compile:
             data, self.library = compiled_function(data)
         opts = {**_qp_options(qp_solver, N, nx, nu, ns), **(qp_options or {})}
-        self.qp_solver = qp_solver
         self._qp = ca.conic("rti_qp", qp_solver, {"h": hsp, "a": A.sparsity()}, opts)
         self._data = data
 
@@ -168,19 +182,31 @@ class StageQP:
         g = ocp.g_of.expand()(w, x_hat, ca.horzcat(*cols))
         return J, g, cols[-1], [fv, jx, ju, wbar_q]
 
-    def _qp_data(self, w: NDArray[np.float64], x_hat: NDArray[np.float64]) -> list[ca.DM]:
+    def _inputs(self, w: NDArray[np.float64], x_hat: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+        """The QP data function's inputs: (w in QP order, x̂) and, for a learned model, its linearisation."""
         wq = w[self.perm]
         lin = self.ocp.linearize
         if lin is None:
-            return self._data(wq, x_hat)
+            return [wq, x_hat]
         ocp = self.ocp
         N, nx, nu = ocp.N, ocp.nx, ocp.nu
         fv, fx, fu = lin(w[ocp.ix[:-1]], w[ocp.iu])
-        return self._data(wq, x_hat, fv.T, fx.transpose(1, 0, 2).reshape(nx, N * nx),
-                          fu.transpose(1, 0, 2).reshape(nx, N * nu), wq)
+        return [wq, x_hat, fv.T, fx.transpose(1, 0, 2).reshape(nx, N * nx), fu.transpose(1, 0, 2).reshape(nx, N * nu),
+                wq]
+
+    def _qp_data(self, w: NDArray[np.float64], x_hat: NDArray[np.float64]) -> list[ca.DM]:
+        return self._data(*self._inputs(w, x_hat))
 
     def step(self, w: NDArray[np.float64], x_hat: NDArray[np.float64]) -> tuple[NDArray[np.float64], dict[str, Any]]:
         """One real-time iteration from ``w`` (with x_0 as it is): ``(w + dw, stats)``."""
+        if self._direct is not None:
+            dw, stats = self._direct.solve(self._inputs(w, x_hat))
+            if dw is None:
+                return np.full_like(w, np.nan), stats
+            w_next = w.copy()
+            w_next[self.perm] += dw
+            stats["success"] = stats["success"] and bool(np.all(np.isfinite(w_next)))
+            return w_next, stats
         # two calls: inside one composed function the QP solver's statistics would not be readable
         d = self._qp_data(w, x_hat)
         try:
@@ -194,3 +220,106 @@ class StageQP:
         ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(w_next)))
         return w_next, {"success": ok, "return_status": str(st.get("return_status", "")),
                         "iter_count": int(st.get("iter_count", 1))}
+
+
+class _HpipmBlocks:
+    """The real-time iteration's QP as HPIPM's stage blocks, in one array a `HpipmOcpQp` reads in place.
+
+    One CasADi function writes every block. HPIPM's stage k has the states x_k and, as its inputs,
+    the QP's [u_k, s_k] (stage N-1 also s_N): the QP's own stage layout. The dynamics rows give A_k,
+    B_k and b_k (their block on x_{k+1} is -I by construction, checked here); the soft-bound rows of
+    stage k (and the terminal ones at N-1) are its general constraints; a variable is boxed where
+    the OCP bounds it (x_0 always: x_0 = x̂).
+    """
+
+    def __init__(self, ocp: OCP, perm: NDArray[np.int_], sizes: list[int], qp: dict[str, ca.SX],
+                 inputs: list[ca.SX], names_in: list[str], compile: bool, options: dict[str, Any]) -> None:
+        from .hpipm import HpipmOcpQp
+
+        N, nx = ocp.N, ocp.nx
+        self.cols = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        self.nus = [m - nx for m in sizes[:-1]] + [0]
+        boxed = np.isfinite(ocp.lbw[perm]) | np.isfinite(ocp.ubw[perm])
+        boxed[:nx] = True  # x_0 = x̂
+        self._out: list[ca.SX] = []
+        self.layout: list[tuple[str, int, int, int]] = []  # (field, stage, offset, size)
+        self.idx: dict[str, list[NDArray[np.int32] | None]] = {"idxbx": [], "idxbu": []}
+        ng = [self._stage(ocp, k, qp, boxed) for k in range(N + 1)]
+        fn = ca.Function("rti_hpipm_data", inputs, [ca.vertcat(*self._out)], names_in, ["blocks"])
+        self.library: str | None = None
+        if compile:
+            fn, self.library = compiled_function(fn)
+        self.data = np.zeros(fn.nnz_out(0))
+        self._inputs = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]  # dense: column-major values
+        self._buf, self._eval = fn.buffer()
+        for i, a in enumerate(self._inputs):
+            self._buf.set_arg(i, memoryview(a))
+        self._buf.set_res(0, memoryview(self.data))
+        stages: dict[str, list] = {f: [None] * (N if f in ("A", "B", "b") else N + 1) for f in
+                                   ("A", "B", "b", "Q", "S", "R", "q", "r", "lbx", "ubx", "lbu", "ubu",
+                                    "C", "D", "lg", "ug")}
+        for field, k, off, size in self.layout:
+            stages[field][k] = self.data[off:off + size]
+        nb = {p: [0 if a is None else a.size for a in self.idx[f"idxb{p}"]] for p in ("x", "u")}
+        self.qp = HpipmOcpQp([nx] * (N + 1), self.nus, nb["x"], nb["u"], ng, options)
+        self.qp.bind_data({**stages, **self.idx})
+        self.dw = np.zeros(self.cols[-1])
+        c, n = self.cols, self.nus
+        self.qp.bind_solution([self.dw[c[k] + nx:c[k] + nx + n[k]] for k in range(N + 1)],
+                              [self.dw[c[k]:c[k] + nx] for k in range(N + 1)])
+
+    def _put(self, field: str, k: int, e: ca.SX) -> None:
+        v = ca.vec(ca.densify(e))
+        self.layout.append((field, k, sum(o.numel() for o in self._out), v.numel()))
+        self._out.append(v)
+
+    def _stage(self, ocp: OCP, k: int, qp: dict[str, ca.SX], boxed: NDArray[np.bool_]) -> int:
+        """Stage k's blocks appended to the output; returns its number of general constraints."""
+        N, nx, ns = ocp.N, ocp.nx, ocp.ns
+        H, A, lba = qp["h"], qp["a"], qp["lba"]
+        c0 = self.cols[k]
+        ix, iu = list(range(c0, c0 + nx)), list(range(c0 + nx, c0 + nx + self.nus[k]))
+        if k < N:
+            gap = list(range(k * (nx + 2 * ns), k * (nx + 2 * ns) + nx))
+            nxt = list(range(self.cols[k + 1], self.cols[k + 1] + nx))
+            if not np.array_equal(np.asarray(ca.evalf(ca.densify(A[gap, nxt]))), -np.eye(nx)):
+                raise AssertionError("a dynamics row of the QP is not x_{k+1} = F(x_k, u_k)")
+            self._put("A", k, A[gap, ix])
+            self._put("B", k, A[gap, iu])
+            self._put("b", k, -lba[gap])
+        for field, e in (("Q", H[ix, ix]), ("S", H[iu, ix]), ("R", H[iu, iu]), ("q", qp["g"][ix]),
+                         ("r", qp["g"][iu])):
+            self._put(field, k, e)
+        for part, iv in (("x", ix), ("u", iu)):
+            b = [i for i in iv if boxed[i]]
+            self.idx[f"idxb{part}"].append(np.array([i - iv[0] for i in b], dtype=np.int32) if b else None)
+            if b:
+                self._put(f"lb{part}", k, _clip(qp["lbx"][b]))
+                self._put(f"ub{part}", k, _clip(qp["ubx"][b]))
+        rows = []
+        if k < N and ns:
+            r = k * (nx + 2 * ns) + nx
+            rows = list(range(r, r + 2 * ns))
+            if k == N - 1:
+                rows += list(range(N * (nx + 2 * ns), N * (nx + 2 * ns) + 2 * ns))
+        if rows:
+            self._put("C", k, A[rows, ix])
+            self._put("D", k, A[rows, iu])
+            self._put("lg", k, _clip(lba[rows]))
+            self._put("ug", k, _clip(qp["uba"][rows]))
+        return len(rows)
+
+    def solve(self, inputs: list[NDArray[np.float64]]) -> tuple[NDArray[np.float64] | None, dict[str, Any]]:
+        """The step dw (QP order; None for non-finite QP data) and the solver's statistics."""
+        for dst, src in zip(self._inputs, inputs):
+            dst[:] = np.ravel(src, order="F")
+        self._eval()
+        if not np.all(np.isfinite(self.data)):  # a diverged plan: HPIPM is not handed NaNs
+            return None, {"success": False, "iter_count": 0, "return_status": "non-finite QP data"}
+        status, iters = self.qp.solve()
+        return self.dw.copy(), {"success": status == 0, "return_status": str(status), "iter_count": iters}
+
+
+def _clip(e: ca.SX) -> ca.SX:
+    """A bound with infinities replaced by HPIPM's stand-in."""
+    return ca.fmin(ca.fmax(e, -_HPIPM_INF), _HPIPM_INF)

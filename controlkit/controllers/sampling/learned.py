@@ -189,7 +189,12 @@ class LearnedMPC:
             # the real-time iteration takes the GP's values and Jacobians from NumPy (milliseconds per
             # step); IPOPT and the SQP differentiate the CasADi function
             mean = gp_mean_function(model)
-            return NMPC(plant, task, NMPCConfig(ocp=OCPConfig(horizon=cfg.horizon), **dict(cfg.nmpc)),
+            # GP-MPC's QPs go through CasADi's HPIPM interface unless its nmpc table says otherwise: the
+            # comparison's stored GP-MPC results were computed that way (HPIPM's own interface boxes
+            # only the bounded variables, so on the nearly infeasible QPs of a drifted plan it may
+            # fail on other steps)
+            nmpc = {"qp_solver": "hpipm", **dict(cfg.nmpc)}
+            return NMPC(plant, task, NMPCConfig(ocp=OCPConfig(horizon=cfg.horizon), **nmpc),
                         model=LearnedModel(mean, GPLinearization(model)) if cfg.gp_linearize == "numpy" else mean)
         pred = EnsemblePredictor(model) if isinstance(model, EnsembleDynamicsModel) else MeanPredictor(model)
         opt = make_optimizer(cfg.optimizer, cfg.knots or cfg.horizon, lo, hi, budget=cfg.budget,

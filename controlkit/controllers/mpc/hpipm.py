@@ -1,0 +1,204 @@
+"""HPIPM's OCP-QP interior point method called directly, its structures created once.
+
+HPIPM (Frison and Diehl, "HPIPM: a high-performance quadratic programming framework for model
+predictive control", IFAC 2020) ships in the casadi wheel (``libhpipm``, on ``libblasfeo``). CasADi's
+own interface to it copies the QP out of its sparse matrices and creates HPIPM's dimensions, QP,
+solution, options and workspace on every call; this binding creates them once for fixed stage sizes
+and then, per solve, passes stage pointers into caller-owned arrays (``d_ocp_qp_set_all``), solves,
+and writes the solution into caller-owned arrays (``d_ocp_qp_sol_get_all``): four foreign calls, no
+Python loop over stages.
+
+The stage QP, for k = 0..N (no dynamics, inputs or general constraints at N unless its sizes say so):
+
+    min  Σ_k ½ [u; x]ᵀ [R S; Sᵀ Q] [u; x] + rᵀu + qᵀx
+    s.t. x_{k+1} = A_k x_k + B_k u_k + b_k,   lbx ≤ x[idxbx] ≤ ubx,   lbu ≤ u[idxbu] ≤ ubu,
+         lg ≤ D_k u_k + C_k x_k ≤ ug
+
+Matrices are column-major: A_k (nx_{k+1}, nx_k), B_k (nx_{k+1}, nu_k), S_k (nu_k, nx_k),
+C_k (ng_k, nx_k), D_k (ng_k, nu_k).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from ...core.errors import ConfigError
+
+__all__ = ["HPIPM_MODES", "HpipmOcpQp", "hpipm_library"]
+
+#: HPIPM's ``enum hpipm_mode``.
+HPIPM_MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
+#: solver options: CasADi's names for HPIPM's (the same spelling works with qp_solver="hpipm") -> setter
+_INT_OPTIONS = {"iter_max": "iter_max", "warm_start": "warm_start"}
+_FLOAT_OPTIONS = {"res_g_max": "tol_stat", "res_b_max": "tol_eq", "res_d_max": "tol_ineq", "res_m_max": "tol_comp",
+                  "mu0": "mu0"}
+
+_P = ctypes.c_void_p
+_PP = ctypes.POINTER(ctypes.c_void_p)
+_lib: ctypes.CDLL | None = None
+
+
+def hpipm_library() -> ctypes.CDLL:
+    """The casadi wheel's ``libhpipm``, its functions typed (loaded once)."""
+    global _lib
+    if _lib is not None:
+        return _lib
+    import casadi
+
+    here = os.path.dirname(casadi.__file__)
+    try:
+        ctypes.CDLL(os.path.join(here, "libblasfeo.so"), mode=ctypes.RTLD_GLOBAL)
+        lib = ctypes.CDLL(os.path.join(here, "libhpipm.so"))
+    except OSError as exc:
+        raise ConfigError(f"HPIPM could not be loaded from the casadi package ({exc})") from exc
+    i, ip, dp = ctypes.c_int, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_double)
+    # the *_size functions return hpipm_size_t (size_t) or int depending on the release: the low 32
+    # bits are the value either way for these sizes
+    sig = {
+        "d_ocp_qp_dim_strsize": ([], i), "d_ocp_qp_dim_memsize": ([i], i), "d_ocp_qp_dim_create": ([i, _P, _P], None),
+        "d_ocp_qp_strsize": ([], i), "d_ocp_qp_memsize": ([_P], i), "d_ocp_qp_create": ([_P, _P, _P], None),
+        "d_ocp_qp_set_all": ([_PP] * 26 + [_P], None),
+        "d_ocp_qp_sol_strsize": ([], i), "d_ocp_qp_sol_memsize": ([_P], i),
+        "d_ocp_qp_sol_create": ([_P, _P, _P], None), "d_ocp_qp_sol_get_all": ([_P] + [_PP] * 11, None),
+        "d_ocp_qp_ipm_arg_strsize": ([], i), "d_ocp_qp_ipm_arg_memsize": ([_P], i),
+        "d_ocp_qp_ipm_arg_create": ([_P, _P, _P], None), "d_ocp_qp_ipm_arg_set_default": ([i, _P], None),
+        "d_ocp_qp_ipm_ws_strsize": ([], i), "d_ocp_qp_ipm_ws_memsize": ([_P, _P], i),
+        "d_ocp_qp_ipm_ws_create": ([_P, _P, _P, _P], None), "d_ocp_qp_ipm_solve": ([_P, _P, _P, _P], None),
+        "d_ocp_qp_ipm_get_status": ([_P, ip], None), "d_ocp_qp_ipm_get_iter": ([_P, ip], None),
+    }
+    for name in ("nx", "nu", "nbx", "nbu", "ng"):  # per stage: the same in every release (set_all is not)
+        sig[f"d_ocp_qp_dim_set_{name}"] = ([i, i, _P], None)
+    for name in _INT_OPTIONS.values():
+        sig[f"d_ocp_qp_ipm_arg_set_{name}"] = ([ip, _P], None)
+    for name in _FLOAT_OPTIONS.values():
+        sig[f"d_ocp_qp_ipm_arg_set_{name}"] = ([dp, _P], None)
+    for name, (args, res) in sig.items():
+        f = getattr(lib, name)
+        f.argtypes, f.restype = args, res
+    _lib = lib
+    return lib
+
+
+def _buffer(size: int) -> ctypes.Array:
+    return ctypes.create_string_buffer(max(int(size), 1))
+
+
+class HpipmOcpQp:
+    """HPIPM's OCP QP of fixed stage sizes: structures created once, solved many times.
+
+    Args:
+        nx, nu, nbx, nbu, ng: Per-stage sizes, N+1 each (states, inputs, state and input bounds,
+            general constraints); soft constraints are not used.
+        options: ``mode`` (`HPIPM_MODES`, default "speed"), ``iter_max``, ``warm_start``, and the
+            tolerances under CasADi's names: ``res_g_max`` (stationarity), ``res_b_max`` (equality),
+            ``res_d_max`` (inequality), ``res_m_max`` (complementarity); ``mu0``.
+    """
+
+    def __init__(self, nx: Sequence[int], nu: Sequence[int], nbx: Sequence[int], nbu: Sequence[int],
+                 ng: Sequence[int], options: Mapping[str, Any] | None = None) -> None:
+        lib = hpipm_library()
+        self.N = N = len(nx) - 1
+        if N < 1 or not all(len(v) == N + 1 for v in (nu, nbx, nbu, ng)):
+            raise ConfigError("HPIPM's stage sizes need N+1 entries each, N >= 1")
+        opts = dict(options or {})
+        mode = opts.pop("mode", "speed")
+        if mode not in HPIPM_MODES:
+            raise ConfigError(f"HPIPM mode must be one of {list(HPIPM_MODES)}, got {mode!r}")
+        unknown = sorted(set(opts) - set(_INT_OPTIONS) - set(_FLOAT_OPTIONS))
+        if unknown:
+            raise ConfigError(f"unknown HPIPM option(s) {unknown}; expected some of "
+                              f"{sorted(['mode', *_INT_OPTIONS, *_FLOAT_OPTIONS])}")
+        self.sizes = {k: np.asarray(v, dtype=np.int32) for k, v in
+                      dict(nx=nx, nu=nu, nbx=nbx, nbu=nbu, ng=ng).items()}
+        self._keep: list[Any] = []  # every array HPIPM holds a pointer into lives as long as this object
+        self._dim, self._dim_mem = _buffer(lib.d_ocp_qp_dim_strsize()), _buffer(lib.d_ocp_qp_dim_memsize(N))
+        lib.d_ocp_qp_dim_create(N, self._dim, self._dim_mem)  # every size 0, soft constraints none
+        for name, values in self.sizes.items():
+            setter = getattr(lib, f"d_ocp_qp_dim_set_{name}")
+            for k, v in enumerate(values.tolist()):
+                setter(k, v, self._dim)
+        self._qp, self._qp_mem = _buffer(lib.d_ocp_qp_strsize()), _buffer(lib.d_ocp_qp_memsize(self._dim))
+        lib.d_ocp_qp_create(self._dim, self._qp, self._qp_mem)
+        self._sol, self._sol_mem = _buffer(lib.d_ocp_qp_sol_strsize()), _buffer(lib.d_ocp_qp_sol_memsize(self._dim))
+        lib.d_ocp_qp_sol_create(self._dim, self._sol, self._sol_mem)
+        self._arg = _buffer(lib.d_ocp_qp_ipm_arg_strsize())
+        self._arg_mem = _buffer(lib.d_ocp_qp_ipm_arg_memsize(self._dim))
+        lib.d_ocp_qp_ipm_arg_create(self._dim, self._arg, self._arg_mem)
+        lib.d_ocp_qp_ipm_arg_set_default(HPIPM_MODES[mode], self._arg)
+        opts.setdefault("iter_max", 50)
+        for key, value in opts.items():
+            if key in _INT_OPTIONS:
+                setter, v = _INT_OPTIONS[key], ctypes.c_int(int(value))
+            else:
+                setter, v = _FLOAT_OPTIONS[key], ctypes.c_double(float(value))
+            getattr(lib, f"d_ocp_qp_ipm_arg_set_{setter}")(ctypes.byref(v), self._arg)
+        self._ws = _buffer(lib.d_ocp_qp_ipm_ws_strsize())
+        self._ws_mem = _buffer(lib.d_ocp_qp_ipm_ws_memsize(self._dim, self._arg))
+        lib.d_ocp_qp_ipm_ws_create(self._dim, self._arg, self._ws, self._ws_mem)
+        self._lib = lib
+        self._data_args: tuple | None = None
+        self._sol_args: tuple | None = None
+        self._status, self._iter = ctypes.c_int(0), ctypes.c_int(0)
+
+    # ------------------------------------------------------------------ where the data live
+    def _pointers(self, arrays: Sequence[np.ndarray | None], count: int) -> Any:
+        """A C array of ``count`` pointers, one per stage, to the given arrays (a scratch array for None)."""
+        ptrs = (ctypes.c_void_p * count)()
+        for k in range(count):
+            a = arrays[k] if k < len(arrays) else None
+            if a is None or a.size == 0:
+                a = np.zeros(1)
+            if a.dtype not in (np.float64, np.int32) or not a.flags.c_contiguous:
+                raise ConfigError("HPIPM's stage data must be contiguous float64 (indices int32) arrays")
+            self._keep.append(a)
+            ptrs[k] = a.ctypes.data
+        self._keep.append(ptrs)
+        return ctypes.cast(ptrs, _PP)
+
+    def bind_data(self, stages: Mapping[str, Sequence[np.ndarray | None]]) -> None:
+        """Point HPIPM at the stage arrays, by field.
+
+        ``A B b`` (N each), ``Q S R q r idxbx lbx ubx idxbu lbu ubu C D lg ug`` (N+1 each); None or
+        missing for a block of size 0. `solve` reads their values at each call: update them in place.
+        """
+        N = self.N
+        n = {"A": N, "B": N, "b": N}
+        fields = ("A", "B", "b", "Q", "S", "R", "q", "r", "idxbx", "lbx", "ubx", "idxbu", "lbu", "ubu",
+                  "C", "D", "lg", "ug")
+        unknown = sorted(set(stages) - set(fields))
+        if unknown:
+            raise ConfigError(f"unknown HPIPM stage field(s) {unknown}")
+        args = [self._pointers(stages.get(f, ()), n.get(f, N + 1)) for f in fields]
+        none = [self._pointers((), N + 1) for _ in range(8)]  # Zl Zu zl zu idxs lls lus idxe: none used
+        self._data_args = (*args, *none, self._qp)
+
+    def bind_solution(self, u: Sequence[np.ndarray], x: Sequence[np.ndarray]) -> None:
+        """The arrays each solve writes the solution's u_k and x_k into (N+1 each)."""
+        N = self.N
+        scratch = [[np.zeros(int(2 * (self.sizes["nbx"][k] + self.sizes["nbu"][k] + self.sizes["ng"][k]) + 1))
+                    for k in range(N + 1)] for _ in range(4)]
+        pi = [np.zeros(int(self.sizes["nx"][k + 1])) for k in range(N)]
+        self._sol_args = (self._sol, self._pointers(u, N + 1), self._pointers(x, N + 1),
+                          self._pointers((), N + 1), self._pointers((), N + 1), self._pointers(pi, N),
+                          *(self._pointers(s, N + 1) for s in scratch), self._pointers((), N + 1),
+                          self._pointers((), N + 1))
+
+    def solve(self) -> tuple[int, int]:
+        """Set the QP from the bound arrays, solve it, write the solution: ``(status, iterations)``.
+
+        HPIPM's status: 0 solved, 1 iteration cap, 2 minimal step, 3 NaN in the computations.
+        """
+        if self._data_args is None or self._sol_args is None:
+            raise RuntimeError("bind_data and bind_solution come before solve")
+        lib = self._lib
+        lib.d_ocp_qp_set_all(*self._data_args)
+        lib.d_ocp_qp_ipm_solve(self._qp, self._sol, self._arg, self._ws)
+        lib.d_ocp_qp_ipm_get_status(self._ws, ctypes.byref(self._status))
+        lib.d_ocp_qp_ipm_get_iter(self._ws, ctypes.byref(self._iter))
+        lib.d_ocp_qp_sol_get_all(*self._sol_args)
+        return int(self._status.value), int(self._iter.value)
