@@ -180,12 +180,14 @@ def _h_default(r: dict) -> str:
 def _h_acados(r: dict) -> str:
     rows = {x["solver"]: x for x in r["rows"]}
     a = rows["acados SQP-RTI (GN, HPIPM)"]
-    c, p = rows["controlkit NMPC gn-rti, compiled"], rows["controlkit NMPC gn-rti"]
+    # the default QP interface's rows (results before HPIPM's own interface name no QP solver)
+    tag = " (hpipm-direct)" if "controlkit NMPC gn-rti (hpipm-direct)" in rows else ""
+    c, p = rows[f"controlkit NMPC gn-rti{tag}, compiled"], rows[f"controlkit NMPC gn-rti{tag}"]
     i = r["settings"]["identity"]
     return (f"the same OCP (exact first steps agree to {i['step_exact_plan_diff']:.0e}): controlkit's compiled "
             f"`gn-rti` {c['ratio_to_acados_wall']:.2f}× acados' wall per step ({c['median_ms']:.2f} against "
-            f"{a['median_ms']:.2f} ms), uncompiled {p['ratio_to_acados_wall']:.2f}×; both swing up: "
-            f"{'yes' if a['held'] and c['held'] else 'no'}")
+            f"{a['median_ms']:.2f} ms; p95 {c['p95_ms']:.2f} against {a['p95_ms']:.2f}), uncompiled "
+            f"{p['ratio_to_acados_wall']:.2f}×; both swing up: {'yes' if a['held'] and c['held'] else 'no'}")
 
 
 def _h_mbrl(r: dict) -> str:
