@@ -252,10 +252,13 @@ class Results:
         for f in ("results.csv", "cells.csv", "config.json"):
             if not (d / f).is_file():
                 raise FileNotFoundError(f"{d} holds no saved comparison: {f} is missing")
+        # only an empty value is missing: a scenario, controller or metric named "NA" is a name
         frame = _read_table(d / "results.csv", COLUMNS, {"seed": int, "value": float, "scenario": str,
-                                                         "controller": str, "metric": str}, keep_default_na=True)
-        cells = _read_table(d / "cells.csv", CELL_COLUMNS, {"seed": int, "wall_s": float}, keep_default_na=False,
-                            dtype={"scenario": str, "controller": str, "status": str, "error": str})
+                                                         "controller": str, "metric": str},
+                            keep_default_na=False, na_values={"value": [""]})
+        cells = _read_table(d / "cells.csv", CELL_COLUMNS, {"seed": int, "wall_s": float, "scenario": str,
+                                                            "controller": str, "status": str, "error": str},
+                            keep_default_na=False)
         config = _read_json(d / "config.json", dict)
         fmt = config.pop("format", RESULTS_FORMAT)
         if fmt != RESULTS_FORMAT:
@@ -287,6 +290,8 @@ def _why(exc: BaseException) -> str:
 
 def _read_table(f: Path, columns: list[str], types: dict[str, Any], **kw: Any) -> pd.DataFrame:
     """A saved CSV with its columns and types, or `DamagedResultsError` naming the file and the fault."""
+    # text columns are read as text: a scenario or controller named "007" or "1e3" is not a number
+    kw["dtype"] = {**{k: str for k, v in types.items() if v is str}, **kw.get("dtype", {})}
     try:
         t = pd.read_csv(f, **_EXACT, **kw)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError) as exc:
