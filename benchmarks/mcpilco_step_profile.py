@@ -14,6 +14,10 @@ one thread (fixed seeds):
 times the whole step and the GP alone twice more, with the prior evaluated by CasADi's virtual
 machine and as compiled C (`CasadiTorch` ``compile``), alternating, medians of 15 each.
 
+``--ops`` then profiles the dropout-free forward + backward with ``torch.profiler`` (eager): the
+operators' share of the step's CPU time (self time, the ten largest), and the share of the
+backward pass.
+
 ``--compile`` then times ``optimize_policy`` (the same `fast` settings, ``--steps`` steps from the
 same policy) eager and with the particle step fused by ``torch.compile``
 (`PolicyOptConfig.compile`), alternating three times after one warm-up run of each (which holds
@@ -38,6 +42,7 @@ def main() -> None:
     ap.add_argument("--scenario", default="cartpole-se-p2")
     ap.add_argument("--prior", action="store_true", help="the run used the physics prior")
     ap.add_argument("--compile", action="store_true", help="time eager against torch.compile'd steps")
+    ap.add_argument("--ops", action="store_true", help="the operators' shares of a step (torch.profiler)")
     args = ap.parse_args()
 
     import numpy as np
@@ -110,6 +115,9 @@ def main() -> None:
                     ("cost", cost_alone)):
         print(f"| {name} | {median_ms(f):.1f} |")
 
+    if args.ops:
+        _ops_profile(whole)
+
     if args.prior:
         pr = trainer.prior
         models = {c: GPDynamicsModel.load(gp_dir, prior=PhysicsPrior(pr.plant, pr.spec, compile=c))
@@ -141,6 +149,24 @@ def main() -> None:
         e, f = float(np.median(rates[False])), float(np.median(rates[True]))
         print(f"\n| optimize_policy, s / step (medians of 3) | eager | torch.compile | ratio |\n|---|---|---|---|\n"
               f"| trial {args.trial}, N = {n_train} | {e:.4f} | {f:.4f} | {e / f:.2f} |")
+
+
+def _ops_profile(step) -> None:
+    """The operators' shares of one dropout-free forward + backward (self CPU time, 3 steps profiled)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    step()
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(3):
+            step()
+    events = [e for e in prof.key_averages() if e.self_cpu_time_total > 0]
+    total = sum(e.self_cpu_time_total for e in events)
+    backward = sum(e.self_cpu_time_total for e in events if "Backward" in e.key or e.key.startswith("autograd::"))
+    print(f"\nprofiled: {total / 3e3:.1f} ms per step of operator self time; backward nodes "
+          f"{100 * backward / total:.0f} %")
+    print("| operator | share of self CPU time | calls per step |\n|---|---|---|")
+    for e in sorted(events, key=lambda e: -e.self_cpu_time_total)[:10]:
+        print(f"| {e.key} | {100 * e.self_cpu_time_total / total:.1f} % | {e.count // 3} |")
 
 
 if __name__ == "__main__":
