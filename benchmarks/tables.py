@@ -211,8 +211,10 @@ def _h_sampling(r: dict) -> str:
 
 
 def _h_nmpc(r: dict) -> str:
-    return "; ".join(f"{x['scenario']} {x['solver']} {x['success']} ({_ms2(x['median_ms'])} ms)" for x in r["rows"]
-                     if x["solver"] in ("gn-rti", "ipopt"))
+    rows = [x for x in r["rows"] if x["solver"] in ("gn-rti", "ipopt")]
+    return "; ".join(f"{s}: " + ", ".join(f"{x['solver']} {x['success']} ({_ms2(x['median_ms'])} ms)"
+                                          for x in rows if x["scenario"] == s)
+                     for s in dict.fromkeys(x["scenario"] for x in rows))
 
 
 def _h_gpmpc(r: dict) -> str:
