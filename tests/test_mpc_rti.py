@@ -370,3 +370,30 @@ def test_hpipm_ocp_qp_solves_a_box_and_general_constrained_lq_problem_as_a_dense
     lbu[2][0] = -0.1  # data are read where they lie, at every solve (u_2 was at -0.3)
     hp.solve()
     assert U[2][0] >= -0.1 - 1e-9 and not np.allclose(np.concatenate(U[:N]), Ur, atol=1e-4)
+
+
+def test_hpipm_direct_shared_across_threads_gives_each_its_own_step():
+    """A built solver is shared by the controllers of one process (`NMPC`'s cache); two threads
+    solving different QPs on it at once each get their own sequential answer."""
+    import threading
+
+    ocp, qp, w, x0 = _small_stage_qp(qp_solver="hpipm-direct")
+    rng = np.random.default_rng(5)
+    plans = [w + 0.05 * rng.normal(size=w.size) for _ in range(2)]
+    for p in plans:
+        p[ocp.is_] = np.abs(p[ocp.is_])
+    expected = [qp.step(p, x0)[0] for p in plans]
+    wrong = []
+
+    def work(i):
+        for _ in range(150):
+            got, info = qp.step(plans[i], x0)
+            if not (info["success"] and np.array_equal(got, expected[i])):
+                wrong.append(i)
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not np.allclose(expected[0], expected[1]) and wrong == []

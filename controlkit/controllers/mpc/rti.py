@@ -25,6 +25,7 @@ the dynamics hold (the same NLP solution). All QP data come from one CasADi func
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import casadi as ca
@@ -242,6 +243,7 @@ class _HpipmBlocks:
         boxed = np.isfinite(ocp.lbw[perm]) | np.isfinite(ocp.ubw[perm])
         boxed[:nx] = True  # x_0 = x̂
         self._out: list[ca.SX] = []
+        self._n = 0
         self.layout: list[tuple[str, int, int, int]] = []  # (field, stage, offset, size)
         self.idx: dict[str, list[NDArray[np.int32] | None]] = {"idxbx": [], "idxbu": []}
         ng = [self._stage(ocp, k, qp, boxed) for k in range(N + 1)]
@@ -252,6 +254,7 @@ class _HpipmBlocks:
         self.data = np.zeros(fn.nnz_out(0))
         self._inputs = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]  # dense: column-major values
         self._buf, self._eval = fn.buffer()
+        self._lock = threading.Lock()
         for i, a in enumerate(self._inputs):
             self._buf.set_arg(i, memoryview(a))
         self._buf.set_res(0, memoryview(self.data))
@@ -270,8 +273,9 @@ class _HpipmBlocks:
 
     def _put(self, field: str, k: int, e: ca.SX) -> None:
         v = ca.vec(ca.densify(e))
-        self.layout.append((field, k, sum(o.numel() for o in self._out), v.numel()))
+        self.layout.append((field, k, self._n, v.numel()))
         self._out.append(v)
+        self._n += v.numel()
 
     def _stage(self, ocp: OCP, k: int, qp: dict[str, ca.SX], boxed: NDArray[np.bool_]) -> int:
         """Stage k's blocks appended to the output; returns its number of general constraints."""
@@ -310,14 +314,19 @@ class _HpipmBlocks:
         return len(rows)
 
     def solve(self, inputs: list[NDArray[np.float64]]) -> tuple[NDArray[np.float64] | None, dict[str, Any]]:
-        """The step dw (QP order; None for non-finite QP data) and the solver's statistics."""
-        for dst, src in zip(self._inputs, inputs):
-            dst[:] = np.ravel(src, order="F")
-        self._eval()
-        if not np.all(np.isfinite(self.data)):  # a diverged plan: HPIPM is not handed NaNs
-            return None, {"success": False, "iter_count": 0, "return_status": "non-finite QP data"}
-        status, iters = self.qp.solve()
-        return self.dw.copy(), {"success": status == 0, "return_status": str(status), "iter_count": iters}
+        """The step dw (QP order; None for non-finite QP data) and the solver's statistics.
+
+        The buffers are this object's: one solve at a time (a lock, for controllers that share a built
+        solver across threads).
+        """
+        with self._lock:
+            for dst, src in zip(self._inputs, inputs):
+                dst[:] = np.ravel(src, order="F")
+            self._eval()
+            if not np.all(np.isfinite(self.data)):  # a diverged plan: HPIPM is not handed NaNs
+                return None, {"success": False, "iter_count": 0, "return_status": "non-finite QP data"}
+            status, iters = self.qp.solve()
+            return self.dw.copy(), {"success": status == 0, "return_status": str(status), "iter_count": iters}
 
 
 def _clip(e: ca.SX) -> ca.SX:
