@@ -194,7 +194,7 @@ def _task(steps: int, Q, R) -> Task:
 
 
 def controlkit_nmpc(plant, solver: str, steps: int, Q, R, wt: float, compile: bool = False,
-                    qp_solver: str = "hpipm") -> NMPC:
+                    qp_solver: str = NMPCConfig.qp_solver) -> NMPC:
     opts = {"hpipm": {"mode": "speed", "iter_max": 50, "res_g_max": QP_TOL, "res_b_max": QP_TOL,
                       "res_d_max": QP_TOL, "res_m_max": QP_TOL}} \
         if solver == "gn-rti" and qp_solver.startswith("hpipm") else {}
@@ -284,7 +284,7 @@ def main() -> None:
     solvers = [("gn-rti", True, "hpipm-direct"), ("gn-rti", False, "hpipm-direct"), ("gn-rti", True, "hpipm"),
                ("gn-rti", False, "hpipm"), ("ipopt", True, "")]
     ctrl = {s: controlkit_nmpc(plant, s[0], args.steps, Q, R, args.terminal_weight, compile=s[1],
-                               qp_solver=s[2] or "hpipm") for s in solvers}
+                               qp_solver=s[2] or NMPCConfig.qp_solver) for s in solvers}
     runs: dict = {"acados": [], **{s: [] for s in solvers}}
     for _ in range(args.repeats):  # alternating: acados, then each controlkit solver
         runs["acados"].append(_acados_subprocess(args.acados_dir, args.steps, Q, R, args.terminal_weight))
