@@ -397,3 +397,28 @@ def test_hpipm_direct_shared_across_threads_gives_each_its_own_step():
     for t in threads:
         t.join()
     assert not np.allclose(expected[0], expected[1]) and wrong == []
+
+
+def test_an_hpipm_build_not_checked_before_is_solved_in_a_child_process_first_and_refused_if_it_fails(monkeypatch):
+    """A casadi release may ship another HPIPM, whose `d_ocp_qp_set_all` takes another number of
+    arrays: a call with the wrong count crashes the process. Such a build is first solved in a child
+    process against the KKT system; a failure there refuses the direct interface with a clear error."""
+    import subprocess
+    import sys
+
+    from controlkit.controllers.mpc import hpipm
+
+    assert hpipm._self_test_in_subprocess() is None  # this build passes its own self-test
+    wrong = subprocess.run([sys.executable, "-c", "import controlkit.controllers.mpc.hpipm as h; "
+                            "h._SET_ALL_ARRAYS = 25; h.self_test()"], capture_output=True, text=True)
+    assert wrong.returncode != 0 and "ok" not in wrong.stdout  # the signature of another release is caught
+    monkeypatch.setattr(hpipm, "_lib", None)
+    monkeypatch.setattr(hpipm, "KNOWN_BUILDS", {})
+    monkeypatch.setattr(hpipm, "_verdicts", {})
+    monkeypatch.setattr(hpipm, "_self_test_in_subprocess", lambda: "its self-test exited with -11")
+    with pytest.raises(ConfigError, match=r"HPIPM build .* is not one controlkit's direct interface knows, and its "
+                                          r"self-test exited with -11; use qp_solver='hpipm'"):
+        hpipm.hpipm_library()
+    monkeypatch.setattr(hpipm, "_self_test_in_subprocess", lambda: None)
+    monkeypatch.setattr(hpipm, "_verdicts", {})
+    assert hpipm.hpipm_library() is not None  # an unknown build that passes is used

@@ -21,15 +21,19 @@ C_k (ng_k, nx_k), D_k (ng_k, nu_k).
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import os
+import subprocess
+import sys
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ...core.errors import ConfigError
 
-__all__ = ["HPIPM_MODES", "HpipmOcpQp", "hpipm_library"]
+__all__ = ["HPIPM_MODES", "HpipmOcpQp", "hpipm_library", "self_test"]
 
 #: HPIPM's ``enum hpipm_mode``.
 HPIPM_MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
@@ -41,16 +45,51 @@ _FLOAT_OPTIONS = {"res_g_max": "tol_stat", "res_b_max": "tol_eq", "res_d_max": "
 _P = ctypes.c_void_p
 _PP = ctypes.POINTER(ctypes.c_void_p)
 _lib: ctypes.CDLL | None = None
+#: sha256 of the ``libhpipm`` builds this binding was checked against: their ``d_ocp_qp_set_all``
+#: takes 26 stage arrays (HPIPM's published headers list 25; a wrong count crashes the process)
+_SET_ALL_ARRAYS = 26
+KNOWN_BUILDS = {"d42e9887a1ea7dbb565e91cfbec0f5b2c837ae284a76b43f197b0c27d4d315f4": "casadi 3.8.2"}
+_verdicts: dict[str, str | None] = {}  # another build's self-test, once per process
 
 
-def hpipm_library() -> ctypes.CDLL:
-    """The casadi wheel's ``libhpipm``, its functions typed (loaded once)."""
+def _self_test_in_subprocess() -> str | None:
+    """Why `self_test` failed in a child process (a crash stays there), or None."""
+    code = "from controlkit.controllers.mpc.hpipm import self_test; self_test()"
+    try:
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    except subprocess.TimeoutExpired:
+        return "its self-test did not finish in 120 s"
+    if done.returncode != 0 or done.stdout.strip() != "ok":
+        tail = (done.stderr.strip().splitlines() or [""])[-1][:120]
+        return f"its self-test exited with {done.returncode}" + (f": {tail}" if tail else "")
+    return None
+
+
+def _check_build(path: str) -> None:
+    digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    if digest in KNOWN_BUILDS:
+        return
+    if digest not in _verdicts:
+        _verdicts[digest] = _self_test_in_subprocess()
+    if _verdicts[digest] is not None:
+        raise ConfigError(f"the casadi package's HPIPM build ({path}) is not one controlkit's direct interface "
+                          f"knows, and {_verdicts[digest]}; use qp_solver='hpipm' (CasADi's own interface)")
+
+
+def hpipm_library(*, check: bool = True) -> ctypes.CDLL:
+    """The casadi wheel's ``libhpipm``, its functions typed (loaded once).
+
+    A build not in `KNOWN_BUILDS` is first solved in a child process (`self_test`) and refused
+    with a `ConfigError` if that fails (``check=False`` skips this: the self-test itself).
+    """
     global _lib
     if _lib is not None:
         return _lib
     import casadi
 
     here = os.path.dirname(casadi.__file__)
+    if check:
+        _check_build(os.path.join(here, "libhpipm.so"))
     try:
         ctypes.CDLL(os.path.join(here, "libblasfeo.so"), mode=ctypes.RTLD_GLOBAL)
         lib = ctypes.CDLL(os.path.join(here, "libhpipm.so"))
@@ -62,7 +101,7 @@ def hpipm_library() -> ctypes.CDLL:
     sig = {
         "d_ocp_qp_dim_strsize": ([], i), "d_ocp_qp_dim_memsize": ([i], i), "d_ocp_qp_dim_create": ([i, _P, _P], None),
         "d_ocp_qp_strsize": ([], i), "d_ocp_qp_memsize": ([_P], i), "d_ocp_qp_create": ([_P, _P, _P], None),
-        "d_ocp_qp_set_all": ([_PP] * 26 + [_P], None),
+        "d_ocp_qp_set_all": ([_PP] * _SET_ALL_ARRAYS + [_P], None),
         "d_ocp_qp_sol_strsize": ([], i), "d_ocp_qp_sol_memsize": ([_P], i),
         "d_ocp_qp_sol_create": ([_P, _P, _P], None), "d_ocp_qp_sol_get_all": ([_P] + [_PP] * 11, None),
         "d_ocp_qp_ipm_arg_strsize": ([], i), "d_ocp_qp_ipm_arg_memsize": ([_P], i),
@@ -100,8 +139,8 @@ class HpipmOcpQp:
     """
 
     def __init__(self, nx: Sequence[int], nu: Sequence[int], nbx: Sequence[int], nbu: Sequence[int],
-                 ng: Sequence[int], options: Mapping[str, Any] | None = None) -> None:
-        lib = hpipm_library()
+                 ng: Sequence[int], options: Mapping[str, Any] | None = None, *, _check: bool = True) -> None:
+        lib = hpipm_library(check=_check)
         self.N = N = len(nx) - 1
         if N < 1 or not all(len(v) == N + 1 for v in (nu, nbx, nbu, ng)):
             raise ConfigError("HPIPM's stage sizes need N+1 entries each, N >= 1")
@@ -174,7 +213,8 @@ class HpipmOcpQp:
         if unknown:
             raise ConfigError(f"unknown HPIPM stage field(s) {unknown}")
         args = [self._pointers(stages.get(f, ()), n.get(f, N + 1)) for f in fields]
-        none = [self._pointers((), N + 1) for _ in range(8)]  # Zl Zu zl zu idxs lls lus idxe: none used
+        # Zl Zu zl zu idxs lls lus and the build's 26th array: no soft constraints, none used
+        none = [self._pointers((), N + 1) for _ in range(_SET_ALL_ARRAYS - len(fields))]
         self._data_args = (*args, *none, self._qp)
 
     def bind_solution(self, u: Sequence[np.ndarray], x: Sequence[np.ndarray]) -> None:
@@ -202,3 +242,58 @@ class HpipmOcpQp:
         lib.d_ocp_qp_ipm_get_iter(self._ws, ctypes.byref(self._iter))
         lib.d_ocp_qp_sol_get_all(*self._sol_args)
         return int(self._status.value), int(self._iter.value)
+
+
+def self_test() -> None:
+    """Solve a small LQ problem through this binding and against its KKT system.
+
+    Bounds and a general constraint are present and inactive. Prints ``ok`` if the two agree to
+    1e-8, else exits with 1. Run in a child process for an unknown HPIPM build: a wrong signature
+    crashes the process that calls it.
+    """
+    rng = np.random.default_rng(0)
+    N, nx, nu = 3, 2, 1
+    A = [np.eye(nx) + 0.2 * rng.normal(size=(nx, nx)) for _ in range(N)]
+    B = [rng.normal(size=(nx, nu)) for _ in range(N)]
+    b = [0.1 * rng.normal(size=nx) for _ in range(N)]
+    q = [rng.normal(size=nx) for _ in range(N + 1)]
+    r = [rng.normal(size=nu) for _ in range(N)]
+    x0 = np.array([0.5, -0.2])
+    qp = HpipmOcpQp([nx] * (N + 1), [nu] * N + [0], [nx] + [0] * N, [nu] * N + [0], [1] * N + [0],
+                    {"res_g_max": 1e-12, "res_b_max": 1e-12, "res_d_max": 1e-12, "res_m_max": 1e-12}, _check=False)
+    big = [np.array([1e3])] * N + [None]
+    col = [a.ravel(order="F").copy() for a in A]
+    qp.bind_data({"A": col, "B": [v.ravel(order="F").copy() for v in B], "b": b,
+                  "Q": [np.eye(nx).ravel()] * (N + 1), "S": [np.zeros(nx)] * N + [None],
+                  "R": [np.ones(1)] * N + [None], "q": q, "r": r + [None],
+                  "idxbx": [np.arange(nx, dtype=np.int32)] + [None] * N, "lbx": [x0.copy()] + [None] * N,
+                  "ubx": [x0.copy()] + [None] * N, "idxbu": [np.zeros(1, dtype=np.int32)] * N + [None],
+                  "lbu": [-v for v in big[:N]] + [None], "ubu": big, "C": [np.ones(nx)] * N + [None],
+                  "D": [np.ones(1)] * N + [None], "lg": [-v for v in big[:N]] + [None], "ug": big})
+    U, X = [np.zeros(nu) for _ in range(N)] + [np.zeros(0)], [np.zeros(nx) for _ in range(N + 1)]
+    qp.bind_solution(U, X)
+    status, _ = qp.solve()
+    # the same problem as one KKT system in z = [u_0, .., u_{N-1}, x_0, .., x_N]
+    nz = N * nu + (N + 1) * nx
+    H, g = np.eye(nz), np.concatenate([*r, *q])
+    rows, rhs = [], []
+    xi = lambda k: N * nu + k * nx  # noqa: E731
+    e0 = np.zeros((nx, nz))
+    e0[:, xi(0):xi(0) + nx] = np.eye(nx)
+    rows.append(e0)
+    rhs.append(x0)
+    for k in range(N):
+        e = np.zeros((nx, nz))
+        e[:, xi(k + 1):xi(k + 1) + nx] = np.eye(nx)
+        e[:, xi(k):xi(k) + nx] = -A[k]
+        e[:, k * nu:(k + 1) * nu] = -B[k]
+        rows.append(e)
+        rhs.append(b[k])
+    E = np.vstack(rows)
+    kkt = np.block([[H, E.T], [E, np.zeros((E.shape[0], E.shape[0]))]])
+    z = np.linalg.solve(kkt, np.concatenate([-g, *rhs]))[:nz]
+    mine = np.concatenate([*U[:N], *X])
+    if status != 0 or not np.allclose(mine, z, atol=1e-8):
+        print(f"status {status}, differs from the KKT solution by {np.abs(mine - z).max():.1e}")
+        raise SystemExit(1)
+    print("ok")
