@@ -926,3 +926,35 @@ def test_presets_are_data_whose_schedule_layer_changes_only_what_it_names():
     with pytest.raises(ConfigError, match="unknown fast section"):
         parse_presets({"preset": {"y": {"scenario": "qube/swing-up", "fast": {"gps": {}}}}})
     assert list(PRESETS)[:2] == ["cartpole-se-p2", "cartpole-se"]  # the shipped file's order
+
+
+def test_the_dropout_free_rollout_runs_the_particles_estimator_on_its_fixed_noise_and_restores_train_mode():
+    """`dropout_free_rollout` (the trial's particle evaluation and the dropout-free gate): the policy
+    without dropout, on the fixed GP and measurement noise, seeing the positions filtered inside each
+    particle (MC-PILCO4PMS); the same as `particle_rollout` in eval mode, not the full-state rollout."""
+    from controlkit.controllers.mcpilco.particles import dropout_free_rollout
+
+    p, model = _tiny_model()
+    task = plants.mcpilco_cartpole.swing_up_task(duration=0.5)
+    policy = RBFPolicy(p.states, 10.0, RBFPolicyConfig(n_basis=5), generator=torch.Generator().manual_seed(0))
+    policy.p_dropout = 0.5
+    policy.train()
+    m = MeasurementModel(p.states, ["p", "theta"], noise_std=0.0)
+    pms = BatchedDifferentiatingFilter(DifferentiatingFilter.finite_difference_lowpass(m, 0.05, 5.0, 1), [0, 2], [1, 3],
+                                       np.full(2, 0.05))
+    g = torch.Generator().manual_seed(1)
+    P, T = 8, task.n_steps
+    x0 = torch.zeros(P, 4) + 0.1 * torch.randn(P, 4, generator=g)
+    noise, pms_noise = torch.randn(T, P, 2, generator=g), torch.randn(T, P, 2, generator=g)
+    xs, per = dropout_free_rollout(model, policy, task, x0, noise, pms, pms_noise)
+    assert policy.training  # restored
+    policy.eval()
+    with torch.no_grad():
+        ref_x, _, ref = particle_rollout(model, policy, task, x0, None, noise=noise, pms=pms, pms_noise=pms_noise)
+        full = particle_rollout(model, policy, task, x0, None, noise=noise)[2]
+        other = particle_rollout(model, policy, task, x0, None, noise=noise, pms=pms, pms_noise=0 * pms_noise)[2]
+    torch.testing.assert_close(xs, ref_x, rtol=0, atol=0)
+    torch.testing.assert_close(per, ref, rtol=0, atol=0)
+    assert not torch.allclose(per, full) and not torch.allclose(per, other)  # the estimator and its noise count
+    again = dropout_free_rollout(model, policy, task, x0, noise, pms, pms_noise)[1]
+    assert not policy.training and torch.equal(again, per)  # eval mode stays eval; the same numbers
