@@ -107,14 +107,6 @@ class ControllerSpec:
 
         return load_controller(self.kind).build(self.settings)
 
-    def resolved_settings(self) -> dict[str, Any]:
-        """The kind's defaults updated with ``settings`` (what the controller is built with); {} for a factory."""
-        if self.factory is not None:
-            return {}
-        from ..controllers.registry import load_controller
-
-        return load_controller(self.kind).settings(self.settings)
-
     def identity_settings(self) -> dict[str, Any]:
         """The resolved settings that identify the cell's numbers (`ControllerKind.identity`); {} for a factory."""
         if self.factory is not None:
