@@ -291,7 +291,7 @@ def _why(exc: BaseException) -> str:
 def _read_table(f: Path, columns: list[str], types: dict[str, Any], **kw: Any) -> pd.DataFrame:
     """A saved CSV with its columns and types, or `DamagedResultsError` naming the file and the fault."""
     # text columns are read as text: a scenario or controller named "007" or "1e3" is not a number
-    kw["dtype"] = {**{k: str for k, v in types.items() if v is str}, **kw.get("dtype", {})}
+    kw["dtype"] = {k: str for k, v in types.items() if v is str}
     try:
         t = pd.read_csv(f, **_EXACT, **kw)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError) as exc:
