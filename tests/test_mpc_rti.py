@@ -422,3 +422,33 @@ def test_an_hpipm_build_not_checked_before_is_solved_in_a_child_process_first_an
     monkeypatch.setattr(hpipm, "_self_test_in_subprocess", lambda: None)
     monkeypatch.setattr(hpipm, "_verdicts", {})
     assert hpipm.hpipm_library() is not None  # an unknown build that passes is used
+
+
+def test_hpipm_ocp_qp_refuses_sizes_and_arrays_that_do_not_fit_before_hpipm_reads_them():
+    """HPIPM reads and writes as many values as the stage sizes say: a short array or an index out of
+    range would be read past its end, so each is refused with the field and stage named."""
+    from controlkit.controllers.mpc.hpipm import HpipmOcpQp
+
+    with pytest.raises(ConfigError, match=r"HPIPM's nu must be whole numbers >= 0, got \[1, -1, 0\]"):
+        HpipmOcpQp([2, 2, 2], [1, -1, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0])
+    with pytest.raises(ConfigError, match=r"HPIPM bounds more variables than a stage has: nbx \[3, 0, 0\] of nx"):
+        HpipmOcpQp([2, 2, 2], [1, 1, 0], [3, 0, 0], [0, 0, 0], [0, 0, 0])
+    qp = HpipmOcpQp([2, 2, 2], [1, 1, 0], [2, 0, 0], [1, 1, 0], [0, 0, 0])
+    good = {"A": [np.zeros(4)] * 2, "B": [np.zeros(2)] * 2, "b": [np.zeros(2)] * 2, "Q": [np.zeros(4)] * 3,
+            "S": [np.zeros(2)] * 2 + [None], "R": [np.zeros(1)] * 2 + [None], "q": [np.zeros(2)] * 3,
+            "r": [np.zeros(1)] * 2 + [None], "idxbx": [np.arange(2, dtype=np.int32), None, None],
+            "lbx": [np.zeros(2), None, None], "ubx": [np.zeros(2), None, None],
+            "idxbu": [np.zeros(1, dtype=np.int32)] * 2 + [None], "lbu": [np.zeros(1)] * 2 + [None],
+            "ubu": [np.zeros(1)] * 2 + [None]}
+    qp.bind_data(good)
+    with pytest.raises(ConfigError, match=r"HPIPM field 'A' of stage 1 has 3 values, expected 4"):
+        qp.bind_data({**good, "A": [np.zeros(4), np.zeros(3)]})
+    with pytest.raises(ConfigError, match=r"HPIPM field 'lbu' of stage 0 has 0 values, expected 1"):
+        qp.bind_data({**good, "lbu": [None, np.zeros(1), None]})
+    with pytest.raises(ConfigError, match=r"HPIPM field 'idxbx' of stage 0 must be int32 indices in 0\.\.1, "
+                                          r"got \[0, 2\]"):
+        qp.bind_data({**good, "idxbx": [np.array([0, 2], dtype=np.int32), None, None]})
+    with pytest.raises(ConfigError, match=r"unknown HPIPM stage field\(s\) \['Z'\]"):
+        qp.bind_data({**good, "Z": []})
+    with pytest.raises(ConfigError, match=r"HPIPM field 'x' of stage 2 has 1 values, expected 2"):
+        qp.bind_solution([np.zeros(1), np.zeros(1), None], [np.zeros(2), np.zeros(2), np.zeros(1)])

@@ -144,6 +144,12 @@ class HpipmOcpQp:
         self.N = N = len(nx) - 1
         if N < 1 or not all(len(v) == N + 1 for v in (nu, nbx, nbu, ng)):
             raise ConfigError("HPIPM's stage sizes need N+1 entries each, N >= 1")
+        for name, v in dict(nx=nx, nu=nu, nbx=nbx, nbu=nbu, ng=ng).items():
+            if not all(isinstance(n, (int, np.integer)) and n >= 0 for n in v):
+                raise ConfigError(f"HPIPM's {name} must be whole numbers >= 0, got {list(v)}")
+        if any(b > n for b, n in zip(nbx, nx)) or any(b > n for b, n in zip(nbu, nu)):
+            raise ConfigError(f"HPIPM bounds more variables than a stage has: nbx {list(nbx)} of nx {list(nx)}, "
+                              f"nbu {list(nbu)} of nu {list(nu)}")
         opts = dict(options or {})
         mode = opts.pop("mode", "speed")
         if mode not in HPIPM_MODES:
@@ -185,11 +191,20 @@ class HpipmOcpQp:
         self._status, self._iter = ctypes.c_int(0), ctypes.c_int(0)
 
     # ------------------------------------------------------------------ where the data live
-    def _pointers(self, arrays: Sequence[np.ndarray | None], count: int) -> Any:
-        """A C array of ``count`` pointers, one per stage, to the given arrays (a scratch array for None)."""
+    def _pointers(self, arrays: Sequence[np.ndarray | None], count: int, field: str = "",
+                  sizes: Sequence[int] | None = None) -> Any:
+        """A C array of ``count`` pointers, one per stage, to the given arrays (a scratch array for None).
+
+        With ``sizes``, stage k's array must hold exactly ``sizes[k]`` values: HPIPM reads or writes
+        that many, whatever the array holds.
+        """
         ptrs = (ctypes.c_void_p * count)()
         for k in range(count):
             a = arrays[k] if k < len(arrays) else None
+            want = 0 if sizes is None else int(sizes[k])
+            got = 0 if a is None else a.size
+            if sizes is not None and got != want:
+                raise ConfigError(f"HPIPM field {field!r} of stage {k} has {got} values, expected {want}")
             if a is None or a.size == 0:
                 a = np.zeros(1)
             if a.dtype not in (np.float64, np.int32) or not a.flags.c_contiguous:
@@ -212,7 +227,18 @@ class HpipmOcpQp:
         unknown = sorted(set(stages) - set(fields))
         if unknown:
             raise ConfigError(f"unknown HPIPM stage field(s) {unknown}")
-        args = [self._pointers(stages.get(f, ()), n.get(f, N + 1)) for f in fields]
+        nx, nu, nbx, nbu, ng = (self.sizes[k].tolist() for k in ("nx", "nu", "nbx", "nbu", "ng"))
+        nxn = nx[1:]  # the next stage's states
+        sizes = {"A": [a * b for a, b in zip(nxn, nx)], "B": [a * b for a, b in zip(nxn, nu)], "b": nxn,
+                 "Q": [a * a for a in nx], "S": [a * b for a, b in zip(nu, nx)], "R": [a * a for a in nu],
+                 "q": nx, "r": nu, "idxbx": nbx, "lbx": nbx, "ubx": nbx, "idxbu": nbu, "lbu": nbu, "ubu": nbu,
+                 "C": [a * b for a, b in zip(ng, nx)], "D": [a * b for a, b in zip(ng, nu)], "lg": ng, "ug": ng}
+        for part, n_of in (("x", nx), ("u", nu)):
+            for k, idx in enumerate(stages.get(f"idxb{part}", ())):
+                if idx is not None and (idx.dtype != np.int32 or np.any((idx < 0) | (idx >= n_of[k]))):
+                    raise ConfigError(f"HPIPM field 'idxb{part}' of stage {k} must be int32 indices in "
+                                      f"0..{n_of[k] - 1}, got {idx.tolist()}")
+        args = [self._pointers(stages.get(f, ()), n.get(f, N + 1), f, sizes[f]) for f in fields]
         # Zl Zu zl zu idxs lls lus and the build's 26th array: no soft constraints, none used
         none = [self._pointers((), N + 1) for _ in range(_SET_ALL_ARRAYS - len(fields))]
         self._data_args = (*args, *none, self._qp)
@@ -223,7 +249,8 @@ class HpipmOcpQp:
         scratch = [[np.zeros(int(2 * (self.sizes["nbx"][k] + self.sizes["nbu"][k] + self.sizes["ng"][k]) + 1))
                     for k in range(N + 1)] for _ in range(4)]
         pi = [np.zeros(int(self.sizes["nx"][k + 1])) for k in range(N)]
-        self._sol_args = (self._sol, self._pointers(u, N + 1), self._pointers(x, N + 1),
+        self._sol_args = (self._sol, self._pointers(u, N + 1, "u", self.sizes["nu"].tolist()),
+                          self._pointers(x, N + 1, "x", self.sizes["nx"].tolist()),
                           self._pointers((), N + 1), self._pointers((), N + 1), self._pointers(pi, N),
                           *(self._pointers(s, N + 1) for s in scratch), self._pointers((), N + 1),
                           self._pointers((), N + 1))
