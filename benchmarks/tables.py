@@ -180,9 +180,7 @@ def _h_default(r: dict) -> str:
 def _h_acados(r: dict) -> str:
     rows = {x["solver"]: x for x in r["rows"]}
     a = rows["acados SQP-RTI (GN, HPIPM)"]
-    # the default QP interface's rows (results before HPIPM's own interface name no QP solver)
-    tag = " (hpipm-direct)" if "controlkit NMPC gn-rti (hpipm-direct)" in rows else ""
-    c, p = rows[f"controlkit NMPC gn-rti{tag}, compiled"], rows[f"controlkit NMPC gn-rti{tag}"]
+    c, p = rows["controlkit NMPC gn-rti (hpipm-direct), compiled"], rows["controlkit NMPC gn-rti (hpipm-direct)"]
     i = r["settings"]["identity"]
     return (f"the same OCP (exact first steps agree to {i['step_exact_plan_diff']:.0e}): controlkit's compiled "
             f"`gn-rti` {c['ratio_to_acados_wall']:.2f}× acados' wall per step ({c['median_ms']:.2f} against "

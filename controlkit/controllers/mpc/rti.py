@@ -140,6 +140,7 @@ class StageQP:
             raise AssertionError("the QP Hessian lost its block structure")  # the QP solvers index it blockwise
         self.library: str | None = None
         self.qp_solver = qp_solver
+        self._data = data  # the QP data as CasADi matrices (`_qp_data`), whichever solver takes them
         if qp_solver == "hpipm-direct":
             other = sorted(set(qp_options or {}) - {"hpipm"})
             if other:
@@ -152,10 +153,9 @@ class StageQP:
             return
         self._direct = None
         if compile:
-            data, self.library = compiled_function(data)
+            self._data, self.library = compiled_function(data)
         opts = {**_qp_options(qp_solver, N, nx, nu, ns), **(qp_options or {})}
         self._qp = ca.conic("rti_qp", qp_solver, {"h": hsp, "a": A.sparsity()}, opts)
-        self._data = data
 
     def _objective_and_constraints(self, w: ca.SX, x_hat: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, list[ca.SX]]:
         """J, g, the prediction F(x_{N-1}, u_{N-1}) and the data function's extra inputs.
