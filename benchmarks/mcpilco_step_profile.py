@@ -1,7 +1,7 @@
 """Where the time of one MC-PILCO policy-optimisation step goes, on a saved run's model.
 
 Usage: python benchmarks/mcpilco_step_profile.py RUN_DIR [--trial 1] [--steps 100] [--scenario cartpole-se-p2]
-       [--prior] [--compile]
+       [--prior] [--compile] [--ops] [--floor]
 
 Loads trial K's GP (``RUN_DIR/trial_KK/gp``) and the policy of the trial before, then times with
 one thread (fixed seeds):
@@ -17,6 +17,12 @@ machine and as compiled C (`CasadiTorch` ``compile``), alternating, medians of 1
 ``--ops`` then profiles the dropout-free forward + backward with ``torch.profiler`` (eager): the
 operators' share of the step's CPU time (self time, the ten largest), and the share of the
 backward pass.
+
+``--floor`` then times the exact variance's linear algebra alone, the part that no fusion removes:
+the triangular solve L⁻¹K*ᵀ of every step's forward pass and the one its backward adds, over the
+horizon (medians of 15), against the whole step; and the cached-inverse form kᵀK⁻¹k (one matrix
+product, its backward free) with its largest relative error in the variance on the particles'
+states, measured against the Cholesky form: why the step keeps the solves.
 
 ``--compile`` then times ``optimize_policy`` (the same `fast` settings, ``--steps`` steps from the
 same policy) eager and with the particle step fused by ``torch.compile``
@@ -43,6 +49,7 @@ def main() -> None:
     ap.add_argument("--prior", action="store_true", help="the run used the physics prior")
     ap.add_argument("--compile", action="store_true", help="time eager against torch.compile'd steps")
     ap.add_argument("--ops", action="store_true", help="the operators' shares of a step (torch.profiler)")
+    ap.add_argument("--floor", action="store_true", help="the variance's solves alone, and the inverse form's error")
     args = ap.parse_args()
 
     import numpy as np
@@ -118,6 +125,9 @@ def main() -> None:
     if args.ops:
         _ops_profile(whole)
 
+    if args.floor:
+        _variance_floor(model, policy, task, x0, noise, median_ms(whole), median_ms)
+
     if args.prior:
         pr = trainer.prior
         models = {c: GPDynamicsModel.load(gp_dir, prior=PhysicsPrior(pr.plant, pr.spec, compile=c))
@@ -149,6 +159,42 @@ def main() -> None:
         e, f = float(np.median(rates[False])), float(np.median(rates[True]))
         print(f"\n| optimize_policy, s / step (medians of 3) | eager | torch.compile | ratio |\n|---|---|---|---|\n"
               f"| trial {args.trial}, N = {n_train} | {e:.4f} | {f:.4f} | {e / f:.2f} |")
+
+
+def _variance_floor(model, policy, task, x0, noise, whole_ms: float, median_ms) -> None:
+    """The variance's triangular solves alone over the horizon, and the cached-inverse alternative."""
+    import torch
+
+    from controlkit.controllers.mcpilco import particle_rollout
+
+    c = model.posterior
+    with torch.no_grad():
+        xs, us, _ = particle_rollout(model, policy, task, x0, noise=noise)
+        z = model.features(xs[:-1].reshape(-1, xs.shape[-1]), us.reshape(-1, us.shape[-1]))
+        Ks = c.fast.cross(z.unsqueeze(0).expand(c.m, *z.shape))  # (m, T·P, n): every step's particles
+        kss = c.fast.diag(z.unsqueeze(0).expand(c.m, *z.shape))
+        v = torch.linalg.solve_triangular(c.L, Ks.transpose(-2, -1), upper=False)
+        var_chol = kss - (v * v).sum(-2)
+        var_inv = kss - ((Ks @ c.Kinv) * Ks).sum(-1)
+    rel = float(((var_inv - var_chol).abs() / var_chol.clamp_min(1e-300)).max())
+    P, T = x0.shape[0], task.n_steps
+    K1 = Ks[:, :P].contiguous()
+
+    def solves():  # forward L⁻¹K*ᵀ, and the backward's solve with Lᵀ
+        for _ in range(T):
+            w = torch.linalg.solve_triangular(c.L, K1.transpose(-2, -1), upper=False)
+            torch.linalg.solve_triangular(c.L.transpose(-2, -1), w, upper=True)
+
+    def inverse():  # K* K⁻¹ (the backward reuses it)
+        for _ in range(T):
+            K1 @ c.Kinv
+
+    s_ms, i_ms = median_ms(solves), median_ms(inverse)
+    flops = 2 * c.m * P * c.Z.shape[1] ** 2 * T
+    print(f"\n| N | whole step, ms | variance solves (fwd + bwd), ms | share | GFLOP/s | cached-inverse product, ms "
+          f"| its largest relative variance error |\n|---|---|---|---|---|---|---|\n"
+          f"| {c.Z.shape[1]} | {whole_ms:.1f} | {s_ms:.1f} | {100 * s_ms / whole_ms:.0f} % | {flops / s_ms / 1e6:.1f} "
+          f"| {i_ms:.1f} | {rel:.2g} |")
 
 
 def _ops_profile(step) -> None:

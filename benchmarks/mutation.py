@@ -29,8 +29,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 MUTMUT = [sys.executable, "-m", "mutmut"]
 LINE = re.compile(r"^\s+(?P<name>\S+): (?P<status>.+)$")
-#: statuses that count as caught: the tests failed, or ran past mutmut's time limit (an endless loop)
-CAUGHT = ("killed", "timeout")
+#: statuses that count as caught: the tests failed, crashed the test process (a mutant that hands a C
+#: library a wrong size), or ran past mutmut's time limit (an endless loop)
+CAUGHT = ("killed", "segfault", "timeout")
 #: statuses that count against the score: the tests passed, or no test runs the changed code at all
 UNCAUGHT = ("survived", "no tests")
 

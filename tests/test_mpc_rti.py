@@ -1,6 +1,7 @@
 """The Gauss-Newton real-time iteration on the stage-structured QP (solver "gn-rti")."""
 
 import dataclasses
+import re
 
 import casadi as ca
 import numpy as np
@@ -422,6 +423,47 @@ def test_an_hpipm_build_not_checked_before_is_solved_in_a_child_process_first_an
     monkeypatch.setattr(hpipm, "_self_test_in_subprocess", lambda: None)
     monkeypatch.setattr(hpipm, "_verdicts", {})
     assert hpipm.hpipm_library() is not None  # an unknown build that passes is used
+
+
+def test_the_hpipm_self_test_passes_on_this_build_and_fails_when_the_binding_does_not_solve(monkeypatch, capsys):
+    """The self-test the child process runs, in this process (this build is a known one, so a crash
+    cannot happen here): it prints ok, and it fails when the binding returns no solution."""
+    from controlkit.controllers.mpc import hpipm
+
+    hpipm.self_test()
+    assert capsys.readouterr().out.strip() == "ok"
+    monkeypatch.setattr(hpipm.HpipmOcpQp, "solve", lambda self: (0, 0))  # "solved", nothing written
+    with pytest.raises(SystemExit) as exc:
+        hpipm.self_test()
+    assert exc.value.code == 1
+    assert re.fullmatch(r"status 0, differs from the KKT solution by \d\.\de[+-]\d+", capsys.readouterr().out.strip())
+
+
+def test_the_child_self_test_names_how_a_wrong_build_failed(monkeypatch):
+    """What the refusal says comes from the child: its exit status (a crash: the signal) and the last
+    line it wrote to stderr, or that it did not finish."""
+    import subprocess
+
+    from controlkit.controllers.mpc import hpipm
+
+    real = subprocess.run
+    wrong = "import controlkit.controllers.mpc.hpipm as h; h._SET_ALL_ARRAYS = 25; h.self_test()"
+    monkeypatch.setattr(subprocess, "run", lambda cmd, **kw: real([*cmd[:-1], wrong], **kw))
+    why = hpipm._self_test_in_subprocess()
+    assert re.fullmatch(r"its self-test exited with -?[1-9]\d*(: .+)?", why), why
+    fails = "import sys; sys.stderr.write('first\\nHPIPM: bad size\\n'); sys.exit(3)"
+    monkeypatch.setattr(subprocess, "run", lambda cmd, **kw: real([*cmd[:-1], fails], **kw))
+    assert hpipm._self_test_in_subprocess() == "its self-test exited with 3: HPIPM: bad size"
+    quiet = "print('not ok')"
+    monkeypatch.setattr(subprocess, "run", lambda cmd, **kw: real([*cmd[:-1], quiet], **kw))
+    assert hpipm._self_test_in_subprocess() == "its self-test exited with 0"
+
+    def hangs(cmd, **kw):
+        assert kw["timeout"] == 120
+        raise subprocess.TimeoutExpired(cmd, kw["timeout"])
+
+    monkeypatch.setattr(subprocess, "run", hangs)
+    assert hpipm._self_test_in_subprocess() == "its self-test did not finish in 120 s"
 
 
 def test_hpipm_ocp_qp_refuses_sizes_and_arrays_that_do_not_fit_before_hpipm_reads_them():
