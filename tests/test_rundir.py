@@ -2,6 +2,7 @@
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -132,8 +133,12 @@ def test_two_compares_into_one_directory_one_runs_the_other_is_refused(tmp_path)
             if a.poll() is not None:
                 break
             time.sleep(0.05)
+        # paused while the second starts, so that it cannot finish first on a loaded machine
+        a.send_signal(signal.SIGSTOP)
+        assert (out / LOCK_NAME).exists(), "the first compare finished before it could be paused"
         b = subprocess.run(cmd + ["--resume"], capture_output=True, text=True)
     finally:
+        a.send_signal(signal.SIGCONT)
         a_out, a_err = a.communicate(timeout=600)
     assert a.returncode == 0, a_err
     assert b.returncode == 2 and b.stderr.count("\n") == 1 and "in use by pid" in b.stderr, b.stderr
