@@ -196,6 +196,9 @@ def test_controllers_that_do_not_fit_are_refused_before_anything_runs():
     with pytest.raises(ConfigError, match="returns 2 inputs, the plant takes 1"):
         plan(["qube/balance"], wrong_size, 1)
     assert _CALLS["n"] == 2  # the checks of zero on both scenarios, and no cell (that would be 4 more)
+    # limited to no scenario at all: it would run nowhere (the comparison would have no cells)
+    with pytest.raises(ConfigError, match=r"controller 'lqr': scenarios is empty \(leave it out"):
+        plan(["qube/balance"], [ControllerSpec(name="lqr", scenarios=[])], 1)
 
 
 class _TwoInputs:
