@@ -1,6 +1,7 @@
 """The Gauss-Newton real-time iteration on the stage-structured QP (solver "gn-rti")."""
 
 import dataclasses
+import os
 import re
 
 import casadi as ca
@@ -410,6 +411,15 @@ def test_an_hpipm_build_not_checked_before_is_solved_in_a_child_process_first_an
     from controlkit.controllers.mpc import hpipm
 
     assert hpipm._self_test_in_subprocess() is None  # this build passes its own self-test
+    import casadi
+
+    def not_here():
+        raise AssertionError("a known build is self-tested")
+
+    with monkeypatch.context() as m:  # a known build is used as it is, without a child process
+        m.setattr(hpipm, "_verdicts", {})
+        m.setattr(hpipm, "_self_test_in_subprocess", not_here)
+        hpipm._check_build(os.path.join(os.path.dirname(casadi.__file__), "libhpipm.so"))
     wrong = subprocess.run([sys.executable, "-c", "import controlkit.controllers.mpc.hpipm as h; "
                             "h._SET_ALL_ARRAYS = 25; h.self_test()"], capture_output=True, text=True)
     assert wrong.returncode != 0 and "ok" not in wrong.stdout  # the signature of another release is caught
@@ -420,6 +430,8 @@ def test_an_hpipm_build_not_checked_before_is_solved_in_a_child_process_first_an
     with pytest.raises(ConfigError, match=r"HPIPM build .* is not one controlkit's direct interface knows, and its "
                                           r"self-test exited with -11; use qp_solver='hpipm'"):
         hpipm.hpipm_library()
+    with pytest.raises(ConfigError, match="use qp_solver='hpipm'"):  # and so is a QP built on it
+        hpipm.HpipmOcpQp([2, 2], [1, 0], [0, 0], [0, 0], [0, 0])
     monkeypatch.setattr(hpipm, "_self_test_in_subprocess", lambda: None)
     monkeypatch.setattr(hpipm, "_verdicts", {})
     assert hpipm.hpipm_library() is not None  # an unknown build that passes is used
@@ -494,3 +506,39 @@ def test_hpipm_ocp_qp_refuses_sizes_and_arrays_that_do_not_fit_before_hpipm_read
         qp.bind_data({**good, "Z": []})
     with pytest.raises(ConfigError, match=r"HPIPM field 'x' of stage 2 has 1 values, expected 2"):
         qp.bind_solution([np.zeros(1), np.zeros(1), None], [np.zeros(2), np.zeros(2), np.zeros(1)])
+    with pytest.raises(RuntimeError, match="bind_data and bind_solution come before solve"):
+        qp.solve()  # data bound, no solution arrays yet
+    with pytest.raises(RuntimeError, match="bind_data and bind_solution come before solve"):
+        HpipmOcpQp([2, 2], [1, 0], [0, 0], [0, 0], [0, 0]).solve()
+    no_data = HpipmOcpQp([2, 2], [1, 0], [0, 0], [0, 0], [0, 0])
+    no_data.bind_solution([np.zeros(1), np.zeros(0)], [np.zeros(2), np.zeros(2)])
+    with pytest.raises(RuntimeError, match="bind_data and bind_solution come before solve"):
+        no_data.solve()  # solution arrays, no data
+    with pytest.raises(ConfigError, match=r"HPIPM field 'idxbu' of stage 1 must be int32 indices in 0\.\.0, "
+                                          r"got \[1\]"):
+        qp.bind_data({**good, "idxbu": [np.zeros(1, dtype=np.int32), np.ones(1, dtype=np.int32), None]})
+    with pytest.raises(ConfigError, match=r"HPIPM's stage data must be contiguous float64 \(indices int32\) arrays"):
+        qp.bind_data({**good, "A": [np.zeros(8)[::2], np.zeros(4)]})  # float64, not contiguous
+    with pytest.raises(ConfigError, match=r"HPIPM's stage data must be contiguous float64 \(indices int32\) arrays"):
+        qp.bind_data({**good, "b": [np.zeros(2, dtype=np.float32), np.zeros(2)]})
+    want = r"HPIPM's stage sizes need N\+1 entries each, N >= 1"
+    with pytest.raises(ConfigError, match=want):
+        HpipmOcpQp([2], [0], [0], [0], [0])  # N = 0
+    with pytest.raises(ConfigError, match=want):
+        HpipmOcpQp([2, 2, 2], [1, 1], [0, 0, 0], [0, 0, 0], [0, 0, 0])
+    for k, name in enumerate(("nx", "nu", "nbx", "nbu", "ng")):
+        sizes = [[2, 2], [1, 0], [0, 0], [0, 0], [0, 0]]
+        sizes[k] = [sizes[k][0], 1.5]
+        with pytest.raises(ConfigError, match=rf"HPIPM's {name} must be whole numbers >= 0, got \[\d, 1\.5\]"):
+            HpipmOcpQp(*sizes)
+    with pytest.raises(ConfigError, match=r"unknown HPIPM option\(s\) \['tol'\]; expected some of \[.*'mode'.*\]"):
+        HpipmOcpQp([2, 2], [1, 0], [0, 0], [0, 0], [0, 0], {"tol": 1e-6})
+    one = HpipmOcpQp([2, 2], [1, 0], [0, 0], [0, 0], [0, 0])  # N = 1 is a problem; no bounds: no index fields
+    one.bind_data({"A": [np.eye(2).ravel()], "B": [np.ones(2)], "b": [np.zeros(2)], "Q": [np.eye(2).ravel()] * 2,
+                   "S": [np.zeros(2), None], "R": [np.ones(1), None], "q": [np.zeros(2), np.ones(2)],
+                   "r": [np.zeros(1), None]})
+    u, x = [np.zeros(1), np.zeros(0)], [np.zeros(2), np.zeros(2)]
+    one.bind_solution(u, x)
+    # min ½|x0|² + ½u² + ½|x1|² + 1ᵀx1 with x1 = x0 + u·1, x0 free: u = -1/2, x0 = -1/4, x1 = -3/4
+    assert one.solve()[0] == 0
+    assert np.allclose(u[0], -0.5) and np.allclose(x[0], -0.25) and np.allclose(x[1], -0.75)

@@ -246,13 +246,16 @@ class HpipmOcpQp:
     def bind_solution(self, u: Sequence[np.ndarray], x: Sequence[np.ndarray]) -> None:
         """The arrays each solve writes the solution's u_k and x_k into (N+1 each)."""
         N = self.N
-        scratch = [[np.zeros(int(2 * (self.sizes["nbx"][k] + self.sizes["nbu"][k] + self.sizes["ng"][k]) + 1))
-                    for k in range(N + 1)] for _ in range(4)]
-        pi = [np.zeros(int(self.sizes["nx"][k + 1])) for k in range(N)]
+        # the multipliers HPIPM writes as well: room for both sides of every bound and constraint per
+        # stage (and one more), sized here, so that a missing stage is refused and not written past
+        room = [int(2 * (b + c + g) + 1) for b, c, g in zip(*(self.sizes[k].tolist() for k in ("nbx", "nbu", "ng")))]
+        scratch = [[np.zeros(n) for n in room] for _ in range(4)]
+        pi_sizes = self.sizes["nx"][1:].tolist()
+        pi = [np.zeros(n) for n in pi_sizes]
         self._sol_args = (self._sol, self._pointers(u, N + 1, "u", self.sizes["nu"].tolist()),
                           self._pointers(x, N + 1, "x", self.sizes["nx"].tolist()),
-                          self._pointers((), N + 1), self._pointers((), N + 1), self._pointers(pi, N),
-                          *(self._pointers(s, N + 1) for s in scratch), self._pointers((), N + 1),
+                          self._pointers((), N + 1), self._pointers((), N + 1), self._pointers(pi, N, "pi", pi_sizes),
+                          *(self._pointers(s, N + 1, "multipliers", room) for s in scratch), self._pointers((), N + 1),
                           self._pointers((), N + 1))
 
     def solve(self) -> tuple[int, int]:
