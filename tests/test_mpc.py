@@ -47,6 +47,16 @@ def test_reset_clears_the_warm_start_and_the_plan_is_shifted():
     shifted = c.ocp.shift(c._w)
     np.testing.assert_array_equal(shifted[c.ocp.ix[0]], X[1])
     np.testing.assert_array_equal(shifted[c.ocp.iu[:-1].ravel()], U[1:].ravel())
+    # on any plan: every stage moved one on, the last input repeated, the last state propagated by
+    # the plant (the double integrator's exact step, RK4 being exact on it)
+    w = np.random.default_rng(0).normal(size=c._w.shape)
+    s = c.ocp.shift(w)
+    Xw, Uw = w[c.ocp.ix], w[c.ocp.iu]
+    np.testing.assert_array_equal(s[c.ocp.ix[:-1]], Xw[1:])
+    np.testing.assert_array_equal(s[c.ocp.iu[:-1]], Uw[1:])
+    np.testing.assert_array_equal(s[c.ocp.iu[-1]], Uw[-1])
+    (p, v), (u,), dt = Xw[-1], Uw[-1], 0.1
+    np.testing.assert_allclose(s[c.ocp.ix[-1]], [p + v * dt + 0.5 * u * dt**2, v + u * dt], rtol=1e-12)
     c.reset(seed=3)
     assert c.plan is None
 
