@@ -212,3 +212,5 @@ def test_mutation_scores_count_untested_mutants_against_the_module():
     assert s["controlkit.m"]["score"] == 0.5  # a mutant no test runs is not caught
     assert s["controlkit.m"]["survivors"] == ["controlkit.m.x_f__mutmut_2", "controlkit.m.x_f__mutmut_3"]
     assert s["controlkit.n"]["score"] is None  # nothing judged
+    crashed = mutation.scores("    controlkit.c.x_f__mutmut_1: segfault\n    controlkit.c.x_f__mutmut_2: survived\n")
+    assert crashed["controlkit.c"]["caught"] == 1 and crashed["controlkit.c"]["score"] == 0.5  # a crash is caught
