@@ -37,6 +37,17 @@ def test_long_horizon_nmpc_with_inactive_constraints_is_lqr(solver):
         assert not c.step_info["failed"] and c.step_info["solve_s"] > 0
 
 
+def test_the_ocp_refuses_a_task_without_a_cost_or_with_a_time_varying_one():
+    from controlkit.core.costs import SaturatingTrackingCost
+
+    plant, task = DoubleIntegrator(), _di_task()
+    with pytest.raises(ConfigError, match=r"task 'di' has no cost; the NMPC minimises task.cost"):
+        OCP(plant, dataclasses.replace(task, cost=None))
+    tracking = SaturatingTrackingCost(2, 1, lengthscales=[1.0, 1.0], reference=np.zeros((task.n_steps + 1, 2)))
+    with pytest.raises(ConfigError, match=r"task 'di' has a time-varying cost; this NMPC takes regulation tasks"):
+        OCP(plant, dataclasses.replace(task, cost=tracking))
+
+
 def test_reset_clears_the_warm_start_and_the_plan_is_shifted():
     plant, task = DoubleIntegrator(), _di_task()
     c = NMPC(plant, task, NMPCConfig(solver="ipopt", ocp=OCPConfig(horizon=20)))
