@@ -48,6 +48,32 @@ def test_the_ocp_refuses_a_task_without_a_cost_or_with_a_time_varying_one():
         OCP(plant, dataclasses.replace(task, cost=tracking))
 
 
+def test_the_ocp_predicts_with_its_scheme_and_substeps_and_takes_its_bounds_from_the_task_or_the_plant():
+    import casadi as ca
+
+    plant, task = DoubleIntegrator(), _di_task(u_max=3.0)
+    x, u, dt = np.array([0.4, -1.0]), np.array([2.0]), 0.1
+    F = OCP(plant, task, OCPConfig(horizon=5, scheme="euler", substeps=2)).F
+    # two Euler half steps of p'' = u: p + v dt + u dt²/4, v + u dt (RK4 would give u dt²/2)
+    np.testing.assert_allclose(np.asarray(F(x, u)).ravel(), [0.4 - 0.1 + 2.0 * dt**2 / 4, -1.0 + 2.0 * dt], rtol=1e-12)
+    ocp = OCP(plant, task, OCPConfig(horizon=5))
+    np.testing.assert_array_equal(ocp.u_low, [-3.0])
+    np.testing.assert_array_equal(ocp.u_high, [3.0])  # the task's input limits
+    free = dataclasses.replace(task, constraints=Constraints())
+    np.testing.assert_array_equal(OCP(plant, free, OCPConfig(horizon=5)).u_low, plant.inputs.low)  # the plant's
+    np.testing.assert_array_equal(OCP(plant, free, OCPConfig(horizon=5)).u_high, plant.inputs.high)
+    # a state bounded on one side only is softly bounded all the same; an unbounded one is not
+    one_sided = dataclasses.replace(task, constraints=Constraints(x_low=np.array([-np.inf, -np.inf]),
+                                                                  x_high=np.array([1.0, np.inf])))
+    soft = OCP(plant, one_sided, OCPConfig(horizon=5))
+    np.testing.assert_array_equal(soft.soft, [0])
+    assert soft.ns == 1 and soft.x_high.tolist() == [1.0]
+    xs, us = ca.SX.sym("x", 3), ca.SX.sym("u", 1)
+    wrong = ca.Function("wrong", [xs, us], [xs])  # three states for a two-state plant
+    with pytest.raises(ConfigError, match=r"model wrong must map \(x \(2\), u \(1\)\) to x_next \(2\)"):
+        OCP(plant, task, model=wrong)
+
+
 def test_reset_clears_the_warm_start_and_the_plan_is_shifted():
     plant, task = DoubleIntegrator(), _di_task()
     c = NMPC(plant, task, NMPCConfig(solver="ipopt", ocp=OCPConfig(horizon=20)))

@@ -203,10 +203,9 @@ class OCP:
 
     def shift(self, w: NDArray[np.float64]) -> NDArray[np.float64]:
         """The plan moved one stage ahead; the last input repeated, the last state propagated."""
-        out = w.copy()
+        out = w.copy()  # the last input stays as it is: repeated
         out[self.ix[:-1].ravel()] = w[self.ix[1:].ravel()]
         out[self.iu[:-1].ravel()] = w[self.iu[1:].ravel()]
-        out[self.iu[-1]] = w[self.iu[-1]]
         out[self.ix[-1]] = np.asarray(self.F(w[self.ix[-1]], w[self.iu[-1]])).ravel()
         if self.ns:
             out[self.is_[:-1].ravel()] = w[self.is_[1:].ravel()]
