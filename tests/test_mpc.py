@@ -68,6 +68,15 @@ def test_the_ocp_predicts_with_its_scheme_and_substeps_and_takes_its_bounds_from
     soft = OCP(plant, one_sided, OCPConfig(horizon=5))
     np.testing.assert_array_equal(soft.soft, [0])
     assert soft.ns == 1 and soft.x_high.tolist() == [1.0]
+    # the softened rows, x_k + s_k >= x_low and x_k - s_k <= x_high, at every stage and at the end
+    w = np.random.default_rng(1).normal(size=soft.nw)
+    g = np.asarray(soft.g_of(w, np.zeros(2), np.zeros((2, 5)))).ravel()
+    N, blk = soft.N, 2 + 2 * soft.ns
+    rows = [g[2 + k * blk + 2:2 + (k + 1) * blk] for k in range(N)] + [g[2 + N * blk:]]
+    for k, r in enumerate(rows):
+        xk, sk = w[soft.ix[k]][soft.soft], w[soft.is_[k]]
+        np.testing.assert_allclose(r, np.concatenate([xk + sk, xk - sk]), rtol=1e-14, err_msg=f"stage {k}")
+    assert soft.lbg[-2] == -np.inf and soft.ubg[-2] == np.inf and soft.ubg[-1] == 1.0
     xs, us = ca.SX.sym("x", 3), ca.SX.sym("u", 1)
     wrong = ca.Function("wrong", [xs, us], [xs])  # three states for a two-state plant
     with pytest.raises(ConfigError, match=r"model wrong must map \(x \(2\), u \(1\)\) to x_next \(2\)"):
