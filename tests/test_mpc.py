@@ -37,6 +37,16 @@ def test_long_horizon_nmpc_with_inactive_constraints_is_lqr(solver):
         assert not c.step_info["failed"] and c.step_info["solve_s"] > 0
 
 
+@pytest.mark.parametrize(("field", "bad", "rule"), [
+    ("horizon", 0, "an integer >= 1"), ("substeps", 0, "an integer >= 1"),
+    ("terminal_weight", -1.0, "a finite number >= 0"), ("slack_l1", 0.0, "a finite number > 0"),
+    ("slack_l2", 0.0, "a finite number > 0")])
+def test_ocp_settings_out_of_range_are_refused_by_name(field, bad, rule):
+    with pytest.raises(ConfigError, match=rf"^{field} must be {rule}, got {bad}$"):
+        OCPConfig(**{field: bad})
+    OCPConfig(**{field: {"horizon": 1, "substeps": 1}.get(field, 0.0 if field == "terminal_weight" else 1e-9)})
+
+
 def test_the_ocp_refuses_a_task_without_a_cost_or_with_a_time_varying_one():
     from controlkit.core.costs import SaturatingTrackingCost
 
