@@ -451,6 +451,20 @@ def test_the_hpipm_self_test_passes_on_this_build_and_fails_when_the_binding_doe
     assert re.fullmatch(r"status 0, differs from the KKT solution by \d\.\de[+-]\d+", capsys.readouterr().out.strip())
 
 
+def test_hpipm_is_loaded_once_and_a_casadi_package_without_it_is_named(monkeypatch, tmp_path):
+    import casadi
+
+    from controlkit.controllers.mpc import hpipm
+
+    assert hpipm.hpipm_library() is hpipm.hpipm_library()  # one handle, typed once
+    monkeypatch.setattr(hpipm, "_lib", None)
+    monkeypatch.setattr(casadi, "__file__", str(tmp_path / "__init__.py"))  # a casadi build without HPIPM
+    for check in (True, False):
+        with pytest.raises(ConfigError, match=rf"HPIPM could not be loaded from the casadi package \(no libhpipm.so "
+                                              rf"in {tmp_path}\); use qp_solver='qrqp' or 'osqp'"):
+            hpipm.hpipm_library(check=check)
+
+
 def test_the_child_self_test_names_how_a_wrong_build_failed(monkeypatch):
     """What the refusal says comes from the child: its exit status (a crash: the signal) and the last
     line it wrote to stderr, or that it did not finish."""
@@ -506,6 +520,8 @@ def test_hpipm_ocp_qp_refuses_sizes_and_arrays_that_do_not_fit_before_hpipm_read
         qp.bind_data({**good, "Z": []})
     with pytest.raises(ConfigError, match=r"HPIPM field 'x' of stage 2 has 1 values, expected 2"):
         qp.bind_solution([np.zeros(1), np.zeros(1), None], [np.zeros(2), np.zeros(2), np.zeros(1)])
+    with pytest.raises(ConfigError, match=r"HPIPM field 'u' of stage 0 has 2 values, expected 1"):
+        qp.bind_solution([np.zeros(2), np.zeros(1), None], [np.zeros(2)] * 3)
     with pytest.raises(RuntimeError, match="bind_data and bind_solution come before solve"):
         qp.solve()  # data bound, no solution arrays yet
     with pytest.raises(RuntimeError, match="bind_data and bind_solution come before solve"):

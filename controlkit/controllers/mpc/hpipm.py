@@ -88,6 +88,9 @@ def hpipm_library(*, check: bool = True) -> ctypes.CDLL:
     import casadi
 
     here = os.path.dirname(casadi.__file__)
+    if not os.path.isfile(os.path.join(here, "libhpipm.so")):
+        raise ConfigError(f"HPIPM could not be loaded from the casadi package (no libhpipm.so in {here}); "
+                          "use qp_solver='qrqp' or 'osqp'")
     if check:
         _check_build(os.path.join(here, "libhpipm.so"))
     try:
