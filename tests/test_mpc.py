@@ -47,6 +47,14 @@ def test_ocp_settings_out_of_range_are_refused_by_name(field, bad, rule):
     OCPConfig(**{field: {"horizon": 1, "substeps": 1}.get(field, 0.0 if field == "terminal_weight" else 1e-9)})
 
 
+def test_the_ocp_of_a_two_input_plant_has_two_inputs_per_stage_and_their_cost():
+    b = build("ball-balancer/stabilize-50hz")  # 10 states, 2 motor voltages, 8 softly bounded states
+    ocp = OCP(b.plant, b.task, OCPConfig(horizon=3))
+    assert ocp.iu.shape == (3, 2) and ocp.ix.shape == (4, 10) and ocp.nw == 4 * 10 + 3 * 2 + 4 * ocp.ns
+    x, u = np.zeros(10), np.array([0.0, 1.5])
+    np.testing.assert_allclose(float(ocp.stage(x, u)), float(b.task.cost.numpy(x[None], u[None])[0]), rtol=1e-12)
+
+
 def test_the_ocp_refuses_a_task_without_a_cost_or_with_a_time_varying_one():
     from controlkit.core.costs import SaturatingTrackingCost
 
