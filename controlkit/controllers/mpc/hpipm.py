@@ -252,9 +252,10 @@ class HpipmOcpQp:
         # the multipliers HPIPM writes as well: room for both sides of every bound and constraint per
         # stage (and one more), sized here, so that a missing stage is refused and not written past
         room = [int(2 * (b + c + g) + 1) for b, c, g in zip(*(self.sizes[k].tolist() for k in ("nbx", "nbu", "ng")))]
-        scratch = [[np.zeros(n) for n in room] for _ in range(4)]
+        # owned here (not only through `_keep`): HPIPM writes into them at every solve
+        self._multipliers = scratch = [[np.zeros(n) for n in room] for _ in range(4)]
         pi_sizes = self.sizes["nx"][1:].tolist()
-        pi = [np.zeros(n) for n in pi_sizes]
+        self._pi = pi = [np.zeros(n) for n in pi_sizes]
         self._sol_args = (self._sol, self._pointers(u, N + 1, "u", self.sizes["nu"].tolist()),
                           self._pointers(x, N + 1, "x", self.sizes["nx"].tolist()),
                           self._pointers((), N + 1), self._pointers((), N + 1), self._pointers(pi, N, "pi", pi_sizes),
