@@ -93,7 +93,8 @@ class ControllerSpec:
         if self.scenarios is not None:
             object.__setattr__(self, "scenarios", tuple(self.scenarios))
             if not self.scenarios:  # it would run nowhere: a comparison of no cells
-                raise ConfigError(f"controller {self.name!r}: scenarios is empty (leave it out to run on every scenario)")
+                raise ConfigError(f"controller {self.name!r}: scenarios is empty "
+                                  "(leave it out to run on every scenario)")
         if self.seeds is not None:
             object.__setattr__(self, "seeds", tuple(seeds_from(list(self.seeds))))
         b = self.wall_budget_s
