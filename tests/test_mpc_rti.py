@@ -456,6 +456,7 @@ def test_hpipm_is_loaded_once_and_a_casadi_package_without_it_is_named(monkeypat
 
     from controlkit.controllers.mpc import hpipm
 
+    monkeypatch.setattr(hpipm, "_lib", None)  # loaded afresh here (an earlier test may have loaded it)
     assert hpipm.hpipm_library() is hpipm.hpipm_library()  # one handle, typed once
     monkeypatch.setattr(hpipm, "_lib", None)
     monkeypatch.setattr(casadi, "__file__", str(tmp_path / "__init__.py"))  # a casadi build without HPIPM
@@ -463,6 +464,9 @@ def test_hpipm_is_loaded_once_and_a_casadi_package_without_it_is_named(monkeypat
         with pytest.raises(ConfigError, match=rf"HPIPM could not be loaded from the casadi package \(no libhpipm.so "
                                               rf"in {tmp_path}\); use qp_solver='qrqp' or 'osqp'"):
             hpipm.hpipm_library(check=check)
+    (tmp_path / "libhpipm.so").write_bytes(b"not a shared library")
+    with pytest.raises(ConfigError, match=r"HPIPM could not be loaded from the casadi package \(.*libblasfeo.so"):
+        hpipm.hpipm_library(check=False)
 
 
 def test_the_child_self_test_names_how_a_wrong_build_failed(monkeypatch):
