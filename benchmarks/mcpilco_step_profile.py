@@ -163,22 +163,28 @@ def main() -> None:
 
 def _variance_floor(model, policy, task, x0, noise, whole_ms: float, median_ms) -> None:
     """The variance's triangular solves alone over the horizon, and the cached-inverse alternative."""
+    import dataclasses
+
     import torch
 
     from controlkit.controllers.mcpilco import particle_rollout
 
     c = model.posterior
+    P, T = x0.shape[0], task.n_steps
     with torch.no_grad():
         xs, us, _ = particle_rollout(model, policy, task, x0, noise=noise)
-        z = model.features(xs[:-1].reshape(-1, xs.shape[-1]), us.reshape(-1, us.shape[-1]))
-        Ks = c.fast.cross(z.unsqueeze(0).expand(c.m, *z.shape))  # (m, T·P, n): every step's particles
-        kss = c.fast.diag(z.unsqueeze(0).expand(c.m, *z.shape))
-        v = torch.linalg.solve_triangular(c.L, Ks.transpose(-2, -1), upper=False)
-        var_chol = kss - (v * v).sum(-2)
-        var_inv = kss - ((Ks @ c.Kinv) * Ks).sum(-1)
-    rel = float(((var_inv - var_chol).abs() / var_chol.clamp_min(1e-300)).max())
-    P, T = x0.shape[0], task.n_steps
-    K1 = Ks[:, :P].contiguous()
+        x, u = xs[:-1].reshape(-1, xs.shape[-1]), us.reshape(-1, us.shape[-1])  # every step's particles
+        cholesky = model.config
+        try:  # the model's own predictive in both of its variance forms
+            var = {}
+            for form in ("cholesky", "inverse"):
+                model.config = dataclasses.replace(cholesky, variance=form)
+                var[form] = model.predict_outputs(x, u)[1]
+        finally:
+            model.config = cholesky
+        z = model.features(x[:P], u[:P])
+        K1 = c.fast.cross(z.unsqueeze(0).expand(c.m, *z.shape)).contiguous()  # (m, P, n): the first step's
+    rel = float(((var["inverse"] - var["cholesky"]).abs() / var["cholesky"].clamp_min(1e-300)).max())
 
     def solves():  # forward L⁻¹K*ᵀ, and the backward's solve with Lᵀ
         for _ in range(T):

@@ -88,14 +88,15 @@ def hpipm_library(*, check: bool = True) -> ctypes.CDLL:
     import casadi
 
     here = os.path.dirname(casadi.__file__)
-    if not os.path.isfile(os.path.join(here, "libhpipm.so")):
+    path = os.path.join(here, "libhpipm.so")
+    if not os.path.isfile(path):
         raise ConfigError(f"HPIPM could not be loaded from the casadi package (no libhpipm.so in {here}); "
                           "use qp_solver='qrqp' or 'osqp'")
     if check:
-        _check_build(os.path.join(here, "libhpipm.so"))
+        _check_build(path)
     try:
         ctypes.CDLL(os.path.join(here, "libblasfeo.so"), mode=ctypes.RTLD_GLOBAL)
-        lib = ctypes.CDLL(os.path.join(here, "libhpipm.so"))
+        lib = ctypes.CDLL(path)
     except OSError as exc:
         raise ConfigError(f"HPIPM could not be loaded from the casadi package ({exc})") from exc
     i, ip, dp = ctypes.c_int, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_double)
@@ -250,12 +251,12 @@ class HpipmOcpQp:
         """The arrays each solve writes the solution's u_k and x_k into (N+1 each)."""
         N = self.N
         # the multipliers HPIPM writes as well: room for both sides of every bound and constraint per
-        # stage (and one more), sized here, so that a missing stage is refused and not written past
+        # stage (and one more), sized here, so that a missing stage is refused and not written past;
+        # `_pointers` keeps them alive with the object
         room = [int(2 * (b + c + g) + 1) for b, c, g in zip(*(self.sizes[k].tolist() for k in ("nbx", "nbu", "ng")))]
-        # owned here (not only through `_keep`): HPIPM writes into them at every solve
-        self._multipliers = scratch = [[np.zeros(n) for n in room] for _ in range(4)]
+        scratch = [[np.zeros(n) for n in room] for _ in range(4)]
         pi_sizes = self.sizes["nx"][1:].tolist()
-        self._pi = pi = [np.zeros(n) for n in pi_sizes]
+        pi = [np.zeros(n) for n in pi_sizes]
         self._sol_args = (self._sol, self._pointers(u, N + 1, "u", self.sizes["nu"].tolist()),
                           self._pointers(x, N + 1, "x", self.sizes["nx"].tolist()),
                           self._pointers((), N + 1), self._pointers((), N + 1), self._pointers(pi, N, "pi", pi_sizes),
