@@ -4,7 +4,7 @@ Usage: python benchmarks/mcpilco_cartpole.py [--seeds 0 1 2] [--fast] [--prior] 
                                              [--out DIR] [--jobs 2] [--exploration sinusoids] [--[no-]compile]
                                              [--symmetry none|odd] [--state-scales STATE=S ... | none]
                                              [--data-limits STATE=L ... | none]
-                                             [--cost-barriers STATE=B ... | none]
+                                             [--cost-barriers STATE=B ... | none] [--[no-]keep-previous]
        python benchmarks/mcpilco_cartpole.py --step-timing [--compile]
 
 Records per trial the success rate (rule in controlkit.controllers.mcpilco.experiments), the
@@ -35,7 +35,8 @@ def map_jobs(fn, jobs: list, n_jobs: int) -> list:
 
 def run_seed(args: tuple) -> dict:
     """One seed's run (resumed where its directory already holds trials); its trials' summary rows."""
-    seed, scenario, fast, prior, trials, out, exploration, compile_, drop, symmetry, scales, limits, barriers = args
+    (seed, scenario, fast, prior, trials, out, exploration, compile_, drop, symmetry, scales, limits, barriers,
+     keep) = args
     import torch
 
     torch.set_num_threads(1)
@@ -43,7 +44,7 @@ def run_seed(args: tuple) -> dict:
 
     sim, task, trainer = build(scenario, fast_run=fast, prior=prior, n_trials=trials, exploration=exploration,
                                compile=compile_, drop_inputs=drop, symmetry=symmetry, state_scales=scales,
-                               data_limits=limits, cost_barriers=barriers)
+                               data_limits=limits, cost_barriers=barriers, keep_previous=keep)
     t0 = time.perf_counter()
     _, res = trainer.fit(sim, task, seed=seed, run_dir=Path(out) / f"seed_{seed}", resume=True, progress=False)
     return {"seed": seed, "trials": res.trials, "wall_s": time.perf_counter() - t0}
@@ -144,6 +145,8 @@ def main() -> None:
     ap.add_argument("--cost-barriers", nargs="+", default=None, metavar="STATE=B",
                     help="optimise the policy with a logistic barrier on |STATE| at B added to the cost, e.g. "
                          "theta=1.3; 'none' for no barriers (default: the scenario's)")
+    ap.add_argument("--keep-previous", action=argparse.BooleanOptionalAction, default=None,
+                    help="MCPilcoConfig.keep_previous (default: the preset's)")
     ap.add_argument("--out", default="mcpilco_bench")
     args = ap.parse_args()
     try:
@@ -156,7 +159,8 @@ def main() -> None:
         step_timing(compiled=bool(args.compile))
         return
     jobs = [(s, args.scenario, args.fast, args.prior, args.trials, args.out, args.exploration, args.compile,
-             tuple(args.drop_inputs) if args.drop_inputs else None, args.symmetry, scales, limits, barriers)
+             tuple(args.drop_inputs) if args.drop_inputs else None, args.symmetry, scales, limits, barriers,
+             args.keep_previous)
             for s in args.seeds]
     runs = map_jobs(run_seed, jobs, args.jobs)
     n = args.trials
@@ -166,7 +170,8 @@ def main() -> None:
           f"{', GP symmetry ' + args.symmetry if args.symmetry else ''}"
           f"{'' if scales is None else ', policy scales ' + (str(scales) if scales else 'none')}"
           f"{'' if limits is None else ', data limits ' + (str(limits) if limits else 'none')}"
-          f"{'' if barriers is None else ', cost barriers ' + (str(barriers) if barriers else 'none')}), "
+          f"{'' if barriers is None else ', cost barriers ' + (str(barriers) if barriers else 'none')}"
+          f"{'' if args.keep_previous is None else ', keep previous ' + ('on' if args.keep_previous else 'off')}), "
           f"{args.exploration} exploration, seeds {args.seeds}")
     print("| trial (0-based) | interaction s | success at this trial | first success by this trial | "
           "median policy s | median steps | median fit s |\n|---|---|---|---|---|---|---|")

@@ -3,7 +3,8 @@
 Usage: python benchmarks/mcpilco_replay.py SOURCE [SOURCE ...] --from-trial K [--seeds 0 1] [--fast]
                                            [--scenario cartpole-se-p2] [--trials 5] [--jobs 2] [--smoke]
                                            [--drop-inputs STATE ...] [--symmetry none|odd]
-                                           [--set KEY=VALUE ...] [--set-from-trial J] --out DIR
+                                           [--set KEY=VALUE ...] [--set-from-trial J] [--[no-]keep-previous]
+                                           --out DIR
 
 For each seed, the first K trials of SOURCE/seed_N (its exploration, config, trial directories and
 summary rows) are copied to DIR/seed_N and the run is resumed (``resume=True``) with the current
@@ -72,15 +73,20 @@ def prepare(src: Path, dst: Path, k: int, current: dict, sets: dict | None = Non
     Reused trials from ``set_from`` on are checked against the current settings with ``sets``.
     """
     set_from = k if set_from is None else set_from
+    summary = json.loads((src / "summary.json").read_text())
+    rule_changed = False
     for t in range(k):
         old, new = _ran_with(src, t), _trial_settings(current, t, sets if t >= set_from else None)
         if old != new:
             diff = sorted(key for key in set(old) | set(new) if old.get(key) != new.get(key))
+            rows = summary["trials"]
+            if diff == ["keep_previous"] and (t == 0 or (t < len(rows) and rows[t].get("kept_previous") is False)):
+                rule_changed = True
+                continue  # the rule did not apply in this trial: it ran as it would have without it
             if "policy_opt" in diff:
                 diff += sorted(f"policy_opt.{f}" for f in set(old["policy_opt"]) | set(new["policy_opt"])
                                if old["policy_opt"].get(f) != new["policy_opt"].get(f))
             raise SystemExit(f"{src}: trial {t} ran with settings that differ from the current ones in {diff}")
-    summary = json.loads((src / "summary.json").read_text())
     if len(summary["trials"]) < k:
         raise SystemExit(f"{src} has {len(summary['trials'])} finished trials, fewer than --from-trial {k}")
     if dst.exists():
@@ -88,6 +94,10 @@ def prepare(src: Path, dst: Path, k: int, current: dict, sets: dict | None = Non
     dst.mkdir(parents=True)
     for name in ("exploration.npz", "config.json"):
         shutil.copy2(src / name, dst / name)
+    if rule_changed:  # the replay's run directory says the rule it runs with (its resume checks it)
+        cfg = json.loads((dst / "config.json").read_text())
+        cfg["config"]["keep_previous"] = current["keep_previous"]
+        (dst / "config.json").write_text(json.dumps(cfg, indent=2))
     for t in range(k):
         shutil.copytree(src / f"trial_{t:02d}", dst / f"trial_{t:02d}")
     rows = summary["trials"]
@@ -109,7 +119,7 @@ def _parse_sets(items: list[str]) -> dict:
 
 
 def run_seed(args: tuple) -> dict:
-    seed, scenario, fast, smoke, trials, out, set_from, sets, drop, symmetry = args
+    seed, scenario, fast, smoke, trials, out, set_from, sets, drop, symmetry, keep = args
     import dataclasses
 
     import torch
@@ -119,7 +129,7 @@ def run_seed(args: tuple) -> dict:
     from controlkit.controllers.mcpilco.experiments import build
 
     sim, task, trainer = build(scenario, fast_run=fast, smoke_run=smoke, n_trials=trials, drop_inputs=drop,
-                               symmetry=symmetry)
+                               symmetry=symmetry, keep_previous=keep)
     if sets:
         override = dataclasses.replace(trainer.config.policy_opt, **sets)
 
@@ -160,12 +170,15 @@ def main() -> None:
     ap.add_argument("--symmetry", choices=["none", "odd"], default=None,
                     help="the GPs' symmetry in every trial, as the source ran "
                          "(benchmarks/mcpilco_cartpole.py --symmetry)")
+    ap.add_argument("--keep-previous", action=argparse.BooleanOptionalAction, default=None,
+                    help="MCPilcoConfig.keep_previous in every trial (default: the preset's); a reused trial that "
+                         "ran with the other choice is accepted where the rule did not apply in it")
     args = ap.parse_args()
     from controlkit.controllers.mcpilco.experiments import build
 
     drop = None if args.drop_inputs is None else tuple(args.drop_inputs)
     current = build(args.scenario, fast_run=args.fast, smoke_run=args.smoke, n_trials=args.trials,
-                    drop_inputs=drop, symmetry=args.symmetry)[2].config.to_dict()
+                    drop_inputs=drop, symmetry=args.symmetry, keep_previous=args.keep_previous)[2].config.to_dict()
     sets = _parse_sets(args.set)
     import dataclasses
 
@@ -203,8 +216,8 @@ def main() -> None:
         {"sources": {s: str(found[s][0]) for s in seeds}, "from_trial": args.from_trial, "commit": commit,
          "scenario": args.scenario, "fast": args.fast, "config": current,
          "set_for_replayed_trials": sets, "set_from_trial": set_from}, indent=2))
-    jobs = [(s, args.scenario, args.fast, args.smoke, args.trials, args.out, set_from, sets, drop, args.symmetry)
-            for s in seeds]
+    jobs = [(s, args.scenario, args.fast, args.smoke, args.trials, args.out, set_from, sets, drop, args.symmetry,
+             args.keep_previous) for s in seeds]
     runs = map_jobs(run_seed, jobs, args.jobs)
     import numpy as np
 

@@ -85,6 +85,31 @@ def test_replay_benchmark_equals_an_uninterrupted_run(tmp_path, monkeypatch):
     assert [t["rollout_cost"] for t in runs[0]["trials"]] == [t["rollout_cost"] for t in ref.trials]
 
 
+def test_replay_without_keep_previous_reuses_only_trials_the_rule_did_not_change(tmp_path, monkeypatch):
+    """A keep-previous run replayed without the rule: trials in which it did not apply are reused, others refused."""
+    import mcpilco_replay
+
+    sim, task, trainer = build("cartpole-se-p2", smoke_run=True, n_trials=3, keep_previous=True)
+    _, src = trainer.fit(sim, task, seed=3, run_dir=tmp_path / "src" / "seed_3", progress=False)
+    sim, task, trainer = build("cartpole-se-p2", smoke_run=True, n_trials=3)
+    _, ref = trainer.fit(sim, task, seed=3, run_dir=tmp_path / "ref" / "seed_3", progress=False)
+    assert src.trials[1]["kept_previous"] is False  # this seed's trial 1 runs as without the rule
+    argv = ["replay", str(tmp_path / "src"), "--smoke", "--trials", "3", "--no-keep-previous"]
+    monkeypatch.setattr(sys, "argv", argv + ["--from-trial", "2", "--out", str(tmp_path / "a")])
+    mcpilco_replay.main()
+    runs = json.loads((tmp_path / "a" / "results.json").read_text())
+    assert [t["rollout_cost"] for t in runs[0]["trials"]] == [t["rollout_cost"] for t in ref.trials]
+    # a trial in which the rule put the previous policy back is not what a run without it gives
+    summary = tmp_path / "src" / "seed_3" / "summary.json"
+    rows = json.loads(summary.read_text())
+    rows["trials"][1]["kept_previous"] = True
+    summary.write_text(json.dumps(rows))
+    monkeypatch.setattr(sys, "argv", argv + ["--from-trial", "2", "--out", str(tmp_path / "b")])
+    with pytest.raises(SystemExit, match=r"trial 1 .*keep_previous"):
+        mcpilco_replay.main()
+    assert not (tmp_path / "b").exists()
+
+
 def test_paths_figure_script(tmp_path, monkeypatch, capsys):
     """benchmarks/mcpilco_paths_figure.py draws a saved trial's particles both ways and reports fractions."""
     import mcpilco_paths_figure

@@ -299,7 +299,8 @@ def cmd_mcpilco(args: argparse.Namespace) -> int:
                                    drop_inputs=tuple(args.drop_inputs) if args.drop_inputs else None,
                                    symmetry=args.symmetry, state_scales=parse_state_scales(args.state_scales),
                                    data_limits=parse_data_limits(args.data_limits),
-                                   cost_barriers=parse_cost_barriers(args.cost_barriers))
+                                   cost_barriers=parse_cost_barriers(args.cost_barriers),
+                                   keep_previous=args.keep_previous)
         if args.resume:
             check_resume(out, {"scenario": trainer.name, "seed": args.seed, "config": trainer.config.to_dict(),
                                "task": task.name})
@@ -420,6 +421,9 @@ def _add_mcpilco(sub: Any) -> None:
                     help="the policy is optimised with a logistic barrier on |STATE| at B added to the cost, "
                          "e.g. theta=1.3 (walls the model does not know); the reported cost is the task's; "
                          "'none' for no barriers (default: the preset's)")
+    mc.add_argument("--keep-previous", action=argparse.BooleanOptionalAction, default=None,
+                    help="from the second trial on, deploy the previous policy when its particle cost on the new "
+                         "model is lower than the newly optimised one's (default: the preset's)")
     mc.add_argument("--resume", action="store_true", help="continue after the last finished trial")
     mc.add_argument("--quiet", action="store_true", help="no progress bars")
     mc.set_defaults(func=cmd_mcpilco)

@@ -176,9 +176,15 @@ def float32_torch():
     torch.set_default_dtype(old)
 
 
+@pytest.fixture
+def sb3_logdir(tmp_path, monkeypatch):
+    """sb3's default logger makes an SB3-<date> folder at every learn(): inside the test's folder, not /tmp."""
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3"))
+
+
 @pytest.mark.filterwarnings("ignore::UserWarning")
 @pytest.mark.parametrize("env_id", sorted(ENV_IDS))
-def test_sb3_vectorised_envs_and_a_short_ppo_run(env_id, float32_torch):
+def test_sb3_vectorised_envs_and_a_short_ppo_run(env_id, float32_torch, sb3_logdir):
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
@@ -193,7 +199,7 @@ def test_sb3_vectorised_envs_and_a_short_ppo_run(env_id, float32_torch):
     venv.close()
 
 
-def test_sb3_contrib_trpo_runs_on_the_qube(float32_torch):
+def test_sb3_contrib_trpo_runs_on_the_qube(float32_torch, sb3_logdir):
     pytest.importorskip("sb3_contrib")
     from sb3_contrib import TRPO
     from stable_baselines3.common.env_util import make_vec_env

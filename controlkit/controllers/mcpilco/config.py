@@ -289,6 +289,12 @@ class MCPilcoConfig:
             ±1.5 rad, while the GP's particles, which know no wall, swung the pendulum up with the arm
             at up to 35 rad. The plant rollouts' costs, and everything reported, stay the task's.
         barrier_steepness: k of every barrier [1/unit of the state].
+        keep_previous: From the second trial on, deploy the previous trial's policy instead of the
+            newly optimised one when its particle cost on the newly fitted model is lower: both
+            without dropout, on one draw of initial particles and model noise made after the
+            optimisation (not the one it ran on, which favours the new policy). Not the paper's
+            rule: a guard against an optimisation that ends worse than where it started, in the
+            model it optimised on. The trial's summary row says whether it applied.
         policy_opt: Policy optimisation settings for every trial...
         first_policy_opt: ...except trial 0, when given.
         pms: Partially-measured-system settings (None: all states measured).
@@ -305,6 +311,7 @@ class MCPilcoConfig:
     data_limits: tuple[tuple[str, float], ...] = ()
     cost_barriers: tuple[tuple[str, float], ...] = ()
     barrier_steepness: float = 10.0
+    keep_previous: bool = False
     policy_opt: PolicyOptConfig = field(default_factory=lambda: PolicyOptConfig(max_steps=4000))
     first_policy_opt: PolicyOptConfig | None = field(default_factory=lambda: PolicyOptConfig(max_steps=2000))
     pms: PMSConfig | None = None
@@ -321,6 +328,8 @@ class MCPilcoConfig:
         object.__setattr__(self, "data_limits", limits)
         object.__setattr__(self, "cost_barriers", check_state_pairs("cost_barriers", self.cost_barriers, "bound"))
         check_positive("barrier_steepness", self.barrier_steepness)
+        if not isinstance(self.keep_previous, bool):
+            raise ConfigError(f"keep_previous must be True or False, got {self.keep_previous!r}")
 
     def policy_opt_for(self, trial: int) -> PolicyOptConfig:
         """Settings of trial ``trial`` (0-based)."""

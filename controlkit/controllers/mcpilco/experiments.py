@@ -76,7 +76,7 @@ def fast(config: MCPilcoConfig) -> MCPilcoConfig:
 
 
 def _overrides(cfg: MCPilcoConfig, plant: Any, *, n_trials, exploration, drop_inputs, symmetry, state_scales,
-               data_limits, cost_barriers, compile) -> MCPilcoConfig:
+               data_limits, cost_barriers, compile, keep_previous=None) -> MCPilcoConfig:
     """`build`'s overrides of a preset's settings, each name checked against the plant before any run."""
     if n_trials is not None:
         cfg = dataclasses.replace(cfg, n_trials=n_trials)
@@ -97,6 +97,8 @@ def _overrides(cfg: MCPilcoConfig, plant: Any, *, n_trials, exploration, drop_in
     if cost_barriers is not None:
         cfg = dataclasses.replace(cfg, cost_barriers=tuple(cost_barriers))
         plant.states.indices([n for n, _ in cfg.cost_barriers])  # an unknown name raises here, before any run
+    if keep_previous is not None:
+        cfg = dataclasses.replace(cfg, keep_previous=keep_previous)  # checked there
     if compile is not None:
         first = cfg.first_policy_opt
         cfg = dataclasses.replace(cfg, policy_opt=dataclasses.replace(cfg.policy_opt, compile=bool(compile)),
@@ -128,7 +130,7 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
           symmetry: str | None = None, state_scales: tuple[tuple[str, float], ...] | None = None,
           data_limits: tuple[tuple[str, float], ...] | None = None,
           cost_barriers: tuple[tuple[str, float], ...] | None = None,
-          duration: float | None = None) -> tuple[Simulator, Any, MCPilco]:
+          keep_previous: bool | None = None, duration: float | None = None) -> tuple[Simulator, Any, MCPilco]:
     """(simulator, task, trainer) of scenario ``name``.
 
     Args:
@@ -155,6 +157,7 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
             the scenario's.
         cost_barriers: `MCPilcoConfig.cost_barriers`: pairs (state, bound); ``()`` for none; None
             keeps the scenario's.
+        keep_previous: `MCPilcoConfig.keep_previous`; None keeps the scenario's.
         duration: Episode length [s] instead of the scenario's.
     """
     if name not in PRESETS:
@@ -182,7 +185,7 @@ def build(name: str, *, smoke_run: bool = False, fast_run: bool = False, n_trial
         cfg = smoke(cfg)
     cfg = _overrides(cfg, plant, n_trials=n_trials, exploration=exploration, drop_inputs=drop_inputs,
                      symmetry=symmetry, state_scales=state_scales, data_limits=data_limits,
-                     cost_barriers=cost_barriers, compile=compile)
+                     cost_barriers=cost_barriers, compile=compile, keep_previous=keep_previous)
     pr = _prior(sc, gsc, sim) if prior else None
     success = task.success
     if smoke_run:

@@ -320,6 +320,8 @@ class MCPilco:
         cfg, model, policy = self.config, run.model, run.policy
         opt_cfg = cfg.policy_opt_for(trial)
         rng, gen, _ = _trial_seeds(run.seed, trial)
+        previous = ({k: v.detach().clone() for k, v in policy.state_dict().items()}
+                    if cfg.keep_previous and trial > 0 else None)
         t0 = time.perf_counter()
         X, U, Xn = run.data.arrays()
         self._fit(model, X, U, Xn, gen, trial)
@@ -333,7 +335,12 @@ class MCPilco:
             policy.eval()
             x0_eval = torch.as_tensor(task.initial_state.sample(rng, opt_cfg.n_particles))
             dyn = particle_dynamics(model, opt_cfg.n_particles, opt_cfg, gen)
+            draw = gen.get_state()
             xs, _, per = particle_rollout(dyn, policy, learn, x0_eval, gen, pms=run.pms)
+            kept = previous_cost = None
+            if previous is not None:
+                xs, per, previous_cost, kept = self._keep_previous(policy, previous, dyn, learn, x0_eval, gen, draw,
+                                                                   run.pms, xs, per)
         traj = self._plant_rollout(sim, PolicyController(policy, task.dt), task, rng)
         run.rollouts.append(traj)
         new, left_out = self._transitions(traj, sim)
@@ -347,6 +354,8 @@ class MCPilco:
                "nan_resamples": opt_log.nan_resamples, "reinitialised_at": opt_log.reinitialised_at,
                "schedule_events": opt_log.events, "compiled": opt_log.compiled, "compile_note": opt_log.compile_note,
                "final_lr": float(opt_log.lr[-1]) if opt_log.steps else None}
+        if previous is not None:
+            row.update(previous_particle_cost=previous_cost, kept_previous=kept)
         run.summary["trials"].append(row)
         log.info("trial %d: particle cost %.3f, rollout cost %.3f, success %s", trial, row["particle_cost"],
                  row["rollout_cost"], ok)
@@ -355,6 +364,25 @@ class MCPilco:
             write_trial(run.out, trial, run.summary, data=run.data, rollout=traj, model=model,
                         model_dir=self._model_dir, policy=policy, opt_log=opt_log,
                         particles=xs[:, :n_snap].numpy(), dt=task.dt)
+
+    @staticmethod
+    def _keep_previous(policy, previous, dyn, task, x0, gen, draw, pms, xs, per):
+        """`MCPilcoConfig.keep_previous`: the previous policy on the same draw as the new one's (xs, per).
+
+        Returns (states, per-particle costs) of the policy now in ``policy``, the previous policy's
+        mean cost, and whether the previous policy was put back (a strictly lower mean cost).
+        """
+        new = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+        policy.load_state_dict(previous)
+        gen.set_state(draw)  # the same model noise (and PMS noise) as the new policy's rollout
+        xs_p, _, per_p = particle_rollout(dyn, policy, task, x0, gen, pms=pms)
+        cost = float(per_p.mean())
+        if cost < float(per.mean()):
+            log.info("the previous policy's particle cost %.3f is below the new one's %.3f: it is kept", cost,
+                     float(per.mean()))
+            return xs_p, per_p, cost, True
+        policy.load_state_dict(new)
+        return xs, per, cost, False
 
     def _run(self, sim: Simulator, task: Task, seed: int, out: Path | None, resume: bool, progress: bool,
              wall0: float) -> tuple[PolicyController, MCPilcoResult]:
