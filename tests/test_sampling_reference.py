@@ -12,7 +12,7 @@ import math
 import pytest
 import torch
 
-from controlkit.controllers.sampling import ABC, Cannon
+from controlkit.controllers.sampling import ABC, CEM, MPPI, Cannon
 
 torch.set_default_dtype(torch.float64)
 
@@ -20,8 +20,9 @@ H, NU = 3, 2
 LOW, HIGH = torch.tensor([-1.0, -2.0]), torch.tensor([1.5, 0.5])
 
 
-def _objective(seed, nan_above=None):
-    """A non-separable quadratic in the flattened sequence, NaN where the first input sums above ``nan_above``."""
+def _objective(seed, nan_above=None, scale=1.0):
+    """``scale`` × a non-separable quadratic of the flattened sequence, NaN where the first input sums above
+    ``nan_above``; the objective and the list of the batches it was called with."""
     g = torch.Generator().manual_seed(seed)
     A = torch.randn(H * NU, H * NU, generator=g)
     Q, c = A @ A.T / (H * NU) + 0.1 * torch.eye(H * NU), torch.randn(H * NU, generator=g)
@@ -30,7 +31,7 @@ def _objective(seed, nan_above=None):
     def f(U):
         trace.append(U.clone())
         x = U.reshape(U.shape[0], -1) - c
-        J = ((x @ Q) * x).sum(1) - 1.0  # negative near the minimum: both fitness branches are used
+        J = scale * (((x @ Q) * x).sum(1) - 1.0)  # negative near the minimum: both fitness branches are used
         if nan_above is not None:
             J = torch.where(U[:, :, 0].sum(1) > nan_above, torch.full_like(J, math.nan), J)
         return J
@@ -169,7 +170,7 @@ def _init(seed):
 
 @pytest.mark.parametrize("seed,SN,limit,budget,nan_above", [
     (0, 5, 2, 200, None), (1, 5, 1, 203, 1.0), (2, 8, 3, 97, None), (3, 2, 1, 41, 0.5), (4, 6, 4, 6, None),
-    (5, 7, 2, 150, -0.5),
+    (5, 7, 2, 150, -0.5), (6, 5, 2, 206, None),  # 206: one evaluation left after the 20th cycle
 ])
 def test_the_bee_colony_evaluates_what_the_per_source_loop_does(seed, SN, limit, budget, nan_above):
     f, trace = _objective(seed, nan_above)
@@ -228,3 +229,84 @@ def test_the_reference_cases_reach_the_branches_they_are_meant_to():
     opt._uniform = uniform
     opt.minimize(f, _init(0), torch.Generator().manual_seed(10))
     assert scouted[0] == 5 and sum(scouted[1:]) > 0  # the initial sources, then scouts
+
+
+def _split(budget, iterations):
+    return [budget // iterations + (1 if i < budget % iterations else 0) for i in range(iterations)]
+
+
+def cem_reference(objective, init, g, *, budget, iterations, elite_frac, init_std, alpha):
+    """The cross-entropy method, its refit written out; (final mean, final mean std)."""
+    mean, std = init.clone(), (init_std * (HIGH - LOW)).expand(H, NU).clone()
+    for n in _split(budget, iterations):
+        eps = torch.randn(n, H, NU, generator=g, dtype=torch.float64)
+        U = _clip(mean + std * eps)
+        U[0] = _clip(mean)  # the current mean is one of the samples
+        J = _finite(objective(U))
+        elite = U[sorted(range(n), key=lambda i: J[i])[:max(1, round(elite_frac * n))]]
+        m = elite.sum(0) / len(elite)
+        sd = (((elite - m) ** 2).sum(0) / len(elite)).sqrt()  # the elite's own (population) spread
+        mean, std = alpha * mean + (1 - alpha) * m, alpha * std + (1 - alpha) * sd
+    return mean, float(std.mean())
+
+
+def mppi_reference(objective, init, g, *, budget, iterations, noise_std, temperature, beta, select):
+    """MPPI with its time filter as a recursion; (applied sequence, its cost)."""
+    mean, std = init.clone(), noise_std * (HIGH - LOW)
+    seen = []
+    for n in _split(budget - (select == "mean"), iterations):
+        eps = torch.randn(n, H, NU, generator=g, dtype=torch.float64)
+        f = eps.clone()
+        for t in range(1, H):  # ε_t <- β ε_t + (1 - β) ε_(t-1), the filtered one
+            f[:, t] = beta * eps[:, t] + (1 - beta) * f[:, t - 1]
+        U = _clip(mean + std * f)
+        U[0] = mean
+        J = _finite(objective(U))
+        seen += list(zip(U, J))
+        fin = [j for j in J if math.isfinite(j)]
+        if fin:
+            lam = temperature * max(max(fin) - min(fin), 1e-12)
+            w = torch.tensor([math.exp(-(j - min(fin)) / lam) if math.isfinite(j) else 0.0 for j in J])
+            mean = _clip((w[:, None, None] * U).sum(0) / w.sum())
+    if select == "mean":
+        return mean, _finite(objective(mean.unsqueeze(0)))[0]
+    best = min(range(len(seen)), key=lambda i: seen[i][1])
+    return seen[best]
+
+
+@pytest.mark.parametrize("seed,budget,iterations,elite_frac,alpha", [
+    (0, 200, 5, 0.1, 0.0), (1, 97, 3, 0.25, 0.3), (2, 60, 2, 0.05, 0.5), (3, 41, 4, 1.0, 0.9),
+    (4, 60, 2, 0.02, 0.2)])  # 0.02 of 30: one elite
+def test_the_cross_entropy_method_evaluates_what_its_refit_written_out_does(seed, budget, iterations, elite_frac,
+                                                                           alpha):
+    f, trace = _objective(seed)
+    res = CEM(H, LOW, HIGH, budget=budget, iterations=iterations, elite_frac=elite_frac, init_std=0.3,
+              alpha=alpha).minimize(f, _init(seed), torch.Generator().manual_seed(30 + seed))
+    ours = torch.cat(trace)
+    trace.clear()
+    mean, final_std = cem_reference(f, _init(seed), torch.Generator().manual_seed(30 + seed), budget=budget,
+                                    iterations=iterations, elite_frac=elite_frac, init_std=0.3, alpha=alpha)
+    ref = torch.cat(trace)
+    assert ours.shape == ref.shape == (budget, H, NU)
+    torch.testing.assert_close(ours, ref, rtol=0, atol=1e-12)
+    torch.testing.assert_close(res.mean, mean, rtol=0, atol=1e-12)
+    assert res.extra == {"final_std": pytest.approx(final_std, rel=1e-12)}
+
+
+@pytest.mark.parametrize("seed,budget,iterations,beta,select,scale,nan_above", [
+    (0, 200, 1, 1.0, "mean", 1.0, None), (1, 151, 3, 0.6, "mean", 0.01, None), (2, 120, 4, 0.3, "best", 1.0, 1.0),
+    (3, 90, 2, 1.0, "best", 0.001, None), (4, 77, 5, 0.8, "mean", 1.0, 0.0)])
+def test_mppi_evaluates_and_applies_what_its_update_written_out_does(seed, budget, iterations, beta, select, scale,
+                                                                     nan_above):
+    f, trace = _objective(seed, nan_above, scale)
+    res = MPPI(H, LOW, HIGH, budget=budget, iterations=iterations, noise_std=0.3, temperature=0.05, beta=beta,
+               select=select).minimize(f, _init(seed), torch.Generator().manual_seed(40 + seed))
+    ours = torch.cat(trace)
+    trace.clear()
+    U, cost = mppi_reference(f, _init(seed), torch.Generator().manual_seed(40 + seed), budget=budget,
+                             iterations=iterations, noise_std=0.3, temperature=0.05, beta=beta, select=select)
+    ref = torch.cat(trace)
+    assert ours.shape == ref.shape == (budget, H, NU)
+    torch.testing.assert_close(ours, ref, rtol=0, atol=1e-12)
+    torch.testing.assert_close(res.U, U, rtol=0, atol=1e-12)
+    assert res.cost == pytest.approx(cost, rel=1e-12)

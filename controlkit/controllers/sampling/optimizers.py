@@ -276,7 +276,6 @@ class MPPI(SequenceOptimizer):
         if self.select == "best":
             return super()._applied(objective, mean)
         J = self._eval(objective, mean.unsqueeze(0))
-        self._track(mean.unsqueeze(0), J)
         return mean, float(J[0])
 
 
