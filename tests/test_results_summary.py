@@ -2,6 +2,7 @@
 
 import json
 import statistics
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,23 @@ def test_the_summary_columns_are_the_statistics_of_each_group():
     assert two["n"] == 2 and two["std"] == pytest.approx(statistics.stdev([3.0, 5.0]))
     assert one["n"] == 1 and np.isnan(one["std"]) and one["mean"] == one["median"] == 7.0
     assert nan["n"] == 2 and nan["mean"] == 0.5  # NaN values are not counted
+
+
+def test_a_group_of_one_value_or_of_none_is_summarised_without_a_numpy_warning():
+    f = _frame({("a", "x", "cost"): [2.0], ("a", "x", "success"): [np.nan, np.nan]})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # NumPy warns on the mean, std or median of too few values
+        s = Results(f, _cells(f)).summary()
+    one, none = s.iloc[0], s.iloc[1]
+    assert one["n"] == 1 and one["mean"] == one["median"] == 2.0 and np.isnan(one["std"])
+    assert none["n"] == 0 and np.isnan(none[["mean", "std", "median", "ci_low", "iqm"]].to_numpy(float)).all()
+
+
+def test_cells_of_a_config_without_names_or_seeds_keep_their_order():
+    cells = [CellResult(k, "ok", {"cost": 1.0}) for k in (("b", "x", 1), ("a", "x", 0))]
+    for config in ({}, {"scenario_names": ["a", "b"]}, {"scenario_names": ["a", "b"], "controller_names": ["x"]}):
+        res = Results.from_cells(cells, config, {})
+        assert list(res.cells["scenario"]) == ["b", "a"] and res.config == config and res.metric_info == {}
 
 
 def test_a_new_table_of_the_same_size_and_sum_is_summarised_anew():
