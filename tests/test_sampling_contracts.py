@@ -123,3 +123,26 @@ def test_mppi_weights_are_unchanged_by_a_cost_offset():
     assert w[3] == 0 and float(w.sum()) == pytest.approx(1.0) and int(torch.argmax(w)) == 1
     for offset in (1e6, -1e6):
         torch.testing.assert_close(opt.weights(J + offset), w, rtol=1e-6, atol=0)  # J + 1e6 rounds at 1e-10
+
+
+def _traced(opt, objective, seed=3):
+    seen = []
+    res = opt.minimize(lambda U: (seen.append(U.clone()), objective(U))[1], None, torch.Generator().manual_seed(seed))
+    return res, torch.cat(seen)
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_integer_bounds_search_as_their_float_values_do(case):
+    name = case.split("-")[0]
+    a, ta = _traced(make_optimizer(name, H, [-1, 0], [2, 1], budget=120, **CASES[case]), _bowl)
+    b, tb = _traced(make_optimizer(name, H, [-1.0, 0.0], [2.0, 1.0], budget=120, **CASES[case]), _bowl)
+    assert torch.equal(ta, tb) and torch.equal(a.U, b.U) and a.cost == b.cost
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_a_float32_objective_is_ranked_and_weighted_in_float64(case):
+    """Costs are made float64 before anything is computed from them: a float32 objective searches as its
+    values (exactly representable in float64) do."""
+    a, ta = _traced(_make(case), lambda U: _bowl(U).to(torch.float32))
+    b, tb = _traced(_make(case), lambda U: _bowl(U).to(torch.float32).to(torch.float64))
+    assert torch.equal(ta, tb) and torch.equal(a.U, b.U) and a.cost == b.cost
