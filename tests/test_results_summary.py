@@ -130,3 +130,11 @@ def test_a_damaged_trajectory_is_named_with_the_readers_error(tmp_path):
     npz.write_bytes(npz.read_bytes()[:40])
     with pytest.raises(DamagedResultsError, match=r"\.npz is damaged: BadZipFile: File is not a zip file$"):
         Results.load(tmp_path / "r")
+
+
+def test_an_empty_table_is_named_with_the_parsers_error(tmp_path):
+    f = _frame({("a", "x", "cost"): [1.0]})
+    Results(f, _cells(f)).save(tmp_path / "r")
+    (tmp_path / "r" / "results.csv").write_text("")
+    with pytest.raises(DamagedResultsError, match=r"results\.csv is damaged: EmptyDataError: No columns to parse"):
+        Results.load(tmp_path / "r")
