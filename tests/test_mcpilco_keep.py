@@ -52,7 +52,7 @@ def test_the_previous_policy_is_kept_where_the_new_model_scores_it_lower(tmp_pat
     # the previous policy was scored on the draw the new one was (the run without the rule scores the new one)
     assert row["previous_particle_cost"] != new["particle_cost"]
     assert row["kept_previous"] is True and row["previous_particle_cost"] < new["particle_cost"]
-    assert row["particle_cost"] == row["previous_particle_cost"]
+    assert row["particle_cost"] == row["previous_particle_cost"] and row["new_particle_cost"] == new["particle_cost"]
     assert _same(keep.policy, t0) and not _same(plain.policy, t0)
     # the rest of the trial draws as without the rule: the same plant rollout's initial state
     assert (keep.rollouts[1].x[0] == plain.rollouts[1].x[0]).all()
@@ -65,7 +65,8 @@ def test_an_equal_score_keeps_the_new_policy_and_both_are_scored_on_one_draw(tmp
     keep, t0 = _run(tmp_path, "keep", keep=True, change=lambda p: None)
     row = keep.trials[1]
     # the same policy on the same draw scores the same: not strictly lower, so the new one stays
-    assert row["previous_particle_cost"] == row["particle_cost"] and row["kept_previous"] is False
+    assert row["previous_particle_cost"] == row["particle_cost"] == row["new_particle_cost"]
+    assert row["kept_previous"] is False
     keep2, t0_2 = _run(tmp_path, "nudge", keep=True, change=nudge)
     assert keep2.trials[1]["kept_previous"] is False and not _same(keep2.policy, t0_2)  # the nudged one deployed
     assert keep2.trials[1]["previous_particle_cost"] == pytest.approx(keep2.trials[1]["particle_cost"], rel=1e-6)

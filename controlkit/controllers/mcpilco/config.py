@@ -294,7 +294,9 @@ class MCPilcoConfig:
             without dropout, on one draw of initial particles and model noise made after the
             optimisation (not the one it ran on, which favours the new policy). Not the paper's
             rule: a guard against an optimisation that ends worse than where it started, in the
-            model it optimised on. The trial's summary row says whether it applied.
+            model it optimised on. The trial's summary row says whether it applied
+            (``kept_previous``) and both policies' costs on that draw (``previous_particle_cost``,
+            ``new_particle_cost``; ``particle_cost`` is the deployed one's).
         policy_opt: Policy optimisation settings for every trial...
         first_policy_opt: ...except trial 0, when given.
         pms: Partially-measured-system settings (None: all states measured).

@@ -338,6 +338,7 @@ class MCPilco:
             draw = gen.get_state()
             xs, _, per = particle_rollout(dyn, policy, learn, x0_eval, gen, pms=run.pms)
             kept = previous_cost = None
+            new_cost = float(per.mean())
             if previous is not None:
                 xs, per, previous_cost, kept = self._keep_previous(policy, previous, dyn, learn, x0_eval, gen, draw,
                                                                    run.pms, xs, per)
@@ -355,7 +356,7 @@ class MCPilco:
                "schedule_events": opt_log.events, "compiled": opt_log.compiled, "compile_note": opt_log.compile_note,
                "final_lr": float(opt_log.lr[-1]) if opt_log.steps else None}
         if previous is not None:
-            row.update(previous_particle_cost=previous_cost, kept_previous=kept)
+            row.update(previous_particle_cost=previous_cost, new_particle_cost=new_cost, kept_previous=kept)
         run.summary["trials"].append(row)
         log.info("trial %d: particle cost %.3f, rollout cost %.3f, success %s", trial, row["particle_cost"],
                  row["rollout_cost"], ok)
