@@ -140,6 +140,36 @@ def test_the_fingerprint_resolves_kind_defaults_and_ignores_the_controllers_limi
         compare([scn], [ControllerSpec(name="lqr")], seeds=[3], metrics=["success"], store=store, progress=False)
 
 
+def test_an_mcpilco_cell_is_identified_by_its_presets_contents_not_only_its_name(monkeypatch):
+    """Results of a preset whose settings changed are not taken for the new settings' results; a setting
+    MC-PILCO gained later, at its default, changes nothing."""
+    import dataclasses
+
+    from controlkit.compare.cells import CellSpec
+    from controlkit.controllers.mcpilco import experiments
+    from controlkit.controllers.mcpilco import kind as mcpilco_kind
+    from controlkit.core.scenario import load_scenario
+
+    scn = load_scenario("mcpilco-cartpole/swing-up")
+    cell = CellSpec(scn, ControllerSpec(name="mcpilco", settings={"preset": "cartpole-se-p2", "trials": 5}), 100,
+                    ("success",))
+    resolved = cell.controller.identity_settings()["resolved"]
+    assert resolved["gp"]["symmetry"] == "odd" and resolved["policy_opt"]["n_particles"] == 100  # the fast schedule's
+    assert "keep_previous" not in resolved and "cost_barriers" not in resolved  # at their defaults
+    before = cell.fingerprint()
+    preset = experiments.PRESETS["cartpole-se-p2"]
+    changed = dataclasses.replace(preset, config=dataclasses.replace(preset.config, keep_previous=True))
+    monkeypatch.setitem(experiments.PRESETS, "cartpole-se-p2", changed)
+    mcpilco_kind._resolved.cache_clear()
+    try:
+        assert cell.controller.identity_settings()["resolved"]["keep_previous"] is True
+        assert cell.fingerprint() != before
+    finally:
+        monkeypatch.undo()
+        mcpilco_kind._resolved.cache_clear()
+    assert cell.fingerprint() == before
+
+
 def test_a_setting_a_kind_gained_later_counts_in_the_fingerprint_only_away_from_its_default(tmp_path, monkeypatch):
     """A store's finished cells stay valid when their kind gains a setting whose default is the old
     behaviour; a cell that sets it to another value is another cell; undeclared, a new setting is a change."""

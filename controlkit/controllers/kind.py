@@ -68,6 +68,9 @@ class ControllerKind:
             store's finished cells stay valid; set to another value, they are part of it. A later
             setting's default is the old behaviour for good: to change it, drop the setting from
             ``later`` (every stored cell of the kind is then another cell, as it should be).
+        resolve: ``resolve(settings) -> mapping``: what the settings stand for beyond their own values
+            (a preset's contents), part of the identity as ``resolved``, so that results of a preset
+            whose contents changed are not taken for results of the new contents.
     """
 
     name: str
@@ -77,6 +80,7 @@ class ControllerKind:
     learner: bool = False
     description: str = ""
     later: tuple[str, ...] = ()
+    resolve: Callable[[Mapping[str, Any]], Mapping[str, Any]] | None = None
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.later) - set(self.defaults))
@@ -95,7 +99,10 @@ class ControllerKind:
     def identity(self, given: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """What identifies a result of these settings: `settings` without the ``later`` ones at their default."""
         s = self.settings(given)
-        return {k: v for k, v in s.items() if not (k in self.later and _same(v, self.defaults[k]))}
+        out = {k: v for k, v in s.items() if not (k in self.later and _same(v, self.defaults[k]))}
+        if self.resolve is not None:
+            out["resolved"] = dict(self.resolve(s))
+        return out
 
     def build(self, settings: Mapping[str, Any] | None = None) -> Factory:
         """The factory ``(plant, sim, task, rng) -> Controller | Learner`` with these settings."""

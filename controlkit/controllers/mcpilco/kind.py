@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import functools
+from typing import Any
+
 from ...core.errors import ConfigError, unknown_name
-from ..kind import ControllerKind
+from ..kind import ControllerKind, _same
 
 __all__ = ["KIND"]
 
@@ -35,6 +38,41 @@ def _mcpilco(plant, sim, task, rng, *, preset, schedule, trials):
     return trainer
 
 
+def _changed(d: dict[str, Any], default: dict[str, Any]) -> dict[str, Any]:
+    """The entries of config dict ``d`` that differ from ``default`` (nested configs: their differing entries)."""
+    out = {}
+    for k, v in d.items():
+        ref = default.get(k)
+        if isinstance(v, dict) and isinstance(ref, dict):
+            sub = _changed(v, ref)
+            if sub:
+                out[k] = sub
+        elif k not in default or not _same(v, ref):
+            out[k] = v
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _resolved(preset: str, schedule: str, trials: int | None) -> dict[str, Any]:
+    from .config import MCPilcoConfig
+    from .experiments import PRESETS, build
+
+    if preset not in PRESETS or schedule not in ("paper", "fast", "smoke"):
+        return {}  # refused by the kind when it is built
+    cfg = build(preset, smoke_run=schedule == "smoke", fast_run=schedule == "fast", n_trials=trials)[2].config
+    return _changed(cfg.to_dict(), MCPilcoConfig().to_dict())
+
+
+def _mcpilco_resolve(s: dict[str, Any]) -> dict[str, Any]:
+    """The preset's MC-PILCO settings under the schedule, where they differ from `MCPilcoConfig`'s defaults.
+
+    A setting MC-PILCO gains later is left out while at its default, so results stored before it
+    existed keep their identity; a preset whose contents change gets another.
+    """
+    return _resolved(s["preset"], s["schedule"], s["trials"])
+
+
 KIND = ControllerKind("mcpilco", _mcpilco, {"preset": "cartpole-se-p2", "schedule": "fast", "trials": None},
                       _mcpilco_check, learner=True,
-                      description="MC-PILCO (GP particles, RBF policy) with one preset's settings")
+                      description="MC-PILCO (GP particles, RBF policy) with one preset's settings",
+                      resolve=_mcpilco_resolve)
