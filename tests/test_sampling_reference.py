@@ -168,21 +168,28 @@ def _init(seed):
     return _clip(torch.randn(H, NU, generator=torch.Generator().manual_seed(seed)))
 
 
+def _side_by_side(opt, reference, seed, nan_above=None, scale=1.0, atol=0.0):
+    """(our result, the reference's, the sequences both evaluated): ``opt`` and ``reference(f, init, g)``
+    from the same warm start and generator seed must evaluate the same sequences in the same order."""
+    f, trace = _objective(seed, nan_above, scale)
+    res = opt.minimize(f, _init(seed), torch.Generator().manual_seed(10 + seed))
+    ours = torch.cat(trace)
+    trace.clear()
+    out = reference(f, _init(seed), torch.Generator().manual_seed(10 + seed))
+    ref = torch.cat(trace)
+    assert ours.shape == ref.shape == (opt.budget, H, NU)
+    torch.testing.assert_close(ours, ref, rtol=0, atol=atol)
+    return res, out, ref, f
+
+
 @pytest.mark.parametrize("seed,SN,limit,budget,nan_above", [
     (0, 5, 2, 200, None), (1, 5, 1, 203, 1.0), (2, 8, 3, 97, None), (3, 2, 1, 41, 0.5), (4, 6, 4, 6, None),
     (5, 7, 2, 150, -0.5), (6, 5, 2, 206, None),  # 206: one evaluation left after the 20th cycle
 ])
 def test_the_bee_colony_evaluates_what_the_per_source_loop_does(seed, SN, limit, budget, nan_above):
-    f, trace = _objective(seed, nan_above)
-    res = ABC(H, LOW, HIGH, budget=budget, n_sources=SN, limit=limit).minimize(
-        f, _init(seed), torch.Generator().manual_seed(10 + seed))
-    ours = torch.cat(trace)
-    trace.clear()
-    U, cycles = abc_reference(f, _init(seed), torch.Generator().manual_seed(10 + seed), SN=SN, limit=limit,
-                              budget=budget)
-    ref = torch.cat(trace)
-    assert ours.shape == ref.shape == (budget, H, NU)
-    assert torch.equal(ours, ref)
+    res, (U, cycles), ref, f = _side_by_side(
+        ABC(H, LOW, HIGH, budget=budget, n_sources=SN, limit=limit),
+        lambda f, init, g: abc_reference(f, init, g, SN=SN, limit=limit, budget=budget), seed, nan_above)
     # the next warm start is the best source; the applied sequence the best one evaluated (a scout may
     # have abandoned its source since)
     assert torch.equal(res.mean, U) and res.extra["cycles"] == cycles
@@ -197,16 +204,9 @@ def test_the_bee_colony_evaluates_what_the_per_source_loop_does(seed, SN, limit,
     (4, 5, 1e-3, 11, None), (5, 3, 0.1, 120, -1.0),
 ])
 def test_the_cannon_search_evaluates_what_the_per_cannon_loop_does(seed, R, tol, budget, nan_above):
-    f, trace = _objective(seed, nan_above)
-    res = Cannon(H, LOW, HIGH, budget=budget, restarts=R, tol=tol).minimize(
-        f, _init(seed), torch.Generator().manual_seed(20 + seed))
-    ours = torch.cat(trace)
-    trace.clear()
-    U, passes, restarts = cannon_reference(f, _init(seed), torch.Generator().manual_seed(20 + seed), R=R, tol=tol,
-                                           budget=budget)
-    ref = torch.cat(trace)
-    assert ours.shape == ref.shape == (budget, H, NU)
-    assert torch.equal(ours, ref)
+    res, (U, passes, restarts), _, _ = _side_by_side(
+        Cannon(H, LOW, HIGH, budget=budget, restarts=R, tol=tol),
+        lambda f, init, g: cannon_reference(f, init, g, R=R, tol=tol, budget=budget), seed, nan_above)
     assert torch.equal(res.U, U) and torch.equal(res.mean, U)
     assert (res.extra["passes"], res.extra["restarts"]) == (passes, restarts)
     if nan_above is not None:
@@ -279,16 +279,10 @@ def mppi_reference(objective, init, g, *, budget, iterations, noise_std, tempera
     (4, 60, 2, 0.02, 0.2)])  # 0.02 of 30: one elite
 def test_the_cross_entropy_method_evaluates_what_its_refit_written_out_does(seed, budget, iterations, elite_frac,
                                                                            alpha):
-    f, trace = _objective(seed)
-    res = CEM(H, LOW, HIGH, budget=budget, iterations=iterations, elite_frac=elite_frac, init_std=0.3,
-              alpha=alpha).minimize(f, _init(seed), torch.Generator().manual_seed(30 + seed))
-    ours = torch.cat(trace)
-    trace.clear()
-    mean, final_std = cem_reference(f, _init(seed), torch.Generator().manual_seed(30 + seed), budget=budget,
-                                    iterations=iterations, elite_frac=elite_frac, init_std=0.3, alpha=alpha)
-    ref = torch.cat(trace)
-    assert ours.shape == ref.shape == (budget, H, NU)
-    torch.testing.assert_close(ours, ref, rtol=0, atol=1e-12)
+    res, (mean, final_std), _, _ = _side_by_side(
+        CEM(H, LOW, HIGH, budget=budget, iterations=iterations, elite_frac=elite_frac, init_std=0.3, alpha=alpha),
+        lambda f, init, g: cem_reference(f, init, g, budget=budget, iterations=iterations, elite_frac=elite_frac,
+                                         init_std=0.3, alpha=alpha), seed, atol=1e-12)
     torch.testing.assert_close(res.mean, mean, rtol=0, atol=1e-12)
     assert res.extra == {"final_std": pytest.approx(final_std, rel=1e-12)}
 
@@ -298,15 +292,11 @@ def test_the_cross_entropy_method_evaluates_what_its_refit_written_out_does(seed
     (3, 90, 2, 1.0, "best", 0.001, None), (4, 77, 5, 0.8, "mean", 1.0, 0.0)])
 def test_mppi_evaluates_and_applies_what_its_update_written_out_does(seed, budget, iterations, beta, select, scale,
                                                                      nan_above):
-    f, trace = _objective(seed, nan_above, scale)
-    res = MPPI(H, LOW, HIGH, budget=budget, iterations=iterations, noise_std=0.3, temperature=0.05, beta=beta,
-               select=select).minimize(f, _init(seed), torch.Generator().manual_seed(40 + seed))
-    ours = torch.cat(trace)
-    trace.clear()
-    U, cost = mppi_reference(f, _init(seed), torch.Generator().manual_seed(40 + seed), budget=budget,
-                             iterations=iterations, noise_std=0.3, temperature=0.05, beta=beta, select=select)
-    ref = torch.cat(trace)
-    assert ours.shape == ref.shape == (budget, H, NU)
-    torch.testing.assert_close(ours, ref, rtol=0, atol=1e-12)
+    res, (U, cost), _, _ = _side_by_side(
+        MPPI(H, LOW, HIGH, budget=budget, iterations=iterations, noise_std=0.3, temperature=0.05, beta=beta,
+             select=select),
+        lambda f, init, g: mppi_reference(f, init, g, budget=budget, iterations=iterations, noise_std=0.3,
+                                          temperature=0.05, beta=beta, select=select),
+        seed, nan_above, scale, atol=1e-12)
     torch.testing.assert_close(res.U, U, rtol=0, atol=1e-12)
     assert res.cost == pytest.approx(cost, rel=1e-12)
