@@ -17,7 +17,7 @@ import numpy as np
 
 from ..core.errors import ConfigError
 
-__all__ = ["ControllerKind", "Factory", "config_defaults"]
+__all__ = ["ControllerKind", "Factory", "config_defaults", "same_setting"]
 
 Factory = Callable[[Any, Any, Any, np.random.Generator], Any]
 
@@ -42,10 +42,10 @@ def config_defaults(cls: type, *, flatten: tuple[str, ...] = (), exclude: tuple[
     return out
 
 
-def _same(a: Any, b: Any) -> bool:
+def same_setting(a: Any, b: Any) -> bool:
     """Equal settings values (a TOML list equals the default tuple it spells)."""
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+        return len(a) == len(b) and all(same_setting(x, y) for x, y in zip(a, b))
     try:
         return bool(a == b)
     except (TypeError, ValueError):  # arrays and the like: not a plain default
@@ -99,7 +99,7 @@ class ControllerKind:
     def identity(self, given: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """What identifies a result of these settings: `settings` without the ``later`` ones at their default."""
         s = self.settings(given)
-        out = {k: v for k, v in s.items() if not (k in self.later and _same(v, self.defaults[k]))}
+        out = {k: v for k, v in s.items() if not (k in self.later and same_setting(v, self.defaults[k]))}
         if self.resolve is not None:
             out["resolved"] = dict(self.resolve(s))
         return out

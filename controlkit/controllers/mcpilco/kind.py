@@ -6,7 +6,7 @@ import functools
 from typing import Any
 
 from ...core.errors import ConfigError, unknown_name
-from ..kind import ControllerKind, _same
+from ..kind import ControllerKind, same_setting
 
 __all__ = ["KIND"]
 
@@ -47,7 +47,7 @@ def _changed(d: dict[str, Any], default: dict[str, Any]) -> dict[str, Any]:
             sub = _changed(v, ref)
             if sub:
                 out[k] = sub
-        elif k not in default or not _same(v, ref):
+        elif k not in default or not same_setting(v, ref):
             out[k] = v
     return out
 
