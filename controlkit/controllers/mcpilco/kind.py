@@ -5,7 +5,7 @@ from __future__ import annotations
 import functools
 from typing import Any
 
-from ...core.errors import ConfigError, unknown_name
+from ...core.errors import ConfigError, UnknownNameError, unknown_name
 from ..kind import ControllerKind, same_setting
 
 __all__ = ["KIND"]
@@ -25,14 +25,19 @@ def _mcpilco_check(plant, sim, task, s) -> str | None:
     return None
 
 
-def _mcpilco(plant, sim, task, rng, *, preset, schedule, trials):
+def _trainer(preset: str, schedule: str, trials: int | None) -> Any:
+    """The preset's `MCPilco` trainer under the schedule; an unknown preset or schedule raises."""
     from .experiments import PRESETS, build
 
     if preset not in PRESETS:
         raise unknown_name("MC-PILCO preset", preset, list(PRESETS))
     if schedule not in ("paper", "fast", "smoke"):
         raise ConfigError(f"mcpilco schedule must be paper, fast or smoke, got {schedule!r}")
-    _, _, trainer = build(preset, smoke_run=schedule == "smoke", fast_run=schedule == "fast", n_trials=trials)
+    return build(preset, smoke_run=schedule == "smoke", fast_run=schedule == "fast", n_trials=trials)[2]
+
+
+def _mcpilco(plant, sim, task, rng, *, preset, schedule, trials):
+    trainer = _trainer(preset, schedule, trials)
     if task.success is not None:
         trainer.success = task.success
     return trainer
@@ -55,11 +60,11 @@ def _changed(d: dict[str, Any], default: dict[str, Any]) -> dict[str, Any]:
 @functools.lru_cache(maxsize=64)
 def _resolved(preset: str, schedule: str, trials: int | None) -> dict[str, Any]:
     from .config import MCPilcoConfig
-    from .experiments import PRESETS, build
 
-    if preset not in PRESETS or schedule not in ("paper", "fast", "smoke"):
+    try:
+        cfg = _trainer(preset, schedule, trials).config
+    except (ConfigError, UnknownNameError):
         return {}  # refused by the kind when it is built
-    cfg = build(preset, smoke_run=schedule == "smoke", fast_run=schedule == "fast", n_trials=trials)[2].config
     return _changed(cfg.to_dict(), MCPilcoConfig().to_dict())
 
 

@@ -341,7 +341,7 @@ class MCPilco:
             new_cost = float(per.mean())
             if previous is not None:
                 xs, per, previous_cost, kept = self._keep_previous(policy, previous, dyn, learn, x0_eval, gen, draw,
-                                                                   run.pms, xs, per)
+                                                                   run.pms, xs, per, new_cost)
         traj = self._plant_rollout(sim, PolicyController(policy, task.dt), task, rng)
         run.rollouts.append(traj)
         new, left_out = self._transitions(traj, sim)
@@ -367,8 +367,10 @@ class MCPilco:
                         particles=xs[:, :n_snap].numpy(), dt=task.dt)
 
     @staticmethod
-    def _keep_previous(policy, previous, dyn, task, x0, gen, draw, pms, xs, per):
-        """`MCPilcoConfig.keep_previous`: the previous policy on the same draw as the new one's (xs, per).
+    def _keep_previous(policy, previous, dyn, task, x0, gen, draw, pms, xs, per, new_cost):
+        """`MCPilcoConfig.keep_previous`: the previous policy on the same draw as the new one's.
+
+        ``xs``, ``per`` and ``new_cost`` are the new policy's states, per-particle costs and mean cost.
 
         Returns (states, per-particle costs) of the policy now in ``policy``, the previous policy's
         mean cost, and whether the previous policy was put back (a strictly lower mean cost).
@@ -378,9 +380,8 @@ class MCPilco:
         gen.set_state(draw)  # the same model noise (and PMS noise) as the new policy's rollout
         xs_p, _, per_p = particle_rollout(dyn, policy, task, x0, gen, pms=pms)
         cost = float(per_p.mean())
-        if cost < float(per.mean()):
-            log.info("the previous policy's particle cost %.3f is below the new one's %.3f: it is kept", cost,
-                     float(per.mean()))
+        if cost < new_cost:
+            log.info("the previous policy's particle cost %.3f is below the new one's %.3f: it is kept", cost, new_cost)
             return xs_p, per_p, cost, True
         policy.load_state_dict(new)
         return xs, per, cost, False
