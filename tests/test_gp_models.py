@@ -702,3 +702,42 @@ def test_velocity_target_with_delta_states_learns_the_ball_balancers_plate_angle
     np.testing.assert_allclose(v[:, tgt.pos_idx], 1e-4 * var[:, :4])
     again = make_target(tgt.to_config(), p.states)
     assert again.vel_idx == tgt.vel_idx and again.delta == tgt.delta
+
+
+def test_given_subsets_are_the_points_the_gps_train_on_and_bad_ones_are_named():
+    """fit(subsets=...) trains and predicts from exactly the given points: the SOD rule's own
+    choice given back reproduces the SOD fit bit for bit; targets outside a subset change nothing
+    (unstandardised, so that they do not enter the scaling either), one inside it does; the SOD
+    rule is not applied on top."""
+    X, U, Xn, _ = _cartpole_data(3, 40)
+    xq, uq = torch.as_tensor(X[:7] + 0.05), torch.as_tensor(U[:7])
+    sod = _cartpole_model(sod=SODConfig(threshold=10.0)).fit(X, U, Xn)
+    assert min(sod.fit_log["n_kept"]) < 40
+    again = _cartpole_model().fit(X, U, Xn, subsets=[i[::-1] for i in sod._sod_idx])
+    assert again.fit_log["n_kept"] == sod.fit_log["n_kept"]
+    for a, b in zip(again.predict_outputs(xq, uq), sod.predict_outputs(xq, uq)):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+    def raw(Xn_):
+        m = GPDynamicsModel(plants.MCPilcoCartPole().states, 1, VelocityTarget(plants.MCPilcoCartPole().states, 0.05),
+                            GPConfig(kernel=KernelConfig(kind="se+poly"), max_iters=40, standardize=False,
+                                     sod=SODConfig(threshold=50.0)))
+        return m.fit(X, U, Xn_, subsets=[idx[:10], idx])
+
+    idx = np.random.default_rng(0).choice(40, 23, replace=False)
+    base = raw(Xn)
+    assert base.fit_log["n_kept"] == [10, 23]
+    assert [list(i) for i in base._sod_idx] == [sorted(idx[:10]), sorted(idx)]
+    outside, inside = np.setdiff1d(np.arange(40), idx)[0], idx[0]
+    for row, same in ((outside, True), (inside, False)):
+        Xn2 = Xn.copy()
+        Xn2[row, [1, 3]] += 0.3
+        for a, b in zip(raw(Xn2).predict_outputs(xq, uq), base.predict_outputs(xq, uq)):
+            assert torch.equal(a, b) is same or (not same and not torch.allclose(a, b))
+    m = _cartpole_model()
+    for bad, msg in (([idx], "one index array per output"), ([idx, []], "'theta_dot' must be a non-empty"),
+                     ([idx, idx + 0.5], "'theta_dot' must be a non-empty"), ([idx, [0, 40]], r"in 0\.\.39"),
+                     ([[-1, 2], idx], "'p_dot' must hold indices"), ([idx, [3, 5, 3]], "repeats index 3"),
+                     ("ab", "one index array per output")):
+        with pytest.raises(ConfigError, match=msg):
+            m.fit(X, U, Xn, subsets=bad)

@@ -28,6 +28,7 @@ import logging
 import math
 import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -47,7 +48,7 @@ from .gp_cross import FastCross, QuadForm
 from .gp_paths import GPFunctionSamples
 from .gp_posterior import GPPosterior, symmetric_kernel
 from .gp_prior import PhysicsPrior
-from .gp_sod import greedy_subset
+from .gp_sod import check_subsets, greedy_subset
 from .kernels import PolynomialKernel, make_kernel
 
 __all__ = ["GPConfig", "GPDynamicsModel", "GPFunctionSamples", "PhysicsPrior", "SODConfig"]
@@ -155,7 +156,8 @@ class GPDynamicsModel:
 
     # ------------------------------------------------------------------ fit
     def fit(self, X: ArrayLike, U: ArrayLike, X_next: ArrayLike, *,
-            generator: torch.Generator | None = None, warm_start: bool = False) -> GPDynamicsModel:
+            generator: torch.Generator | None = None, warm_start: bool = False,
+            subsets: Sequence[ArrayLike] | None = None) -> GPDynamicsModel:
         """Train every output's GP on transitions X (N, nx), U (N, nu) -> X_next (N, nx).
 
         Args:
@@ -165,6 +167,9 @@ class GPDynamicsModel:
             generator: Randomness for SOD permutation.
             warm_start: Accepted for the `DynamicsModel` contract; a refit always tries both the
                 previous hyperparameters and a fresh start and keeps the better one.
+            subsets: The points each output's GP is trained on and predicts from, one index array
+                per output (in the order of ``output_names``), given instead of chosen by the SOD
+                rule (``config.sod`` is then not applied): another implementation's subset, say.
 
         Returns:
             self, with ``fit_log`` (losses, kept points per GP, time) and prediction caches.
@@ -175,6 +180,8 @@ class GPDynamicsModel:
         """
         t0 = time.perf_counter()
         X, U, X_next = self._check_data(X, U, X_next)
+        if subsets is not None:
+            subsets = check_subsets(subsets, self.output_names, X.shape[0])
         Xt, Ut, Xnt = (torch.as_tensor(a) for a in (X, U, X_next))
         Z = self.features(Xt, Ut)
         Y = self.target.targets(Xt, Xnt)
@@ -196,7 +203,9 @@ class GPDynamicsModel:
             self._init_params(Z)
         self._set_trainable(True)
         N = Z.shape[0]
-        if self.config.sod is not None:
+        if subsets is not None:
+            idx = subsets
+        elif self.config.sod is not None:
             idx = self._select_sod(Z, Ys, sd, generator)
         else:
             idx = [np.arange(N)] * self.m

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_triangular
 
 from ..core.errors import ConfigError, ShapeError, as_array, check_positive
 
-__all__ = ["greedy_subset"]
+__all__ = ["check_subsets", "greedy_subset"]
 
 
 def greedy_subset(K: NDArray[np.float64], noise: float, threshold: float,
@@ -58,3 +59,29 @@ def greedy_subset(K: NDArray[np.float64], noise: float, threshold: float,
             L = L2
             kept.append(i)
     return np.sort(np.array(kept))
+
+
+def check_subsets(subsets: Sequence[ArrayLike], names: Sequence[str], n: int) -> list[NDArray[np.int64]]:
+    """Given subsets as sorted index arrays, one per output: each non-empty, distinct and in 0..n-1.
+
+    Raises:
+        ConfigError: not one array per output named in ``names``, an empty or non-integer array,
+            an index out of range, or a repeated index (named with the output).
+    """
+    if isinstance(subsets, (str, bytes)) or len(subsets) != len(names):
+        raise ConfigError(f"subsets must hold one index array per output ({len(names)}: {list(names)}), "
+                          f"got {subsets!r}")
+    out = []
+    for name, ij in zip(names, subsets):
+        a = np.asarray(ij)
+        if a.ndim != 1 or a.size == 0 or not np.issubdtype(a.dtype, np.integer):
+            raise ConfigError(f"the subset of output {name!r} must be a non-empty 1-D array of point indices, "
+                              f"got {ij!r}")
+        a = np.sort(a.astype(np.int64))
+        if a[0] < 0 or a[-1] >= n:
+            raise ConfigError(f"the subset of output {name!r} must hold indices in 0..{n - 1}, "
+                              f"got {a[0]}..{a[-1]}")
+        if np.any(np.diff(a) == 0):
+            raise ConfigError(f"the subset of output {name!r} repeats index {int(a[1:][np.diff(a) == 0][0])}")
+        out.append(a)
+    return out
