@@ -13,8 +13,10 @@ The problem, on both sides: the MC-PILCO cart-pole swing-up of MC-PILCO's paper 
 cart-pole experiment (its parameter values restated, not its code): two speed-integration GPs with
 SE + P(2) kernels on [p, ṗ, θ̇, cos θ, sin θ, u], a 200-basis squashed RBF policy with dropout
 0.25, 400 particles, 3 s at 0.05 s (60 steps), the saturating cost with lengthscales (3, 1),
-Adam at lr 0.01, float64, one thread. controlkit runs its ``cartpole-se-p2`` preset (all N points;
-MERL selects a subset of data with its relative threshold 0.5, whose sizes are reported).
+Adam at lr 0.01, float64, one thread. controlkit runs its ``cartpole-se-p2`` preset on all N points;
+MERL selects a subset of data with its relative threshold 0.5 after its fit, so a third controlkit run
+(compiled) trains each GP on MERL's own subset of the same points (``GPDynamicsModel.fit(subsets=)``):
+the identical problem size, except that controlkit pads both GPs to the larger subset.
 
 The data are generated once by controlkit's simulator (x0 ~ N(0, 0.01²), inputs U(-10, 10) held
 for a step, measurement noise 0.01) and fed to both: N = 60 / 180 / 300 training points are 1 / 3
@@ -26,7 +28,7 @@ Adam ``step()`` call; the first ``--warmup`` iterations are dropped (controlkit'
 compiles there), the median of the next ``--steps`` reported. The GP fit: MERL's
 ``reinforce_model`` (1501 Adam epochs), controlkit's fit with the same optimiser and epochs, and
 controlkit's default L-BFGS. The sides run one process at a time, alternating (MERL, controlkit
-eager, controlkit compiled, per N, ``--rounds`` rounds), so the machine's drift falls on all.
+eager, compiled, compiled on MERL's subsets, per N, ``--rounds`` rounds), so the machine's drift falls on all.
 
 Usage:
   python benchmarks/merl_anchor.py --merl-dir DIR --merl-python PY [--sizes 60,180,300] [--steps 10]
@@ -138,7 +140,8 @@ def merl_side(merl_dir: str, data_path: str, n: int, steps: int, warmup: int) ->
     t0 = time.perf_counter()
     obj.model_learning.reinforce_model(optimization_opt_list=[opt, opt])
     fit_s = time.perf_counter() - t0
-    sod = [len(ix) for ix in obj.model_learning.SOD_indices]
+    sod = [np.asarray(ix.cpu() if hasattr(ix, "cpu") else ix).ravel().astype(int).tolist()
+           for ix in obj.model_learning.SOD_indices]
     stamps = _Stamps()
     MC_PILCO._StampedAdam = _stamped_adam(stamps)  # MERL eval()s the optimiser string in its module
     obj.reinforce_policy(
@@ -153,7 +156,8 @@ def merl_side(merl_dir: str, data_path: str, n: int, steps: int, warmup: int) ->
                                                   "weight_par": U_MAX},
         p_dropout_list=[DROPOUT], p_drop_reduction=DROPOUT / 2, alpha_diff_cost=0.99, min_diff_cost=0.08,
         num_min_diff_cost=200, min_step=200, lr_min=0.0025)
-    return {"n": n, "fit_adam_s": fit_s, "sod_sizes": sod, "step_s": stamps.per_step(warmup)}
+    return {"n": n, "fit_adam_s": fit_s, "sod_sizes": [len(ix) for ix in sod], "sod_indices": sod,
+            "step_s": stamps.per_step(warmup)}
 
 
 def _merl_subprocess(args, data_path: str, n: int) -> dict:
@@ -184,7 +188,8 @@ def make_data(path: str, rollouts: int = 5, seed: int = 0) -> None:
     np.savez(path, states=np.array(S), inputs=np.array(U))
 
 
-def controlkit_side(data_path: str, n: int, steps: int, warmup: int, compile: bool, fits: bool) -> dict:
+def controlkit_side(data_path: str, n: int, steps: int, warmup: int, compile: bool, fits: bool,
+                    subsets: list[list[int]] | None = None) -> dict:
     import dataclasses
 
     import torch
@@ -211,7 +216,11 @@ def controlkit_side(data_path: str, n: int, steps: int, warmup: int, compile: bo
             m.fit(X, U, Xn)
             out[f"fit_{opt}_s"] = time.perf_counter() - t0
     model = trainer._new_model(sim)
-    trainer._fit(model, X, U, Xn, torch.Generator().manual_seed(0), 0)
+    if subsets is None:
+        trainer._fit(model, X, U, Xn, torch.Generator().manual_seed(0), 0)
+    else:  # the GPs on MERL's own subsets of the same points (each output padded to the larger one)
+        model.fit(X, U, Xn, generator=torch.Generator().manual_seed(0), subsets=subsets)
+        out["kept"] = model.fit_log["n_kept"]
     policy = RBFPolicy(sim.plant.states, np.asarray(task.constraints.u_high), trainer.config.policy,
                        generator=torch.Generator().manual_seed(0))
     stamps = _Stamps()
@@ -229,11 +238,18 @@ def controlkit_side(data_path: str, n: int, steps: int, warmup: int, compile: bo
     return out
 
 
-def _controlkit_subprocess(args, data_path: str, n: int, compile: bool, fits: bool) -> dict:
+def _controlkit_subprocess(args, data_path: str, n: int, compile: bool, fits: bool,
+                           subsets: list[list[int]] | None = None) -> dict:
     cmd = [sys.executable, os.path.abspath(__file__), "--controlkit-side", "--data", data_path, "--n", str(n),
            "--steps", str(args.steps), "--warmup", str(args.warmup)] + (["--compiled"] if compile else []) + \
           (["--fits"] if fits else [])
-    out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as f:
+        json.dump(subsets, f)
+    cmd += ["--subsets", f.name] if subsets is not None else []
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    finally:
+        os.unlink(f.name)
     if out.returncode != 0:
         raise SystemExit(f"controlkit's run failed (N = {n}):\n{out.stderr[-3000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -255,12 +271,18 @@ def main() -> None:
     ap.add_argument("--n", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--compiled", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--fits", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--subsets", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.merl_side:
         print(json.dumps(merl_side(args.merl_dir, args.data, args.n, args.steps, args.warmup)))
         return
     if args.controlkit_side:
-        print(json.dumps(controlkit_side(args.data, args.n, args.steps, args.warmup, args.compiled, args.fits)))
+        subsets = None
+        if args.subsets:
+            with open(args.subsets) as f:
+                subsets = json.load(f)
+        print(json.dumps(controlkit_side(args.data, args.n, args.steps, args.warmup, args.compiled, args.fits,
+                                         subsets)))
         return
     if not (args.merl_dir and os.path.isdir(os.path.join(args.merl_dir, "policy_learning"))):
         raise SystemExit("--merl-dir must name a tree of MERL's MC-PILCO (with policy_learning/)")
@@ -269,7 +291,7 @@ def main() -> None:
     sizes = [int(s) for s in args.sizes.split(",")]
     if any(s % ROLLOUT or not 0 < s <= 5 * ROLLOUT for s in sizes):
         raise SystemExit(f"--sizes must be multiples of {ROLLOUT} up to {5 * ROLLOUT}")
-    runs: dict = {(side, n): [] for side in ("merl", "eager", "compiled") for n in sizes}
+    runs: dict = {(side, n): [] for side in ("merl", "eager", "compiled", "subset") for n in sizes}
     with tempfile.TemporaryDirectory() as tmp:
         data = os.path.join(tmp, "data.npz")
         make_data(data)
@@ -278,25 +300,32 @@ def main() -> None:
                 runs[("merl", n)].append(_merl_subprocess(args, data, n))
                 runs[("eager", n)].append(_controlkit_subprocess(args, data, n, False, fits=r == 0))
                 runs[("compiled", n)].append(_controlkit_subprocess(args, data, n, True, fits=False))
+                runs[("subset", n)].append(_controlkit_subprocess(args, data, n, True, fits=False,
+                                                                  subsets=runs[("merl", n)][-1]["sod_indices"]))
                 print(f"round {r}, N = {n}: MERL {np.median(runs[('merl', n)][-1]['step_s']):.3f} s, "
                       f"eager {np.median(runs[('eager', n)][-1]['step_s']):.3f} s, "
-                      f"compiled {np.median(runs[('compiled', n)][-1]['step_s']):.3f} s per step", file=sys.stderr)
+                      f"compiled {np.median(runs[('compiled', n)][-1]['step_s']):.3f} s, "
+                      f"compiled on MERL's subsets {np.median(runs[('subset', n)][-1]['step_s']):.3f} s per step",
+                      file=sys.stderr)
     rows = []
     med = lambda side, n: float(np.median([s for run in runs[(side, n)] for s in run["step_s"]]))  # noqa: E731
     for n in sizes:
-        m, e, c = med("merl", n), med("eager", n), med("compiled", n)
+        m, e, c, sub = med("merl", n), med("eager", n), med("compiled", n), med("subset", n)
         first_m, first_e = runs[("merl", n)][0], runs[("eager", n)][0]
         rows.append({"N": n, "merl_step_s": m, "compiled_step_s": c, "compiled_ratio": m / c,
                      "eager_step_s": e, "eager_ratio": m / e,
+                     "subset_compiled_step_s": sub, "subset_compiled_ratio": m / sub,
                      "merl_fit_adam_s": float(np.median([run["fit_adam_s"] for run in runs[("merl", n)]])),
                      "fit_adam_s": first_e["fit_adam_s"], "fit_lbfgs_s": first_e["fit_lbfgs_s"],
                      "merl_sod_sizes": first_m["sod_sizes"], "n_steps": len(runs[("merl", n)]) * args.steps})
-    print("| N | MERL s/step | controlkit compiled | ratio | controlkit eager | ratio | MERL fit (1501 Adam) s "
-          "| controlkit fit (1501 Adam) s | controlkit fit (L-BFGS) s | MERL's SOD points |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| N | MERL s/step | controlkit compiled | ratio | controlkit eager | ratio | compiled on MERL's subsets "
+          "| ratio | MERL fit (1501 Adam) s | controlkit fit (1501 Adam) s | controlkit fit (L-BFGS) s "
+          "| MERL's SOD points |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['N']} | {r['merl_step_s']:.3f} | {r['compiled_step_s']:.3f} | {r['compiled_ratio']:.2f}× | "
-              f"{r['eager_step_s']:.3f} | {r['eager_ratio']:.2f}× | {r['merl_fit_adam_s']:.1f} | "
+              f"{r['eager_step_s']:.3f} | {r['eager_ratio']:.2f}× | {r['subset_compiled_step_s']:.3f} | "
+              f"{r['subset_compiled_ratio']:.2f}× | {r['merl_fit_adam_s']:.1f} | "
               f"{r['fit_adam_s']:.1f} | {r['fit_lbfgs_s']:.1f} | {r['merl_sod_sizes']} |")
     if args.json:
         import _result

@@ -27,6 +27,14 @@ def _ms(v: float) -> str:
     return f"{v:.2f}"
 
 
+def _opt3(v: float | None) -> str:
+    return "–" if v is None else f"{v:.3f}"
+
+
+def _opt_ratio(v: float | None) -> str:
+    return "–" if v is None else f"{v:.2f}×"
+
+
 #: per result file: the table's columns as (header, row key or function of the row, formatter)
 COLUMNS = {
     "mpc_cartpole": [("solver", "solver", str), ("swing-up and hold", "success", str),
@@ -54,6 +62,8 @@ COLUMNS = {
                     ("MERL / compiled", "compiled_ratio", lambda v: f"{v:.2f}×"),
                     ("controlkit eager s/step", "eager_step_s", lambda v: f"{v:.3f}"),
                     ("MERL / eager", "eager_ratio", lambda v: f"{v:.2f}×"),
+                    ("controlkit compiled on MERL's subsets s/step", lambda r: r.get("subset_compiled_step_s"), _opt3),
+                    ("MERL / compiled on its subsets", lambda r: r.get("subset_compiled_ratio"), _opt_ratio),
                     ("MERL fit, 1501 Adam epochs, s", "merl_fit_adam_s", lambda v: f"{v:.1f}"),
                     ("controlkit fit, 1501 Adam epochs, s", "fit_adam_s", lambda v: f"{v:.1f}"),
                     ("controlkit fit, L-BFGS, s", "fit_lbfgs_s", lambda v: f"{v:.1f}"),
@@ -194,7 +204,9 @@ def _h_mbrl(r: dict) -> str:
 
 def _h_merl(r: dict) -> str:
     return "; ".join(f"N = {x['N']}: compiled {x['compiled_ratio']:.2f}×, eager {x['eager_ratio']:.2f}× faster "
-                     f"({x['compiled_step_s']:.2f} / {x['eager_step_s']:.2f} against {x['merl_step_s']:.2f} s per step)"
+                     f"({x['compiled_step_s']:.2f} / {x['eager_step_s']:.2f} against {x['merl_step_s']:.2f} s per step"
+                     + (f"; on MERL's own subsets {x['subset_compiled_ratio']:.2f}×"
+                        if x.get("subset_compiled_ratio") is not None else "") + ")"
                      for x in r["rows"]) + "; GP fit, 1501 Adam epochs at N = {}: {:.1f} s against {:.1f} s".format(
         r["rows"][-1]["N"], r["rows"][-1]["fit_adam_s"], r["rows"][-1]["merl_fit_adam_s"])
 
