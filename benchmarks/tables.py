@@ -203,12 +203,16 @@ def _h_mbrl(r: dict) -> str:
 
 
 def _h_merl(r: dict) -> str:
-    return "; ".join(f"N = {x['N']}: compiled {x['compiled_ratio']:.2f}×, eager {x['eager_ratio']:.2f}× faster "
-                     f"({x['compiled_step_s']:.2f} / {x['eager_step_s']:.2f} against {x['merl_step_s']:.2f} s per step"
-                     + (f"; on MERL's own subsets {x['subset_compiled_ratio']:.2f}×"
-                        if x.get("subset_compiled_ratio") is not None else "") + ")"
-                     for x in r["rows"]) + "; GP fit, 1501 Adam epochs at N = {}: {:.1f} s against {:.1f} s".format(
-        r["rows"][-1]["N"], r["rows"][-1]["fit_adam_s"], r["rows"][-1]["merl_fit_adam_s"])
+    rows = r["rows"]
+
+    def each(key: str, fmt: str = "{:.2f}") -> str:
+        return " / ".join(fmt.format(x[key]) for x in rows)
+
+    sub = (f"; compiled on MERL's own subsets {each('subset_compiled_ratio')}×"
+           if all(x.get("subset_compiled_ratio") is not None for x in rows) else "")
+    return (f"N = {each('N', '{}')}: compiled {each('compiled_ratio')}× faster ({each('compiled_step_s')} against "
+            f"{each('merl_step_s')} s per step), eager {each('eager_ratio')}×{sub}; GP fit, 1501 Adam epochs at "
+            f"N = {rows[-1]['N']}: {rows[-1]['fit_adam_s']:.1f} s against {rows[-1]['merl_fit_adam_s']:.1f} s")
 
 
 def _h_sampling(r: dict) -> str:
