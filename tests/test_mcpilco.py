@@ -925,6 +925,14 @@ def test_presets_are_data_whose_schedule_layer_changes_only_what_it_names():
         parse_presets({"preset": {"y": {"scenario": "qube/swing-up", "base": "nope"}}})
     with pytest.raises(ConfigError, match="unknown fast section"):
         parse_presets({"preset": {"y": {"scenario": "qube/swing-up", "fast": {"gps": {}}}}})
+    # the run's own fields: only what is named changes; sections and unknown names are refused
+    keep = {"config": {"keep_previous": True}}
+    q = parse_presets({"preset": {"z": {"scenario": "qube/swing-up", "fast": keep}}})["z"]
+    assert not q.config.keep_previous
+    assert apply_schedule_changes(q.config, q.fast) == dataclasses.replace(q.config, keep_previous=True)
+    for bad, msg in (({"gp": {}}, "sections of their own"), ({"keep_prev": True}, "not MCPilcoConfig fields")):
+        with pytest.raises(ConfigError, match=msg):
+            apply_schedule_changes(q.config, dataclasses.replace(q.fast, config=bad))
     assert list(PRESETS)[:2] == ["cartpole-se-p2", "cartpole-se"]  # the shipped file's order
 
 

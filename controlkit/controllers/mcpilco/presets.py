@@ -33,12 +33,14 @@ class ScheduleChanges:
         later_policy_opt: `PolicyOptConfig` fields from the second trial on (after ``policy_opt``).
         gp: `GPConfig` fields.
         policy: `RBFPolicyConfig` fields.
+        config: `MCPilcoConfig`'s own fields (``keep_previous``, say; not its sections above).
     """
 
     policy_opt: Mapping[str, Any] = field(default_factory=dict)
     later_policy_opt: Mapping[str, Any] = field(default_factory=dict)
     gp: Mapping[str, Any] = field(default_factory=dict)
     policy: Mapping[str, Any] = field(default_factory=dict)
+    config: Mapping[str, Any] = field(default_factory=dict)
 
 
 def apply_schedule_changes(cfg: MCPilcoConfig, changes: ScheduleChanges) -> MCPilcoConfig:
@@ -54,6 +56,13 @@ def apply_schedule_changes(cfg: MCPilcoConfig, changes: ScheduleChanges) -> MCPi
         cfg = dataclasses.replace(cfg, gp=dataclasses.replace(cfg.gp, **changes.gp))
     if changes.policy:
         cfg = dataclasses.replace(cfg, policy=dataclasses.replace(cfg.policy, **changes.policy))
+    if changes.config:
+        nested = sorted(set(changes.config) & set(_SECTIONS))
+        unknown = sorted(set(changes.config) - {f.name for f in dataclasses.fields(MCPilcoConfig)})
+        if nested or unknown:
+            raise ConfigError(f"a schedule's config changes MCPilcoConfig's own fields: {nested or unknown} "
+                              + ("are sections of their own" if nested else "are not MCPilcoConfig fields"))
+        cfg = dataclasses.replace(cfg, **changes.config)
     return cfg
 
 
