@@ -243,13 +243,17 @@ def _controlkit_subprocess(args, data_path: str, n: int, compile: bool, fits: bo
     cmd = [sys.executable, os.path.abspath(__file__), "--controlkit-side", "--data", data_path, "--n", str(n),
            "--steps", str(args.steps), "--warmup", str(args.warmup)] + (["--compiled"] if compile else []) + \
           (["--fits"] if fits else [])
-    with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as f:
-        json.dump(subsets, f)
-    cmd += ["--subsets", f.name] if subsets is not None else []
+    path = None
+    if subsets is not None:
+        with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as f:
+            json.dump(subsets, f)
+        path = f.name
+        cmd += ["--subsets", path]
     try:
         out = subprocess.run(cmd, capture_output=True, text=True, check=False)
     finally:
-        os.unlink(f.name)
+        if path is not None:
+            os.unlink(path)
     if out.returncode != 0:
         raise SystemExit(f"controlkit's run failed (N = {n}):\n{out.stderr[-3000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
